@@ -1,0 +1,1 @@
+"""CIPHER Blender extension (register/unregister come with the add-on issue)."""

@@ -1,0 +1,1 @@
+"""CIPHER core and Blender layer."""

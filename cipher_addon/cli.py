@@ -1,0 +1,47 @@
+"""The `cipher` command line: one sub-command per job."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .core.errors import CipherError
+
+
+def _synth(args) -> int:
+    from ..synth.cli import run
+    return run(args)
+
+
+def _demo(args) -> int:
+    from ..synth.demo import run
+    return run(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cipher", description="CIPHER culvert inspection tools")
+    sub = parser.add_subparsers(dest="command", required=True)
+    from ..synth.cli import add_arguments
+    p = sub.add_parser("synth", help="generate a synthetic culvert dataset with exact ground truth")
+    add_arguments(p)
+    p.set_defaults(func=_synth)
+    p = sub.add_parser("demo", help="the built-in default job: a small culvert dataset and its contact sheet")
+    p.add_argument("--out", default="out/demo", help="output folder")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except CipherError as e:
+        print(f"cipher {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\ncipher {args.command}: interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

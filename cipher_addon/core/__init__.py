@@ -1,0 +1,1 @@
+"""Pure core: never imports bpy."""

@@ -1,0 +1,49 @@
+"""Atomic file writes: write next to the target, then rename, so a crash never leaves half a file."""
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file in the same folder, fsync, rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_json(path: str | os.PathLike, obj) -> Path:
+    return write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+
+
+def write_npy(path: str | os.PathLike, array: np.ndarray) -> Path:
+    buf = io.BytesIO()
+    np.save(buf, array, allow_pickle=False)
+    return write_bytes(path, buf.getvalue())
+
+
+def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
+    """uint8 or uint16 image, (H, W) or (H, W, 3) in RGB order."""
+    import cv2
+
+    img = image[..., ::-1] if image.ndim == 3 else image
+    ok, enc = cv2.imencode(".png", np.ascontiguousarray(img))
+    if not ok:
+        raise OSError(f"could not encode PNG for {path}")
+    return write_bytes(path, enc.tobytes())

@@ -1,0 +1,401 @@
+"""The Blender side of the generator: meshes the exact geometry, lights it, renders it (the only bpy user in
+``synth``).
+
+Two scenes share one collection and one camera:
+- the *appearance* scene renders what the camera sees (Cycles path tracing by default, or Workbench);
+- the *truth* scene renders ground truth with Workbench, anti-aliasing off (one sample at each pixel centre):
+  z-depth from the Z pass, and label and instance id from a per-face colour attribute shown in flat light
+  (red = label / 255, green and blue = instance id, low and high byte). Both engines thus get the same truth.
+Frames are written as multilayer EXR by Blender and read back with the OpenImageIO inside the bpy wheel.
+"""
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from .config import SceneConfig, parse_vector
+from .geometry import LABEL_ID, Culvert
+
+COLLECTION = "CIPHER Culvert"
+LABEL_ATTR = "cipher_label"
+
+
+@dataclass
+class FrameRender:
+    """One rendered frame: linear RGB (H, W, 3) float32, z-depth (H, W) float32 m (0 = no surface),
+    labels (H, W) uint8, instances (H, W) uint16."""
+    rgb: np.ndarray
+    depth: np.ndarray
+    labels: np.ndarray
+    instances: np.ndarray
+
+
+# ------------------------------------------------------------------------------------------------ meshes
+def mesh_object(name: str, verts: np.ndarray, faces, labels, instances, collection, material) -> bpy.types.Object:
+    """A mesh object from (V, 3) vertices and faces (an (F, k) array or a list of index tuples), with the
+    per-face ``labels`` and ``instances`` (scalars or (F,) arrays) stored in the truth colour attribute."""
+    if isinstance(faces, np.ndarray):
+        sizes, flat = np.full(len(faces), faces.shape[1]), faces.ravel()
+    else:
+        sizes = np.array([len(f) for f in faces])
+        flat = np.fromiter((i for f in faces for i in f), dtype=np.int64, count=int(sizes.sum()))
+    me = bpy.data.meshes.new(name)
+    me.vertices.add(len(verts))
+    me.vertices.foreach_set("co", np.asarray(verts, np.float32).ravel())
+    me.loops.add(len(flat))
+    me.loops.foreach_set("vertex_index", flat.astype(np.int32))
+    me.polygons.add(len(sizes))
+    me.polygons.foreach_set("loop_start", (np.cumsum(sizes) - sizes).astype(np.int32))
+    me.update(calc_edges=True)
+    labels = np.broadcast_to(labels, sizes.shape)
+    instances = np.broadcast_to(instances, sizes.shape).astype(int)
+    code = np.stack([labels / 255, (instances % 256) / 255, (instances // 256) / 255, np.ones(len(sizes))], -1)
+    attr = me.color_attributes.new(LABEL_ATTR, "FLOAT_COLOR", "CORNER")
+    attr.data.foreach_set("color", np.repeat(code, sizes, axis=0).astype(np.float32).ravel())
+    me.color_attributes.active_color = attr
+    me.materials.append(material)
+    ob = bpy.data.objects.new(name, me)
+    collection.objects.link(ob)
+    return ob
+
+
+# --------------------------------------------------------------------------------------------- materials
+class _Nodes:
+    """Tiny helper for building shader node trees by socket name."""
+
+    def __init__(self, material):
+        material.use_nodes = True
+        self.tree = material.node_tree
+        self.tree.nodes.clear()
+
+    def add(self, kind, **values):
+        node = self.tree.nodes.new(kind)
+        for key, value in values.items():
+            if hasattr(node, key):
+                setattr(node, key, value)
+            else:
+                self.socket(node.inputs, key).default_value = value
+        return node
+
+    @staticmethod
+    def socket(sockets, name):
+        return next(s for s in sockets if s.identifier == name or (s.name == name and s.enabled))
+
+    def link(self, out_node, out_name, in_node, in_name):
+        self.tree.links.new(self.socket(out_node.outputs, out_name), self.socket(in_node.inputs, in_name))
+
+    def noise(self, coords, scale, detail=4.0):
+        n = self.add("ShaderNodeTexNoise", Scale=scale, Detail=detail)
+        self.link(coords, "Object", n, "Vector")
+        return n
+
+    def ramp(self, fac_node, fac_out, colours):
+        r = self.add("ShaderNodeValToRGB")
+        elems = r.color_ramp.elements
+        for k, (pos, col) in enumerate(colours):
+            e = elems[k] if k < len(elems) else elems.new(pos)
+            e.position, e.color = pos, (*col, 1.0)
+        self.link(fac_node, fac_out, r, "Fac")
+        return r
+
+    def mix(self, fac, a, b, blend="MIX"):
+        """Colour mix; each of fac, a, b is (node, output name) or a constant."""
+        m = self.add("ShaderNodeMix", data_type="RGBA", blend_type=blend)
+        for value, name in ((fac, "Factor_Float"), (a, "A_Color"), (b, "B_Color")):
+            if isinstance(value, tuple) and isinstance(value[0], bpy.types.Node):
+                self.link(value[0], value[1], m, name)
+            else:
+                self.socket(m.inputs, name).default_value = value
+        return m
+
+    def math(self, op, a, b=0.0, clamp=False):
+        m = self.add("ShaderNodeMath", operation=op, use_clamp=clamp)
+        for k, value in enumerate((a, b)):
+            if isinstance(value, tuple):
+                self.tree.links.new(self.socket(value[0].outputs, value[1]), m.inputs[k])
+            else:
+                m.inputs[k].default_value = value
+        return m
+
+
+def wall_material(config: SceneConfig, culvert: Culvert) -> bpy.types.Material:
+    """Concrete or galvanised steel with non-repeating stains, a wet band and water line near the invert,
+    fine grain and bump, and rust blended in by the mesh's ``corrosion`` attribute."""
+    steel = config.culvert.material == "steel"
+    mat = bpy.data.materials.new("CIPHER wall")
+    mat.diffuse_color = (0.5, 0.5, 0.48, 1) if steel else (0.42, 0.41, 0.38, 1)
+    n = _Nodes(mat)
+    coords = n.add("ShaderNodeTexCoord")
+    stain = n.noise(coords, 0.7, 5.0)
+    palette = ([(0.2, (0.16, 0.17, 0.17)), (0.75, (0.42, 0.43, 0.42))] if steel
+               else [(0.2, (0.13, 0.12, 0.10)), (0.8, (0.40, 0.38, 0.34))])
+    base = n.ramp(stain, "Fac", palette)
+    grain = n.noise(coords, 45.0, 8.0)
+    grain_gain = n.add("ShaderNodeMapRange", **{"From Min": 0.3, "From Max": 0.7, "To Min": 0.65, "To Max": 1.25})
+    n.link(grain, "Fac", grain_gain, "Value")
+    col = n.mix(1.0, (base, "Color"), (grain_gain, "Result"), blend="MULTIPLY")
+    # Wet band: below a wavy water line the wall is darker and glossier.
+    xyz = n.add("ShaderNodeSeparateXYZ")
+    n.link(coords, "Object", xyz, "Vector")
+    wobble = n.noise(coords, 2.0, 2.0)
+    line = (config.culvert.invert_depth or 0.0) + 0.12 * culvert.profile.rise
+    z_rel = n.math("SUBTRACT", (xyz, "Z"), line)
+    z_rel = n.math("SUBTRACT", (z_rel, "Value"), (n.math("MULTIPLY", (wobble, "Fac"), 0.08), "Value"))
+    wet = n.add("ShaderNodeMapRange", interpolation_type="SMOOTHSTEP",
+                **{"From Min": 0.0, "From Max": -0.04, "To Min": 0.0, "To Max": 1.0})
+    n.link(z_rel, "Value", wet, "Value")
+    col = n.mix((wet, "Result"), (col, "Result_Color"), (0.35, 0.33, 0.3, 1.0), blend="MULTIPLY")
+    # Rust: the corrosion weight, broken up by noise, mixes in a rust palette.
+    attr = n.add("ShaderNodeAttribute", attribute_name="corrosion")
+    rust_noise = n.noise(coords, 9.0, 6.0)
+    rust = n.ramp(rust_noise, "Fac", [(0.3, (0.09, 0.035, 0.015)), (0.55, (0.32, 0.12, 0.035)),
+                                      (0.75, (0.55, 0.25, 0.06))])
+    rust_fac = n.math("MULTIPLY", (attr, "Fac"), (n.math("ADD", (rust_noise, "Fac"), 0.45), "Value"), clamp=True)
+    col = n.mix((rust_fac, "Value"), (col, "Result_Color"), (rust, "Color"))
+    bsdf = n.add("ShaderNodeBsdfPrincipled", Metallic=0.6 if steel else 0.0)
+    n.link(col, "Result_Color", bsdf, "Base Color")
+    rough = n.add("ShaderNodeMapRange", **{"To Min": 0.45 if steel else 0.9, "To Max": 0.25})
+    n.link(wet, "Result", rough, "Value")
+    rough = n.math("MAXIMUM", (rough, "Result"), (n.math("MULTIPLY", (rust_fac, "Value"), 0.95), "Value"))
+    n.link(rough, "Value", bsdf, "Roughness")
+    bump = n.add("ShaderNodeBump", Strength=0.25, Distance=0.002)
+    n.link(grain, "Fac", bump, "Height")
+    n.link(bump, "Normal", bsdf, "Normal")
+    out = n.add("ShaderNodeOutputMaterial")
+    n.link(bsdf, "BSDF", out, "Surface")
+    return mat
+
+
+def simple_material(name: str, dark, light, scale: float, roughness: float, metallic: float = 0.0):
+    """A noisy two-colour principled material (poles, debris, sediment, water)."""
+    mat = bpy.data.materials.new(name)
+    mat.diffuse_color = (*light, 1.0)
+    n = _Nodes(mat)
+    coords = n.add("ShaderNodeTexCoord")
+    col = n.ramp(n.noise(coords, scale, 6.0), "Fac", [(0.3, dark), (0.7, light)])
+    bsdf = n.add("ShaderNodeBsdfPrincipled", Roughness=roughness, Metallic=metallic)
+    n.link(col, "Color", bsdf, "Base Color")
+    out = n.add("ShaderNodeOutputMaterial")
+    n.link(bsdf, "BSDF", out, "Surface")
+    return mat
+
+
+# ------------------------------------------------------------------------------------------------- scene
+class CulvertScene:
+    """Builds the culvert, its lights and camera in a fresh Blender file, and renders frames."""
+
+    def __init__(self, config: SceneConfig, culvert: Culvert, workdir: Path):
+        self.config, self.culvert, self.workdir = config, culvert, Path(workdir)
+        self.width, self.height = config.resolution_wh
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        self.scene = bpy.context.scene
+        self.scene.name = "CIPHER"
+        self.collection = bpy.data.collections.new(COLLECTION)
+        self.scene.collection.children.link(self.collection)
+        self._build_geometry()
+        self.camera = self._build_camera()
+        self._build_lights()
+        self._setup_appearance()
+        self.truth = self._setup_truth()
+        _ensure_oiio()
+
+    def _build_geometry(self):
+        c, cfg = self.culvert, self.config
+        verts, faces, labels, inst, corrosion = c.wall_mesh()
+        wall = mesh_object("wall", verts, faces, labels, inst, self.collection, wall_material(cfg, c))
+        attr = wall.data.attributes.new("corrosion", "FLOAT", "POINT")
+        attr.data.foreach_set("value", corrosion.astype(np.float32))
+        pole_mat = simple_material("CIPHER pole", (0.12, 0.05, 0.02), (0.45, 0.2, 0.07), 25.0, 0.6, 0.3)
+        for d in c.of_kind("pole"):
+            v, f = c.pole_mesh(d)
+            mesh_object(f"pole_{d.instance}", v, f, LABEL_ID["pole"], d.instance, self.collection, pole_mat)
+        rock_mat = simple_material("CIPHER debris", (0.08, 0.07, 0.06), (0.3, 0.27, 0.22), 18.0, 0.8)
+        for d in c.of_kind("debris"):
+            v, f = c.debris_mesh(d)
+            mesh_object(f"debris_{d.instance}", v, f, LABEL_ID["debris"], d.instance, self.collection, rock_mat)
+        if c.floor_height is not None:
+            if c.floor_label == LABEL_ID["water"]:
+                mat = simple_material("CIPHER water", (0.02, 0.02, 0.015), (0.05, 0.045, 0.03), 3.0, 0.04)
+            else:
+                mat = simple_material("CIPHER sediment", (0.08, 0.06, 0.04), (0.28, 0.22, 0.15), 12.0, 0.95)
+            v, f = c.floor_mesh()
+            mesh_object("floor", v, f, c.floor_label, 0, self.collection, mat)
+
+    def _build_camera(self):
+        cam = self.config.camera
+        data = bpy.data.cameras.new("CIPHER camera")
+        data.lens, data.sensor_width, data.sensor_fit = cam.focal_mm, 36.0, "AUTO"
+        data.clip_start, data.clip_end = 0.01, 1000.0
+        ob = bpy.data.objects.new("CIPHER camera", data)
+        self.collection.objects.link(ob)
+        self.scene.camera = ob
+        return ob
+
+    def _build_lights(self):
+        li, rise = self.config.lighting, self.culvert.profile.rise
+        offset = parse_vector(li.lamp_offset, "lighting.lamp_offset")
+        lamps = [(li.lamp_power, offset, (li.uneven * 18.0, li.uneven * -10.0))]
+        if li.uneven > 0:
+            lamps.append((li.lamp_power * 0.35 * li.uneven, offset * [-1, 1, 1] + [-0.08, 0, 0],
+                          (-li.uneven * 25.0, li.uneven * 12.0)))
+        for k, (power, pos, (yaw, pitch)) in enumerate(lamps):
+            data = bpy.data.lights.new(f"CIPHER headlamp {k}", "SPOT")
+            data.energy, data.spot_size, data.spot_blend = power, np.radians(li.lamp_spot_deg), li.lamp_blend
+            data.shadow_soft_size, data.color = 0.02, (1.0, 0.96, 0.9)
+            ob = bpy.data.objects.new(data.name, data)
+            self.collection.objects.link(ob)
+            ob.parent, ob.location = self.camera, tuple(pos)
+            ob.rotation_euler = (np.radians(pitch), np.radians(-yaw), 0.0)
+        for k in range(li.extra_lights):
+            data = bpy.data.lights.new(f"CIPHER hanging light {k}", "POINT")
+            data.energy, data.color, data.shadow_soft_size = 6.0, (1.0, 0.85, 0.6), 0.05
+            ob = bpy.data.objects.new(data.name, data)
+            self.collection.objects.link(ob)
+            ob.location = (0.0, self.culvert.length * (k + 1) / (li.extra_lights + 1), 0.85 * rise)
+        world = bpy.data.worlds.new("CIPHER world")
+        world.use_nodes = True
+        bg = world.node_tree.nodes["Background"]
+        daylight = self.config.culvert.ends == "open"
+        bg.inputs["Color"].default_value = (0.75, 0.82, 0.95, 1) if daylight else (1, 1, 1, 1)
+        bg.inputs["Strength"].default_value = 2.0 if daylight else li.ambient
+        self.scene.world = world
+
+    def _common(self, scene):
+        r = scene.render
+        r.resolution_x, r.resolution_y, r.resolution_percentage = self.width, self.height, 100
+        r.dither_intensity = 0.0
+        scene.view_settings.view_transform = "Standard"
+        img = r.image_settings
+        if hasattr(img, "media_type"):
+            img.media_type = "MULTI_LAYER_IMAGE"
+        img.file_format, img.color_depth, img.exr_codec = "OPEN_EXR_MULTILAYER", "32", "ZIP"
+        if self.config.render.threads:
+            r.threads_mode, r.threads = "FIXED", self.config.render.threads
+
+    def _setup_appearance(self):
+        sc, rc = self.scene, self.config.render
+        self._common(sc)
+        if rc.engine == "workbench":
+            sc.render.engine = "BLENDER_WORKBENCH"
+            sh = sc.display.shading
+            sh.light, sh.color_type = "STUDIO", "MATERIAL"
+            sc.display.render_aa = "FXAA"
+            return
+        sc.render.engine = "CYCLES"
+        cy = sc.cycles
+        cy.device = "CPU"
+        cy.samples = rc.samples
+        cy.use_adaptive_sampling = rc.adaptive_threshold > 0
+        cy.adaptive_threshold = max(rc.adaptive_threshold, 1e-4)
+        cy.use_denoising = rc.denoise
+        if rc.denoise:
+            cy.denoiser = "OPENIMAGEDENOISE"
+            cy.denoising_input_passes = "RGB_ALBEDO_NORMAL"
+            cy.denoising_prefilter = "FAST"
+        cy.max_bounces = rc.max_bounces
+        cy.diffuse_bounces = cy.glossy_bounces = min(rc.max_bounces, 2)
+        cy.transmission_bounces = cy.volume_bounces = 0
+        cy.transparent_max_bounces = 2
+        cy.caustics_reflective = cy.caustics_refractive = False
+        cy.use_light_tree = False
+        sc.render.use_persistent_data = True
+
+    def _setup_truth(self):
+        truth = bpy.data.scenes.new("CIPHER truth")
+        truth.collection.children.link(self.collection)
+        truth.camera = self.camera
+        self._common(truth)
+        truth.render.engine = "BLENDER_WORKBENCH"
+        truth.render.film_transparent = True
+        sh = truth.display.shading
+        sh.light, sh.color_type = "FLAT", "VERTEX"
+        for flag in ("show_specular_highlight", "show_cavity", "show_shadows", "show_xray", "use_dof",
+                     "show_object_outline", "show_backface_culling"):
+            setattr(sh, flag, False)
+        truth.display.render_aa = "OFF"
+        truth.view_layers[0].use_pass_z = True
+        return truth
+
+    # ------------------------------------------------------------------------------------------ rendering
+    def set_pose(self, c2w_gl: np.ndarray) -> np.ndarray:
+        """Place the camera; returns the (4, 4) matrix Blender will render with (float32 precision)."""
+        from mathutils import Matrix
+
+        self.camera.matrix_world = Matrix(np.asarray(c2w_gl, float).tolist())
+        bpy.context.view_layer.update()
+        return np.array(self.camera.matrix_world, dtype=float)
+
+    def _render(self, scene, path: Path) -> dict:
+        scene.render.filepath = str(path)
+        with _quiet():
+            bpy.ops.render.render(write_still=True, scene=scene.name)
+        layers = read_exr_layers(path)
+        path.unlink()
+        return layers
+
+    def render_frame(self, index: int) -> FrameRender:
+        """Render the appearance and the truth at the current camera pose."""
+        truth = self._render(self.truth, self.workdir / f"truth_{index:05d}.exr")
+        look = self._render(self.scene, self.workdir / f"rgb_{index:05d}.exr")
+        code, alpha = truth["Combined"][..., :3], truth["Combined"][..., 3]
+        valid = alpha > 0.5
+        ids = np.rint(code * 255).astype(np.int64)
+        labels = np.where(valid, ids[..., 0], LABEL_ID["background"]).astype(np.uint8)
+        instances = np.where(valid, ids[..., 1] + 256 * ids[..., 2], 0).astype(np.uint16)
+        depth = np.where(valid, truth["Depth"][..., 0], 0.0).astype(np.float32)
+        return FrameRender(look["Combined"][..., :3].astype(np.float32), depth, labels, instances)
+
+
+# ------------------------------------------------------------------------------------------------ EXR I/O
+def _ensure_oiio():
+    site = os.path.join(bpy.utils.resource_path("LOCAL"), "python", "lib",
+                        f"python{sys.version_info.major}.{sys.version_info.minor}", "site-packages")
+    if os.path.isdir(site) and site not in sys.path:
+        sys.path.append(site)
+
+
+def read_exr_layers(path: Path) -> dict[str, np.ndarray]:
+    """Multilayer EXR (one part per layer as Blender 5 writes, or one part as 4.x) -> {pass: (H, W, C)}.
+    Pass names are the part before the channel letter: ``ViewLayer.Depth.Z`` -> ``Depth``."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise OSError(f"cannot read the render {path}: {oiio.geterror()}")
+    channels: dict[str, list] = {}
+    try:
+        part = 0
+        while inp.seek_subimage(part, 0):
+            names = inp.spec().channelnames
+            pixels = inp.read_image(format="float")
+            for k, name in enumerate(names):
+                pieces = name.split(".")
+                channels.setdefault(pieces[-2] if len(pieces) > 1 else pieces[0], []).append(
+                    (pieces[-1], pixels[..., k]))
+            part += 1
+    finally:
+        inp.close()
+    order = {c: k for k, c in enumerate("RGBAXYZV")}
+    return {name: np.stack([a for _, a in sorted(chs, key=lambda c: order.get(c[0], 9))], -1)
+            for name, chs in channels.items()}
+
+
+class _quiet:
+    """Silences Blender's per-render prints on stdout (C-level), so progress bars stay readable."""
+
+    def __enter__(self):
+        sys.stdout.flush()
+        self.saved = os.dup(1)
+        self.null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(self.null, 1)
+
+    def __exit__(self, *exc):
+        sys.stdout.flush()
+        os.dup2(self.saved, 1)
+        os.close(self.saved)
+        os.close(self.null)

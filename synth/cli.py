@@ -1,0 +1,109 @@
+"""`cipher synth`: generate culvert datasets. Also runs inside Blender:
+``blender -b --python-exit-code 1 --python synth/cli.py -- --out DIR ...``"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a script (by a Blender executable): import the repository as `cipher`
+    import importlib.util
+
+    _root = Path(__file__).resolve().parent.parent
+    _spec = importlib.util.spec_from_file_location("cipher", _root / "__init__.py",
+                                                   submodule_search_locations=[str(_root)])
+    sys.modules["cipher"] = _module = importlib.util.module_from_spec(_spec)
+    _spec.loader.exec_module(_module)
+    __package__ = "cipher.synth"
+
+from ..cipher_addon.core.errors import CipherError, ConfigError  # noqa: E402
+from ..cipher_addon.core.progress import ProgressBar  # noqa: E402
+from .config import SceneConfig, flat_fields, with_overrides  # noqa: E402
+
+ALIASES = {"corrosion_patches": ["--corrosion"], "trajectory": ["--path"]}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, type=Path, help="dataset folder (with --scenes: parent folder)")
+    parser.add_argument("--config", type=Path, help="JSON of parameters (e.g. the 'config' of a scene.json); "
+                                                    "flags override it")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
+    parser.add_argument("--scenes", type=int, default=None, help="generate M scenes, seeds SEED..SEED+M-1, "
+                                                                 "in OUT/scene_0000 ...")
+    parser.add_argument("--shard", default="0/1", help="I/N: with --scenes, make only the scenes k with "
+                                                       "k %% N == I (0 <= I < N)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    for section, name, f in flat_fields():
+        typ = str(f.type)
+        flags = ["--" + name.replace("_", "-")] + ALIASES.get(name, [])
+        kwargs = {"dest": name, "default": None, "help": f.metadata["help"]}
+        if "bool" in typ:
+            parser.add_argument(*flags, action=argparse.BooleanOptionalAction, **kwargs)
+            continue
+        kind = int if "int" in typ and "float" not in typ else float if "float" in typ else str
+        parser.add_argument(*flags, type=kind, choices=f.metadata.get("choices"), **kwargs)
+
+
+def config_from_args(args: argparse.Namespace) -> SceneConfig:
+    base = SceneConfig()
+    if args.config is not None:
+        try:
+            data = json.loads(args.config.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ConfigError(f"--config {args.config}: {e}") from None
+        base = SceneConfig.from_dict(data.get("config", data))
+    return with_overrides(base, {name: getattr(args, name) for _, name, _ in flat_fields()})
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    try:
+        i, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise ConfigError(f"--shard must look like I/N, got {text!r}") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise ConfigError(f"--shard I/N needs 0 <= I < N, got {text!r}")
+    return i, n
+
+
+def run(args: argparse.Namespace) -> int:
+    from .dataset import generate
+    from .config import validate
+
+    config = config_from_args(args)
+    validate(config)  # before anything is rendered
+    progress = None if args.quiet else ProgressBar()
+    if args.scenes is None:
+        ds = generate(config, args.out, overwrite=args.overwrite, progress=progress)
+        print(f"dataset: {ds.path} ({len(ds.poses)} frames)")
+        return 0
+    if args.scenes < 1:
+        raise ConfigError(f"--scenes must be at least 1, got {args.scenes}")
+    shard, shards = parse_shard(args.shard)
+    for k in range(args.scenes):
+        if k % shards != shard:
+            continue
+        scene_config = with_overrides(config, {"seed": config.seed + k})
+        ds = generate(scene_config, args.out / f"scene_{k:04d}", overwrite=args.overwrite, progress=progress)
+        print(f"dataset {k + 1}/{args.scenes}: {ds.path}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    if argv is None:
+        argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    parser = argparse.ArgumentParser(prog="cipher synth", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except CipherError as e:
+        print(f"cipher synth: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\ncipher synth: interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

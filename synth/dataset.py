@@ -1,0 +1,217 @@
+"""Writes a generated culvert dataset (format in the README, "Dataset format"), resumably and atomically.
+
+Order of work: validate and resolve the config (fails before any rendering), claim the output folder
+(``.cipher_synth.json`` holds the resolved config; a restart with the same config resumes, another config
+is refused without ``overwrite``), render each missing frame (its image is written last, so a frame with an
+image is complete), then the video, ``gt_points.ply``, ``scene.json`` and finally ``transforms.json``,
+which marks the dataset complete.
+"""
+from __future__ import annotations
+
+import json
+import platform
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..cipher_addon.core import atomic, ply
+from ..cipher_addon.core.conventions import blender_intrinsics
+from ..cipher_addon.core.errors import InputError, OutputExistsError
+from ..cipher_addon.core.progress import Progress, report
+from . import degrade
+from .config import SceneConfig, resolve
+from .geometry import LABELS, Culvert
+from .trajectory import camera_poses
+
+MARKER = ".cipher_synth.json"
+VIDEO_FRAMES = ".video_frames"
+OUTPUTS = ("images", "depth", "masks", "instances", "video.mp4", "transforms.json", "scene.json",
+           "gt_points.ply", "README.md", ".render_tmp", VIDEO_FRAMES, MARKER)
+FORMAT_VERSION = 1
+
+
+@dataclass
+class Dataset:
+    """A dataset on disk: its folder, resolved config, K (3, 3), poses (N, 4, 4) c2w_gl."""
+    path: Path
+    config: SceneConfig
+    K: np.ndarray
+    poses: np.ndarray
+
+    def frame_name(self, i: int) -> str:
+        return f"frame_{i:05d}"
+
+
+def plan(config: SceneConfig) -> tuple[SceneConfig, Culvert, np.ndarray, np.ndarray]:
+    """Resolve ``config`` -> (resolved config with its defect list, culvert, K, c2w_gl poses)."""
+    resolved = resolve(config)
+    culvert = Culvert(resolved)
+    resolved.defects.items = [d.to_dict() for d in culvert.defects]
+    w, h = resolved.resolution_wh
+    return resolved, culvert, blender_intrinsics(resolved.camera.focal_mm, 36.0, w, h), camera_poses(resolved, culvert)
+
+
+def _claim(out: Path, fingerprint: dict, overwrite: bool) -> str:
+    """Prepare ``out``; -> 'fresh', 'resume' or 'complete'."""
+    marker = out / MARKER
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"{out} exists and is not a folder")
+    if overwrite:
+        for name in OUTPUTS:
+            p = out / name
+            shutil.rmtree(p) if p.is_dir() else p.unlink(missing_ok=True)
+    elif marker.exists():
+        try:
+            previous = json.loads(marker.read_text())
+        except (OSError, json.JSONDecodeError):
+            previous = None
+        if previous != fingerprint:
+            raise OutputExistsError(f"{out} holds a dataset made with other settings; pass --overwrite to "
+                                    f"replace it, or choose another folder")
+        return "complete" if (out / "transforms.json").exists() else "resume"
+    elif out.exists() and any(out.iterdir()):
+        raise OutputExistsError(f"{out} is not empty; pass --overwrite to write the dataset there anyway")
+    out.mkdir(parents=True, exist_ok=True)
+    atomic.write_json(marker, fingerprint)
+    return "fresh"
+
+
+def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
+             progress: Progress | None = None) -> Dataset:
+    """Generate (or resume, or find complete) the dataset of ``config`` in folder ``out``."""
+    out = Path(out)
+    resolved, culvert, K, poses = plan(config)
+    realism = resolved.camera_realism()
+    fingerprint = {"format_version": FORMAT_VERSION, "config": resolved.to_dict()}
+    dataset = Dataset(out, resolved, K, poses)
+    if _claim(out, fingerprint, overwrite) == "complete":
+        return dataset
+    n = len(poses)
+    names = [dataset.frame_name(i) for i in range(n)]
+    todo = [i for i in range(n) if not (out / "images" / f"{names[i]}.png").exists()]
+    rendered_poses = poses.copy()
+    if todo:
+        from .blender_scene import CulvertScene
+
+        report(progress, "building", 0, 1)
+        tmp = out / ".render_tmp"
+        tmp.mkdir(exist_ok=True)
+        scene = CulvertScene(resolved, culvert, tmp)
+        report(progress, "building", 1, 1)
+        w, h = resolved.resolution_wh
+        maps = degrade.distortion_maps(K, realism, w, h)
+        for k, i in enumerate(todo):
+            report(progress, "rendering", k, len(todo))
+            rendered_poses[i] = scene.set_pose(poses[i])
+            frame = scene.render_frame(i)
+            neighbours = (poses[i - 1] if i > 0 else None, poses[i + 1] if i + 1 < n else None)
+            args = (frame.rgb, frame.depth, K, neighbours[0], poses[i], neighbours[1], realism, resolved.seed, i)
+            atomic.write_npy(out / "depth" / f"{names[i]}.npy", frame.depth)
+            atomic.write_png(out / "masks" / f"{names[i]}.png", frame.labels)
+            atomic.write_png(out / "instances" / f"{names[i]}.png", frame.instances)
+            if maps is not None:  # the delivered video carries the lens distortion; images/ stay pinhole
+                atomic.write_png(out / VIDEO_FRAMES / f"{names[i]}.png", degrade.apply_camera(*args, maps)[0])
+            atomic.write_png(out / "images" / f"{names[i]}.png", degrade.apply_camera(*args)[0])
+        report(progress, "rendering", len(todo), len(todo))
+        shutil.rmtree(tmp, ignore_errors=True)
+    report(progress, "video", 0, 1)
+    from .video import write_video
+    source = out / (VIDEO_FRAMES if degrade.distortion_maps(K, realism, *resolved.resolution_wh) is not None
+                    else "images")
+    write_video(out / "video.mp4", (_read_rgb(source / f"{nm}.png") for nm in names),
+                resolved.camera.fps, realism.video_bitrate_kbps)
+    shutil.rmtree(out / VIDEO_FRAMES, ignore_errors=True)
+    report(progress, "video", 1, 1)
+    report(progress, "ground truth", 0, 1)
+    pts, nrm, lab, inst = culvert.sample_surface(spacing=resolved.culvert.gt_spacing)
+    ply.write_points(out / "gt_points.ply", pts, nrm, label=lab.astype(np.uint8), instance=inst.astype(np.uint16))
+    atomic.write_json(out / "scene.json", _scene_record(resolved, culvert, realism))
+    atomic.write_bytes(out / "README.md", DATASET_README.encode())
+    atomic.write_json(out / "transforms.json", _transforms(dataset, realism, names))
+    report(progress, "ground truth", 1, 1)
+    return dataset
+
+
+def _read_rgb(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError(f"cannot read {path}")
+    return img[..., ::-1]
+
+
+def _transforms(dataset: Dataset, realism: degrade.DegradeConfig, names: list[str]) -> dict:
+    cfg, K = dataset.config, dataset.K
+    w, h = cfg.resolution_wh
+    frames = [{"file_path": f"images/{nm}.png", "transform_matrix": dataset.poses[i].tolist(),
+               "depth_file_path": f"depth/{nm}.npy", "mask_path": f"masks/{nm}.png",
+               "instance_path": f"instances/{nm}.png", "time": i / cfg.camera.fps, "frame_index": i}
+              for i, nm in enumerate(names)]
+    lens = {k: getattr(realism, k) for k in ("k1", "k2", "p1", "p2", "k3")}
+    video = {"file_path": "video.mp4", "fps": cfg.camera.fps, "bitrate_kbps": realism.video_bitrate_kbps,
+             "camera_model": "OPENCV" if any(lens.values()) else "PINHOLE", **lens}
+    return {"camera_model": "PINHOLE", "fl_x": K[0, 0], "fl_y": K[1, 1], "cx": K[0, 2], "cy": K[1, 2],
+            "w": w, "h": h, "depth_unit_scale_factor": 1.0, "fps": cfg.camera.fps, "video": video,
+            "ply_file_path": "gt_points.ply", "frames": frames}
+
+
+def software_versions() -> dict:
+    import cv2
+
+    versions = {"python": platform.python_version(), "numpy": np.__version__, "opencv": cv2.__version__}
+    try:
+        import bpy
+
+        versions["blender"] = bpy.app.version_string
+    except ImportError:
+        pass
+    try:
+        import av
+
+        versions["pyav"] = av.__version__
+    except ImportError:
+        pass
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        versions["cipher"] = version("cipher-culvert")
+    except PackageNotFoundError:
+        versions["cipher"] = "source"
+    return versions
+
+
+def _scene_record(config: SceneConfig, culvert: Culvert, realism: degrade.DegradeConfig) -> dict:
+    return {"format_version": FORMAT_VERSION, "seed": config.seed, "config": config.to_dict(),
+            "camera_realism": realism.to_dict(), "labels": {str(k): v for k, v in LABELS.items()},
+            "defects": culvert.defect_records(),
+            "culvert": {"rise_m": culvert.profile.rise, "span_m": culvert.profile.span,
+                        "perimeter_m": culvert.profile.perimeter, "joints_y_m": culvert.joints.tolist(),
+                        "floor_height_m": culvert.floor_height},
+            "conventions": "world +Z up, culvert along +Y from y=0, invert at z=0, centreline x=0; clock "
+                           "position looking along +Y, 12 = crown, 3 = +X; poses c2w with OpenGL camera axes; "
+                           "depth = z-depth in metres, 0 = no surface",
+            "software": software_versions()}
+
+
+DATASET_README = """\
+# CIPHER synthetic culvert dataset
+
+Made by `cipher synth`. Everything is in metres; the world is +Z up, the culvert runs along +Y.
+
+- `transforms.json`: nerfstudio layout. `transform_matrix` is camera-to-world with OpenGL/Blender camera axes.
+  `images/`, `depth/`, `masks/` and `instances/` share one exact pinhole camera (PINHOLE, K from
+  `fl_x fl_y cx cy`, pixel centres at integer coordinates).
+- `images/frame_NNNNN.png`: 8-bit sRGB frames after the camera model (noise, motion blur, vignetting, exposure,
+  particles ...), without lens distortion, pixel-aligned with the truth.
+- `video.mp4`: what a robot delivers: the same frames with the lens distortion of `transforms.json`'s
+  `video` entry (OpenCV `k1 k2 p1 p2 k3` on the same K), H.264 at the camera's bitrate.
+- `depth/frame_NNNNN.npy`: float32 z-depth along the optical axis in metres; 0 = no surface.
+  nerfstudio reads the scale as a parser option: train with `--depth-unit-scale-factor 1.0`.
+- `masks/frame_NNNNN.png`: uint8 semantic labels (map in `scene.json`; 0 = background/no surface, which
+  nerfstudio's mask handling ignores). `instances/frame_NNNNN.png`: uint16 defect instance ids (0 = none).
+- `scene.json`: every parameter and the seed, the label map, each defect with position, extent, distance
+  along the axis and clock position, software versions.
+- `gt_points.ply`: samples of the true surface: x y z nx ny nz (normals into the culvert), label, instance.
+"""

@@ -1,0 +1,558 @@
+"""The culvert as exact geometry (pure numpy, never imports bpy).
+
+The wall is a cross-section profile swept along +Y (conventions in ``cipher_addon/core/conventions.py``),
+displaced along its outward normal by ``wall_offset(s, y)``: corrugation, joint grooves, corrosion
+(material loss with pits: the surface moves outward) and dents (inward). ``s`` is the arc length around the
+profile in metres, 0 at the crown, increasing clockwise when looking along +Y (toward +X first).
+Poles are cylinders entering through the wall, debris are ellipsoids on the floor, and sediment or water is a
+horizontal surface over the invert. The Blender layer meshes exactly these functions, the tests check
+rendered depth against them, and ``sample_surface`` writes them as ``gt_points.ply``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..cipher_addon.core.conventions import clock_deg_from_xz, clock_hours
+from ..cipher_addon.core.errors import ConfigError
+from .config import SceneConfig, _rng
+
+LABELS = {0: "background", 1: "wall", 2: "joint", 3: "corrosion", 4: "pole", 5: "sediment", 6: "water",
+          7: "deformation", 8: "debris"}
+LABEL_ID = {name: i for i, name in LABELS.items()}
+DEFECT_LABELS = ("corrosion", "pole", "deformation", "debris")
+
+
+# ----------------------------------------------------------------------------------------------- profiles
+class CircularProfile:
+    """Circle of radius ``r`` centred at (0, r) in the (x, z) cross-section plane."""
+
+    def __init__(self, diameter: float):
+        self.r = diameter / 2
+        self.perimeter = 2 * np.pi * self.r
+        self.rise, self.span = diameter, diameter
+        self.corners = np.zeros(0)
+        self.curved = [(0.0, self.perimeter, self.r)]
+
+    def point(self, s):
+        """(N,) arc length -> ((N, 2) points (x, z), (N, 2) outward unit normals)."""
+        a = np.asarray(s, float) / self.r
+        n = np.stack([np.sin(a), np.cos(a)], -1)
+        return n * self.r + [0.0, self.r], n
+
+    def closest(self, xz):
+        """(N, 2) points -> ((N,) arc length of the closest profile point, (N,) signed distance, + outside)."""
+        d = xz - [0.0, self.r]
+        a = np.arctan2(d[:, 0], d[:, 1]) % (2 * np.pi)
+        return a * self.r, np.hypot(d[:, 0], d[:, 1]) - self.r
+
+    def half_chord(self, z):
+        return np.sqrt(np.maximum(self.r ** 2 - (z - self.r) ** 2, 0.0))
+
+
+class BoxProfile:
+    """Rectangle ``width`` x ``height`` (invert at z = 0) with corner fillets of radius ``haunch``."""
+
+    def __init__(self, width: float, height: float, haunch: float):
+        self.a, self.b, self.c = width / 2, height / 2, haunch
+        self.rise, self.span = height, width
+        a, b, c = self.a, self.b, self.c
+        # Segments walked clockwise from the crown: (kind, length, data)
+        # line: (start (x, z), direction); arc: (centre, start angle from +z, clockwise).
+        ex, ez = a - c, b - c
+        self.segments = [
+            ("line", ex, ((0.0, b), (1.0, 0.0))),
+            ("arc", np.pi / 2 * c, ((ex, ez), 0.0)),
+            ("line", 2 * ez, ((a, ez), (0.0, -1.0))),
+            ("arc", np.pi / 2 * c, ((ex, -ez), np.pi / 2)),
+            ("line", 2 * ex, ((ex, -b), (-1.0, 0.0))),
+            ("arc", np.pi / 2 * c, ((-ex, -ez), np.pi)),
+            ("line", 2 * ez, ((-a, -ez), (0.0, 1.0))),
+            ("arc", np.pi / 2 * c, ((-ex, ez), 1.5 * np.pi)),
+            ("line", ex, ((-ex, b), (1.0, 0.0))),
+        ]
+        self.starts = np.concatenate([[0.0], np.cumsum([seg[1] for seg in self.segments])])
+        self.perimeter = self.starts[-1]
+        self.corners = self.starts[1:-1]
+        self.curved = [(self.starts[k], self.starts[k + 1], c) for k, seg in enumerate(self.segments)
+                       if seg[0] == "arc" and c > 0]
+
+    def point(self, s):
+        s = np.asarray(s, float) % self.perimeter
+        idx = np.clip(np.searchsorted(self.starts, s, side="right") - 1, 0, len(self.segments) - 1)
+        pts, nrm = np.zeros((len(s), 2)), np.zeros((len(s), 2))
+        for k, (kind, length, data) in enumerate(self.segments):
+            m = idx == k
+            u = s[m] - self.starts[k]
+            if kind == "line":
+                p0, d = np.array(data[0]), np.array(data[1])
+                pts[m] = p0 + u[:, None] * d
+                nrm[m] = [-d[1], d[0]]  # outward normal of a clockwise walk
+            else:
+                centre, a0 = np.array(data[0]), data[1]
+                ang = a0 + (u / self.c if self.c > 0 else 0.0)
+                n = np.stack([np.sin(ang), np.cos(ang)], -1)
+                pts[m], nrm[m] = centre + self.c * n, n
+        return pts + [0.0, self.b], nrm
+
+    def closest(self, xz):
+        p = xz - [0.0, self.b]
+        best_d, best_s = np.full(len(p), np.inf), np.zeros(len(p))
+        for k, (kind, length, data) in enumerate(self.segments):
+            if kind == "line":
+                p0, d = np.array(data[0]), np.array(data[1])
+                u = np.clip((p - p0) @ d, 0, length)
+                dist = np.linalg.norm(p - (p0 + u[:, None] * d), axis=1)
+            else:
+                centre, a0 = np.array(data[0]), data[1]
+                q = p - centre
+                ang = (np.arctan2(q[:, 0], q[:, 1]) - a0) % (2 * np.pi)
+                ang = np.where(ang > np.pi / 2 + (2 * np.pi - np.pi / 2) / 2, 0.0, np.minimum(ang, np.pi / 2))
+                n = np.stack([np.sin(a0 + ang), np.cos(a0 + ang)], -1)
+                dist = np.linalg.norm(q - self.c * n, axis=1)
+                u = ang * self.c
+            better = dist < best_d
+            best_d, best_s = np.where(better, dist, best_d), np.where(better, self.starts[k] + u, best_s)
+        q = np.abs(p) - [self.a - self.c, self.b - self.c]
+        sdf = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(np.max(q, axis=1), 0) - self.c
+        return best_s % self.perimeter, sdf
+
+    def half_chord(self, z):
+        zc = np.abs(np.asarray(z, float) - self.b) - (self.b - self.c)
+        return (self.a - self.c) + np.sqrt(np.maximum(self.c ** 2 - np.maximum(zc, 0) ** 2, 0.0))
+
+
+# ------------------------------------------------------------------------------------------------ defects
+@dataclass
+class Defect:
+    """One defect, fully specified (written to scene.json as is).
+
+    kind: corrosion | pole | deformation | debris. ``s``/``y``: its place on the wall (arc length, axis);
+    debris uses ``x``/``y`` on the floor. Sizes in metres, angles in degrees."""
+    kind: str
+    instance: int
+    y: float
+    s: float = 0.0
+    x: float = 0.0
+    size_s: float = 0.0   # corrosion/deformation: half extent around the wall
+    size_y: float = 0.0   # corrosion/deformation: half extent along the axis
+    depth: float = 0.0    # corrosion: deepest loss; deformation: deepest dent
+    length: float = 0.0   # pole: protrusion into the culvert
+    diameter: float = 0.0  # pole
+    angle_deg: float = 0.0  # pole: tilt of its axis from the wall normal toward +Y; debris: yaw
+    side_deg: float = 0.0  # pole: tilt around the wall (clockwise)
+    axes: tuple = (0.0, 0.0, 0.0)  # debris semi-axes
+    shape: tuple = ()     # corrosion: outline harmonics (amplitude, phase) pairs; pits: (s, y, sigma, depth)*
+    pits: tuple = ()
+
+    def to_dict(self) -> dict:
+        from dataclasses import asdict
+        d = asdict(self)
+        d["axes"], d["shape"], d["pits"] = list(self.axes), [list(v) for v in self.shape], [list(v) for v in self.pits]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Defect":
+        d = dict(d)
+        if d.get("kind") not in DEFECT_LABELS:
+            raise ConfigError(f"defects.items: kind must be one of {', '.join(DEFECT_LABELS)}, got {d.get('kind')!r}")
+        d["axes"] = tuple(d.get("axes", (0, 0, 0)))
+        d["shape"] = tuple(tuple(v) for v in d.get("shape", ()))
+        d["pits"] = tuple(tuple(v) for v in d.get("pits", ()))
+        try:
+            return cls(**d)
+        except TypeError as e:
+            raise ConfigError(f"defects.items: {e}") from None
+
+
+def _wrap(ds, period):
+    return (ds + period / 2) % period - period / 2
+
+
+def _smoothstep(e0, e1, x):
+    t = np.clip((x - e0) / (e1 - e0), 0, 1)
+    return t * t * (3 - 2 * t)
+
+
+# ------------------------------------------------------------------------------------------------ culvert
+class Culvert:
+    """The exact scene geometry of a resolved ``SceneConfig``."""
+
+    def __init__(self, config: SceneConfig):
+        self.config = config
+        cv = config.culvert
+        self.profile = (CircularProfile(cv.diameter) if cv.shape == "circular"
+                        else BoxProfile(cv.width, cv.height, cv.haunch))
+        self.length = cv.length
+        self.floor_height = cv.invert_depth if cv.invert != "none" else None
+        self.floor_label = LABEL_ID["sediment" if cv.invert == "sediment" else "water"]
+        self.corrugated = cv.material == "steel" and cv.corrugation_depth > 0
+        self.joints = np.arange(cv.segment_length, cv.length, cv.segment_length)
+        items = config.defects.items
+        self.defects = ([Defect.from_dict(d) for d in items] if items is not None else self._draw_defects())
+        self.floor_bumps = _rng(config.seed, "floor_bumps").uniform(0, 2 * np.pi, (4, 3))
+
+    # ------------------------------------------------------------------------------------- random defects
+    def _draw_defects(self) -> list[Defect]:
+        cfg, P = self.config, self.profile.perimeter
+        cam = cfg.camera
+        travel = cam.speed * (cam.frames - 1) / cam.fps
+        y_lo, y_hi = cam.start + 1.0, min(cam.start + travel + 4.0, self.length - 0.5)
+        out, inst = [], 1
+        # Upper part of the wall (8 to 4 o'clock through 12), away from sediment and water.
+        upper = lambda rng: float(rng.uniform(-P / 3, P / 3) % P)
+        rng = _rng(cfg.seed, "corrosion")
+        for _ in range(cfg.defects.corrosion_patches):
+            size_s, size_y = rng.uniform(0.15, 0.4), rng.uniform(0.2, 0.5)
+            s0, y0 = float(rng.uniform(0, P)), float(rng.uniform(y_lo, y_hi))
+            n_pits = int(rng.integers(8, 20))
+            pits = tuple((float(s0 + rng.uniform(-0.8, 0.8) * size_s), float(y0 + rng.uniform(-0.8, 0.8) * size_y),
+                          float(rng.uniform(0.035, 0.06)), float(rng.uniform(0.3, 1.0))) for _ in range(n_pits))
+            shape = tuple((float(rng.uniform(0, 0.06)), float(rng.uniform(0, 2 * np.pi))) for _ in range(4))
+            out.append(Defect("corrosion", inst, y0, s=s0, size_s=float(size_s), size_y=float(size_y),
+                              depth=cfg.defects.corrosion_loss, shape=shape, pits=pits))
+            inst += 1
+        # Poles stand ahead of the path's end: in view for the whole video, and a target for the tilt.
+        end = cam.start + travel * (0.25 if cam.trajectory == "pan" else 1.0)
+        rng = _rng(cfg.seed, "poles")
+        for _ in range(cfg.defects.poles):
+            y_pole = float(rng.uniform(end + 0.6, min(end + 3.0, self.length - 0.3)))
+            out.append(Defect("pole", inst, y_pole, s=upper(rng),
+                              length=float(rng.uniform(0.15, 0.35) * self.profile.rise),
+                              diameter=float(rng.uniform(0.02, 0.06)), angle_deg=float(rng.uniform(-30, 30)),
+                              side_deg=float(rng.uniform(-15, 15))))
+            inst += 1
+        rng = _rng(cfg.seed, "dents")
+        for _ in range(cfg.defects.dents):
+            out.append(Defect("deformation", inst, float(rng.uniform(y_lo, y_hi)), s=upper(rng),
+                              size_s=float(rng.uniform(0.15, 0.3)), size_y=float(rng.uniform(0.2, 0.4)),
+                              depth=float(rng.uniform(0.03, 0.06))))
+            inst += 1
+        rng = _rng(cfg.seed, "debris")
+        floor = self.floor_height or 0.0
+        half = float(self.profile.half_chord(floor + 0.05)) if self.floor_height else 0.25 * self.profile.span
+        for _ in range(cfg.defects.debris):
+            axes = (float(rng.uniform(0.04, 0.12)), float(rng.uniform(0.04, 0.12)), float(rng.uniform(0.03, 0.07)))
+            out.append(Defect("debris", inst, float(rng.uniform(y_lo, y_hi)),
+                              x=float(rng.uniform(-0.5, 0.5) * half), axes=axes,
+                              angle_deg=float(rng.uniform(0, 180))))
+            inst += 1
+        return out
+
+    def of_kind(self, kind: str) -> list[Defect]:
+        return [d for d in self.defects if d.kind == kind]
+
+    # ------------------------------------------------------------------------------------------ the wall
+    def _corrosion_mask(self, d: Defect, s, y):
+        P = self.profile.perimeter
+        u, v = _wrap(s - d.s, P) / d.size_s, (y - d.y) / d.size_y
+        r, ang = np.hypot(u, v), np.arctan2(v, u)
+        r = r / (1 + sum(a * np.sin((k + 2) * ang + ph) for k, (a, ph) in enumerate(d.shape)))
+        return _smoothstep(1.0, 0.7, r)
+
+    def _pit_field(self, d: Defect, s, y):
+        P = self.profile.perimeter
+        total = np.zeros_like(s)
+        for ps, py, sigma, w in d.pits:
+            total += w * np.exp(-(_wrap(s - ps, P) ** 2 + (y - py) ** 2) / (2 * sigma ** 2))
+        return np.minimum(total, 1.0)
+
+    def _dent(self, d: Defect, s, y):
+        P = self.profile.perimeter
+        return np.exp(-0.5 * ((_wrap(s - d.s, P) / d.size_s) ** 2 + ((y - d.y) / d.size_y) ** 2))
+
+    def joint_weight(self, y):
+        """(N,) in [0, 1]: raised-cosine groove profile at each joint."""
+        w = self.config.culvert.joint_width
+        if len(self.joints) == 0 or w <= 0:
+            return np.zeros_like(y)
+        dy = np.min(np.abs(np.asarray(y)[..., None] - self.joints), axis=-1)
+        return np.where(dy < w / 2, 0.5 * (1 + np.cos(2 * np.pi * dy / w)), 0.0)
+
+    def corrosion_weight(self, s, y):
+        """(N,) in [0, 1]: how corroded the wall is (the material blends with it)."""
+        m = np.zeros_like(np.asarray(s, float))
+        for d in self.of_kind("corrosion"):
+            m = np.maximum(m, self._corrosion_mask(d, s, y))
+        return m
+
+    def wall_offset(self, s, y):
+        """(N,) arc length and axis position, m -> (N,) outward displacement of the wall, m."""
+        s, y = np.asarray(s, float), np.asarray(y, float)
+        cv = self.config.culvert
+        h = cv.joint_depth * self.joint_weight(y)
+        if self.corrugated:
+            h = h + cv.corrugation_depth / 2 * np.sin(2 * np.pi * y / cv.corrugation_pitch)
+        for d in self.of_kind("corrosion"):
+            h = h + d.depth * self._corrosion_mask(d, s, y) * (0.35 + 0.65 * self._pit_field(d, s, y))
+        for d in self.of_kind("deformation"):
+            h = h - d.depth * self._dent(d, s, y)
+        return h
+
+    def wall_labels(self, s, y):
+        """(N,) -> ((N,) label ids, (N,) instance ids) of the wall at (s, y)."""
+        s, y = np.asarray(s, float), np.asarray(y, float)
+        label = np.full(s.shape, LABEL_ID["wall"])
+        inst = np.zeros(s.shape, int)
+        label[self.joint_weight(y) > 0] = LABEL_ID["joint"]
+        for d in self.of_kind("deformation"):
+            m = self._dent(d, s, y) > 0.3
+            label[m], inst[m] = LABEL_ID["deformation"], d.instance
+        for d in self.of_kind("corrosion"):
+            m = self._corrosion_mask(d, s, y) > 0.5
+            label[m], inst[m] = LABEL_ID["corrosion"], d.instance
+        return label, inst
+
+    def wall_point(self, s, y):
+        """(N,), (N,) -> ((N, 3) world points of the displaced wall, (N, 3) outward profile normals)."""
+        xz, n = self.profile.point(s)
+        h = self.wall_offset(s, y)
+        p = xz + n * h[:, None]
+        return (np.stack([p[:, 0], np.broadcast_to(y, p[:, 0].shape), p[:, 1]], -1),
+                np.stack([n[:, 0], np.zeros(len(n)), n[:, 1]], -1))
+
+    @staticmethod
+    def _grid(lo, hi, base, fine, intervals):
+        """Sorted 1D grid over [lo, hi]: spacing ``base``, ``fine`` inside ``intervals`` [(a, b), ...]."""
+        parts = [np.linspace(lo, hi, max(int(np.ceil((hi - lo) / base)), 1) + 1)]
+        for a, b in intervals:
+            a, b = max(a, lo), min(b, hi)
+            if b > a:
+                parts.append(np.linspace(a, b, int(np.ceil((b - a) / fine)) + 1))
+        g = np.unique(np.concatenate(parts))
+        return g[np.concatenate([[True], np.diff(g) > fine / 4])]
+
+    def wall_grid(self):
+        """(S,) arc lengths and (Y,) axis positions of the wall mesh vertices (S wraps around).
+
+        ``mesh_spacing`` applies where the wall has detail (defects, joints, box corners); elsewhere the grid
+        is 4x coarser around the wall (fine enough for the profile's curvature) and, along a wall that does not
+        change along the axis, 25x coarser. The mesh then stays within about 0.3 mm of the exact surface."""
+        cv, P = self.config.culvert, self.profile.perimeter
+        fine = cv.mesh_spacing
+        zones = [d for d in self.defects if d.kind in ("corrosion", "deformation")]
+        s_iv = []
+        for d in zones:
+            a, b = d.s - 1.3 * d.size_s, d.s + 1.3 * d.size_s
+            s_iv += [(a, b), (a + P, b + P), (a - P, b - P)]
+        s = self._grid(0.0, P, 4 * fine, fine, s_iv)
+        # Curved parts of the profile: chords within 0.25 mm of the arc (sagitta r * theta^2 / 8).
+        arcs = [np.linspace(a, b, int(np.ceil((b - a) / np.sqrt(0.002 * r))) + 1) for a, b, r in self.profile.curved]
+        s = np.unique(np.concatenate([s, *arcs, self.profile.corners]))
+        s = s[(s < P - fine / 4) & np.concatenate([[True], np.diff(s) > fine / 4])]
+        y_iv = [(d.y - 1.3 * d.size_y, d.y + 1.3 * d.size_y) for d in zones]
+        along = cv.corrugation_pitch / 12 if self.corrugated else 25 * fine
+        y = self._grid(0.0, self.length, along, min(fine, along), y_iv)
+        # A joint groove is narrow and curved: 12 samples across its width.
+        grooves = [j + np.linspace(-0.6, 0.6, 15) * cv.joint_width for j in self.joints if cv.joint_width > 0]
+        return s, np.unique(np.concatenate([y, *grooves]))
+
+    def wall_mesh(self):
+        """Quads of the wall: ((V, 3) vertices, (F, 4) vertex indices, (F,) labels, (F,) instances,
+        (V,) corrosion weight). Faces wind so their normals point into the culvert."""
+        s, y = self.wall_grid()
+        ns, ny = len(s), len(y)
+        ss, yy = np.meshgrid(s, y)
+        verts, _ = self.wall_point(ss.ravel(), yy.ravel())
+        i, j = np.meshgrid(np.arange(ns), np.arange(ny - 1))
+        a = (j * ns + i).ravel()
+        b = (j * ns + (i + 1) % ns).ravel()
+        faces = np.stack([a, a + ns, b + ns, b], 1)
+        s_next = np.append(s[1:], s[0] + self.profile.perimeter)
+        s_mid = ((s + s_next) / 2)[i.ravel()] % self.profile.perimeter
+        y_mid = ((y[:-1] + y[1:]) / 2)[j.ravel()]
+        labels, inst = self.wall_labels(s_mid, y_mid)
+        return verts, faces, labels, inst, self.corrosion_weight(ss.ravel(), yy.ravel())
+
+    # ----------------------------------------------------------------------------------------------- poles
+    def pole_axis(self, d: Defect):
+        """Pole ``d`` -> (base point on the undisplaced wall (3,), unit direction into the culvert (3,))."""
+        xz, n = self.profile.point(np.array([d.s]))
+        base = np.array([xz[0, 0], d.y, xz[0, 1]])
+        inward = -np.array([n[0, 0], 0.0, n[0, 1]])
+        along = np.array([0.0, 1.0, 0.0])
+        around = np.cross(along, inward)
+        a, b = np.radians(d.angle_deg), np.radians(d.side_deg)
+        direction = np.cos(a) * np.cos(b) * inward + np.sin(a) * along + np.cos(a) * np.sin(b) * around
+        return base, direction / np.linalg.norm(direction)
+
+    def pole_mesh(self, d: Defect, sides: int = 48):
+        """Closed cylinder from 0.2 m behind the wall to ``length`` inside: ((V, 3), list of faces)."""
+        base, axis = self.pole_axis(d)
+        u = np.cross(axis, [0.0, 1.0, 0.0] if abs(axis[1]) < 0.9 else [1.0, 0.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(axis, u)
+        ang = np.arange(sides) * 2 * np.pi / sides
+        ring = d.diameter / 2 / np.cos(np.pi / sides) * (np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v)
+        # Circumscribed polygon: the flat faces touch the true cylinder at their middles.
+        start, tip = base - 0.2 * axis, base + d.length * axis
+        verts = np.concatenate([start + ring, tip + ring, [tip]])
+        faces = [(k, (k + 1) % sides, sides + (k + 1) % sides, sides + k) for k in range(sides)]
+        faces += [(sides + k, sides + (k + 1) % sides, 2 * sides) for k in range(sides)]
+        return verts, faces
+
+    # ---------------------------------------------------------------------------------------------- debris
+    def debris_frame(self, d: Defect):
+        """Debris ``d`` -> (centre (3,), rotation (3, 3) whose columns are its axes)."""
+        floor = self.floor_height if self.floor_height is not None else self._invert_z(d.x)
+        yaw = np.radians(d.angle_deg)
+        R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+        return np.array([d.x, d.y, floor + 0.5 * d.axes[2]]), R
+
+    def _invert_z(self, x):
+        """Height of the undisplaced wall bottom at lateral position x."""
+        if isinstance(self.profile, CircularProfile):
+            r = self.profile.r
+            return r - np.sqrt(max(r ** 2 - x ** 2, 0.0))
+        return 0.0
+
+    def debris_mesh(self, d: Defect, rings: int = 32, segments: int = 64):
+        c, R = self.debris_frame(d)
+        th = np.linspace(0, np.pi, rings + 1)[1:-1]
+        ph = np.arange(segments) * 2 * np.pi / segments
+        # Circumscribed in both directions so every face lies within a fraction of a mm of the ellipsoid.
+        k = 1 / (np.cos(np.pi / rings) * np.cos(np.pi / segments))
+        unit = np.stack([np.outer(np.sin(th), np.cos(ph)), np.outer(np.sin(th), np.sin(ph)),
+                         np.outer(np.cos(th), np.ones_like(ph))], -1).reshape(-1, 3) * k
+        unit = np.concatenate([[[0, 0, k]], unit, [[0, 0, -k]]])
+        verts = c + (unit * d.axes) @ R.T
+        faces = [(0, 1 + (q + 1) % segments, 1 + q) for q in range(segments)]
+        for r in range(rings - 2):
+            for q in range(segments):
+                a, b = 1 + r * segments + q, 1 + r * segments + (q + 1) % segments
+                faces.append((a, b, b + segments, a + segments))
+        last = len(verts) - 1
+        faces += [(last, 1 + (rings - 2) * segments + q, 1 + (rings - 2) * segments + (q + 1) % segments)
+                  for q in range(segments)]
+        return verts, faces
+
+    # ----------------------------------------------------------------------------------------------- floor
+    def floor_z(self, x, y):
+        """(N,), (N,) -> (N,) height of the sediment or water surface, m."""
+        h = np.full(np.shape(x), float(self.floor_height))
+        if self.floor_label == LABEL_ID["sediment"]:
+            for fx, fy, ph in self.floor_bumps:
+                h = h + 0.004 * np.sin((1.5 + fx) * 2 * x + ph) * np.sin((0.8 + fy) * 2 * y + 2 * ph)
+        return h
+
+    def floor_mesh(self):
+        """Grid over the floor, reaching 5 cm into the wall on both sides: ((V, 3), (F, 4))."""
+        base = self.config.culvert.mesh_spacing
+        half = float(self.profile.half_chord(self.floor_height)) + 0.05
+        x = np.linspace(-half, half, int(np.ceil(2 * half / base)) + 1)
+        y = np.linspace(0, self.length, int(np.ceil(self.length / (2 * base))) + 1)
+        xx, yy = np.meshgrid(x, y)
+        verts = np.stack([xx.ravel(), yy.ravel(), self.floor_z(xx.ravel(), yy.ravel())], -1)
+        nx = len(x)
+        i, j = np.meshgrid(np.arange(nx - 1), np.arange(len(y) - 1))
+        a = (j * nx + i).ravel()
+        return verts, np.stack([a, a + 1, a + nx + 1, a + nx], 1)
+
+    # ---------------------------------------------------------------------------------------- ground truth
+    def surface_distance(self, points, labels, instances):
+        """Distance (N,) in metres from each point to the true surface its label names (NaN for background)."""
+        out = np.full(len(points), np.nan)
+        wall = np.isin(labels, [LABEL_ID[k] for k in ("wall", "joint", "corrosion", "deformation")])
+        if wall.any():
+            p = points[wall]
+            s, sd = self.profile.closest(p[:, [0, 2]])
+            out[wall] = np.abs(sd - self.wall_offset(s, p[:, 1]))
+        for d in self.of_kind("pole"):
+            m = (labels == LABEL_ID["pole"]) & (instances == d.instance)
+            base, axis = self.pole_axis(d)
+            q = points[m] - base
+            t = q @ axis
+            radial = np.linalg.norm(q - t[:, None] * axis, axis=1)
+            side = np.abs(radial - d.diameter / 2)
+            cap = np.where(radial <= d.diameter / 2, np.abs(t - d.length), np.inf)
+            out[m] = np.where(t < d.length, np.minimum(side, cap), np.hypot(np.maximum(radial - d.diameter / 2, 0),
+                                                                             t - d.length))
+        for d in self.of_kind("debris"):
+            m = (labels == LABEL_ID["debris"]) & (instances == d.instance)
+            c, R = self.debris_frame(d)
+            q = (points[m] - c) @ R / d.axes
+            out[m] = np.abs(np.linalg.norm(q, axis=1) - 1) * min(d.axes)
+        fl = np.isin(labels, [LABEL_ID["sediment"], LABEL_ID["water"]])
+        if fl.any() and self.floor_height is not None:
+            out[fl] = np.abs(points[fl, 2] - self.floor_z(points[fl, 0], points[fl, 1]))
+        return out
+
+    def sample_surface(self, spacing: float = 0.01):
+        """Dense samples of every visible true surface: (N, 3) points, (N, 3) normals pointing into the
+        culvert, (N,) labels, (N,) instances. Wall under the floor is left out."""
+        P = self.profile.perimeter
+        s = np.arange(0, P, spacing)
+        y = np.arange(0, self.length, spacing)
+        ss, yy = [a.ravel() for a in np.meshgrid(s, y)]
+        pts, _ = self.wall_point(ss, yy)
+        eps = 1e-4
+        ds = self.wall_point(ss + eps, yy)[0] - self.wall_point(ss - eps, yy)[0]
+        dy = self.wall_point(ss, yy + eps)[0] - self.wall_point(ss, yy - eps)[0]
+        nrm = np.cross(dy, ds)  # into the culvert
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        lab, inst = self.wall_labels(ss, yy)
+        keep = np.ones(len(pts), bool)
+        if self.floor_height is not None:
+            keep = pts[:, 2] > self.floor_z(pts[:, 0], pts[:, 1])
+        parts = [(pts[keep], nrm[keep], lab[keep], inst[keep])]
+        if self.floor_height is not None:
+            half = float(self.profile.half_chord(self.floor_height))
+            xx, yy = [a.ravel() for a in np.meshgrid(np.arange(-half, half, spacing), y)]
+            p = np.stack([xx, yy, self.floor_z(xx, yy)], -1)
+            parts.append((p, np.tile([0.0, 0.0, 1.0], (len(p), 1)), np.full(len(p), self.floor_label),
+                          np.zeros(len(p), int)))
+        for d in self.of_kind("pole"):
+            base, axis = self.pole_axis(d)
+            u = np.cross(axis, [0.0, 1.0, 0.0] if abs(axis[1]) < 0.9 else [1.0, 0.0, 0.0])
+            u /= np.linalg.norm(u)
+            v = np.cross(axis, u)
+            r = d.diameter / 2
+            ang, t = np.meshgrid(np.arange(0, 2 * np.pi, spacing / r), np.arange(-0.1, d.length, spacing))
+            radial = np.cos(ang.ravel())[:, None] * u + np.sin(ang.ravel())[:, None] * v
+            p = base + t.ravel()[:, None] * axis + r * radial
+            inside = self.surface_inside(p)
+            parts.append((p[inside], radial[inside], np.full(inside.sum(), LABEL_ID["pole"]),
+                          np.full(inside.sum(), d.instance)))
+        for d in self.of_kind("debris"):
+            c, R = self.debris_frame(d)
+            n = max(int(4 * np.pi * max(d.axes) ** 2 / spacing ** 2), 50)
+            g = np.random.default_rng(d.instance).normal(size=(n, 3))
+            unit = g / np.linalg.norm(g, axis=1, keepdims=True)
+            p = c + (unit * d.axes) @ R.T
+            normal = (unit / d.axes) @ R.T
+            normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+            keep = p[:, 2] > (self.floor_z(p[:, 0], p[:, 1]) if self.floor_height is not None else -1)
+            parts.append((p[keep], normal[keep], np.full(keep.sum(), LABEL_ID["debris"]),
+                          np.full(keep.sum(), d.instance)))
+        return tuple(np.concatenate(v) for v in zip(*parts))
+
+    def surface_inside(self, points):
+        """(N, 3) -> (N,) bool: inside the wall (the air side)."""
+        s, sd = self.profile.closest(points[:, [0, 2]])
+        return sd < self.wall_offset(s, points[:, 1])
+
+    # -------------------------------------------------------------------------------------------- metadata
+    def defect_records(self) -> list[dict]:
+        """Each defect with its 3D position, extent and culvert location, for scene.json."""
+        out = []
+        centre_z = self.profile.rise / 2
+        for d in self.defects:
+            rec = d.to_dict()
+            if d.kind == "pole":
+                base, axis = self.pole_axis(d)
+                pos = base + axis * d.length / 2
+                extent = [d.diameter, d.length]
+                rec.update(tip=(base + axis * d.length).tolist(), axis=axis.tolist())
+            elif d.kind == "debris":
+                pos, _ = self.debris_frame(d)
+                extent = [2 * a for a in d.axes]
+            else:
+                pos = self.wall_point(np.array([d.s]), np.array([d.y]))[0][0]
+                extent = [2 * d.size_s, 2 * d.size_y]
+            rec.update(label=d.kind, position=np.round(pos, 6).tolist(), extent_m=extent,
+                       distance_along_axis_m=round(float(pos[1]), 6),
+                       clock_deg=round(float(clock_deg_from_xz(pos[0], pos[2] - centre_z)), 3))
+            rec["clock_hours"] = round(clock_hours(rec["clock_deg"]), 2)
+            out.append(rec)
+        return out
