@@ -328,7 +328,8 @@ class Culvert:
 
         ``mesh_spacing`` applies where the wall has detail (defects, joints, box corners); elsewhere the grid
         is 4x coarser around the wall (fine enough for the profile's curvature) and, along a wall that does not
-        change along the axis, 25x coarser. The mesh then stays within about 0.3 mm of the exact surface."""
+        change along the axis, 25x coarser. The mesh then stays within 1 mm of the exact surface (typically
+        0.1 mm; 0.8 mm at worst measured, mid-quad on a corrugated wall)."""
         cv, P = self.config.culvert, self.profile.perimeter
         fine = cv.mesh_spacing
         zones = [d for d in self.defects if d.kind in ("corrosion", "deformation")]
