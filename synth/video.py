@@ -16,7 +16,7 @@ def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: floa
     path = Path(path)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     try:
-        with av.open(str(tmp), "w") as container:
+        with av.open(str(tmp), "w", options={"fflags": "+bitexact"}) as container:
             stream = None
             for frame in frames:
                 if stream is None:
@@ -24,7 +24,8 @@ def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: floa
                     stream.height, stream.width = frame.shape[:2]
                     stream.pix_fmt = "yuv420p"
                     stream.bit_rate = int(bitrate_kbps * 1000)
-                    stream.options = {"preset": "medium", "tune": "film"}
+                    # One encoder thread and bit-exact muxing: the same frames always give the same bytes.
+                    stream.options = {"preset": "medium", "tune": "film", "threads": "1"}
                 for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")):
                     container.mux(packet)
             if stream is not None:
