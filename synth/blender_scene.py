@@ -131,11 +131,11 @@ def wall_material(config: SceneConfig, culvert: Culvert) -> bpy.types.Material:
     mat.diffuse_color = (0.5, 0.5, 0.48, 1) if steel else (0.42, 0.41, 0.38, 1)
     n = _Nodes(mat)
     coords = n.add("ShaderNodeTexCoord")
-    stain = n.noise(coords, 0.7, 5.0)
+    stain = n.noise(coords, 0.7, 3.0)
     palette = ([(0.2, (0.16, 0.17, 0.17)), (0.75, (0.42, 0.43, 0.42))] if steel
                else [(0.2, (0.13, 0.12, 0.10)), (0.8, (0.40, 0.38, 0.34))])
     base = n.ramp(stain, "Fac", palette)
-    grain = n.noise(coords, 45.0, 8.0)
+    grain = n.noise(coords, 45.0, 2.0)
     grain_gain = n.add("ShaderNodeMapRange", **{"From Min": 0.3, "From Max": 0.7, "To Min": 0.65, "To Max": 1.25})
     n.link(grain, "Fac", grain_gain, "Value")
     col = n.mix(1.0, (base, "Color"), (grain_gain, "Result"), blend="MULTIPLY")
@@ -152,7 +152,7 @@ def wall_material(config: SceneConfig, culvert: Culvert) -> bpy.types.Material:
     col = n.mix((wet, "Result"), (col, "Result_Color"), (0.35, 0.33, 0.3, 1.0), blend="MULTIPLY")
     # Rust: the corrosion weight, broken up by noise, mixes in a rust palette.
     attr = n.add("ShaderNodeAttribute", attribute_name="corrosion")
-    rust_noise = n.noise(coords, 9.0, 6.0)
+    rust_noise = n.noise(coords, 9.0, 3.0)
     rust = n.ramp(rust_noise, "Fac", [(0.3, (0.09, 0.035, 0.015)), (0.55, (0.32, 0.12, 0.035)),
                                       (0.75, (0.55, 0.25, 0.06))])
     rust_fac = n.math("MULTIPLY", (attr, "Fac"), (n.math("ADD", (rust_noise, "Fac"), 0.45), "Value"), clamp=True)
@@ -177,7 +177,7 @@ def simple_material(name: str, dark, light, scale: float, roughness: float, meta
     mat.diffuse_color = (*light, 1.0)
     n = _Nodes(mat)
     coords = n.add("ShaderNodeTexCoord")
-    col = n.ramp(n.noise(coords, scale, 6.0), "Fac", [(0.3, dark), (0.7, light)])
+    col = n.ramp(n.noise(coords, scale, 3.0), "Fac", [(0.3, dark), (0.7, light)])
     bsdf = n.add("ShaderNodeBsdfPrincipled", Roughness=roughness, Metallic=metallic)
     n.link(col, "Color", bsdf, "Base Color")
     out = n.add("ShaderNodeOutputMaterial")

@@ -26,9 +26,8 @@ from .geometry import LABELS, Culvert
 from .trajectory import camera_poses
 
 MARKER = ".cipher_synth.json"
-VIDEO_FRAMES = ".video_frames"
 OUTPUTS = ("images", "depth", "masks", "instances", "video.mp4", "transforms.json", "scene.json",
-           "gt_points.ply", "README.md", ".render_tmp", VIDEO_FRAMES, MARKER)
+           "gt_points.ply", "README.md", ".render_tmp", MARKER)
 FORMAT_VERSION = 1
 
 
@@ -100,29 +99,25 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
         tmp.mkdir(exist_ok=True)
         scene = CulvertScene(resolved, culvert, tmp)
         report(progress, "building", 1, 1)
-        w, h = resolved.resolution_wh
-        maps = degrade.distortion_maps(K, realism, w, h)
         for k, i in enumerate(todo):
             report(progress, "rendering", k, len(todo))
             rendered_poses[i] = scene.set_pose(poses[i])
             frame = scene.render_frame(i)
             neighbours = (poses[i - 1] if i > 0 else None, poses[i + 1] if i + 1 < n else None)
-            args = (frame.rgb, frame.depth, K, neighbours[0], poses[i], neighbours[1], realism, resolved.seed, i)
             atomic.write_npy(out / "depth" / f"{names[i]}.npy", frame.depth)
             atomic.write_png(out / "masks" / f"{names[i]}.png", frame.labels)
             atomic.write_png(out / "instances" / f"{names[i]}.png", frame.instances)
-            if maps is not None:  # the delivered video carries the lens distortion; images/ stay pinhole
-                atomic.write_png(out / VIDEO_FRAMES / f"{names[i]}.png", degrade.apply_camera(*args, maps)[0])
-            atomic.write_png(out / "images" / f"{names[i]}.png", degrade.apply_camera(*args)[0])
+            image, _ = degrade.apply_camera(frame.rgb, frame.depth, K, neighbours[0], poses[i], neighbours[1],
+                                            realism, resolved.seed, i)
+            atomic.write_png(out / "images" / f"{names[i]}.png", image)
         report(progress, "rendering", len(todo), len(todo))
         shutil.rmtree(tmp, ignore_errors=True)
     report(progress, "video", 0, 1)
     from .video import write_video
-    source = out / (VIDEO_FRAMES if degrade.distortion_maps(K, realism, *resolved.resolution_wh) is not None
-                    else "images")
-    write_video(out / "video.mp4", (_read_rgb(source / f"{nm}.png") for nm in names),
+    # The delivered video carries the lens distortion (applied to the finished frames); images/ stay pinhole.
+    maps = degrade.distortion_maps(K, realism, *resolved.resolution_wh)
+    write_video(out / "video.mp4", (_distort(_read_rgb(out / "images" / f"{nm}.png"), maps) for nm in names),
                 resolved.camera.fps, realism.video_bitrate_kbps)
-    shutil.rmtree(out / VIDEO_FRAMES, ignore_errors=True)
     report(progress, "video", 1, 1)
     report(progress, "ground truth", 0, 1)
     pts, nrm, lab, inst = culvert.sample_surface(spacing=resolved.culvert.gt_spacing)
@@ -132,6 +127,14 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     atomic.write_json(out / "transforms.json", _transforms(dataset, realism, names))
     report(progress, "ground truth", 1, 1)
     return dataset
+
+
+def _distort(image: np.ndarray, maps) -> np.ndarray:
+    import cv2
+
+    if maps is None:
+        return image
+    return cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
 def _read_rgb(path: Path) -> np.ndarray:
