@@ -6,14 +6,16 @@
 What it measures, all in one process so that the ratios are fair on a shared machine:
 - seconds per frame of the whole frame loop of ``generate`` (camera pose, truth render, appearance render,
   camera model, every file write), timed from ``generate``'s own progress reports, so the one-off scene build
-  is left out; the first frame is shown apart (it builds Cycles' scene data once, with persistent data);
+  is left out; the first frame is shown apart (it builds Cycles' scene data once, with persistent data), and
+  so is the video stage that follows the loop (per frame);
 - for the default Cycles settings at 256x144 and 512x288, for Workbench at 256x144, and for "stock" Cycles:
   the Cycles settings of a brand-new Blender scene (4096 samples, adaptive threshold 0.01, 12 bounces, light
   tree, caustics, accurate denoising prefilter, no persistent data), on the same scene, camera and outputs;
 - noise, to compare at equal noise: RMSE in 8-bit sRGB levels (after the frame's auto-exposure gain, before
   the camera model) of a render against a high-sample render of the same frame with the same settings (noise
   of each setting against its own converged image; the bias of our bounce limits is printed apart). The stock
-  sample count is raised until its noise is no worse than the default's, and stock is timed at that count.
+  sample count is raised until its noise is no worse than the default's, and stock is timed at that count
+  (the full run also times stock as shipped, 4096 samples with its adaptive stop).
 """
 from __future__ import annotations
 
@@ -89,16 +91,19 @@ def base_config(resolution: str, frames: int, seed: int, **overrides) -> SceneCo
     return with_overrides(SceneConfig(), {"seed": seed, "resolution": resolution, "frames": frames, **overrides})
 
 
-def time_frames(config: SceneConfig) -> tuple[float, float, int]:
-    """Run ``generate``'s frame loop on a fresh folder -> (first frame s, median of the other frames s, frames).
-    The run is cancelled once the frames are written (video and gt_points are not part of a frame)."""
+def time_frames(config: SceneConfig) -> tuple[float, float, int, float]:
+    """Run ``generate`` on a fresh folder up to its video -> (first frame s, median of the other frames s,
+    frames, video stage s per frame). The run is cancelled before the ground-truth point cloud."""
     out = _TMP / f"run_{time.monotonic_ns()}"
     stamps: list[float] = []
+    video: list[float] = []
 
     def progress(stage, done, total):
         if stage == "rendering":
             stamps.append(time.perf_counter())
         elif stage == "video":
+            video.append(time.perf_counter())
+        elif stage == "ground truth":
             return False
         return None
 
@@ -110,7 +115,7 @@ def time_frames(config: SceneConfig) -> tuple[float, float, int]:
         shutil.rmtree(out, ignore_errors=True)
     per = np.diff(stamps)
     rest = per[1:] if len(per) > 1 else per
-    return float(per[0]), float(statistics.median(rest)), len(per)
+    return float(per[0]), float(statistics.median(rest)), len(per), (video[-1] - video[0]) / len(per)
 
 
 # -------------------------------------------------------------------------------------------------- noise
@@ -200,27 +205,24 @@ class NoiseProbe:
         self.reference("ours", frame)
         cv2.imwrite(str(path), self.display(rgb, frame)[..., ::-1].astype(np.uint8))
 
-    def breakdown(self, n: int = 3) -> dict:
-        """Seconds per part of a default frame: truth render, appearance render, camera model (x2, as
-        ``generate`` does when the video has lens distortion)."""
-        self._apply(self.ours)
+    def breakdown(self, name: str, n: int = 3, **cycles) -> dict:
+        """Median seconds of the parts of a frame in steady state (after one warm-up frame): truth render,
+        appearance render with the ``name`` settings, camera model."""
+        self._apply(self.ours if name == "ours" else self.stock, **cycles)
         cs, parts = self.cs, {"truth": [], "appearance": [], "camera model": []}
-        w, h = cs.width, cs.height
-        maps = degrade.distortion_maps(self.K, self.realism, w, h)
-        for i in range(1, n + 1):
-            cs.set_pose(self.poses[i])
+        for i in range(n + 1):
+            cs.set_pose(self.poses[i + 1])
             t0 = time.perf_counter()
             truth = cs._render(cs.truth, cs.workdir / "t.exr")
             t1 = time.perf_counter()
             look = cs._render(cs.scene, cs.workdir / "a.exr")
             t2 = time.perf_counter()
-            args = (look["Combined"][..., :3], truth["Depth"][..., 0], self.K, self.poses[i - 1], self.poses[i],
-                    self.poses[i + 1], self.realism, 1, i)
-            degrade.apply_camera(*args, maps)
-            degrade.apply_camera(*args)
+            degrade.apply_camera(look["Combined"][..., :3], truth["Depth"][..., 0], self.K, self.poses[i],
+                                 self.poses[i + 1], self.poses[i + 2], self.realism, 1, i + 1)
             t3 = time.perf_counter()
-            for k, v in zip(parts, (t1 - t0, t2 - t1, t3 - t2)):
-                parts[k].append(v)
+            if i:
+                for k, v in zip(parts, (t1 - t0, t2 - t1, t3 - t2)):
+                    parts[k].append(v)
         return {k: statistics.median(v) for k, v in parts.items()}
 
 
@@ -243,74 +245,86 @@ def main(argv=None) -> int:
 
     # Noise first: it picks the stock sample count the timings below use.
     probe = NoiseProbe(LOW, args.seed, noise_frames, ref_samples)
-    ours_noise, ours_render = probe.noise("ours")
+    seeds = (1,) if q else (1, 2)
+    ours_noise, _ = probe.noise("ours", seeds)
     stock_n, stock_noise, ladder = None, None, []
     for n in STOCK_LADDER:
-        e, sec = probe.noise("stock", samples=n)
+        e, sec = probe.noise("stock", seeds, samples=n)
         ladder.append((n, e, sec))
         if e <= ours_noise:
             stock_n, stock_noise = n, e
             break
+    shipped_noise = None if q else probe.noise("stock", (1,))[0]
     bias = probe.bias()
-    parts = probe.breakdown()
-    if args.png:
-        args.png.mkdir(parents=True, exist_ok=True)
-        probe.save_png(args.png / "default.png", "ours", noise_frames[0])
-        probe.save_png(args.png / f"stock_{stock_n}spp.png", "stock", noise_frames[0], samples=stock_n or 4)
-        probe.cs.set_pose(probe.poses[noise_frames[0]])
-        import cv2
-        cv2.imwrite(str(args.png / "reference.png"),
-                    probe.display(probe.reference("ours", noise_frames[0]), noise_frames[0])[..., ::-1]
-                    .astype(np.uint8))
-    print(f"noise (RMSE, 8-bit sRGB levels, {len(noise_frames)} frame(s) at {LOW}, against {ref_samples} spp "
-          f"references): default {ours_noise:.2f}; stock " +
-          ", ".join(f"{n} spp {e:.2f}" for n, e, _ in ladder), flush=True)
     if stock_n is None:
         stock_n = ladder[-1][0]
-        print(f"  stock never reached the default's noise up to {stock_n} spp; timing it at {stock_n} spp")
-    print(f"  bias of the default's bounce limits (its converged image against stock's): {bias:.2f}")
-    print("  default frame at " + LOW + ": " + ", ".join(f"{k} {v:.3f} s" for k, v in parts.items()) +
-          " (plus pose and file writes)", flush=True)
+    parts = probe.breakdown("ours")
+    stock_parts = probe.breakdown("stock", samples=stock_n)
+    if args.png:
+        import cv2
+
+        args.png.mkdir(parents=True, exist_ok=True)
+        f = noise_frames[0]
+        probe.save_png(args.png / "default.png", "ours", f)
+        probe.save_png(args.png / f"stock_{stock_n}spp.png", "stock", f, samples=stock_n)
+        cv2.imwrite(str(args.png / "reference.png"), probe.display(probe.reference("ours", f), f)[..., ::-1]
+                    .astype(np.uint8))
+    print(f"noise (RMSE in 8-bit sRGB levels against a {ref_samples} spp reference of the same settings; "
+          f"{len(noise_frames)} frame(s) at {LOW}): default {ours_noise:.2f}; stock " +
+          ", ".join(f"{n} spp {e:.2f}" for n, e, _ in ladder), flush=True)
+    if shipped_noise is not None:
+        print(f"  stock as shipped (4096 spp, adaptive threshold 0.01): {shipped_noise:.2f}")
+    if stock_noise is None:
+        print(f"  stock never reached the default's noise up to {stock_n} spp; it is timed at {stock_n} spp")
+    print(f"  bias of the default's bounce limits (its reference against stock's reference): {bias:.2f}")
+    for label, pp in (("default", parts), (f"stock {stock_n} spp", stock_parts)):
+        print(f"  {label} frame parts at {LOW}: " + ", ".join(f"{k} {v:.3f} s" for k, v in pp.items()),
+              flush=True)
     del probe
 
     rows = []
 
-    def row(label, res, frames, spp, noise, **overrides):
-        patch = overrides.pop("_stock", False)
+    def row(label, res, frames, spp, noise, stock=False, **overrides):
         cfg = base_config(res, frames, args.seed, **overrides)
-        with (stock_appearance(patch if patch is not True else None) if patch else contextlib.nullcontext()):
-            first, steady, n = time_frames(cfg)
-        rows.append((label, res, spp, noise, first, steady, n))
-        print(f"  {label:<34} {res:>8}  {steady:6.3f} s/frame", flush=True)
+        with stock_appearance(spp) if stock else contextlib.nullcontext():
+            first, steady, n, video = time_frames(cfg)
+        rows.append((label, res, spp, noise, first, steady, video, n))
+        print(f"  {label:<30} {res:>8}  {steady:6.3f} s/frame", flush=True)
         return steady
 
-    print("timing the whole frame loop of generate():", flush=True)
+    print("timing generate() (frame loop: pose, truth render, appearance render, camera model, file writes):",
+          flush=True)
     d_low = row("default Cycles", LOW, n_low, rc.samples, ours_noise)
     d_high = row("default Cycles", HIGH, n_high, rc.samples, None)
-    s_low = row(f"stock Cycles at equal noise", LOW, n_stock, stock_n, stock_noise, _stock=stock_n)
-    s_high = row(f"stock Cycles at equal noise", HIGH, max(2, n_stock - 2), stock_n, None, _stock=stock_n)
-    factory = None
-    if not q:
-        factory = row("stock Cycles as shipped", LOW, 2, 4096, None, _stock=True)
+    s_low = row("stock Cycles, equal noise", LOW, n_stock, stock_n, stock_noise, stock=True)
+    s_high = row("stock Cycles, equal noise", HIGH, max(2, n_stock - 2), stock_n, None, stock=True)
+    shipped = None if q else row("stock Cycles as shipped", LOW, 2, 4096, shipped_noise, stock=True)
     wb = row("Workbench", LOW, n_wb, None, None, engine="workbench")
 
     print()
-    print(f"{'setting':<34} {'size':>8} {'spp':>5} {'noise':>6} {'first s':>8} {'s/frame':>8} {'fps':>6}  frames")
-    for label, res, spp, noise, first, steady, n in rows:
-        print(f"{label:<34} {res:>8} {spp if spp else '-':>5} {f'{noise:.2f}' if noise else '-':>6} "
-              f"{first:8.3f} {steady:8.3f} {1 / steady:6.2f}  {n}")
+    print(f"{'setting':<30} {'size':>8} {'spp':>5} {'noise':>6} {'first s':>8} {'s/frame':>8} {'frames/s':>8} "
+          f"{'video s/f':>9}  frames")
+    for label, res, spp, noise, first, steady, video, n in rows:
+        print(f"{label:<30} {res:>8} {spp if spp else '-':>5} {f'{noise:.2f}' if noise else '-':>6} "
+              f"{first:8.3f} {steady:8.3f} {1 / steady:8.2f} {video:9.3f}  {n}")
+    print("(s/frame: median of the frames after the first; first s: the first frame, which builds the render "
+          "data; video s/f: the video stage after the loop, per frame)")
     print()
-    print(f"stock / default at equal noise: {s_low / d_low:.2f}x at {LOW}, {s_high / d_high:.2f}x at {HIGH}"
-          + (f"; stock as shipped / default: {factory / d_low:.1f}x at {LOW}" if factory else ""))
+    render_ratio = stock_parts["appearance"] / parts["appearance"]
+    print(f"stock / default at equal noise: {s_low / d_low:.2f}x per frame at {LOW}, {s_high / d_high:.2f}x at "
+          f"{HIGH}; {render_ratio:.2f}x for the appearance render alone at {LOW}"
+          + (f"; stock as shipped / default: {shipped / d_low:.1f}x at {LOW}" if shipped else ""))
     checks = [(f"default Cycles at {LOW} <= 1.0 s/frame", d_low <= 1.0),
-              (f"default at least 2x faster than stock at equal noise ({LOW})", s_low / d_low >= 2.0),
+              (f"default >= 2x faster than stock at equal noise, per frame at {LOW}", s_low / d_low >= 2.0),
               (f"Workbench at {LOW} >= 10 frames/s", 1 / wb >= 10.0)]
     for text, ok in checks:
         print(f"  [{'met' if ok else 'NOT met'}] {text}")
     print(f"total benchmark time {time.perf_counter() - t_start:.0f} s")
-    shutil.rmtree(_TMP, ignore_errors=True)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    finally:
+        shutil.rmtree(_TMP, ignore_errors=True)

@@ -296,14 +296,23 @@ class CulvertScene:
         if rc.denoise:
             cy.denoiser = "OPENIMAGEDENOISE"
             cy.denoising_input_passes = "RGB_ALBEDO_NORMAL"
-            cy.denoising_prefilter = "FAST"
+            # At a few samples the albedo and normal passes are noisy too (texture, bump): denoising them
+            # first ("accurate") keeps the wall texture; the "balanced" networks keep that affordable.
+            cy.denoising_prefilter = "ACCURATE"
+            cy.denoising_quality = "BALANCED"
         cy.max_bounces = rc.max_bounces
         cy.diffuse_bounces = cy.glossy_bounces = min(rc.max_bounces, 2)
         cy.transmission_bounces = cy.volume_bounces = 0
         cy.transparent_max_bounces = 2
         cy.caustics_reflective = cy.caustics_refractive = False
-        cy.use_light_tree = False
-        sc.render.use_persistent_data = True
+        cy.use_light_tree = False  # one or a few lights: the tree only costs time
+        try:  # at a few samples per pixel blue noise leaves less error after denoising than Sobol
+            cy.sampling_pattern = "BLUE_NOISE"
+        except TypeError:  # a Blender without it keeps its own pattern
+            pass
+        sc.render.use_persistent_data = True  # meshes, shaders and their sync are kept between frames
+        # Linear RGB needs no 32-bit float on its way to an 8-bit image (the truth scene keeps 32-bit depth).
+        sc.render.image_settings.color_depth = "16"
 
     def _setup_truth(self):
         truth = bpy.data.scenes.new("CIPHER truth")

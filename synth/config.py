@@ -96,7 +96,7 @@ class LightingConfig:
 class RenderConfig:
     engine: str = _f("cycles", "renderer: Cycles (CPU, path traced) or Workbench (fast, flat)",
                      choices=("cycles", "workbench"))
-    samples: int = _f(16, "Cycles samples per pixel (adaptive sampling stops earlier)", lo=1, hi=100000)
+    samples: int = _f(4, "Cycles samples per pixel (adaptive sampling stops earlier)", lo=1, hi=100000)
     adaptive_threshold: float = _f(0.05, "Cycles adaptive sampling noise threshold (0 = off)", lo=0.0, hi=1.0)
     denoise: bool = _f(True, "Cycles OpenImageDenoise")
     max_bounces: int = _f(2, "Cycles light bounces", lo=0, hi=128)

@@ -15,7 +15,7 @@ from .geometry import LABELS
 LABEL_COLOURS = np.array([[0, 0, 0], [128, 128, 128], [60, 160, 230], [230, 110, 20], [240, 220, 30],
                           [120, 80, 40], [30, 60, 200], [200, 40, 160], [90, 200, 90]], np.uint8)
 
-DEMO = dict(frames=24, resolution="256x144", samples=8, seed=7)
+DEMO = dict(frames=24, resolution="256x144", seed=7)
 """The built-in default: a few seconds of dolly video of a small circular culvert."""
 
 
