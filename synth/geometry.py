@@ -33,7 +33,8 @@ class CircularProfile:
         self.perimeter = 2 * np.pi * self.r
         self.rise, self.span = diameter, diameter
         self.corners = np.zeros(0)
-        self.curved = [(0.0, self.perimeter, self.r)]
+        self.pieces = [(0.0, self.perimeter, self.r)]
+        """(start, end, radius of curvature or inf) of each smooth piece of the profile, in arc length."""
 
     def point(self, s):
         """(N,) arc length -> ((N, 2) points (x, z), (N, 2) outward unit normals)."""
@@ -75,8 +76,8 @@ class BoxProfile:
         self.starts = np.concatenate([[0.0], np.cumsum([seg[1] for seg in self.segments])])
         self.perimeter = self.starts[-1]
         self.corners = self.starts[1:-1]
-        self.curved = [(self.starts[k], self.starts[k + 1], c) for k, seg in enumerate(self.segments)
-                       if seg[0] == "arc" and c > 0]
+        self.pieces = [(self.starts[k], self.starts[k + 1], c if seg[0] == "arc" else np.inf)
+                       for k, seg in enumerate(self.segments) if seg[1] > 0]
 
     def point(self, s):
         s = np.asarray(s, float) % self.perimeter
@@ -323,48 +324,81 @@ class Culvert:
         g = np.unique(np.concatenate(parts))
         return g[np.concatenate([[True], np.diff(g) > fine / 4])]
 
-    def wall_grid(self):
-        """(S,) arc lengths and (Y,) axis positions of the wall mesh vertices (S wraps around).
+    def wall_rings(self):
+        """The wall mesh's rings: (R,) axis positions and, per ring, the sorted arc lengths of its vertices.
 
-        ``mesh_spacing`` applies where the wall has detail (defects, joints, box corners); elsewhere the grid
-        is 4x coarser around the wall (fine enough for the profile's curvature) and, along a wall that does not
-        change along the axis, 25x coarser. The mesh then stays within 1 mm of the exact surface (typically
-        0.1 mm; 0.8 mm at worst measured, mid-quad on a corrugated wall)."""
+        ``mesh_spacing`` applies where the wall has detail: around the wall inside a defect's zone (only on the
+        rings crossing it), along the axis through defects and joints. Elsewhere rings are 4x coarser around
+        the wall (fine enough for the profile's curvature) and, along a wall that does not change along the
+        axis, 25x coarser. The mesh then stays within 1 mm of the exact surface (typically 0.1 mm; 0.8 mm at
+        worst measured, mid-face on a corrugated wall)."""
         cv, P = self.config.culvert, self.profile.perimeter
         fine = cv.mesh_spacing
         zones = [d for d in self.defects if d.kind in ("corrosion", "deformation")]
-        s_iv = []
+        # Around the wall: 4x the fine spacing, and on curved pieces chords within 0.25 mm of the arc
+        # (sagitta r * theta^2 / 8).
+        base = np.concatenate([np.linspace(a, b, int(np.ceil((b - a) / min(4 * fine, np.sqrt(0.002 * r)))) + 1)
+                               for a, b, r in self.profile.pieces])
+        zone_s = []
         for d in zones:
             a, b = d.s - 1.3 * d.size_s, d.s + 1.3 * d.size_s
-            s_iv += [(a, b), (a + P, b + P), (a - P, b - P)]
-        s = self._grid(0.0, P, 4 * fine, fine, s_iv)
-        # Curved parts of the profile: chords within 0.25 mm of the arc (sagitta r * theta^2 / 8).
-        arcs = [np.linspace(a, b, int(np.ceil((b - a) / np.sqrt(0.002 * r))) + 1) for a, b, r in self.profile.curved]
-        s = np.unique(np.concatenate([s, *arcs, self.profile.corners]))
-        s = s[(s < P - fine / 4) & np.concatenate([[True], np.diff(s) > fine / 4])]
+            zone_s.append(np.linspace(a, b, int(np.ceil((b - a) / fine)) + 1) % P)
         y_iv = [(d.y - 1.3 * d.size_y, d.y + 1.3 * d.size_y) for d in zones]
         along = cv.corrugation_pitch / 12 if self.corrugated else 25 * fine
         y = self._grid(0.0, self.length, along, min(fine, along), y_iv)
         # A joint groove is narrow and curved: 12 samples across its width.
         grooves = [j + np.linspace(-0.6, 0.6, 15) * cv.joint_width for j in self.joints if cv.joint_width > 0]
-        return s, np.unique(np.concatenate([y, *grooves]))
+        y = np.unique(np.concatenate([y, *grooves]))
+
+        def clean(g):
+            g = np.unique(g)
+            return g[(g < P - fine / 4) & np.concatenate([[True], np.diff(g) > fine / 4])]
+
+        grids = {(): clean(base)}
+        rings = []
+        for yj in y:
+            key = tuple(k for k, (lo, hi) in enumerate(y_iv) if lo <= yj <= hi)
+            if key not in grids:
+                grids[key] = clean(np.concatenate([base, *(zone_s[k] for k in key)]))
+            rings.append(grids[key])
+        return y, rings
+
+    @staticmethod
+    def _zip(a: np.ndarray, b: np.ndarray, sa: np.ndarray, sb: np.ndarray, period: float) -> np.ndarray:
+        """Triangles (T, 3) between two closed rings of vertex ids ``a`` and ``b`` at sorted arc lengths
+        ``sa``, ``sb`` (both starting at 0), without gaps: each step advances the ring whose next vertex comes
+        first. Winding matches the quads of ``wall_mesh``."""
+        if len(sa) == len(sb) and np.array_equal(sa, sb):
+            nxt = np.roll(np.arange(len(a)), -1)
+            return np.concatenate([np.stack([a, b, b[nxt]], 1), np.stack([a, b[nxt], a[nxt]], 1)])
+        ea, eb = np.append(sa, period), np.append(sb, period)
+        tris, i, j = [], 0, 0
+        while i < len(sa) or j < len(sb):
+            if j == len(sb) or (i < len(sa) and ea[i + 1] <= eb[j + 1]):
+                tris.append((a[i], b[j % len(b)], a[(i + 1) % len(a)]))
+                i += 1
+            else:
+                tris.append((a[i % len(a)], b[j], b[(j + 1) % len(b)]))
+                j += 1
+        return np.array(tris)
 
     def wall_mesh(self):
-        """Quads of the wall: ((V, 3) vertices, (F, 4) vertex indices, (F,) labels, (F,) instances,
+        """Triangles of the wall: ((V, 3) vertices, (F, 3) vertex indices, (F,) labels, (F,) instances,
         (V,) corrosion weight). Faces wind so their normals point into the culvert."""
-        s, y = self.wall_grid()
-        ns, ny = len(s), len(y)
-        ss, yy = np.meshgrid(s, y)
-        verts, _ = self.wall_point(ss.ravel(), yy.ravel())
-        i, j = np.meshgrid(np.arange(ns), np.arange(ny - 1))
-        a = (j * ns + i).ravel()
-        b = (j * ns + (i + 1) % ns).ravel()
-        faces = np.stack([a, a + ns, b + ns, b], 1)
-        s_next = np.append(s[1:], s[0] + self.profile.perimeter)
-        s_mid = ((s + s_next) / 2)[i.ravel()] % self.profile.perimeter
-        y_mid = ((y[:-1] + y[1:]) / 2)[j.ravel()]
-        labels, inst = self.wall_labels(s_mid, y_mid)
-        return verts, faces, labels, inst, self.corrosion_weight(ss.ravel(), yy.ravel())
+        y, rings = self.wall_rings()
+        P = self.profile.perimeter
+        offsets = np.concatenate([[0], np.cumsum([len(r) for r in rings])])
+        ss = np.concatenate(rings)
+        yy = np.repeat(y, [len(r) for r in rings])
+        verts, _ = self.wall_point(ss, yy)
+        faces = np.concatenate([self._zip(np.arange(offsets[k], offsets[k + 1]),
+                                          np.arange(offsets[k + 1], offsets[k + 2]), rings[k], rings[k + 1], P)
+                                for k in range(len(rings) - 1)])
+        # Label each face at its centroid in (s, y); arc lengths are unwrapped around the seam first.
+        fs, fy = ss[faces], yy[faces]
+        fs = np.where(fs - fs[:, :1] > P / 2, fs - P, np.where(fs - fs[:, :1] < -P / 2, fs + P, fs))
+        labels, inst = self.wall_labels(fs.mean(axis=1) % P, fy.mean(axis=1))
+        return verts, faces, labels, inst, self.corrosion_weight(ss, yy)
 
     # ----------------------------------------------------------------------------------------------- poles
     def pole_axis(self, d: Defect):
@@ -438,11 +472,12 @@ class Culvert:
         return h
 
     def floor_mesh(self):
-        """Grid over the floor, reaching 5 cm into the wall on both sides: ((V, 3), (F, 4))."""
-        base = self.config.culvert.mesh_spacing
+        """Grid over the floor, reaching 5 cm into the wall on both sides: ((V, 3), (F, 4)). Its bumps are
+        smooth (wavelengths of a metre or more), so a 5 cm grid stays within 0.1 mm of them."""
+        spacing = 0.05
         half = float(self.profile.half_chord(self.floor_height)) + 0.05
-        x = np.linspace(-half, half, int(np.ceil(2 * half / base)) + 1)
-        y = np.linspace(0, self.length, int(np.ceil(self.length / (2 * base))) + 1)
+        x = np.linspace(-half, half, int(np.ceil(2 * half / spacing)) + 1)
+        y = np.linspace(0, self.length, int(np.ceil(self.length / spacing)) + 1)
         xx, yy = np.meshgrid(x, y)
         verts = np.stack([xx.ravel(), yy.ravel(), self.floor_z(xx.ravel(), yy.ravel())], -1)
         nx = len(x)

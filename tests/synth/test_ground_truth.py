@@ -115,11 +115,10 @@ def test_records_match_the_plan(dataset):
     for rec in scene["defects"]:
         assert 0 <= rec["clock_deg"] < 360 and 0 < rec["distance_along_axis_m"] < culvert.length
     cap = cv2.VideoCapture(str(dataset / "video.mp4"))
-    n = 0
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        assert img.shape == (tf["h"], tf["w"], 3)
-        n += 1
-    assert n == len(tf["frames"])
+    decoded = []
+    while (frame := cap.read())[0]:
+        decoded.append(frame[1])
+    assert len(decoded) == len(tf["frames"]) and decoded[0].shape == (tf["h"], tf["w"], 3)
+    # The clean preset has no lens distortion: the video is the images, up to compression.
+    first = cv2.imread(str(dataset / tf["frames"][0]["file_path"]))
+    assert np.abs(decoded[0].astype(int) - first).mean() < 4

@@ -26,10 +26,9 @@ def run_cli(*args, cmd=CIPHER):
 
 
 def digest(folder: Path) -> dict:
-    """sha256 of every file of a dataset (relative path -> hex), the hidden marker included. The video is
-    left out: x264 output still differs between processes for identical frames (an open issue)."""
+    """sha256 of every file of a dataset (relative path -> hex), the hidden marker and the video included."""
     return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "video.mp4"}
+            for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 @pytest.mark.parametrize("flags, named", [
