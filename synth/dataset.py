@@ -115,7 +115,8 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     report(progress, "video", 0, 1)
     from .video import write_video
     # The delivered video carries the lens distortion (applied to the finished frames); images/ stay pinhole.
-    maps = degrade.distortion_maps(K, realism, *resolved.resolution_wh)
+    w, h = resolved.resolution_wh
+    maps = degrade.distortion_maps(K, realism, w, h, degrade.video_intrinsics(K, realism, w, h))
     write_video(out / "video.mp4", (_distort(_read_rgb(out / "images" / f"{nm}.png"), maps) for nm in names),
                 resolved.camera.fps, realism.video_bitrate_kbps)
     report(progress, "video", 1, 1)
@@ -154,8 +155,10 @@ def _transforms(dataset: Dataset, realism: degrade.DegradeConfig, names: list[st
                "instance_path": f"instances/{nm}.png", "time": i / cfg.camera.fps, "frame_index": i}
               for i, nm in enumerate(names)]
     lens = {k: getattr(realism, k) for k in ("k1", "k2", "p1", "p2", "k3")}
+    Kv = degrade.video_intrinsics(K, realism, w, h)
     video = {"file_path": "video.mp4", "fps": cfg.camera.fps, "bitrate_kbps": realism.video_bitrate_kbps,
-             "camera_model": "OPENCV" if any(lens.values()) else "PINHOLE", **lens}
+             "camera_model": "OPENCV" if any(lens.values()) else "PINHOLE",
+             "fl_x": Kv[0, 0], "fl_y": Kv[1, 1], "cx": Kv[0, 2], "cy": Kv[1, 2], "w": w, "h": h, **lens}
     return {"camera_model": "PINHOLE", "fl_x": K[0, 0], "fl_y": K[1, 1], "cx": K[0, 2], "cy": K[1, 2],
             "w": w, "h": h, "depth_unit_scale_factor": 1.0, "fps": cfg.camera.fps, "video": video,
             "ply_file_path": "gt_points.ply", "frames": frames}
@@ -209,7 +212,8 @@ Made by `cipher synth`. Everything is in metres; the world is +Z up, the culvert
 - `images/frame_NNNNN.png`: 8-bit sRGB frames after the camera model (noise, motion blur, vignetting, exposure,
   particles ...), without lens distortion, pixel-aligned with the truth.
 - `video.mp4`: what a robot delivers: the same frames with the lens distortion of `transforms.json`'s
-  `video` entry (OpenCV `k1 k2 p1 p2 k3` on the same K), H.264 at the camera's bitrate.
+  `video` entry (its own K, a little longer in focal length so no corner is black, and OpenCV `k1 k2 p1 p2
+  k3`), H.264 at the camera's bitrate.
 - `depth/frame_NNNNN.npy`: float32 z-depth along the optical axis in metres; 0 = no surface.
   nerfstudio reads the scale as a parser option: train with `--depth-unit-scale-factor 1.0`.
 - `masks/frame_NNNNN.png`: uint8 semantic labels (map in `scene.json`; 0 = background/no surface, which

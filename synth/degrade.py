@@ -153,22 +153,52 @@ def _rng(stream: int, seed: int, frame_index: int = 0) -> np.random.Generator:
 
 # --- geometry ------------------------------------------------------------------------------------------------
 
-def distortion_maps(K: np.ndarray, cfg: DegradeConfig, width: int, height: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """float32 (H, W) maps (map_x, map_y): for each pixel of the distorted (delivered) image, the coordinates to
-    sample in the pinhole render (same K for both). None when the lens has no distortion. Pixels whose ray the
-    lens model cannot invert (far off-axis, where strong distortion folds over) map to -1, i.e. outside."""
+def distortion_maps(K: np.ndarray, cfg: DegradeConfig, width: int, height: int,
+                    K_video: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """float32 (H, W) maps (map_x, map_y): for each pixel of the distorted (delivered) image, whose camera
+    matrix is ``K_video`` (default ``K``), the coordinates to sample in the pinhole render of matrix ``K``.
+    None when the lens has no distortion. Pixels whose ray the lens model cannot invert (far off-axis, where
+    strong distortion folds over) map to -1, i.e. outside."""
     dist = cfg.dist_coeffs
     if not dist.any():
         return None
     K = np.asarray(K, float)
+    K_video = K if K_video is None else np.asarray(K_video, float)
     vv, uu = np.mgrid[0:height, 0:width]
     pix = np.stack([uu.ravel(), vv.ravel()], axis=1).astype(np.float64)[:, None]
-    und = cv2.undistortPointsIter(pix, K, dist, None, K, _UNDISTORT_CRITERIA)[:, 0]
+    und = cv2.undistortPointsIter(pix, K_video, dist, None, K, _UNDISTORT_CRITERIA)[:, 0]
     # Check the inversion by distorting back.
     rays = np.column_stack([(und - K[:2, 2]) / np.diag(K)[:2], np.ones(len(und))])
-    back = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), K, dist)[0][:, 0]
+    back = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), K_video, dist)[0][:, 0]
     und[np.linalg.norm(back - pix[:, 0], axis=1) > 1e-3] = -1.0
     return tuple(und[:, i].reshape(height, width).astype(np.float32) for i in range(2))
+
+
+def video_intrinsics(K: np.ndarray, cfg: DegradeConfig, width: int, height: int) -> np.ndarray:
+    """(3, 3) camera matrix of the delivered video: ``K`` with the focal length enlarged just enough that
+    every distorted pixel sees the pinhole render (barrel distortion would otherwise leave black corners)."""
+    K = np.asarray(K, float)
+
+    def covered(zoom):
+        Kv = K.copy()
+        Kv[0, 0] *= zoom
+        Kv[1, 1] *= zoom
+        maps = distortion_maps(K, cfg, width, height, Kv)
+        return maps is None or all((m >= 0).all() and (m <= size - 1).all()
+                                   for m, size in zip(maps, (width, height)))
+
+    lo, hi = 1.0, 1.0
+    while not covered(hi):
+        lo, hi = hi, hi * 1.25
+        if hi > 4:
+            raise ConfigError("the lens distortion folds over inside the image: lower k1/k2")
+    for _ in range(20):
+        mid = (lo + hi) / 2
+        lo, hi = (lo, mid) if covered(mid) else (mid, hi)
+    Kv = K.copy()
+    Kv[0, 0] *= hi
+    Kv[1, 1] *= hi
+    return Kv
 
 
 def _pose_toward(c2w: np.ndarray, other: np.ndarray, a: float) -> np.ndarray:

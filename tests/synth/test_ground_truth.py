@@ -122,3 +122,31 @@ def test_records_match_the_plan(dataset):
     # The clean preset has no lens distortion: the video is the images, up to compression.
     first = cv2.imread(str(dataset / tf["frames"][0]["file_path"]))
     assert np.abs(decoded[0].astype(int) - first).mean() < 4
+
+
+def test_the_video_is_the_images_seen_through_the_recorded_lens(tmp_path):
+    config = with_overrides(SceneConfig(), dict(engine="workbench", frames=3, resolution="192x108", seed=2,
+                                                degrade="harsh"))
+    generate(config, tmp_path)
+    tf, _, _, K = load(tmp_path)
+    v = tf["video"]
+    assert v["camera_model"] == "OPENCV" and v["fl_x"] > tf["fl_x"]
+    Kv = np.array([[v["fl_x"], 0, v["cx"]], [0, v["fl_y"], v["cy"]], [0, 0, 1]])
+    dist = np.array([v[k] for k in ("k1", "k2", "p1", "p2", "k3")])
+    frame = tf["frames"][1]
+    cap = cv2.VideoCapture(str(tmp_path / "video.mp4"))
+    cap.read()
+    video = cap.read()[1].astype(float)
+    image = cv2.imread(str(tmp_path / frame["file_path"])).astype(float)
+    # Rays through a grid of pinhole pixels, projected through the recorded video lens with OpenCV.
+    vv, uu = np.mgrid[4:tf["h"] - 4:3, 4:tf["w"] - 4:3]
+    rays = np.stack([(uu.ravel() - K[0, 2]) / K[0, 0], (vv.ravel() - K[1, 2]) / K[1, 1], np.ones(uu.size)], 1)
+    proj = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), Kv, dist)[0][:, 0]
+    inside = (proj[:, 0] >= 0) & (proj[:, 0] <= tf["w"] - 1) & (proj[:, 1] >= 0) & (proj[:, 1] <= tf["h"] - 1)
+    assert inside.mean() > 0.7
+    pu, pv = np.rint(proj[inside]).astype(int).T
+    diff = np.abs(video[pv, pu] - image[vv.ravel()[inside], uu.ravel()[inside]]).mean()
+    shuffled = np.abs(video[pv, pu] - image[vv.ravel()[inside][::-1], uu.ravel()[inside][::-1]]).mean()
+    assert diff < 0.5 * shuffled and diff < 12
+    # No black corners: every video pixel sees the render.
+    assert video[:3, :3].mean() > 8 and video[-3:, -3:].mean() > 8
