@@ -130,7 +130,7 @@ class NoiseProbe:
         self.realism = resolved.camera_realism()
         workdir = _TMP / "noise"
         workdir.mkdir(exist_ok=True)
-        self.cs = CulvertScene(resolved, culvert, workdir)
+        self.cs = CulvertScene(resolved, culvert, self.K, workdir)
         self.frames, self.ref_samples = frames, ref_samples
         self.ours = self._snapshot()
         stock_cycles(self.cs.scene)

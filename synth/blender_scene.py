@@ -18,8 +18,9 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from .config import SceneConfig, parse_vector
+from .config import SceneConfig
 from .geometry import LABEL_ID, Culvert
+from .lighting import lamps, shade, world_light
 
 COLLECTION = "CIPHER Culvert"
 LABEL_ATTR = "cipher_label"
@@ -189,8 +190,8 @@ def simple_material(name: str, dark, light, scale: float, roughness: float, meta
 class CulvertScene:
     """Builds the culvert, its lights and camera in a fresh Blender file, and renders frames."""
 
-    def __init__(self, config: SceneConfig, culvert: Culvert, workdir: Path):
-        self.config, self.culvert, self.workdir = config, culvert, Path(workdir)
+    def __init__(self, config: SceneConfig, culvert: Culvert, K: np.ndarray, workdir: Path):
+        self.config, self.culvert, self.K, self.workdir = config, culvert, K, Path(workdir)
         self.width, self.height = config.resolution_wh
         bpy.ops.wm.read_factory_settings(use_empty=True)
         self.scene = bpy.context.scene
@@ -237,32 +238,25 @@ class CulvertScene:
         return ob
 
     def _build_lights(self):
-        li, rise = self.config.lighting, self.culvert.profile.rise
-        offset = parse_vector(li.lamp_offset, "lighting.lamp_offset")
-        lamps = [(li.lamp_power, offset, (li.uneven * 18.0, li.uneven * -10.0))]
-        if li.uneven > 0:
-            lamps.append((li.lamp_power * 0.35 * li.uneven, offset * [-1, 1, 1] + [-0.08, 0, 0],
-                          (-li.uneven * 25.0, li.uneven * 12.0)))
-        for k, (power, pos, (yaw, pitch)) in enumerate(lamps):
-            data = bpy.data.lights.new(f"CIPHER headlamp {k}", "SPOT")
-            data.energy, data.spot_size, data.spot_blend = power, np.radians(li.lamp_spot_deg), li.lamp_blend
-            data.shadow_soft_size, data.color = 0.02, (1.0, 0.96, 0.9)
+        for k, lamp in enumerate(lamps(self.config, self.culvert)):
+            data = bpy.data.lights.new(f"CIPHER {lamp.kind} light {k}", lamp.kind.upper())
+            data.energy, data.color = lamp.power, lamp.colour
             ob = bpy.data.objects.new(data.name, data)
             self.collection.objects.link(ob)
-            ob.parent, ob.location = self.camera, tuple(pos)
-            ob.rotation_euler = (np.radians(pitch), np.radians(-yaw), 0.0)
-        for k in range(li.extra_lights):
-            data = bpy.data.lights.new(f"CIPHER hanging light {k}", "POINT")
-            data.energy, data.color, data.shadow_soft_size = 6.0, (1.0, 0.85, 0.6), 0.05
-            ob = bpy.data.objects.new(data.name, data)
-            self.collection.objects.link(ob)
-            ob.location = (0.0, self.culvert.length * (k + 1) / (li.extra_lights + 1), 0.85 * rise)
+            ob.location = lamp.position
+            if lamp.kind == "spot":
+                data.spot_size, data.spot_blend = np.radians(lamp.spot_deg), lamp.blend
+                data.shadow_soft_size = 0.02
+                ob.parent = self.camera
+                ob.rotation_euler = (np.radians(lamp.pitch_deg), np.radians(-lamp.yaw_deg), 0.0)
+            else:
+                data.shadow_soft_size = 0.05
         world = bpy.data.worlds.new("CIPHER world")
         world.use_nodes = True
         bg = world.node_tree.nodes["Background"]
-        daylight = self.config.culvert.ends == "open"
-        bg.inputs["Color"].default_value = (0.75, 0.82, 0.95, 1) if daylight else (1, 1, 1, 1)
-        bg.inputs["Strength"].default_value = 2.0 if daylight else li.ambient
+        colour, strength = world_light(self.config)
+        bg.inputs["Color"].default_value = (*colour, 1.0)
+        bg.inputs["Strength"].default_value = strength
         self.scene.world = world
 
     def _common(self, scene):
@@ -337,7 +331,8 @@ class CulvertScene:
 
         self.camera.matrix_world = Matrix(np.asarray(c2w_gl, float).tolist())
         bpy.context.view_layer.update()
-        return np.array(self.camera.matrix_world, dtype=float)
+        self.pose = np.array(self.camera.matrix_world, dtype=float)
+        return self.pose
 
     def _render(self, scene, path: Path) -> dict:
         scene.render.filepath = str(path)
@@ -348,16 +343,20 @@ class CulvertScene:
         return layers
 
     def render_frame(self, index: int) -> FrameRender:
-        """Render the appearance and the truth at the current camera pose."""
+        """Render the truth and the picture at the current camera pose (in the fast mode the picture is
+        shaded from the truth, ``lighting.shade``)."""
         truth = self._render(self.truth, self.workdir / f"truth_{index:05d}.exr")
-        look = self._render(self.scene, self.workdir / f"rgb_{index:05d}.exr")
         code, alpha = truth["Combined"][..., :3], truth["Combined"][..., 3]
         valid = alpha > 0.5
         ids = np.rint(code * 255).astype(np.int64)
         labels = np.where(valid, ids[..., 0], LABEL_ID["background"]).astype(np.uint8)
         instances = np.where(valid, ids[..., 1] + 256 * ids[..., 2], 0).astype(np.uint16)
         depth = np.where(valid, truth["Depth"][..., 0], 0.0).astype(np.float32)
-        return FrameRender(look["Combined"][..., :3].astype(np.float32), depth, labels, instances)
+        if self.config.render.engine == "workbench":
+            rgb = shade(depth, labels, self.K, self.pose, self.config, self.culvert)
+        else:
+            rgb = self._render(self.scene, self.workdir / f"rgb_{index:05d}.exr")["Combined"][..., :3]
+        return FrameRender(rgb.astype(np.float32), depth, labels, instances)
 
 
 # ------------------------------------------------------------------------------------------------ EXR I/O

@@ -94,7 +94,9 @@ class LightingConfig:
 
 @dataclass
 class RenderConfig:
-    engine: str = _f("cycles", "renderer: Cycles (CPU, path traced) or Workbench (fast, flat)",
+    engine: str = _f("cycles", "renderer: Cycles (CPU, path traced), or workbench: fast, only the truth is "
+                               "rendered (Workbench) and the picture is shaded from it (direct lamp light, "
+                               "flat albedo with procedural stains)",
                      choices=("cycles", "workbench"))
     samples: int = _f(4, "Cycles samples per pixel (adaptive sampling stops earlier)", lo=1, hi=100000)
     adaptive_threshold: float = _f(0.05, "Cycles adaptive sampling noise threshold (0 = off)", lo=0.0, hi=1.0)

@@ -97,7 +97,7 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
         report(progress, "building", 0, 1)
         tmp = out / ".render_tmp"
         tmp.mkdir(exist_ok=True)
-        scene = CulvertScene(resolved, culvert, tmp)
+        scene = CulvertScene(resolved, culvert, K, tmp)
         report(progress, "building", 1, 1)
         for k, i in enumerate(todo):
             report(progress, "rendering", k, len(todo))

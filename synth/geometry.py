@@ -167,6 +167,17 @@ class Defect:
             raise ConfigError(f"defects.items: {e}") from None
 
 
+def _steps(lo: float, hi: float, step: float) -> np.ndarray:
+    """Evenly spaced values from lo to hi (both included), at most ``step`` apart."""
+    return np.linspace(lo, hi, max(int(np.ceil((hi - lo) / step)), 1) + 1)
+
+
+def _dedupe(values: np.ndarray, tolerance: float = 1e-3) -> np.ndarray:
+    """Sorted unique values, dropping those within ``tolerance`` of the previous one (no sliver faces)."""
+    g = np.unique(values)
+    return g[np.concatenate([[True], np.diff(g) > tolerance])]
+
+
 def _wrap(ds, period):
     return (ds + period / 2) % period - period / 2
 
@@ -313,53 +324,35 @@ class Culvert:
         return (np.stack([p[:, 0], np.broadcast_to(y, p[:, 0].shape), p[:, 1]], -1),
                 np.stack([n[:, 0], np.zeros(len(n)), n[:, 1]], -1))
 
-    @staticmethod
-    def _grid(lo, hi, base, fine, intervals):
-        """Sorted 1D grid over [lo, hi]: spacing ``base``, ``fine`` inside ``intervals`` [(a, b), ...]."""
-        parts = [np.linspace(lo, hi, max(int(np.ceil((hi - lo) / base)), 1) + 1)]
-        for a, b in intervals:
-            a, b = max(a, lo), min(b, hi)
-            if b > a:
-                parts.append(np.linspace(a, b, int(np.ceil((b - a) / fine)) + 1))
-        g = np.unique(np.concatenate(parts))
-        return g[np.concatenate([[True], np.diff(g) > fine / 4])]
-
     def wall_rings(self):
         """The wall mesh's rings: (R,) axis positions and, per ring, the sorted arc lengths of its vertices.
 
-        ``mesh_spacing`` applies where the wall has detail: around the wall inside a defect's zone (only on the
-        rings crossing it), along the axis through defects and joints. Elsewhere rings are 4x coarser around
-        the wall (fine enough for the profile's curvature) and, along a wall that does not change along the
-        axis, 25x coarser. The mesh then stays within 1 mm of the exact surface (typically 0.1 mm; 0.8 mm at
-        worst measured, mid-face on a corrugated wall)."""
+        ``mesh_spacing`` applies where the wall has fine detail: corrosion zones (around the wall only on the
+        rings crossing them) and joint grooves. Dents are smooth and get a few centimetres out to 3 sigma.
+        Elsewhere rings are 4x coarser around the wall (and fine enough for the profile's curvature) and, along a
+        wall that does not change along the axis, 25x coarser. The mesh then stays within about 1 mm of the
+        exact surface (typically 0.1 mm; see tests/synth/test_geometry.py)."""
         cv, P = self.config.culvert, self.profile.perimeter
         fine = cv.mesh_spacing
-        zones = [d for d in self.defects if d.kind in ("corrosion", "deformation")]
-        # Around the wall: 4x the fine spacing, and on curved pieces chords within 0.25 mm of the arc
-        # (sagitta r * theta^2 / 8).
-        base = np.concatenate([np.linspace(a, b, int(np.ceil((b - a) / min(4 * fine, np.sqrt(0.002 * r)))) + 1)
-                               for a, b, r in self.profile.pieces])
-        zone_s = []
-        for d in zones:
-            a, b = d.s - 1.3 * d.size_s, d.s + 1.3 * d.size_s
-            zone_s.append(np.linspace(a, b, int(np.ceil((b - a) / fine)) + 1) % P)
-        y_iv = [(d.y - 1.3 * d.size_y, d.y + 1.3 * d.size_y) for d in zones]
-        along = cv.corrugation_pitch / 12 if self.corrugated else 25 * fine
-        y = self._grid(0.0, self.length, along, min(fine, along), y_iv)
+        zones = [(d, 1.3, fine) if d.kind == "corrosion" else (d, 3.0, max(fine, min(4 * fine, 0.04)))
+                 for d in self.defects if d.kind in ("corrosion", "deformation")]
+        # Around the wall: chords within 0.25 mm of curved pieces (sagitta r * theta^2 / 8).
+        base = np.concatenate([_steps(a, b, min(4 * fine, np.sqrt(0.002 * r))) for a, b, r in self.profile.pieces])
+        zone_s = [_steps(d.s - k * d.size_s, d.s + k * d.size_s, step) % P for d, k, step in zones]
+        y_iv = [(d.y - k * d.size_y, d.y + k * d.size_y) for d, k, _ in zones]
+        along = cv.corrugation_pitch / 14 if self.corrugated else 25 * fine
+        y = [_steps(0.0, self.length, along)] + [_steps(lo, hi, step) for (lo, hi), (_, _, step) in zip(y_iv, zones)]
         # A joint groove is narrow and curved: 12 samples across its width.
-        grooves = [j + np.linspace(-0.6, 0.6, 15) * cv.joint_width for j in self.joints if cv.joint_width > 0]
-        y = np.unique(np.concatenate([y, *grooves]))
-
-        def clean(g):
-            g = np.unique(g)
-            return g[(g < P - fine / 4) & np.concatenate([[True], np.diff(g) > fine / 4])]
-
-        grids = {(): clean(base)}
+        y += [j + np.linspace(-0.6, 0.6, 15) * cv.joint_width for j in self.joints if cv.joint_width > 0]
+        y = _dedupe(np.concatenate(y))
+        y = y[(y >= 0) & (y <= self.length)]
+        grids: dict[tuple, np.ndarray] = {}
         rings = []
         for yj in y:
             key = tuple(k for k, (lo, hi) in enumerate(y_iv) if lo <= yj <= hi)
             if key not in grids:
-                grids[key] = clean(np.concatenate([base, *(zone_s[k] for k in key)]))
+                g = _dedupe(np.concatenate([base, *(zone_s[k] for k in key)]))
+                grids[key] = g[g < P - 1e-3]
             rings.append(grids[key])
         return y, rings
 

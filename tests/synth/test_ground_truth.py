@@ -136,8 +136,9 @@ def test_the_video_is_the_images_seen_through_the_recorded_lens(tmp_path):
     frame = tf["frames"][1]
     cap = cv2.VideoCapture(str(tmp_path / "video.mp4"))
     cap.read()
-    video = cap.read()[1].astype(float)
-    image = cv2.imread(str(tmp_path / frame["file_path"])).astype(float)
+    # Compare the pictures' shapes, not their noise and compression: blur both a little.
+    video = cv2.GaussianBlur(cap.read()[1], (0, 0), 1.5).astype(float)
+    image = cv2.GaussianBlur(cv2.imread(str(tmp_path / frame["file_path"])), (0, 0), 1.5).astype(float)
     # Rays through a grid of pinhole pixels, projected through the recorded video lens with OpenCV.
     vv, uu = np.mgrid[4:tf["h"] - 4:3, 4:tf["w"] - 4:3]
     rays = np.stack([(uu.ravel() - K[0, 2]) / K[0, 0], (vv.ravel() - K[1, 2]) / K[1, 1], np.ones(uu.size)], 1)
