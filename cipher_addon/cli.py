@@ -12,6 +12,11 @@ def _synth(args) -> int:
     return run(args)
 
 
+def _select(args) -> int:
+    from .select_cli import run
+    return run(args)
+
+
 def _demo(args) -> int:
     from ..synth.demo import run
     return run(args)
@@ -24,6 +29,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("synth", help="generate a synthetic culvert dataset with exact ground truth")
     add_arguments(p)
     p.set_defaults(func=_synth)
+    from .select_cli import add_arguments as select_arguments
+    p = sub.add_parser("select", help="choose the informative pair of frames of an inspection video")
+    select_arguments(p)
+    p.set_defaults(func=_select)
     p = sub.add_parser("demo", help="the built-in default job: a small culvert dataset and its contact sheet")
     p.add_argument("--out", default="out/demo", help="output folder")
     p.add_argument("--overwrite", action="store_true")

@@ -133,13 +133,19 @@ def wall_material(config: SceneConfig, culvert: Culvert) -> bpy.types.Material:
     n = _Nodes(mat)
     coords = n.add("ShaderNodeTexCoord")
     stain = n.noise(coords, 0.7, 3.0)
-    palette = ([(0.2, (0.16, 0.17, 0.17)), (0.75, (0.42, 0.43, 0.42))] if steel
-               else [(0.2, (0.13, 0.12, 0.10)), (0.8, (0.40, 0.38, 0.34))])
+    palette = ([(0.25, (0.10, 0.11, 0.11)), (0.7, (0.45, 0.46, 0.45))] if steel
+               else [(0.25, (0.08, 0.075, 0.06)), (0.75, (0.45, 0.42, 0.37))])
     base = n.ramp(stain, "Fac", palette)
-    grain = n.noise(coords, 45.0, 2.0)
-    grain_gain = n.add("ShaderNodeMapRange", **{"From Min": 0.3, "From Max": 0.7, "To Min": 0.65, "To Max": 1.25})
-    n.link(grain, "Fac", grain_gain, "Value")
-    col = n.mix(1.0, (base, "Color"), (grain_gain, "Result"), blend="MULTIPLY")
+    # Mottling (~10 cm) and grain (~2 cm): texture an inspection camera resolves, enough for features to
+    # match, repetitive enough for them to mismatch.
+    col = (base, "Color")
+    for scale, lo, hi in ((9.0, 0.55, 1.45), (40.0, 0.6, 1.4)):
+        noise = n.noise(coords, scale, 2.0)
+        gain = n.add("ShaderNodeMapRange", **{"From Min": 0.35, "From Max": 0.65, "To Min": lo, "To Max": hi})
+        n.link(noise, "Fac", gain, "Value")
+        col = (n.mix(1.0, col, (gain, "Result"), blend="MULTIPLY"), "Result_Color")
+    grain = noise
+    col = col[0]
     # Wet band: below a wavy water line the wall is darker and glossier.
     xyz = n.add("ShaderNodeSeparateXYZ")
     n.link(coords, "Object", xyz, "Vector")

@@ -67,7 +67,7 @@ class CameraConfig:
     focal_mm: float | None = _f(None, "focal length on a 36 mm wide sensor, mm (from fov_deg when unset)",
                                 lo=1.0, hi=500.0)
     start: float = _f(1.5, "distance along the axis of the first frame, m", lo=0.0, hi=200.0)
-    speed: float = _f(0.3, "forward speed of the vehicle, m/s (pan: creep speed is a quarter of it)",
+    speed: float = _f(0.3, "forward speed of the vehicle, m/s (pan: it creeps at half of it)",
                       lo=0.0, hi=5.0)
     camera_height: float | None = _f(None, "camera height above the invert, m (random 40-55% of the rise)",
                                      lo=0.05, hi=5.0)
@@ -146,6 +146,16 @@ class SceneConfig:
 
     def camera_realism(self) -> degrade.DegradeConfig:
         return degrade.preset(self.degrade, **(self.camera_model or {}))
+
+
+PAN_CREEP = 0.5
+"""While panning, the vehicle creeps forward at this fraction of its speed (a pan without any translation could
+not be reconstructed from any pair)."""
+
+
+def forward_speed(camera: CameraConfig) -> float:
+    """Forward speed along the culvert, m/s."""
+    return camera.speed * (PAN_CREEP if camera.trajectory == "pan" else 1.0)
 
 
 def parse_resolution(text: str) -> tuple[int, int]:
@@ -237,7 +247,7 @@ def resolve(config: SceneConfig) -> SceneConfig:
         cam.pitch_deg = round(float(_rng(s, "pitch_deg").uniform(-4, 4)), 2)
     if cam.focal_mm is None:
         cam.focal_mm = round(18.0 / np.tan(np.radians(cam.fov_deg) / 2), 4)
-    travel = cam.speed * (0.25 if cam.trajectory == "pan" else 1.0) * (cam.frames - 1) / cam.fps
+    travel = forward_speed(cam) * (cam.frames - 1) / cam.fps
     if cam.start + travel > cv.length - 0.5:
         raise ConfigError(f"camera path ends at {cam.start + travel:.1f} m, past the culvert's length "
                           f"({cv.length} m, less 0.5 m): fewer frames, a lower speed or a longer culvert")

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..cipher_addon.core.conventions import clock_deg_from_xz, clock_hours
 from ..cipher_addon.core.errors import ConfigError
-from .config import SceneConfig, _rng
+from .config import SceneConfig, _rng, forward_speed
 
 LABELS = {0: "background", 1: "wall", 2: "joint", 3: "corrosion", 4: "pole", 5: "sediment", 6: "water",
           7: "deformation", 8: "debris"}
@@ -209,7 +209,7 @@ class Culvert:
     def _draw_defects(self) -> list[Defect]:
         cfg, P = self.config, self.profile.perimeter
         cam = cfg.camera
-        travel = cam.speed * (cam.frames - 1) / cam.fps
+        travel = forward_speed(cam) * (cam.frames - 1) / cam.fps
         y_lo, y_hi = cam.start + 1.0, min(cam.start + travel + 4.0, self.length - 0.5)
         out, inst = [], 1
         # Upper part of the wall (8 to 4 o'clock through 12), away from sediment and water.
@@ -226,7 +226,7 @@ class Culvert:
                               depth=cfg.defects.corrosion_loss, shape=shape, pits=pits))
             inst += 1
         # Poles stand ahead of the path's end: in view for the whole video, and a target for the tilt.
-        end = cam.start + travel * (0.25 if cam.trajectory == "pan" else 1.0)
+        end = cam.start + travel
         rng = _rng(cfg.seed, "poles")
         for _ in range(cfg.defects.poles):
             y_pole = float(rng.uniform(end + 0.6, min(end + 3.0, self.length - 0.3)))

@@ -71,18 +71,29 @@ ALBEDO = {"wall": (0.30, 0.29, 0.26), "joint": (0.18, 0.17, 0.15), "corrosion": 
 STEEL_WALL = (0.36, 0.37, 0.36)
 
 
+def _value_noise(points: np.ndarray, cell: float, seed: int) -> np.ndarray:
+    """(N, 3) world points -> (N,) smooth value noise in [0, 1) with features of ``cell`` metres: random
+    values at the corners of a cubic lattice (hashed from the seed), interpolated with smoothstep weights."""
+    q = points / cell
+    base = np.floor(q).astype(np.int64)
+    f = q - base
+    f = f * f * (3 - 2 * f)
+    out = np.zeros(len(points))
+    for corner in np.ndindex(2, 2, 2):
+        c = base + corner
+        h = (c[:, 0] * 73856093) ^ (c[:, 1] * 19349663) ^ (c[:, 2] * 83492791) ^ (seed * 2654435761)
+        h = (h ^ (h >> 13)) * 1274126177
+        value = ((h ^ (h >> 16)) & 0xFFFF) / 65536.0
+        weight = np.prod(np.where(np.array(corner, bool), f, 1 - f), axis=1)
+        out += weight * value
+    return out
+
+
 def _stains(points: np.ndarray, seed: int) -> np.ndarray:
-    """(N, 3) world points -> (N,) albedo multiplier in about [0.55, 1.35]: a sum of plane waves of random
-    direction and 0.5-40 cycles per metre, non-repeating at any scale that matters."""
-    rng = _rng(seed, "fast_stains")
-    k = 12
-    dirs = rng.normal(size=(k, 3))
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    freq = np.geomspace(0.5, 40.0, k) * 2 * np.pi
-    phase = rng.uniform(0, 2 * np.pi, k)
-    weight = 1.0 / np.sqrt(np.arange(1, k + 1))
-    waves = np.sin(points @ (dirs * freq[:, None]).T + phase) @ weight
-    return 0.95 + 0.4 * waves / weight.sum() * 2.2
+    """(N, 3) world points -> (N,) albedo multiplier in about [0.1, 3], mean about 1: large stains, mottling
+    and grain (value noise at 40, 8 and 2 cm, multiplied), non-repeating."""
+    big, mid, grain = (_value_noise(points, cell, seed + k) for k, cell in enumerate((0.4, 0.08, 0.02)))
+    return (0.3 + 1.2 * big) * (0.55 + 0.9 * mid) * (0.6 + 0.8 * grain)
 
 
 def shade(depth: np.ndarray, labels: np.ndarray, K: np.ndarray, c2w_gl: np.ndarray, config: SceneConfig,

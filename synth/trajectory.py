@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import SceneConfig, _rng
+from .config import SceneConfig, _rng, forward_speed
 from .geometry import Culvert
 
 
@@ -48,7 +48,7 @@ def camera_poses(config: SceneConfig, culvert: Culvert) -> np.ndarray:
     n = cam.frames
     t = np.arange(n) / cam.fps
     progress = t / t[-1] if n > 1 else np.zeros(1)
-    speed = cam.speed * (0.25 if cam.trajectory == "pan" else 1.0)
+    speed = forward_speed(cam)
     pos = np.stack([np.full(n, cam.lateral_offset), cam.start + speed * t, np.full(n, cam.camera_height)], -1)
     yaw = np.zeros(n)
     pitch = np.full(n, cam.pitch_deg)

@@ -21,7 +21,7 @@ class ProgressBar:
 
     def __init__(self, stream=sys.stderr, width: int = 30):
         self.stream, self.width = stream, width
-        self.stage, self.start = None, 0.0
+        self.stage, self.start, self.shown = None, 0.0, 0.0
 
     def __call__(self, stage: str, done: int, total: int) -> None:
         now = time.monotonic()
@@ -29,6 +29,9 @@ class ProgressBar:
             if self.stage is not None:
                 self.stream.write("\n")
             self.stage, self.start = stage, now
+        elif done < total and now - self.shown < 0.2:
+            return  # redraw at most five times a second
+        self.shown = now
         frac = done / total if total else 1.0
         bar = "#" * int(frac * self.width)
         rate = f" {(now - self.start) / done:.2f} s each" if done else ""

@@ -1,0 +1,193 @@
+"""Pair selection against the generator's true poses and depth, the real CCTV frames, and bad input."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from cipher.cipher_addon.core.conventions import project, unproject
+from cipher.cipher_addon.core.errors import InputError
+from cipher.cipher_addon.core.frames import open_source
+from cipher.cipher_addon.core.selection import SelectionConfig, SelectionRefused, select_pair
+from cipher.synth.config import SceneConfig, with_overrides
+from cipher.synth.dataset import generate
+
+from dataset_helpers import frame_truth, load
+
+REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"
+CIPHER = str(Path(sys.executable).parent / "cipher")
+PATHS = {"dolly": {}, "pan": {}, "tilt": {}, "rotation": {"trajectory": "pan", "speed": 0.0, "jitter_m": 0.0,
+                                                         "jitter_deg": 0.0}}
+
+
+@pytest.fixture(scope="session")
+def videos(tmp_path_factory):
+    """Fast-mode culverts (1.5 m, realistic camera), one per camera path, and a pure rotation."""
+    out = {}
+    for name, extra in PATHS.items():
+        config = with_overrides(SceneConfig(), {"trajectory": name if name != "rotation" else "pan",
+                                                "engine": "workbench", "frames": 40, "diameter": 1.5, "seed": 4,
+                                                **extra})
+        out[name] = tmp_path_factory.mktemp(name)
+        generate(config, out[name])
+    return out
+
+
+def shared_view(dataset: Path, a: int, b: int) -> float:
+    """Fraction of frame a's surface pixels that frame b sees too (same surface point, checked with depth)."""
+    tf, _, _, K = load(dataset)
+    fa, fb = tf["frames"][a], tf["frames"][b]
+    depth_a, _, _ = frame_truth(dataset, fa)
+    depth_b, _, _ = frame_truth(dataset, fb)
+    v, u = np.nonzero(depth_a > 0)
+    pts = unproject(depth_a[v, u], K, np.array(fa["transform_matrix"]), np.stack([u, v], 1).astype(float))
+    uv, z = project(pts, K, np.array(fb["transform_matrix"]))
+    ub, vb = np.rint(uv).T.astype(int)
+    inside = (z > 0) & (ub >= 0) & (ub < tf["w"]) & (vb >= 0) & (vb < tf["h"])
+    seen = np.zeros(len(pts), bool)
+    seen[inside] = np.abs(depth_b[vb[inside], ub[inside]] - z[inside]) < 0.02 * z[inside]
+    return seen.mean()
+
+
+@pytest.mark.parametrize("path", ["dolly", "pan", "tilt"])
+def test_the_chosen_pair_has_a_real_baseline_and_shared_view(videos, path):
+    selection = select_pair(open_source(videos[path]))
+    a, b = selection.pair
+    tf, _, _, _ = load(videos[path])
+    centres = np.array([f["transform_matrix"] for f in tf["frames"]])[:, :3, 3]
+    path_length = np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()
+    baseline = np.linalg.norm(centres[b] - centres[a])
+    assert baseline > 0.05 and baseline > 0.1 * path_length, (a, b, baseline, path_length)
+    assert shared_view(videos[path], a, b) > 0.5
+    assert selection.score is not None and selection.thresholds_mode == "fixed"
+
+
+def test_a_pure_rotation_is_refused(videos):
+    with pytest.raises(SelectionRefused, match="pure rotation"):
+        select_pair(open_source(videos["rotation"]))
+
+
+def test_pure_rotation_pairs_never_score(videos):
+    selection = select_pair(open_source(videos["pan"]))
+    tf, _, _, _ = load(videos["pan"])
+    centres = np.array([f["transform_matrix"] for f in tf["frames"]])[:, :3, 3]
+    for c in selection.candidates:
+        if c.score is not None:
+            assert np.linalg.norm(centres[c.b] - centres[c.a]) > 0.02
+
+
+def test_baselines_are_computed_exactly_as_defined(videos, tmp_path):
+    # An image folder with two black frames: the baselines work on the usable frames only.
+    images = sorted((videos["dolly"] / "images").glob("*.png"))[:21]
+    for k, src in enumerate(images):
+        img = cv2.imread(str(src))
+        if k in (0, 7):
+            img[:] = 0
+        cv2.imwrite(str(tmp_path / f"f{k}.png"), img)
+    source = open_source(tmp_path)
+    usable = [k for k in range(21) if k not in (0, 7)]
+    fl = select_pair(source, SelectionConfig(method="first-last"))
+    assert fl.pair == (usable[0], usable[-1]) and fl.skipped == {0: "black", 7: "black"}
+    q = select_pair(source, SelectionConfig(method="q1-q3"))
+    assert q.pair == (usable[round(0.25 * 18)], usable[round(0.75 * 18)])
+    r1, r2 = (select_pair(source, SelectionConfig(method="random", seed=s)).pair for s in (1, 1))
+    assert r1 == r2 and r1[0] < r1[1] and set(r1) <= set(usable)
+    assert len({select_pair(source, SelectionConfig(method="random", seed=s)).pair for s in range(6)}) > 1
+
+
+def test_auto_thresholds_rescue_a_video_the_fixed_ones_reject(videos):
+    source = open_source(videos["dolly"])
+    strict = dict(t_baseline=0.3, alpha=1.5)
+    with pytest.raises(SelectionRefused):
+        select_pair(source, SelectionConfig(thresholds="fixed", **strict))
+    selection = select_pair(source, SelectionConfig(thresholds="auto", **strict))
+    assert selection.thresholds_mode == "auto" and selection.thresholds["t_baseline"] < 0.3
+    assert selection.thresholds["t_parallax"] == SelectionConfig().t_parallax
+
+
+def test_burnt_in_overlay_matches_do_not_count(videos, tmp_path):
+    for src in sorted((videos["dolly"] / "images").glob("*.png")):
+        img = cv2.imread(str(src))
+        cv2.putText(img, "MH 1-193  12.40 m  2026-12-14", (6, 138), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (255, 255, 255), 1)
+        cv2.imwrite(str(tmp_path / src.name), img)
+    selection = select_pair(open_source(tmp_path))
+    assert sum(c.static for c in selection.candidates) > 100
+    a, b = selection.pair
+    tf, _, _, _ = load(videos["dolly"])
+    centres = np.array([f["transform_matrix"] for f in tf["frames"]])[:, :3, 3]
+    assert np.linalg.norm(centres[b] - centres[a]) > 0.1
+
+
+def test_real_cctv_gives_a_pair_or_a_clear_refusal_and_drops_the_overlay():
+    folder = REAL / "sewer_cctv_pan"
+    try:
+        selection = select_pair(open_source(folder))
+    except SelectionRefused as e:
+        assert "no pair" in str(e)
+        return
+    a, b = selection.pair
+    assert 0 <= a < b < 10
+    assert sum(c.static for c in selection.candidates) > 0
+
+
+def test_cli_writes_json_plot_and_frames(videos, tmp_path):
+    result = subprocess.run([CIPHER, "select", str(videos["tilt"]), "--json", str(tmp_path / "s.json"), "--plot",
+                             str(tmp_path / "s.png"), "--export", str(tmp_path / "pair"), "--quiet"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    data = json.loads((tmp_path / "s.json").read_text())
+    a, b = data["pair"]
+    assert f"pair: {a} {b}" in result.stdout and " s and " in result.stdout
+    assert data["parameters"]["features"] == "orb" and data["thresholds"]["alpha"] > 1
+    keys = {"a", "b", "flow", "beta", "theta", "matches", "inliers", "rejected", "score"}
+    assert data["candidates"] and all(keys <= set(c) for c in data["candidates"])
+    assert any(c["rejected"] for c in data["candidates"])
+    assert cv2.imread(str(tmp_path / "s.png")) is not None
+    exported = sorted((tmp_path / "pair").glob("*.png"))
+    assert len(exported) == 2
+    cap = cv2.VideoCapture(str(videos["tilt"] / "video.mp4"))
+    frames = [cap.read()[1] for _ in range(b + 1)]
+    assert np.array_equal(cv2.imread(str(exported[0])), frames[a])
+
+
+def _write_images(folder: Path, images) -> Path:
+    for k, img in enumerate(images):
+        cv2.imwrite(str(folder / f"{k}.png"), img)
+    return folder
+
+
+def _broken_video(folder: Path) -> Path:
+    (folder / "broken.mp4").write_bytes(b"\x00not a video" * 50)
+    return folder / "broken.mp4"
+
+
+def _empty_folder(folder: Path) -> Path:
+    (folder / "empty").mkdir()
+    return folder / "empty"
+
+
+NOISE = np.random.default_rng(0).integers(0, 255, (72, 128, 3), dtype=np.uint8)
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda d: d / "missing.mp4", "no such file"),
+    (_broken_video, "cannot open the video"),
+    (_empty_folder, "no images"),
+    (lambda d: _write_images(d, [np.full((72, 128, 3), 90, np.uint8)]), "fewer than two"),
+    (lambda d: _write_images(d, [np.zeros((72, 128, 3), np.uint8)] * 4), "fewer than two"),
+    (lambda d: _write_images(d, [NOISE] * 4), "identical"),
+])
+def test_bad_input_gives_one_clear_error(tmp_path, make, message):
+    target = make(tmp_path)
+    result = subprocess.run([CIPHER, "select", str(target), "--quiet"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2, result.stdout + result.stderr
+    assert message in result.stderr and "Traceback" not in result.stderr
+
+
+def test_importing_the_selection_cli_does_not_load_torch():
+    code = "import sys, cipher.cipher_addon.select_cli, cipher.cipher_addon.cli; print('torch' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
