@@ -64,8 +64,10 @@ class SelectionConfig:
     t_baseline: float = 0.02
     """T_baseline: smallest baseline beta, fraction of the diagonal."""
     alpha: float = 6.0
-    """alpha: the largest baseline is alpha * T_baseline. Measured on a 1.5 m culvert at 80 deg field of view:
-    beta reaches about 0.12 for a 1 m forward move, where the near walls zoom 2x and dense matching fails."""
+    """alpha: the largest baseline is alpha * T_baseline = 0.12. Measured on rendered 1.5 m culverts (80 deg
+    field of view, 256x144): beta is about 0.03 for a 15 cm forward move and 0.055 for 30 cm, and features stop
+    matching beyond about 40 cm; 0.12 lets pans (larger image motion for the same overlap) through while a
+    forward move never gets near the 1 m at which the near walls zoom 2x."""
     t_angle: float = 20.0
     """T_angle: largest in-plane rotation theta, degrees."""
     t_parallax: float = 0.0035

@@ -86,16 +86,32 @@ def test_baselines_are_computed_exactly_as_defined(videos, tmp_path):
         img = cv2.imread(str(src))
         if k in (0, 7):
             img[:] = 0
+        if k == 12:
+            img[:] = 255
+        if k == 20:
+            img = cv2.GaussianBlur(img, (0, 0), 6)
         cv2.imwrite(str(tmp_path / f"f{k}.png"), img)
     source = open_source(tmp_path)
-    usable = [k for k in range(21) if k not in (0, 7)]
+    usable = [k for k in range(21) if k not in (0, 7, 12, 20)]
     fl = select_pair(source, SelectionConfig(method="first-last"))
-    assert fl.pair == (usable[0], usable[-1]) and fl.skipped == {0: "black", 7: "black"}
+    assert fl.pair == (usable[0], usable[-1])
+    assert fl.skipped == {0: "black", 7: "black", 12: "over-exposed", 20: "motion-blurred"}
     q = select_pair(source, SelectionConfig(method="q1-q3"))
-    assert q.pair == (usable[round(0.25 * 18)], usable[round(0.75 * 18)])
+    n = len(usable)
+    assert q.pair == (usable[round(0.25 * (n - 1))], usable[round(0.75 * (n - 1))])
     r1, r2 = (select_pair(source, SelectionConfig(method="random", seed=s)).pair for s in (1, 1))
     assert r1 == r2 and r1[0] < r1[1] and set(r1) <= set(usable)
     assert len({select_pair(source, SelectionConfig(method="random", seed=s)).pair for s in range(6)}) > 1
+
+
+def test_cancelling_stops_the_work(videos):
+    from cipher.cipher_addon.core.errors import Cancelled
+
+    seen = []
+    with pytest.raises(Cancelled):
+        select_pair(open_source(videos["dolly"]), progress=lambda stage, done, total: seen.append(stage) or
+                    stage != "pairs")
+    assert "features" in seen
 
 
 def test_auto_thresholds_rescue_a_video_the_fixed_ones_reject(videos):
