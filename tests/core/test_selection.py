@@ -65,6 +65,16 @@ def test_the_chosen_pair_has_a_real_baseline_and_shared_view(videos, path):
     assert selection.score is not None and selection.thresholds_mode == "fixed"
 
 
+@pytest.mark.parametrize("options", [dict(features="sift"), dict(flow="dis")])
+def test_sift_and_dense_flow_options_choose_a_real_baseline_too(videos, options):
+    selection = select_pair(open_source(videos["dolly"]), SelectionConfig(**options))
+    a, b = selection.pair
+    tf, _, _, _ = load(videos["dolly"])
+    centres = np.array([f["transform_matrix"] for f in tf["frames"]])[:, :3, 3]
+    assert np.linalg.norm(centres[b] - centres[a]) > 0.1
+    assert selection.config["features"] == options.get("features", "orb")
+
+
 def test_a_pure_rotation_is_refused(videos):
     with pytest.raises(SelectionRefused, match="pure rotation"):
         select_pair(open_source(videos["rotation"]))
