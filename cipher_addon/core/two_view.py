@@ -1,0 +1,103 @@
+"""Two-view geometry: matches, relative pose and triangulation (OpenCV + numpy; no bpy, no torch).
+
+Relative pose convention (OpenCV camera axes, see ``conventions``): a point X_a in camera a's coordinates is
+X_b = R @ X_a + t in camera b's, with |t| = 1 (two views fix the translation only up to scale).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .errors import CipherError
+
+
+class ReconstructionError(CipherError):
+    """Two views that cannot be reconstructed (too few matches, degenerate motion); the message says why."""
+
+
+@dataclass
+class RelativePose:
+    """R (3, 3), unit t (3,), and the (M, 2) pixel matches in a and b that support it."""
+    R: np.ndarray
+    t: np.ndarray
+    points_a: np.ndarray
+    points_b: np.ndarray
+
+
+def match_features(grey_a: np.ndarray, grey_b: np.ndarray, max_features: int = 4000, ratio: float = 0.8):
+    """SIFT matches between two uint8 grey images (contrast normalised with CLAHE first), ratio test plus
+    cross-check -> ((M, 2), (M, 2)) float64 pixel coordinates."""
+    clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
+    sift = cv2.SIFT_create(nfeatures=max_features, contrastThreshold=0.01)
+    ka, da = sift.detectAndCompute(clahe.apply(grey_a), None)
+    kb, db = sift.detectAndCompute(clahe.apply(grey_b), None)
+    if da is None or db is None or len(ka) < 8 or len(kb) < 8:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    bf = cv2.BFMatcher(cv2.NORM_L2)
+    fwd = [m[0] for m in bf.knnMatch(da, db, k=2) if len(m) == 2 and m[0].distance < ratio * m[1].distance]
+    if not fwd:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    ia = np.array([m.queryIdx for m in fwd])
+    ib = np.array([m.trainIdx for m in fwd])
+    back = np.array([m.trainIdx for m in bf.match(db[ib], da)])
+    keep = back == ia
+    pa = np.array([ka[i].pt for i in ia[keep]], float)
+    pb = np.array([kb[i].pt for i in ib[keep]], float)
+    return pa, pb
+
+
+def relative_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, threshold_px: float = 1.0,
+                  min_inliers: int = 30) -> RelativePose:
+    """Essential matrix by MAGSAC++ on (M, 2) pixel matches, then the cheirality-checked decomposition.
+    Raises ``ReconstructionError`` naming the problem instead of OpenCV's exceptions."""
+    if len(points_a) < max(min_inliers, 5):
+        raise ReconstructionError(f"only {len(points_a)} matches between the two frames (need {min_inliers})")
+    try:
+        E, mask = cv2.findEssentialMat(points_a, points_b, K, cv2.USAC_MAGSAC, 0.9999, threshold_px)
+        if E is None or E.shape != (3, 3):
+            raise ReconstructionError("no essential matrix fits the matches (degenerate motion or scene)")
+        inliers, R, t, mask = cv2.recoverPose(E, points_a, points_b, K, mask=mask)
+    except cv2.error as e:
+        raise ReconstructionError(f"pose estimation failed: {e.err}") from None
+    mask = mask.ravel() > 0
+    if inliers < min_inliers:
+        raise ReconstructionError(f"only {inliers} matches agree with one camera motion (need {min_inliers})")
+    return RelativePose(R, t.ravel() / np.linalg.norm(t), points_a[mask], points_b[mask])
+
+
+def triangulate(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray):
+    """Linear triangulation of (M, 2) matches -> ((M, 3) points in camera a's coordinates, (M,) parallax
+    angle in degrees, (M,) largest reprojection error in pixels, (M,) bool in front of both cameras)."""
+    P_a = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
+    P_b = K @ np.hstack([R, t.reshape(3, 1)])
+    Xh = cv2.triangulatePoints(P_a, P_b, points_a.T.astype(float), points_b.T.astype(float))
+    X = (Xh[:3] / Xh[3]).T
+    X_b = X @ R.T + t
+    ray_a = X / np.linalg.norm(X, axis=1, keepdims=True)
+    ray_b = (X - (-R.T @ t)) / np.linalg.norm(X - (-R.T @ t), axis=1, keepdims=True)
+    parallax = np.degrees(np.arccos(np.clip(np.sum(ray_a * ray_b, axis=1), -1, 1)))
+    proj_a = X @ K.T
+    proj_b = X_b @ K.T
+    err_a = np.linalg.norm(proj_a[:, :2] / proj_a[:, 2:] - points_a, axis=1)
+    err_b = np.linalg.norm(proj_b[:, :2] / proj_b[:, 2:] - points_b, axis=1)
+    return X, parallax, np.maximum(err_a, err_b), (X[:, 2] > 0) & (X_b[:, 2] > 0)
+
+
+def relative_from_poses(w2c_a: np.ndarray, w2c_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(4, 4) OpenCV world-to-camera matrices -> (R, t) with X_b = R X_a + t (t not normalised)."""
+    R = w2c_b[:3, :3] @ w2c_a[:3, :3].T
+    return R, w2c_b[:3, 3] - R @ w2c_a[:3, 3]
+
+
+def rotation_error_deg(R_est: np.ndarray, R_true: np.ndarray) -> float:
+    """Angle of R_est^T R_true, degrees."""
+    c = (np.trace(R_est.T @ R_true) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
+
+
+def direction_error_deg(t_est: np.ndarray, t_true: np.ndarray) -> float:
+    """Angle between two translation directions, degrees."""
+    c = np.dot(t_est, t_true) / (np.linalg.norm(t_est) * np.linalg.norm(t_true))
+    return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
