@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export BLENDER_USER_RESOURCES ?= $(CURDIR)/.venv/blender-user
 export MESA_SHADER_CACHE_DIR ?= $(CURDIR)/.venv/mesa-cache
 
-.PHONY: setup demo test test-quick bench clean
+.PHONY: setup demo test test-quick bench bench-select clean
 
 $(BIN)/cipher: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -25,8 +25,21 @@ test: setup
 test-quick: setup
 	$(BIN)/python -m pytest -q -m "not slow"
 
+# The generator's tests again on Blender 4.5 LTS (the add-on declares 4.2+; 5.0 changed the compositor and more).
+VENV45 := .venv45
+$(VENV45)/bin/python:
+	$(PY) -m venv $(VENV45)
+	$(VENV45)/bin/pip install --quiet bpy==4.5.17 numpy==1.26.4 opencv-python-headless==4.11.0.86 av==18.1.1 pytest==9.2.0
+	$(VENV45)/bin/pip install --quiet --no-deps -e .
+
+test-blender45: $(VENV45)/bin/python
+	$(VENV45)/bin/python -m pytest -q tests/synth
+
 bench: setup
 	$(BIN)/python bench/bench_synth.py
 
+bench-select: setup
+	$(BIN)/python bench/bench_select.py
+
 clean:
-	rm -rf $(VENV) out dist *.egg-info
+	rm -rf $(VENV) $(VENV45) out dist *.egg-info
