@@ -16,6 +16,13 @@ if __package__ in (None, ""):  # run as a script (by a Blender executable): impo
     sys.modules["cipher"] = _module = importlib.util.module_from_spec(_spec)
     _spec.loader.exec_module(_module)
     __package__ = "cipher.synth"
+    _missing = [name for name, module in (("opencv-python-headless", "cv2"), ("av", "av"))
+                if importlib.util.find_spec(module) is None]
+    if _missing:  # Blender's own Python ships numpy only
+        print(f"cipher synth: error: this Python ({sys.executable}) lacks {', '.join(_missing)}; install them "
+              f"into it with: {sys.executable} -m pip install numpy==1.26.4 opencv-python-headless==4.11.0.86 "
+              f"av==18.1.1", file=sys.stderr)
+        sys.exit(2)
 
 from ..cipher_addon.core.errors import CipherError, ConfigError  # noqa: E402
 from ..cipher_addon.core.progress import ProgressBar  # noqa: E402
