@@ -44,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     for section, name, f in flat_fields():
         typ = str(f.type)
         flags = ["--" + name.replace("_", "-")] + ALIASES.get(name, [])
-        kwargs = {"dest": name, "default": None, "help": f.metadata["help"]}
+        kwargs = {"dest": name, "default": None, "help": f.metadata["help"].replace("%", "%%")}
         if "bool" in typ:
             parser.add_argument(*flags, action=argparse.BooleanOptionalAction, **kwargs)
             continue

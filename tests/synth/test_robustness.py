@@ -149,3 +149,10 @@ def test_invalid_values_raise_config_errors_in_the_api():
         resolve(with_overrides(SceneConfig(), {"fps": -1.0}))
     with pytest.raises(ConfigError, match="shape"):
         resolve(with_overrides(SceneConfig(), {"shape": "oval"}))
+
+
+@pytest.mark.parametrize("command", [["synth"], ["select"], ["demo"], []])
+def test_every_command_prints_its_help(command):
+    result = subprocess.run([str(Path(sys.executable).parent / "cipher"), *command, "--help"], capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 0 and "usage: cipher" in result.stdout, result.stderr
