@@ -37,10 +37,12 @@ class FrameSource:
     def kind(self) -> str:
         return "video" if self.video is not None else "images"
 
-    def frames(self) -> Iterator[tuple[int, np.ndarray]]:
-        """Yield (index, uint8 RGB (H, W, 3)) for every frame, decoding each once."""
+    def frames(self, grey: bool = False) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield (index, uint8 RGB (H, W, 3), or (H, W) grey with ``grey``) for every frame, decoding each
+        once."""
         import cv2
 
+        convert = (lambda bgr: cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)) if grey else (lambda bgr: bgr[..., ::-1])
         if self.video is not None:
             cap = cv2.VideoCapture(str(self.video))
             if not cap.isOpened():
@@ -51,7 +53,7 @@ class FrameSource:
                     ok, bgr = cap.read()
                     if not ok:
                         break
-                    yield index, bgr[..., ::-1]
+                    yield index, convert(bgr)
                     index += 1
             finally:
                 cap.release()
@@ -67,7 +69,7 @@ class FrameSource:
                 raise InputError(f"{path}: size {bgr.shape[1]}x{bgr.shape[0]} differs from the first frame's "
                                  f"{shape[1]}x{shape[0]}")
             shape = bgr.shape
-            yield index, bgr[..., ::-1]
+            yield index, convert(bgr)
 
     def frame_time(self, index: int) -> float | None:
         """Seconds from the start of the video, when the frame rate is known."""

@@ -85,7 +85,7 @@ class SelectionConfig:
     (1, 2, 3, 4, 5, 6, 8, 11, 14, ...): cost linear in video length, fine steps where baselines are small."""
     patience: int = 3
     """From each frame, pairs with later frames are tried until this many in a row fail to match."""
-    max_candidates: int = 150
+    max_candidates: int = 100
     """Longer videos are strided: every ceil(usable frames / max_candidates)-th usable frame is a candidate."""
     overlay_std: float = 2.0
     """Pixels whose grey level varies less than this over the video (std, 0-255) are a static overlay."""
@@ -118,13 +118,18 @@ class Candidate:
     """Matches dropped because they stayed put while the scene moved (burnt-in overlays)."""
     matches: int = 0
     inliers: int = 0
-    flow: float = 0.0
-    beta: float = 0.0
-    theta: float = 0.0
-    parallax: float = 0.0
-    parallax_ratio: float = 0.0
+    beta: float | None = None
+    theta: float | None = None
+    flow: float | None = None
+    """Measured only for pairs within the baseline and rotation bounds (None: not needed)."""
+    parallax: float | None = None
+    parallax_ratio: float | None = None
     score: float | None = None
     rejected: str | None = None
+    _pending: tuple | None = field(default=None, repr=False, compare=False)
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if not f.name.startswith("_")}
 
 
 @dataclass
@@ -147,7 +152,7 @@ class Selection:
                 "frame_count": self.frame_count, "thresholds": self.thresholds,
                 "thresholds_mode": self.thresholds_mode, "parameters": self.config,
                 "skipped_frames": {str(k): v for k, v in self.skipped.items()}, "candidate_stride": self.stride,
-                "candidates": [dataclasses.asdict(c) for c in self.candidates]}
+                "candidates": [c.to_dict() for c in self.candidates]}
 
 
 # ------------------------------------------------------------------------------------------------ frames
@@ -229,6 +234,8 @@ def _match(fa: _Frame, fb: _Frame, cfg: SelectionConfig) -> tuple[np.ndarray, np
 
 
 def _measure(fa: _Frame, fb: _Frame, cfg: SelectionConfig, diag: float) -> Candidate:
+    """Matches, inliers, beta and theta of a pair; flow and parallax wait for ``_complete`` (only pairs
+    that pass the cheap tests need them)."""
     c = Candidate(fa.index, fb.index)
     pa, pb = _match(fa, fb, cfg)
     if len(pa):
@@ -253,9 +260,17 @@ def _measure(fa: _Frame, fb: _Frame, cfg: SelectionConfig, diag: float) -> Candi
     A, _ = cv2.estimateAffinePartial2D(pa, pb, method=cv2.RANSAC, ransacReprojThreshold=0.01 * diag)
     c.theta = 0.0 if A is None else float(abs(np.degrees(np.arctan2(A[1, 0], A[0, 0]))))
     c.beta = float(np.median(np.linalg.norm(pb - pa, axis=1)) / diag)
-    c.flow = _flow(fa, fb, pa, pb, cfg) / diag
-    c.parallax, c.parallax_ratio = _parallax(pa, pb, F, diag)
+    c._pending = (fa, fb, pa, pb, F, cfg, diag)
     return c
+
+
+def _complete(c: Candidate) -> None:
+    """Measure the flow and parallax of a candidate that ``_measure`` left pending."""
+    if c._pending is not None:
+        fa, fb, pa, pb, F, cfg, diag = c._pending
+        c.flow = _flow(fa, fb, pa, pb, cfg) / diag
+        c.parallax, c.parallax_ratio = _parallax(pa, pb, F, diag)
+        c._pending = None
 
 
 def _parallax(pa: np.ndarray, pb: np.ndarray, F: np.ndarray, diag: float) -> tuple[float, float]:
@@ -294,21 +309,23 @@ def _judge(c: Candidate, t: dict) -> None:
     c.score = None
     if c.rejected in ("too few matches", "too few inliers"):
         return
-    checks = [(c.flow >= t["t_flow"], "flow below T_flow"),
-              (c.beta >= t["t_baseline"], "baseline below T_baseline"),
-              (c.beta <= t["alpha"] * t["t_baseline"], "baseline above alpha * T_baseline"),
-              (c.theta <= t["t_angle"], "rotation above T_angle"),
-              (c.parallax >= t["t_parallax"] and c.parallax_ratio >= t["t_parallax_ratio"],
+    checks = [(lambda: c.beta >= t["t_baseline"], "baseline below T_baseline"),
+              (lambda: c.beta <= t["alpha"] * t["t_baseline"], "baseline above alpha * T_baseline"),
+              (lambda: c.theta <= t["t_angle"], "rotation above T_angle"),
+              (lambda: _complete(c) or c.flow >= t["t_flow"], "flow below T_flow"),
+              (lambda: c.parallax >= t["t_parallax"] and c.parallax_ratio >= t["t_parallax_ratio"],
                "no parallax (close to a pure rotation)")]
-    c.rejected = next((why for ok, why in checks if not ok), None)
+    c.rejected = next((why for ok, why in checks if not ok()), None)
     if c.rejected is None:
         c.score = c.beta / (t["alpha"] * t["t_baseline"]) + (1 - c.theta / t["t_angle"])
 
 
 def _auto_thresholds(cands: list[Candidate], fixed: dict) -> dict | None:
     """Thresholds from the video's own statistics, over the pairs that match reliably and have parallax."""
-    ok = [c for c in cands if c.inliers > 0 and c.parallax >= fixed["t_parallax"]
-          and c.parallax_ratio >= fixed["t_parallax_ratio"]]
+    reliable = [c for c in cands if c.beta is not None]
+    for c in reliable:
+        _complete(c)
+    ok = [c for c in reliable if c.parallax >= fixed["t_parallax"] and c.parallax_ratio >= fixed["t_parallax_ratio"]]
     if not ok:
         return None
     beta = np.array([c.beta for c in ok])
@@ -384,6 +401,8 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
         summary = ", ".join(f"{n} {why}" for why, n in sorted(reasons.items(), key=lambda r: -r[1]))
         raise SelectionRefused(f"{source.path}: no pair of frames is informative and matches reliably "
                                f"({len(cands)} pairs: {summary})")
+    for c in cands:
+        c._pending = None  # let the frames go
     best = max(scored, key=lambda c: (c.score, c.inliers))
     base.update(thresholds=thresholds, thresholds_mode=mode)
     return Selection((best.a, best.b), "cipher", best.score, (source.frame_time(best.a), source.frame_time(best.b)),
@@ -412,13 +431,13 @@ def _decode(source: FrameSource, cfg: SelectionConfig, progress: Progress | None
     -> ({index: grey}, {index: why skipped}, frames read, (h, w) of the analysis images)."""
     raw, skipped, sharpness = {}, {}, {}
     count, shape = 0, None
-    for index, rgb in source.frames():
+    for index, full in source.frames(grey=True):
         count += 1
         if shape is None:
-            h, w = rgb.shape[:2]
+            h, w = full.shape
             width = min(cfg.analysis_width, w)
             shape = (max(1, round(h * width / w)), width)
-        grey = cv2.cvtColor(cv2.resize(rgb, shape[::-1], interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
+        grey = cv2.resize(full, shape[::-1], interpolation=cv2.INTER_AREA)
         why, sharp = _quality(grey)
         if why:
             skipped[index] = why
