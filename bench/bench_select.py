@@ -138,8 +138,9 @@ class ArraySource:
     def __init__(self, frames: list[np.ndarray], name: str):
         self.frames_, self.path, self.count, self.fps = frames, Path(name), len(frames), None
 
-    def frames(self):
-        yield from enumerate(self.frames_)
+    def frames(self, grey: bool = False):
+        for index, rgb in enumerate(self.frames_):
+            yield index, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if grey else rgb
 
     def frame_time(self, index):
         return None

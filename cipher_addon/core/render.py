@@ -1,0 +1,366 @@
+"""Differentiable 3D Gaussian splatting rasteriser in plain torch (3DGS, Kerbl et al. 2023).
+
+Runs on whatever device the input tensors are on (CPU or CUDA); no compiled extensions. This is the only core
+module that imports torch.
+
+Camera conventions are those of ``conventions``: ``w2c`` (4, 4) world-to-camera in OpenCV axes (x right, y down,
+looking down +z), ``K`` (3, 3) in the pixel-centre convention (pixel (u, v) = (0, 0) is the centre of the top-left
+pixel, so pixel column i, row j sits at u = i, v = j), depth is camera z.
+
+Method, per Gaussian i (all differentiable through torch ops):
+- 3D covariance ``Sigma = R S S^T R^T``, R from the normalised (w, x, y, z) quaternion (local-to-world), S =
+  diag(scales) (standard deviations).
+- Camera point ``t = W mu + w`` (``W``, ``w`` the rotation and translation of ``w2c``); Gaussians with
+  ``t_z <= near`` are culled.
+- EWA projection: ``Sigma2D = J W Sigma W^T J^T + 0.3 I``, with J the Jacobian of the perspective projection
+  ``(u, v) = K[:2] (x/z, y/z, 1)`` at t. The 0.3 px^2 added to the diagonal is the low-pass dilation of the
+  reference implementation (each splat is at least about one pixel wide, so it cannot fall between pixel
+  centres); as there, the opacity is *not* rescaled to compensate. Unlike the reference, the Jacobian's x/z and
+  y/z are not clamped to 1.3 times the field of view.
+- Per-pixel weight ``alpha_i = min(0.99, o_i exp(-0.5 d^T Sigma2D^-1 d))``, d the offset from the projected mean;
+  a Gaussian contributes to a pixel only where ``alpha_i >= 1/255`` and the pixel lies within its 3-sigma
+  ellipse (``d^T Sigma2D^-1 d <= 9``). That cut-off is exact and tile-independent (the reference CUDA code cuts at
+  the tile-aligned square around its 3-sigma circle instead); Gaussians none of whose such pixels lie in the
+  image are culled.
+- Front-to-back compositing sorted by camera z (ties by index): ``C = sum_i c_i alpha_i T_i + T_final bg`` with
+  ``T_i = prod_{j<i} (1 - alpha_j)``. Early termination as in the reference: the first Gaussian that would bring
+  the transmittance below ``t_min`` (1e-4) and all behind it are left out (``t_min=0`` disables it).
+
+Outputs: ``rgb`` (H, W, 3) with the background added with the remaining transmittance; ``alpha`` (H, W) =
+``1 - T_final``; ``depth`` (H, W) = ``sum_i w_i z_i / alpha`` (w_i = alpha_i T_i, z_i the camera z of the
+Gaussian's mean), i.e. *normalised* by the accumulated alpha where alpha > 0 and 0 ("no surface") elsewhere;
+``depth_acc`` (H, W) = ``sum_i w_i z_i`` un-normalised; ``features`` (H, W, F) = ``sum_i w_i f_i`` (no background)
+when features are given; ``visible`` (N,) bool, the Gaussians that survived culling.
+
+Implementation: the image is cut into ``tile`` x ``tile`` pixel tiles; every (tile, Gaussian) pair whose
+cut-off bounding box overlaps the tile is listed, sorted by tile then depth. The lists are consumed ``chunk``
+Gaussians at a time for all tiles together (at most ``budget`` pixel-Gaussian entries per call): each call
+computes a dense (tiles, pixels, chunk) block of alphas (the Mahalanobis form as one matmul of per-pixel monomials
+with per-Gaussian coefficients), the transmittance with ``cumprod`` and the composite with a batched matmul,
+carrying the transmittance to the next chunk. Tiles drop out when their list is used up or all their pixels have
+terminated. The backward is written by hand (``_Composite``) and recomputes the alphas, so memory stays
+O(pairs), not O(pixels x pairs); ``fused=False`` runs the same maths through plain autograd instead.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+SH_C0 = 0.28209479177387814
+SH_C1 = 0.4886025119029199
+SH_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396)
+SH_C3 = (-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154, -0.4570457994644658,
+         1.445305721320277, -0.5900435899266435)
+
+LOW_PASS = 0.3
+"""px^2 added to the diagonal of every projected covariance (the reference's dilation)."""
+ALPHA_MIN = 1.0 / 255.0
+ALPHA_MAX = 0.99
+CUTOFF_SIGMA2 = 9.0
+"""Squared Mahalanobis radius (3 sigma) beyond which a Gaussian does not touch a pixel."""
+
+
+def sh_to_colour(sh: torch.Tensor, dirs: torch.Tensor, degree: int | None = None, clamp: bool = True) -> torch.Tensor:
+    """View-dependent colour from spherical harmonics, as in 3DGS (real SH up to degree 3, its sign convention).
+
+    ``sh`` (N, K, 3), K = (d + 1)^2 with d <= 3 (``sh[:, 0]`` the DC term); ``dirs`` (N, 3) viewing directions
+    (camera centre to Gaussian, world frame; normalised here). ``degree`` limits the degree used (default: all of
+    ``sh``). Returns (N, 3) = 0.5 + sum of the SH terms, clamped at 0 from below (as in 3DGS) when ``clamp``."""
+    k = sh.shape[-2]
+    deg = int(round(math.sqrt(k))) - 1
+    if (deg + 1) ** 2 != k or deg > 3:
+        raise ValueError(f"sh must have (d+1)^2 coefficients with d <= 3, got {k}")
+    deg = deg if degree is None else min(int(degree), deg)
+    res = SH_C0 * sh[..., 0, :]
+    if deg > 0:
+        d = dirs / dirs.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        x, y, z = d[..., 0:1], d[..., 1:2], d[..., 2:3]
+        res = res - SH_C1 * y * sh[..., 1, :] + SH_C1 * z * sh[..., 2, :] - SH_C1 * x * sh[..., 3, :]
+        if deg > 1:
+            xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
+            res = (res + SH_C2[0] * xy * sh[..., 4, :] + SH_C2[1] * yz * sh[..., 5, :]
+                   + SH_C2[2] * (2.0 * zz - xx - yy) * sh[..., 6, :] + SH_C2[3] * xz * sh[..., 7, :]
+                   + SH_C2[4] * (xx - yy) * sh[..., 8, :])
+            if deg > 2:
+                res = (res + SH_C3[0] * y * (3.0 * xx - yy) * sh[..., 9, :] + SH_C3[1] * xy * z * sh[..., 10, :]
+                       + SH_C3[2] * y * (4.0 * zz - xx - yy) * sh[..., 11, :]
+                       + SH_C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy) * sh[..., 12, :]
+                       + SH_C3[4] * x * (4.0 * zz - xx - yy) * sh[..., 13, :]
+                       + SH_C3[5] * z * (xx - yy) * sh[..., 14, :] + SH_C3[6] * x * (xx - 3.0 * yy) * sh[..., 15, :])
+    res = res + 0.5
+    return res.clamp_min(0.0) if clamp else res
+
+
+def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    """(N, 4) (w, x, y, z) quaternions (normalised here) -> (N, 3, 3) rotation matrices."""
+    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ], dim=-1).reshape(q.shape[:-1] + (3, 3))
+
+
+def project_gaussians(means, scales, rotations, K, w2c):
+    """EWA projection. Returns (camera points (N, 3), pixel means (N, 2), 2D covariances (N, 2, 2) with the
+    low-pass dilation). Valid only where camera z > 0."""
+    W, wt = w2c[:3, :3], w2c[:3, 3]
+    t = means @ W.T + wt
+    z = t[:, 2]
+    zs = torch.where(z.abs() > 1e-12, z, torch.ones_like(z))   # keeps culled points finite
+    xn, yn = t[:, 0] / zs, t[:, 1] / zs
+    uv = torch.stack([xn, yn], -1) @ K[:2, :2].T + K[:2, 2]
+    zero = torch.zeros_like(zs)
+    dn = torch.stack([1 / zs, zero, -xn / zs, zero, 1 / zs, -yn / zs], -1).reshape(-1, 2, 3)
+    J = K[:2, :2] @ dn                                           # (N, 2, 3)
+    M = quaternion_to_matrix(rotations) * scales[:, None, :]     # R S
+    A = J @ W @ M                                                # (N, 2, 3)
+    cov = A @ A.transpose(1, 2) + LOW_PASS * torch.eye(2, dtype=A.dtype, device=A.device)
+    return t, uv, cov
+
+
+def _composite_plain(Psi, op, attrs, T0, R0, phi6, t_min):
+    """One chunk of tiles, plain differentiable torch (the readable form of ``_Composite``; also its check).
+
+    Psi (G, L, 6): per Gaussian the coefficients of -0.5 d^T Sigma2D^-1 d as a quadratic in the pixel offset from
+    the tile centre, ``phi6`` (P, 6) = (x^2, x y, y^2, x, y, 1) of those offsets; op (G, L) opacities (0 for
+    padding); attrs (G, L, C) what is composited; T0 (G, P) the transmittance in front; R0 (G, P) the same without
+    early termination (the product of every 1 - alpha in front: once below t_min the pixel is done). Returns the
+    composite (G, P, C), the transmittance left (G, P) and R (G, P, no gradient)."""
+    power = torch.matmul(phi6, Psi.transpose(1, 2))              # (G, P, L)
+    ok = power >= -0.5 * CUTOFF_SIGMA2
+    a_raw = op[:, None, :] * torch.exp(power.clamp(min=-0.5 * CUTOFF_SIGMA2 - 1.0))
+    ok = ok & (a_raw >= ALPHA_MIN)
+    alpha = torch.where(ok, a_raw.clamp(max=ALPHA_MAX), torch.zeros_like(a_raw))
+    with torch.no_grad():
+        raw = torch.cumprod(1.0 - alpha, dim=-1) * R0[..., None]
+    if t_min > 0:
+        alpha = torch.where(raw >= t_min, alpha, torch.zeros_like(alpha))
+    trans = torch.cumprod(1.0 - alpha, dim=-1)                    # inclusive
+    excl = torch.cat([torch.ones_like(trans[..., :1]), trans[..., :-1]], dim=-1)
+    w = alpha * excl * T0[..., None]
+    return torch.bmm(w, attrs), T0 * trans[..., -1], raw[..., -1]
+
+
+def _alphas(Psi, op, R0, phi6, t_min):
+    """Forward of ``_Composite`` up to the weights (no autograd): (e, a_raw, grad mask, alpha, 1 - alpha,
+    inclusive transmittance, R)."""
+    power = torch.matmul(phi6, Psi.transpose(1, 2))
+    ok = power >= -0.5 * CUTOFF_SIGMA2
+    e = power.clamp_(min=-0.5 * CUTOFF_SIGMA2 - 1.0).exp_()     # masked beyond; no slow denormals
+    a_raw = e * op[:, None, :]
+    ok &= a_raw >= ALPHA_MIN
+    alpha = a_raw.clamp(max=ALPHA_MAX).mul_(ok)
+    om = 1.0 - alpha
+    trans = torch.cumprod(om, dim=-1)
+    R = trans[..., -1] * R0
+    if t_min > 0:
+        keep = trans * R0[..., None] >= t_min
+        if not keep.all():
+            ok &= keep
+            alpha.mul_(keep)
+            om = 1.0 - alpha
+        trans = torch.cumprod(om, dim=-1)
+    ok &= a_raw < ALPHA_MAX                                       # the clamp passes no gradient
+    return e, a_raw, ok, alpha, om, trans, R
+
+
+class _Composite(torch.autograd.Function):
+    """``_composite_plain`` with a hand-written backward that recomputes the alphas (memory stays O(inputs))."""
+
+    @staticmethod
+    def forward(ctx, Psi, op, attrs, T0, R0, phi6, t_min):
+        e, a_raw, ok, alpha, om, trans, R = _alphas(Psi, op, R0, phi6, t_min)
+        last = trans[..., -1].clone()
+        excl = torch.cat([torch.ones_like(trans[..., :1]), trans[..., :-1]], dim=-1)
+        u = excl.mul_(alpha)                                      # alpha_i prod_{j<i} (1 - alpha_j)
+        out = torch.bmm(u, attrs).mul_(T0[..., None])
+        ctx.save_for_backward(Psi, op, attrs, T0, R0, phi6)
+        ctx.t_min = t_min
+        ctx.mark_non_differentiable(R)
+        return out, T0 * last, R
+
+    @staticmethod
+    def backward(ctx, gout, gT, _gR):
+        Psi, op, attrs, T0, R0, phi6 = ctx.saved_tensors
+        e, a_raw, ok, alpha, om, trans, _ = _alphas(Psi, op, R0, phi6, ctx.t_min)
+        last = trans[..., -1]
+        excl = torch.cat([torch.ones_like(trans[..., :1]), trans[..., :-1]], dim=-1)
+        del trans
+        u = alpha.mul_(excl)
+        if gout is None:
+            gout = torch.zeros(u.shape[:2] + attrs.shape[-1:], dtype=u.dtype, device=u.device)
+        if gT is None:
+            gT = torch.zeros_like(T0)
+        T0e = T0[..., None]
+        g_attrs = torch.bmm(u.transpose(1, 2), gout * T0e)
+        gw = torch.bmm(gout, attrs.transpose(1, 2))               # (G, P, L): colour_i . gout
+        ugw = u * gw
+        cs = torch.cumsum(ugw, dim=-1)
+        tot = cs[..., -1:].clone()
+        gT0 = tot[..., 0] + gT * last
+        # d/d alpha_i: T0 [excl_i gw_i - sum_{j>i} u_j gw_j / (1 - alpha_i)] - gT T_out / (1 - alpha_i)
+        behind = cs.neg_().add_(tot).mul_(T0e).add_((gT * T0 * last)[..., None])
+        ga = excl.mul_(gw).mul_(T0e).sub_(behind.div_(om)).mul_(ok)
+        g_op = (ga * e).sum(dim=1)
+        gpower = ga.mul_(a_raw)
+        g_Psi = torch.matmul(gpower.transpose(1, 2), phi6)
+        return g_Psi, g_op, g_attrs, gT0, None, None, None
+
+
+def _quadratic(ml, conic):
+    """Coefficients Psi (..., 6) of power(p) = -0.5 (p - m)^T Q (p - m) in phi6 = (x^2, x y, y^2, x, y, 1)."""
+    a, b, c = conic.unbind(-1)
+    mx, my = ml.unbind(-1)
+    lx, ly = a * mx + b * my, b * mx + c * my
+    return torch.stack([-0.5 * a, -b, -0.5 * c, lx, ly, -0.5 * (mx * lx + my * ly)], -1)
+
+
+def render(means, scales, rotations, opacities, colours, K, w2c, width, height, features=None, background=None,
+           near=0.01, t_min=1e-4, tile=16, chunk=32, budget=1 << 22, fused=True):
+    """Render Gaussians into an image (see the module docstring for the exact method and outputs).
+
+    means (N, 3), scales (N, 3) linear std devs, rotations (N, 4) (w, x, y, z), opacities (N,) in [0, 1], colours
+    (N, 3), features (N, F) or None: torch tensors (their dtype and device are used). K (3, 3), w2c (4, 4) OpenCV:
+    tensors or arrays. background: (3,) colour or None (black). Returns a dict of tensors: rgb (H, W, 3), depth
+    (H, W) (alpha-normalised), depth_acc (H, W), alpha (H, W), features (H, W, F) if given, visible (N,).
+
+    Tuning: ``tile`` px square tiles; each tile's depth-sorted list is taken ``chunk`` Gaussians at a time, all
+    tiles together (at most ``budget`` pixel-Gaussian entries per step); tiles whose pixels are all done (early
+    termination) or whose list is used up drop out. ``fused=False`` uses plain autograd instead of the
+    hand-written backward (same numbers, far more memory)."""
+    dtype, dev = means.dtype, means.device
+    K = torch.as_tensor(K, dtype=dtype, device=dev)
+    w2c = torch.as_tensor(w2c, dtype=dtype, device=dev)
+    H, W = int(height), int(width)
+    opacities = opacities.reshape(-1)
+    bg = torch.zeros(3, dtype=dtype, device=dev) if background is None else \
+        torch.as_tensor(background, dtype=dtype, device=dev).reshape(3)
+    nf = 0 if features is None else features.shape[1]
+
+    t, uv, cov = project_gaussians(means, scales, rotations, K, w2c)
+    z = t[:, 2]
+    a, b, c = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+    det = a * c - b * b
+    conic = torch.stack([c, -b, a], -1) / det[:, None]
+
+    ts = int(tile)
+    ntx, nty = (W + ts - 1) // ts, (H + ts - 1) // ts
+    with torch.no_grad():
+        # Squared Mahalanobis radius within which alpha >= 1/255 and the 3-sigma cut-off hold; bounding box of it.
+        m2 = torch.clamp(2.0 * torch.log(opacities.detach().clamp_min(1e-30) / ALPHA_MIN), max=CUTOFF_SIGMA2)
+        r = torch.sqrt(m2.clamp_min(0.0)) * (1 + 1e-4) + 1e-4
+        rx, ry = r * torch.sqrt(a.detach()), r * torch.sqrt(c.detach())
+        u, v = uv[:, 0].detach(), uv[:, 1].detach()
+        x0, x1 = torch.ceil(u - rx).clamp(min=0), torch.floor(u + rx).clamp(max=W - 1)
+        y0, y1 = torch.ceil(v - ry).clamp(min=0), torch.floor(v + ry).clamp(max=H - 1)
+        vis = (z.detach() > near) & (m2 >= 0) & (x0 <= x1) & (y0 <= y1) & (det.detach() > 0)
+        vis &= torch.isfinite(u) & torch.isfinite(v)
+        vid = torch.nonzero(vis).squeeze(1)
+        vid = vid[torch.sort(z.detach()[vid], stable=True).indices]  # front to back
+        tx0, tx1 = (x0[vid] // ts).long(), (x1[vid] // ts).long()
+        ty0, ty1 = (y0[vid] // ts).long(), (y1[vid] // ts).long()
+        nx, ny = tx1 - tx0 + 1, ty1 - ty0 + 1
+        cnt = nx * ny
+        gid = torch.repeat_interleave(torch.arange(len(vid), device=dev), cnt)
+        start = torch.cumsum(cnt, 0) - cnt
+        k = torch.arange(len(gid), device=dev) - start[gid]
+        tid = (ty0[gid] + k // nx[gid]) * ntx + tx0[gid] + k % nx[gid]
+        tid, order = torch.sort(tid, stable=True)                 # by tile, then depth
+        gid = gid[order]
+        counts = torch.bincount(tid, minlength=ntx * nty)
+        offsets = torch.cumsum(counts, 0) - counts
+        busy = torch.nonzero(counts).squeeze(1)                   # tiles with work, in raster order
+        iy, ix = torch.meshgrid(torch.arange(ts, device=dev), torch.arange(ts, device=dev), indexing="ij")
+        px, py = ix.reshape(-1).to(dtype) - (ts - 1) / 2.0, iy.reshape(-1).to(dtype) - (ts - 1) / 2.0
+        phi6 = torch.stack([px * px, px * py, py * py, px, py, torch.ones_like(px)], -1)   # (P, 6)
+
+    P = ts * ts
+    attrs_v = torch.cat([colours, z[:, None]] + ([features] if features is not None else []), dim=1)[vid]
+    uv_v, conic_v, op_v = uv[vid], conic[vid], opacities[vid]
+    nch = attrs_v.shape[1]
+    composite = _Composite.apply if fused else _composite_plain
+
+    # Waves: step c takes Gaussians [c chunk, (c + 1) chunk) of every tile still active.
+    act = busy                                                   # active tile ids
+    cnt_act, off_act = counts[busy], offsets[busy]
+    centre_act = torch.stack([(busy % ntx) * ts, (busy // ntx) * ts], -1).to(dtype) + (ts - 1) / 2.0
+    T_act = torch.ones(len(busy), P, dtype=dtype, device=dev)
+    with torch.no_grad():                                         # pixels past the image edge start done
+        inside = ((centre_act[:, None, 0] + px) <= W - 1) & ((centre_act[:, None, 1] + py) <= H - 1)
+        R_act = inside.to(dtype) if t_min > 0 else T_act.detach()
+    acc_act = torch.zeros(len(busy), P, nch, dtype=dtype, device=dev)
+    done_ids, done_acc, done_T = [], [], []
+    l0 = 0
+    step = max(1, budget // (P * chunk))                          # tiles per call
+    while len(act):
+        ar = torch.arange(l0, l0 + chunk, device=dev)
+        parts, Ts, Rs = [], [], []
+        for s0 in range(0, len(act), step):
+            sl = slice(s0, s0 + step)
+            valid = ar[None, :] < cnt_act[sl, None]
+            pos = torch.where(valid, off_act[sl, None] + ar[None, :], torch.zeros_like(ar)[None, :])
+            sel = gid[pos]                                        # (G, chunk) indices into vid
+            Psi = _quadratic(uv_v[sel] - centre_act[sl, None, :], conic_v[sel])
+            op = torch.where(valid, op_v[sel], torch.zeros_like(op_v[sel]))
+            part, T1, R1 = composite(Psi, op, attrs_v[sel], T_act[sl], R_act[sl], phi6, t_min)
+            parts.append(part)
+            Ts.append(T1)
+            Rs.append(R1)
+        acc_act = acc_act + (torch.cat(parts) if len(parts) > 1 else parts[0])
+        T_act = torch.cat(Ts) if len(Ts) > 1 else Ts[0]
+        R_act = torch.cat(Rs) if len(Rs) > 1 else Rs[0]
+        l0 += chunk
+        with torch.no_grad():
+            more = cnt_act > l0
+            if t_min > 0:
+                more &= (R_act >= t_min).any(dim=1)
+        if not bool(more.all()):
+            fin = ~more
+            done_ids.append(act[fin])
+            done_acc.append(acc_act[fin])
+            done_T.append(T_act[fin])
+            act, cnt_act, off_act, centre_act = act[more], cnt_act[more], off_act[more], centre_act[more]
+            acc_act, T_act, R_act = acc_act[more], T_act[more], R_act[more]
+
+    n_tiles = ntx * nty
+    full = torch.zeros(n_tiles, P, nch, dtype=dtype, device=dev)
+    Tfull = torch.ones(n_tiles, P, dtype=dtype, device=dev)
+    if done_ids:
+        tcat = torch.cat(done_ids)
+        full = full.index_copy(0, tcat, torch.cat(done_acc))
+        Tfull = Tfull.index_copy(0, tcat, torch.cat(done_T))
+    else:  # nothing visible: keep the outputs connected to the inputs (zero gradients)
+        anchor = sum((x.sum() * 0 for x in (means, scales, rotations, opacities, colours) + (
+            (features,) if features is not None else ())))
+        full = full + anchor
+    img = full.reshape(nty, ntx, ts, ts, nch).permute(0, 2, 1, 3, 4).reshape(nty * ts, ntx * ts, nch)[:H, :W]
+    T = Tfull.reshape(nty, ntx, ts, ts).permute(0, 2, 1, 3).reshape(nty * ts, ntx * ts)[:H, :W]
+    alpha = 1.0 - T
+    depth_acc = img[..., 3]
+    depth = torch.where(alpha > 0, depth_acc / torch.where(alpha > 0, alpha, torch.ones_like(alpha)),
+                        torch.zeros_like(alpha))
+    out = {"rgb": img[..., :3] + T[..., None] * bg, "depth": depth, "depth_acc": depth_acc, "alpha": alpha,
+           "visible": vis}
+    if features is not None:
+        out["features"] = img[..., 4:4 + nf]
+    return out
+
+
+def render_gaussians(g, K, w2c, width, height, device=None, dtype=None, sh_degree=None, background=None,
+                     near=0.01, with_features=True, **kwargs):
+    """Render a ``gaussians.Gaussians`` (numpy) with ``render``; colours from its SH evaluated for this camera
+    (``sh_to_colour``, up to ``sh_degree``). Returns ``render``'s dict of tensors (on ``device``, default CPU;
+    ``dtype`` default float32)."""
+    dtype = dtype or torch.float32
+    dev = torch.device(device) if device is not None else torch.device("cpu")
+    f = lambda a: torch.as_tensor(a, dtype=dtype, device=dev)  # noqa: E731
+    means = f(g.means)
+    w2c_t = f(w2c)
+    cam_centre = -w2c_t[:3, :3].T @ w2c_t[:3, 3]
+    colours = sh_to_colour(f(g.sh), means - cam_centre, degree=sh_degree)
+    feats = f(g.features) if (with_features and g.features is not None) else None
+    return render(means, f(g.scales), f(g.rotations), f(g.opacities).reshape(-1), colours, f(K), w2c_t, width,
+                  height, features=feats, background=background, near=near, **kwargs)
