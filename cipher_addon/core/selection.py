@@ -24,7 +24,9 @@ Choices the paper leaves open are documented at each field of ``SelectionConfig`
 from __future__ import annotations
 
 import dataclasses
+import os
 import random
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -83,7 +85,7 @@ class SelectionConfig:
     window: int = 40
     """Candidate pairs join frames at most this many candidate frames apart, at offsets growing by about 30%
     (1, 2, 3, 4, 5, 6, 8, 11, 14, ...): cost linear in video length, fine steps where baselines are small."""
-    patience: int = 3
+    patience: int = 2
     """From each frame, pairs with later frames are tried until this many in a row fail to match."""
     max_candidates: int = 100
     """Longer videos are strided: every ceil(usable frames / max_candidates)-th usable frame is a candidate."""
@@ -372,21 +374,34 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
         frames.append(_Frame(idx, grey, points, desc))
         report(progress, "features", k + 1, len(usable))
     diag = float(np.hypot(*shape))
-    cands = []
     offsets = sorted({int(round(1.3 ** k)) for k in range(64) if 1.3 ** k <= cfg.window + 0.5})
-    for i in range(len(frames)):
-        # Further apart, matching only gets harder: stop after a few failures in a row.
-        failures = 0
+
+    def pairs_from(i: int) -> list[Candidate]:
+        """Candidates (i, j) for growing offsets; further apart, matching only gets harder: stop after a few
+        failures in a row. Judged with the fixed thresholds here, so the costly measurements run in parallel."""
+        out, failures = [], 0
         for j in (i + d for d in offsets if i + d < len(frames)):
             c = _measure(frames[i], frames[j], cfg, diag)
-            cands.append(c)
+            _judge(c, fixed)
+            out.append(c)
             failures = failures + 1 if c.inliers < cfg.min_inliers else 0
             if failures >= cfg.patience:
                 break
-        report(progress, "pairs", i + 1, len(frames))
+        return out
+
+    # OpenCV releases the GIL: one thread per core measures pairs from different first frames.
+    cands = []
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        futures = [pool.submit(pairs_from, i) for i in range(len(frames))]
+        try:
+            for i, future in enumerate(futures):
+                cands.extend(future.result())
+                report(progress, "pairs", i + 1, len(frames))
+        except BaseException:
+            for future in futures:
+                future.cancel()  # a cancel stops after the pairs in progress
+            raise
     thresholds, mode = fixed, "fixed"
-    for c in cands:
-        _judge(c, thresholds)
     if not any(c.score is not None for c in cands) and cfg.thresholds == "auto":
         auto = _auto_thresholds(cands, fixed)
         if auto is not None:
