@@ -83,8 +83,11 @@ class SelectionConfig:
     """fixed: use the thresholds above; auto: use them, and when no pair passes derive them from the video's
     own statistics (reported in the result) instead of failing."""
     window: int = 40
-    """Candidate pairs join frames at most this many candidate frames apart, at offsets growing by about 30%
-    (1, 2, 3, 4, 5, 6, 8, 11, 14, ...): cost linear in video length, fine steps where baselines are small."""
+    """Candidate pairs join frames at most this many candidate frames apart, at offsets growing by
+    ``offset_growth`` (1, 2, 3, 4, 5, 6, 8, 11, 14, ...): cost linear in video length, fine steps where
+    baselines are small."""
+    offset_growth: float = 1.3
+    """Second frames are tried at offsets growing by this factor (1 = every offset)."""
     patience: int = 2
     """From each frame, pairs with later frames are tried until this many in a row fail to match."""
     max_candidates: int = 100
@@ -374,7 +377,11 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
         frames.append(_Frame(idx, grey, points, desc))
         report(progress, "features", k + 1, len(usable))
     diag = float(np.hypot(*shape))
-    offsets = sorted({int(round(1.3 ** k)) for k in range(64) if 1.3 ** k <= cfg.window + 0.5})
+    if cfg.offset_growth > 1:
+        offsets = sorted({int(round(cfg.offset_growth ** k)) for k in range(256)
+                          if cfg.offset_growth ** k <= cfg.window + 0.5})
+    else:
+        offsets = list(range(1, cfg.window + 1))
 
     def pairs_from(i: int) -> list[Candidate]:
         """Candidates (i, j) for growing offsets; further apart, matching only gets harder: stop after a few
