@@ -170,15 +170,15 @@ class _Frame:
 
 
 def _quality(grey_raw: np.ndarray) -> tuple[str | None, float]:
-    """(reason to skip or None, sharpness) of an analysis-size raw grey frame."""
-    if np.percentile(grey_raw, 99) < 12:
+    """(reason to skip or None, sharpness = variance of the Laplacian) of an analysis-size raw grey frame."""
+    size = grey_raw.size
+    if np.count_nonzero(grey_raw >= 12) < 0.01 * size:
         return "black", 0.0
-    if np.mean(grey_raw >= 250) > 0.6:
+    if np.count_nonzero(grey_raw >= 250) > 0.6 * size:
         return "over-exposed", 0.0
-    sharp = float(cv2.Laplacian(grey_raw, cv2.CV_32F).var())
-    if grey_raw.std() < 2.0:
-        return "textureless", sharp
-    return None, sharp
+    if cv2.meanStdDev(grey_raw)[1][0, 0] < 2.0:
+        return "textureless", 0.0
+    return None, float(cv2.meanStdDev(cv2.Laplacian(grey_raw, cv2.CV_16S))[1][0, 0] ** 2)
 
 
 class _Detector:
