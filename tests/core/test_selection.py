@@ -217,3 +217,18 @@ def test_bad_input_gives_one_clear_error(tmp_path, make, message):
 def test_importing_the_selection_cli_does_not_load_torch():
     code = "import sys, cipher.cipher_addon.select_cli, cipher.cipher_addon.cli; print('torch' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
+
+
+def test_a_static_logo_is_masked_out_of_feature_detection():
+    from cipher.cipher_addon.core.selection import _static_mask
+
+    rng = np.random.default_rng(1)
+    frames = []
+    for k in range(10):
+        grey = cv2.GaussianBlur(rng.integers(0, 255, (90, 160), dtype=np.uint8), (0, 0), 1.5)
+        cv2.putText(grey, "CAM 3", (5, 80), cv2.FONT_HERSHEY_SIMPLEX, 0.5, 255, 1)
+        frames.append(grey)
+    mask = _static_mask(frames, SelectionConfig())
+    assert mask is not None
+    assert (mask[68:84, 5:60] == 0).mean() > 0.8  # the logo
+    assert (mask[:50] == 255).mean() > 0.99  # the moving scene
