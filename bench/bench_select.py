@@ -352,27 +352,33 @@ def main(argv=None) -> int:
     print(f"    select's pair on the whole of (a), {sel_a.pair}, under the dense scoring: {fmt(mine_a)}; best dense "
           f"score among the {len(raw)} subset pairs (a lower bound of (d)'s best on (a)) with those thresholds: "
           f"{best_sub_a:.3f}")
-    # The same scoring without any shortcut: every pair of the subset, dense DIS flow, no window, no stride.
+    # The same scoring without any shortcut: every pair, dense DIS flow, no window, no stride, no early stop;
+    # on all of (a) (full run) or on the subset (quick run).
+    frames_x, name_x = (sub, "the subset") if q else (rgb_a, "all of (a)")
+    sel_x = sel_sub if q else sel_a
+    n_x = len(frames_x)
     t = time.perf_counter()
-    full = select_pair(ArraySource(sub, "subset"), SelectionConfig(flow="dis", window=n_sub, offset_growth=1.0,
-                                                                    patience=n_sub + 1, max_candidates=n_sub))
+    full = select_pair(ArraySource(frames_x, name_x), SelectionConfig(flow="dis", window=n_x, offset_growth=1.0,
+                                                                      patience=n_x + 1, max_candidates=n_x))
     t_full = time.perf_counter() - t
     full_scores = {(c.a, c.b): c.score for c in full.candidates}
-    mine_full = full_scores.get(sel_sub.pair)
-    same_full = full.pair == sel_sub.pair
+    mine_full = full_scores.get(sel_x.pair)
+    same_full = full.pair == sel_x.pair
     gap_full = full.score - mine_full if mine_full is not None else float("inf")
-    print(f"    exhaustive version of select_pair's own scoring (all {len(full.candidates)} pairs, dense DIS flow, "
-          f"{t_full:.1f} s): best {orig(full.pair)} score {full.score:.3f}; select_pair's pair scores "
-          f"{'-' if mine_full is None else f'{mine_full:.3f}'} there")
+    show = orig if q else (lambda p: f"({p[0]}, {p[1]})")
+    print(f"    exhaustive version of select_pair's own scoring on {name_x} ({len(full.candidates)} pairs, dense "
+          f"DIS flow, {t_full:.1f} s): best {show(full.pair)} score {full.score:.3f}; select_pair's pair "
+          f"{show(sel_x.pair)} scores {'-' if mine_full is None else f'{mine_full:.3f}'} there")
     print()
     checks = [(f"`cipher select` on (a), whole process, <= 6x decode-only ({res['a']['select'] / res['a']['decode']:.2f}x)",
                res["a"]["select"] <= 6 * res["a"]["decode"]),
               (f"`cipher select` on (b) < 20 s ({res['b']['select']:.2f} s)", res["b"]["select"] < 20),
               (f">= 50x faster than the dense baseline on (a) ({speedup:.0f}x, estimated)", speedup >= 50),
-              (f"same pair as the dense baseline on the subset, or one of equal dense score (within {EQUAL_TOL}; "
+              (f"for information: same pair as the alternative dense scorer (beta over all pixels) on the subset, "
+               f"or one of equal dense score (within {EQUAL_TOL}; "
                + ("same pair)" if same else f"{gap:.3f} below its best, {rel * 100:.1f}% of it, rank {rank or '-'} "
                   f"of {len(ok)})"), same or gap <= EQUAL_TOL),
-              (f"same pair as the exhaustive dense-flow version of the same scoring on the subset, or one of equal "
+              (f"same pair as the exhaustive dense-flow version of the same scoring on {name_x}, or one of equal "
                f"score (within {EQUAL_TOL}; " + ("same pair)" if same_full else f"{gap_full:.3f} below its best)"),
                same_full or gap_full <= EQUAL_TOL)]
     for text, passed in checks:

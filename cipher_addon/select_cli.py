@@ -43,6 +43,9 @@ def run(args: argparse.Namespace) -> int:
     times = "" if selection.times[0] is None else f" at {selection.times[0]:.2f} s and {selection.times[1]:.2f} s"
     score = "" if selection.score is None else f", score {selection.score:.3f}"
     print(f"pair: {a} {b}{times} ({selection.method}{score}; thresholds {selection.thresholds_mode})")
+    if selection.thresholds_mode == "auto":
+        print("no pair passed the fixed thresholds; derived from this video: "
+              + ", ".join(f"{k} {v:.4g}" for k, v in selection.thresholds.items()))
     for index, why in list(selection.skipped.items())[:10]:
         print(f"skipped frame {index}: {why}")
     if len(selection.skipped) > 10:

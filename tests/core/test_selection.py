@@ -132,6 +132,9 @@ def test_auto_thresholds_rescue_a_video_the_fixed_ones_reject(videos):
     selection = select_pair(source, SelectionConfig(thresholds="auto", **strict))
     assert selection.thresholds_mode == "auto" and selection.thresholds["t_baseline"] < 0.3
     assert selection.thresholds["t_parallax"] == SelectionConfig().t_parallax
+    result = subprocess.run([CIPHER, "select", str(videos["dolly"]), "--t-baseline", "0.3", "--alpha", "1.5",
+                             "--quiet"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0 and "derived from this video: t_flow" in result.stdout
 
 
 def test_burnt_in_overlay_matches_do_not_count(videos, tmp_path):
