@@ -116,7 +116,8 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     from .video import write_video
     # The delivered video carries the lens distortion (applied to the finished frames); images/ stay pinhole.
     w, h = resolved.resolution_wh
-    maps = degrade.distortion_maps(K, realism, w, h, degrade.video_intrinsics(K, realism, w, h))
+    K_video = degrade.video_intrinsics(K, realism, w, h)
+    maps = degrade.distortion_maps(K, realism, w, h, K_video)
     write_video(out / "video.mp4", (_distort(_read_rgb(out / "images" / f"{nm}.png"), maps) for nm in names),
                 resolved.camera.fps, realism.video_bitrate_kbps)
     report(progress, "video", 1, 1)
@@ -125,7 +126,7 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     ply.write_points(out / "gt_points.ply", pts, nrm, label=lab.astype(np.uint8), instance=inst.astype(np.uint16))
     atomic.write_json(out / "scene.json", _scene_record(resolved, culvert, realism))
     atomic.write_bytes(out / "README.md", DATASET_README.encode())
-    atomic.write_json(out / "transforms.json", _transforms(dataset, realism, names))
+    atomic.write_json(out / "transforms.json", _transforms(dataset, realism, K_video, names))
     report(progress, "ground truth", 1, 1)
     return dataset
 
@@ -147,7 +148,7 @@ def _read_rgb(path: Path) -> np.ndarray:
     return img[..., ::-1]
 
 
-def _transforms(dataset: Dataset, realism: degrade.DegradeConfig, names: list[str]) -> dict:
+def _transforms(dataset: Dataset, realism: degrade.DegradeConfig, Kv: np.ndarray, names: list[str]) -> dict:
     cfg, K = dataset.config, dataset.K
     w, h = cfg.resolution_wh
     frames = [{"file_path": f"images/{nm}.png", "transform_matrix": dataset.poses[i].tolist(),
@@ -155,7 +156,6 @@ def _transforms(dataset: Dataset, realism: degrade.DegradeConfig, names: list[st
                "instance_path": f"instances/{nm}.png", "time": i / cfg.camera.fps, "frame_index": i}
               for i, nm in enumerate(names)]
     lens = {k: getattr(realism, k) for k in ("k1", "k2", "p1", "p2", "k3")}
-    Kv = degrade.video_intrinsics(K, realism, w, h)
     video = {"file_path": "video.mp4", "fps": cfg.camera.fps, "bitrate_kbps": realism.video_bitrate_kbps,
              "camera_model": "OPENCV" if any(lens.values()) else "PINHOLE",
              "fl_x": Kv[0, 0], "fl_y": Kv[1, 1], "cx": Kv[0, 2], "cy": Kv[1, 2], "w": w, "h": h, **lens}

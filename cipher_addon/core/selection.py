@@ -34,6 +34,7 @@ import numpy as np
 
 from .errors import CipherError, ConfigError, InputError
 from .frames import FrameSource
+from .matching import mutual_matches
 from .progress import Progress, report
 
 METHODS = ("cipher", "random", "first-last", "q1-q3")
@@ -222,20 +223,9 @@ def _static_mask(raw_greys: list[np.ndarray], cfg: SelectionConfig) -> np.ndarra
 # ------------------------------------------------------------------------------------------------ pairs
 def _match(fa: _Frame, fb: _Frame, cfg: SelectionConfig) -> tuple[np.ndarray, np.ndarray]:
     """Ratio-tested, mutually best matches -> ((M, 2) points in a, (M, 2) points in b)."""
-    if fa.descriptors is None or fb.descriptors is None or len(fa.points) < 2 or len(fb.points) < 2:
-        return np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32)
-    norm = cv2.NORM_HAMMING if cfg.features == "orb" else cv2.NORM_L2
-    bf = cv2.BFMatcher(norm)
-    ab = [m[0] for m in bf.knnMatch(fa.descriptors, fb.descriptors, k=2)
-          if len(m) == 2 and m[0].distance < cfg.ratio * m[1].distance]
-    if not ab:
-        return np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32)
-    ia = np.array([m.queryIdx for m in ab], int)
-    ib = np.array([m.trainIdx for m in ab], int)
-    # Cross-check: the match must also be b's best in a (only the matched b's are queried).
-    back = np.array([m.trainIdx for m in bf.match(fb.descriptors[ib], fa.descriptors)], int)
-    mutual = back == ia
-    return fa.points[ia[mutual]], fb.points[ib[mutual]]
+    ia, ib = mutual_matches(fa.descriptors, fb.descriptors,
+                            cv2.NORM_HAMMING if cfg.features == "orb" else cv2.NORM_L2, cfg.ratio)
+    return fa.points[ia], fb.points[ib]
 
 
 def _measure(fa: _Frame, fb: _Frame, cfg: SelectionConfig, diag: float) -> Candidate:

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from .errors import CipherError
+from .matching import mutual_matches
 
 
 class ReconstructionError(CipherError):
@@ -33,19 +34,11 @@ def match_features(grey_a: np.ndarray, grey_b: np.ndarray, max_features: int = 4
     sift = cv2.SIFT_create(nfeatures=max_features, contrastThreshold=0.01)
     ka, da = sift.detectAndCompute(clahe.apply(grey_a), None)
     kb, db = sift.detectAndCompute(clahe.apply(grey_b), None)
-    if da is None or db is None or len(ka) < 8 or len(kb) < 8:
+    if len(ka) < 8 or len(kb) < 8:
         return np.zeros((0, 2)), np.zeros((0, 2))
-    bf = cv2.BFMatcher(cv2.NORM_L2)
-    fwd = [m[0] for m in bf.knnMatch(da, db, k=2) if len(m) == 2 and m[0].distance < ratio * m[1].distance]
-    if not fwd:
-        return np.zeros((0, 2)), np.zeros((0, 2))
-    ia = np.array([m.queryIdx for m in fwd])
-    ib = np.array([m.trainIdx for m in fwd])
-    back = np.array([m.trainIdx for m in bf.match(db[ib], da)])
-    keep = back == ia
-    pa = np.array([ka[i].pt for i in ia[keep]], float)
-    pb = np.array([kb[i].pt for i in ib[keep]], float)
-    return pa, pb
+    ia, ib = mutual_matches(da, db, cv2.NORM_L2, ratio)
+    return (np.array([ka[i].pt for i in ia], float).reshape(-1, 2),
+            np.array([kb[i].pt for i in ib], float).reshape(-1, 2))
 
 
 def relative_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, threshold_px: float = 1.0,
