@@ -17,6 +17,11 @@ def _select(args) -> int:
     return run(args)
 
 
+def _reconstruct(args) -> int:
+    from .reconstruct_cli import run
+    return run(args)
+
+
 def _demo(args) -> int:
     from ..synth.demo import run
     return run(args)
@@ -33,6 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("select", help="choose the informative pair of frames of an inspection video")
     select_arguments(p)
     p.set_defaults(func=_select)
+    from .reconstruct_cli import add_arguments as reconstruct_arguments
+    p = sub.add_parser("reconstruct", help="two frames -> 3D Gaussians, cameras and depth maps")
+    reconstruct_arguments(p)
+    p.set_defaults(func=_reconstruct)
     p = sub.add_parser("demo", help="the built-in default job: a small culvert dataset and its contact sheet")
     p.add_argument("--out", default="out/demo", help="output folder")
     p.add_argument("--overwrite", action="store_true")

@@ -15,6 +15,11 @@ Cameras:
 - Intrinsics K (3x3) in the OpenCV pixel-centre convention: pixel (u, v) = (0, 0) is the centre of the
   top-left pixel.
 - Depth is z-depth along the optical axis (camera z in OpenCV axes), in metres; 0 marks "no surface".
+
+Two-view reconstructions (``reconstruct``) are defined up to scale. Their world is camera A turned into the
+generator's axes: camera A at the origin looking along +Y with its image up along +Z (its image right along +X),
+and the unit of length is the baseline, |centre B - centre A| = 1. Relative poses between cameras use OpenCV
+axes: X_b = R X_a + t.
 """
 from __future__ import annotations
 
@@ -34,6 +39,18 @@ def w2c_cv_to_c2w_gl(w2c_cv: np.ndarray) -> np.ndarray:
     return np.linalg.inv(np.asarray(w2c_cv, float)) @ GL_FROM_CV
 
 
+RECON_C2W_A_GL = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
+"""Camera A's c2w_gl in a reconstruction's world (see the module docstring)."""
+
+
+def recon_w2c_cv(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Relative pose (R (3, 3), t (3,)) -> OpenCV w2c (4, 4) of cameras A and B in the reconstruction world."""
+    w2c_a = c2w_gl_to_w2c_cv(RECON_C2W_A_GL)
+    rel = np.eye(4)
+    rel[:3, :3], rel[:3, 3] = R, t
+    return w2c_a, rel @ w2c_a
+
+
 def intrinsics(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     """(3, 3) pinhole matrix K."""
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
@@ -43,6 +60,34 @@ def blender_intrinsics(lens_mm: float, sensor_width_mm: float, width: int, heigh
     """K of an unshifted Blender camera with sensor fit AUTO and a landscape (width >= height) image."""
     f = lens_mm / sensor_width_mm * width
     return intrinsics(f, f, width / 2 - 0.5, height / 2 - 0.5)
+
+
+def blender_camera_from_intrinsics(fl_x: float, fl_y: float, cx: float, cy: float, width: int, height: int,
+                                   sensor_width_mm: float = 36.0) -> dict:
+    """Pinhole intrinsics (pixels, OpenCV pixel-centre convention) -> the Blender camera and render settings
+    that project the same way: ``{"lens", "sensor_width", "sensor_fit", "shift_x", "shift_y",
+    "resolution_x", "resolution_y", "pixel_aspect_x", "pixel_aspect_y"}`` (lens and sensor width in mm).
+
+    The sensor fit is ``HORIZONTAL`` (any aspect ratio), for which Blender projects with
+    ``fl_x = lens / sensor_width * W``, ``fl_y = fl_x * pixel_aspect_x / pixel_aspect_y``,
+    ``cx = W / 2 - 0.5 - shift_x * W`` and ``cy = H / 2 - 0.5 + shift_y * W * fl_y / fl_x`` (measured with
+    ``Object.calc_matrix_camera`` on Blender 4.5 and 5.0). For an unshifted landscape camera with square pixels
+    this is the inverse of ``blender_intrinsics``. Resolution and pixel aspect belong to the scene in Blender."""
+    if min(fl_x, fl_y, width, height, sensor_width_mm) <= 0:
+        raise ValueError(f"intrinsics must be positive: fl_x={fl_x} fl_y={fl_y} w={width} h={height}")
+    ratio = fl_y / fl_x
+    return {
+        "lens": fl_x * sensor_width_mm / width,
+        "sensor_width": sensor_width_mm,
+        "sensor_fit": "HORIZONTAL",
+        "shift_x": (width / 2 - 0.5 - cx) / width,
+        "shift_y": (cy - height / 2 + 0.5) / (width * ratio),
+        "resolution_x": int(width),
+        "resolution_y": int(height),
+        # Blender keeps both aspects >= 1.
+        "pixel_aspect_x": max(ratio, 1.0),
+        "pixel_aspect_y": max(1.0 / ratio, 1.0),
+    }
 
 
 def project(points_world: np.ndarray, K: np.ndarray, c2w_gl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

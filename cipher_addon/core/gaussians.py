@@ -54,3 +54,21 @@ class Gaussians:
             raise ValueError(f"gaussians.sh must have shape (N, (d+1)^2, 3), got {self.sh.shape}")
         if self.features is not None and (self.features.ndim != 2 or len(self.features) != n):
             raise ValueError(f"gaussians.features must have shape (N, F), got {self.features.shape}")
+
+
+def quaternions_from_matrices(M: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotation matrices -> (N, 4) unit quaternions (w, x, y, z), w >= 0."""
+    M = np.asarray(M, np.float64)
+    tr = np.trace(M, axis1=1, axis2=2)
+    diag = np.diagonal(M, axis1=1, axis2=2)
+    # Each row: the quaternion scaled by 4 times one of its components; use the largest for stability.
+    cand = np.stack([
+        np.stack([1 + tr, M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], -1),
+        np.stack([M[:, 2, 1] - M[:, 1, 2], 1 + 2 * diag[:, 0] - tr, M[:, 0, 1] + M[:, 1, 0], M[:, 0, 2] + M[:, 2, 0]], -1),
+        np.stack([M[:, 0, 2] - M[:, 2, 0], M[:, 0, 1] + M[:, 1, 0], 1 + 2 * diag[:, 1] - tr, M[:, 1, 2] + M[:, 2, 1]], -1),
+        np.stack([M[:, 1, 0] - M[:, 0, 1], M[:, 0, 2] + M[:, 2, 0], M[:, 1, 2] + M[:, 2, 1], 1 + 2 * diag[:, 2] - tr], -1),
+    ], 1)
+    pick = np.argmax(np.stack([tr, diag[:, 0], diag[:, 1], diag[:, 2]], -1), axis=1)
+    q = cand[np.arange(len(M)), pick]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return (q * np.where(q[:, :1] < 0, -1.0, 1.0)).astype(np.float32)

@@ -94,3 +94,79 @@ def direction_error_deg(t_est: np.ndarray, t_true: np.ndarray) -> float:
     """Angle between two translation directions, degrees."""
     c = np.dot(t_est, t_true) / (np.linalg.norm(t_est) * np.linalg.norm(t_true))
     return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+def sampson_px(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(M,) Sampson distance of each match to the epipolar geometry of (R, t), pixels."""
+    Ki = np.linalg.inv(K)
+    F = Ki.T @ _skew(t) @ R @ Ki
+    xa = np.column_stack([points_a, np.ones(len(points_a))])
+    xb = np.column_stack([points_b, np.ones(len(points_b))])
+    Fa, Fb = xa @ F.T, xb @ F
+    num = np.sum(xb * Fa, axis=1)
+    return np.abs(num) / np.sqrt(Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Fb[:, 0] ** 2 + Fb[:, 1] ** 2 + 1e-18)
+
+
+def refine_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
+                iterations: int = 10, huber_px: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton on the 5 degrees of freedom of (R, unit t), minimising the Huber-weighted Sampson distances
+    of the (M, 2) inlier matches -> refined (R, t)."""
+    def residual(p, R0, t0, basis):
+        Rn = cv2.Rodrigues(p[:3])[0] @ R0
+        tn = t0 + basis @ p[3:]
+        return sampson_px(points_a, points_b, K, Rn, tn / np.linalg.norm(tn)), Rn, tn / np.linalg.norm(tn)
+
+    for _ in range(iterations):
+        basis = np.linalg.svd(t.reshape(1, 3))[2][1:].T                  # (3, 2) tangent of the unit sphere at t
+        r0, _, _ = residual(np.zeros(5), R, t, basis)
+        J = np.empty((len(r0), 5))
+        for k in range(5):
+            step = np.zeros(5)
+            step[k] = 1e-6
+            J[:, k] = (residual(step, R, t, basis)[0] - r0) / 1e-6
+        w = np.sqrt(np.minimum(1.0, huber_px / np.maximum(r0, 1e-12)))
+        delta = np.linalg.lstsq(J * w[:, None], -r0 * w, rcond=None)[0]
+        r1, R1, t1 = residual(delta, R, t, basis)
+        cost = lambda r: np.sum(np.where(r < huber_px, r * r, 2 * huber_px * r - huber_px ** 2))
+        if cost(r1) >= cost(r0):
+            break
+        R, t = R1, t1
+    return R, t
+
+
+def estimate_focal(points_a: np.ndarray, points_b: np.ndarray, width: int, height: int,
+                   fov_range_deg: tuple[float, float] = (30.0, 130.0)) -> tuple[float, float]:
+    """Focal length (pixels, square pixels, principal point at the image centre) from two views' (M, 2) matches.
+
+    The fundamental matrix is fitted once (MAGSAC++); for each focal length f, E = K^T F K is an essential
+    matrix only if its two non-zero singular values are equal, so f minimises (s1 - s2) / (s1 + s2) (Mendonca and
+    Cipolla). Returns (f, basin): basin = max / min of the focal lengths whose cost is within twice the best,
+    near 1 for a sharp minimum, large when the motion leaves f undetermined (forward translation)."""
+    try:
+        F, mask = cv2.findFundamentalMat(points_a, points_b, cv2.USAC_MAGSAC, 1.0, 0.9999)
+    except cv2.error as e:
+        raise ReconstructionError(f"no fundamental matrix fits the matches: {e.err}") from None
+    if F is None or F.shape != (3, 3):
+        raise ReconstructionError("no fundamental matrix fits the matches (degenerate motion or scene)")
+    cx, cy = width / 2 - 0.5, height / 2 - 0.5
+
+    def cost(f):
+        Kf = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]])
+        s = np.linalg.svd(Kf.T @ F @ Kf, compute_uv=False)
+        return (s[0] - s[1]) / (s[0] + s[1])
+
+    lo, hi = (width / 2 / np.tan(np.radians(d) / 2) for d in fov_range_deg[::-1])
+    grid = np.geomspace(lo, hi, 200)
+    costs = np.array([cost(f) for f in grid])
+    k = int(np.argmin(costs))
+    a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    for _ in range(40):                                                  # golden-section refinement
+        m1, m2 = b - 0.618 * (b - a), a + 0.618 * (b - a)
+        a, b = (a, m2) if cost(m1) < cost(m2) else (m1, b)
+    f = (a + b) / 2
+    within = grid[costs <= 2 * cost(f) + 1e-9]
+    return float(f), float(within.max() / within.min())

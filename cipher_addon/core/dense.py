@@ -1,0 +1,287 @@
+"""Dense two-view depth once the relative pose is known: a pipe-shaped prior and a coarse-to-fine sweep of
+surfaces along the rays (numpy + OpenCV; no bpy, no torch).
+
+Why a sweep and not optical flow: a culvert camera moves forward, so the walls grow up to twice their size
+between the two frames and dark, featureless wall lets a forward-backward flow check pass wrong flow. Here every
+pixel of the reference view tries depths ``prior(u) * exp(delta)`` along its own ray; each hypothesis warps the
+other view into the reference view, and the warp is scored by zero-mean normalised cross-correlation (ZNCC) over
+a window. Because the first hypotheses follow a pipe fitted to the sparse points, the warp already undoes the
+zoom and the slant of the wall; later levels only search a few pixels around the depth found one level coarser.
+Matches are thus epipolar by construction, validated photometrically (ZNCC, distinctiveness, texture) and by the
+two views agreeing on the same point; confidence falls with the parallax angle.
+
+Conventions (``two_view``): OpenCV camera axes, X_b = R X_a + t with |t| = 1, so depths are in units of the
+baseline; z-depth, 0 = no depth.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class DenseConfig:
+    window: int = 7
+    """side of the ZNCC window, pixels (odd)"""
+    levels: int = 3
+    """pyramid levels (the coarsest searches the whole depth range)"""
+    coarse_hypotheses: int = 128
+    """depth hypotheses per pixel at the coarsest level"""
+    fine_radius_px: float = 3.0
+    """finer levels search +-this many pixels of displacement around the coarser depth"""
+    fine_step_px: float = 0.5
+    """and step this many pixels along the epipolar line"""
+    min_ncc: float = 0.5
+    """reject pixels whose best ZNCC is below this"""
+    min_distinct: float = 0.03
+    """reject pixels whose best ZNCC beats the best hypothesis away from it by less than this"""
+    min_texture: float = 1.0
+    """reject pixels whose window has a standard deviation below this many grey levels (0-255)"""
+    min_parallax_deg: float = 0.5
+    """reject pixels whose rays meet at a smaller angle (no depth there)"""
+    good_parallax_deg: float = 5.0
+    """confidence rises linearly from min_parallax_deg to this angle"""
+    consistency_px: float = 1.5
+    """a point carried to the other view and back by the two depth maps must return within this many pixels"""
+    min_region_px: int = 200
+    """smaller connected regions of smooth depth are dropped as speckle (isolated wrong matches)"""
+
+
+@dataclass
+class Pipe:
+    """A cylinder in a camera's frame: axis through ``point`` (3,) along unit ``direction`` (3,), ``radius``
+    (baseline units); ``residual`` the median |distance to axis - radius| / radius of its inliers and
+    ``inliers`` the fraction of the points within 10 % of the radius."""
+    point: np.ndarray
+    direction: np.ndarray
+    radius: float
+    residual: float
+    inliers: float
+
+    def moved(self, R: np.ndarray, t: np.ndarray) -> "Pipe":
+        """The same cylinder in the frame X' = R X + t."""
+        return Pipe(R @ self.point + t, R @ self.direction, self.radius, self.residual, self.inliers)
+
+    def depth(self, K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """(H, W) z-depth at which each pixel's ray meets the cylinder from inside (0 where it does not)."""
+        rays = _rays(K, shape)
+        a = self.direction
+        w = -self.point - np.dot(-self.point, a) * a                      # camera centre, across the axis
+        v = rays - (rays @ a)[..., None] * a
+        qa = np.sum(v * v, axis=-1)
+        qb = 2 * (v @ w)
+        qc = float(w @ w) - self.radius ** 2
+        disc = qb * qb - 4 * qa * qc
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = (-qb + np.sqrt(disc)) / (2 * qa)
+        return np.where((disc > 0) & (qa > 1e-12) & (z > 0), z, 0.0)
+
+
+def _rays(K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W, 3) rays K^-1 (u, v, 1) (z = 1)."""
+    h, w = shape
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    return np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)], axis=-1)
+
+
+def _basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    e1 = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(a, e1)
+
+
+def _fit_circle(q: np.ndarray, iterations: int = 4) -> tuple[np.ndarray, float, float]:
+    """Robust circle through (M, 2) points (algebraic fit, reweighted) -> (centre (2,), radius, cost)."""
+    w = np.ones(len(q))
+    A = np.column_stack([q, np.ones(len(q))])
+    b = -(q ** 2).sum(1)
+    for _ in range(iterations):
+        sol, *_ = np.linalg.lstsq(A * w[:, None], b * w, rcond=None)
+        c = -sol[:2] / 2
+        r2 = c @ c - sol[2]
+        if r2 <= 0:
+            return c, 0.0, np.inf
+        r = np.sqrt(r2)
+        res = np.abs(np.linalg.norm(q - c, axis=1) - r) / r
+        w = 1.0 / np.maximum(res, 0.02)                                   # IRLS towards an L1 fit
+    return c, r, float(np.median(res))
+
+
+def fit_pipe(points: np.ndarray, hints: list[np.ndarray]) -> Pipe | None:
+    """Fit a cylinder to (M, 3) points in a camera's frame, searching axis directions within 24 degrees of each
+    hint (e.g. the direction of travel and the optical axis). None if no cylinder surrounds the camera."""
+    if len(points) < 20:
+        return None
+    best = None
+
+    def try_dir(a):
+        nonlocal best
+        e1, e2 = _basis(a)
+        q = np.column_stack([points @ e1, points @ e2])
+        c, r, cost = _fit_circle(q)
+        if r > 0 and np.linalg.norm(c) < r and (best is None or cost < best[0]):  # the camera is inside
+            best = (cost, a, c[0] * e1 + c[1] * e2, r)
+
+    def cone(axis, half_deg, steps):
+        e1, e2 = _basis(axis)
+        for x in np.linspace(-half_deg, half_deg, steps):
+            for y in np.linspace(-half_deg, half_deg, steps):
+                d = axis + np.tan(np.radians(x)) * e1 + np.tan(np.radians(y)) * e2
+                try_dir(d / np.linalg.norm(d))
+
+    for h in hints:
+        cone(np.asarray(h, float) / np.linalg.norm(h), 24.0, 9)
+    if best is None:
+        return None
+    cone(best[1], 4.0, 9)
+    _, a, p, r = best
+    e1, e2 = _basis(a)
+    rel = np.abs(np.linalg.norm(points - p - np.outer(points @ a - p @ a, a), axis=1) - r) / r
+    inl = rel < 0.1
+    return Pipe(p, a, float(r), float(np.median(rel[inl])) if inl.any() else 1.0, float(inl.mean()))
+
+
+def _box(img: np.ndarray, window: int) -> np.ndarray:
+    return cv2.boxFilter(img, -1, (window, window), borderType=cv2.BORDER_REFLECT)
+
+
+@dataclass
+class _Sweep:
+    depth: np.ndarray
+    ncc: np.ndarray
+    distinct: np.ndarray
+
+
+def sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, prior: np.ndarray,
+          offsets: np.ndarray, window: int) -> _Sweep:
+    """Depth of each reference pixel among the hypotheses ``prior * exp(offsets[k])``.
+
+    ``ref``, ``other`` (H, W) float32 grey images; the other camera sees X_o = R X_ref + t; ``prior`` (H, W) > 0;
+    ``offsets`` (S, H, W) or (S, 1, 1) log-depth offsets in increasing order. Returns the depth with a parabolic
+    sub-hypothesis fit, its ZNCC, and the margin over the best hypothesis more than two steps away."""
+    h, w = ref.shape
+    rays = _rays(K, (h, w))
+    a = (rays @ (K @ R).T).astype(np.float32)                          # pixel of depth z: (z a + b) / (z a + b)_z
+    b = (K @ t).astype(np.float32)
+    mu_r = _box(ref, window)
+    var_r = np.maximum(_box(ref * ref, window) - mu_r ** 2, 0)
+    offsets = np.broadcast_to(offsets, (len(offsets), h, w))
+    scores = np.full((len(offsets), h, w), -1.0, np.float32)
+    for k, off in enumerate(offsets):
+        z = (prior * np.exp(off)).astype(np.float32)
+        p = z[..., None] * a + b
+        ok = p[..., 2] > 1e-6
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mx = np.where(ok, p[..., 0] / p[..., 2], -1e4).astype(np.float32)
+            my = np.where(ok, p[..., 1] / p[..., 2], -1e4).astype(np.float32)
+        ok &= (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1)
+        warped = cv2.remap(other, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        mu_w = _box(warped, window)
+        var_w = np.maximum(_box(warped * warped, window) - mu_w ** 2, 0)
+        cov = _box(ref * warped, window) - mu_r * mu_w
+        ncc = cov / np.sqrt(var_r * var_w + 1e-6)
+        scores[k] = np.where(ok, ncc, -1.0)
+    best = np.argmax(scores, axis=0)
+    s = len(offsets)
+    rows, cols = np.mgrid[0:h, 0:w]
+    top = scores[best, rows, cols]
+    lo, hi = np.clip(best - 1, 0, s - 1), np.clip(best + 1, 0, s - 1)
+    f_lo, f_hi = scores[lo, rows, cols], scores[hi, rows, cols]
+    denom = f_lo - 2 * top + f_hi
+    frac = np.where((best > 0) & (best < s - 1) & (denom < 0), 0.5 * (f_lo - f_hi) / np.where(denom < 0, denom, -1), 0)
+    o_lo, o_mid, o_hi = offsets[lo, rows, cols], offsets[best, rows, cols], offsets[hi, rows, cols]
+    off = np.where(frac >= 0, o_mid + frac * (o_hi - o_mid), o_mid + frac * (o_mid - o_lo))
+    k = np.arange(s)[:, None, None]
+    away = np.where(np.abs(k - best) > 2, scores, -1.0).max(axis=0)
+    edge = (best == 0) | (best == s - 1)                                # the true depth may lie outside the range
+    return _Sweep(np.where(edge, 0.0, prior * np.exp(off)).astype(np.float32), top, top - away)
+
+
+def _sensitivity(K, R, t, depth) -> np.ndarray:
+    """(H, W) pixels moved in the other view per unit of log depth, at ``depth``."""
+    rays = _rays(K, depth.shape)
+    a, b = rays @ (K @ R).T, K @ t
+
+    def pix(z):
+        p = z[..., None] * a + b
+        return p[..., :2] / np.where(np.abs(p[..., 2:]) > 1e-9, p[..., 2:], 1e-9)
+
+    return np.linalg.norm(pix(depth * 1.01) - pix(depth / 1.01), axis=-1) / 0.0199
+
+
+def depth_by_sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
+                   prior: np.ndarray, log_range: tuple[float, float], cfg: DenseConfig):
+    """Coarse-to-fine sweep -> ((H, W) depth (0 = rejected by the sweep itself), (H, W) ZNCC, (H, W) texture
+    mask). ``ref``/``other`` uint8 or float grey (H, W); ``prior`` (H, W) > 0 the starting depth;
+    ``log_range`` the log-depth offsets around it that the coarsest level searches."""
+    refs, others, Ks = [np.float32(ref)], [np.float32(other)], [K]
+    for _ in range(cfg.levels - 1):
+        refs.append(cv2.pyrDown(refs[-1]))
+        others.append(cv2.pyrDown(others[-1]))
+        s = np.array([[refs[-1].shape[1] / refs[-2].shape[1], 0, 0], [0, refs[-1].shape[0] / refs[-2].shape[0], 0], [0, 0, 1]])
+        Kc = s @ Ks[-1]
+        Kc[:2, 2] = (Ks[-1][:2, 2] + 0.5) * s[[0, 1], [0, 1]] - 0.5        # pixel-centre convention
+        Ks.append(Kc)
+    depth = None
+    for level in reversed(range(cfg.levels)):
+        r, o, Kl = refs[level], cv2.GaussianBlur(others[level], (0, 0), 0.6), Ks[level]
+        hl, wl = r.shape
+        if depth is None:
+            base = cv2.resize(prior.astype(np.float32), (wl, hl), interpolation=cv2.INTER_AREA)
+            offsets = np.linspace(*log_range, cfg.coarse_hypotheses, dtype=np.float32)[:, None, None]
+        else:
+            base = cv2.resize(depth, (wl, hl), interpolation=cv2.INTER_LINEAR)
+            step = np.clip(cfg.fine_step_px / np.maximum(_sensitivity(Kl, R, t, base), 1e-6), 1e-4, 0.05)
+            n = int(round(cfg.fine_radius_px / cfg.fine_step_px))
+            offsets = (np.arange(-n, n + 1, dtype=np.float32)[:, None, None] * step[None]).astype(np.float32)
+        result = sweep(r, o, Kl, R, t, base, offsets, cfg.window)
+        fill = cv2.medianBlur(np.where(result.depth > 0, result.depth, base).astype(np.float32), 5)
+        depth = np.where(result.depth > 0, result.depth, fill).astype(np.float32) if level else result.depth
+    mu = _box(refs[0], cfg.window)
+    texture = np.sqrt(np.maximum(_box(refs[0] ** 2, cfg.window) - mu ** 2, 0)) >= cfg.min_texture
+    keep = (result.ncc >= cfg.min_ncc) & (result.distinct >= cfg.min_distinct) & texture
+    return np.where(keep, depth, 0.0).astype(np.float32), result.ncc, texture
+
+
+def parallax_deg(depth: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(H, W) angle between the two cameras' rays to each pixel's point, degrees."""
+    X = _rays(K, depth.shape) * depth[..., None]
+    centre = -R.T @ t
+    d = X - centre
+    c = np.sum(X * d, -1) / np.maximum(np.linalg.norm(X, axis=-1) * np.linalg.norm(d, axis=-1), 1e-12)
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+def cross_check(depth_a: np.ndarray, depth_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
+                max_px: float) -> np.ndarray:
+    """(H, W) bool: pixels of a whose point, carried into b, meets b's depth there and comes back to within
+    ``max_px`` pixels of where it started (the geometric forward-backward check)."""
+    h, w = depth_a.shape
+    rays = _rays(K, (h, w))
+    X = (rays * depth_a[..., None]) @ R.T + t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = (K[0, 0] * X[..., 0] / X[..., 2] + K[0, 2]).astype(np.float32)
+        v = (K[1, 1] * X[..., 1] / X[..., 2] + K[1, 2]).astype(np.float32)
+    inside = (depth_a > 0) & (X[..., 2] > 0) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    u, v = np.where(inside, u, 0), np.where(inside, v, 0)
+    zb = cv2.remap(depth_b.astype(np.float32), u, v, cv2.INTER_LINEAR)  # bilinear, among valid pixels only:
+    covered = cv2.remap((depth_b > 0).astype(np.float32), u, v, cv2.INTER_LINEAR)
+    zb = np.where(inside & (covered > 0.999), zb, 0.0)
+    rays_b = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
+    back = (rays_b * zb[..., None] - t) @ R                       # b's point in a's frame
+    with np.errstate(divide="ignore", invalid="ignore"):
+        du = K[0, 0] * back[..., 0] / back[..., 2] + K[0, 2] - np.arange(w)
+        dv = K[1, 1] * back[..., 1] / back[..., 2] + K[1, 2] - np.arange(h)[:, None]
+    return inside & (zb > 0) & (back[..., 2] > 0) & (np.hypot(du, dv) <= max_px)
+
+
+def remove_speckles(depth: np.ndarray, min_region_px: int, max_step: float = 0.03) -> np.ndarray:
+    """(H, W) depth with connected regions (neighbours within ``max_step`` in log depth) smaller than
+    ``min_region_px`` pixels set to 0."""
+    logd = np.where(depth > 0, np.log(np.maximum(depth, 1e-9)), 0)
+    code = np.where(depth > 0, np.clip((logd - logd[depth > 0].min() if (depth > 0).any() else 0) * 1000 + 1, 1,
+                                       32000), 0).astype(np.int16)
+    cv2.filterSpeckles(code, 0, min_region_px, int(max_step * 1000))
+    return np.where(code > 0, depth, 0.0).astype(np.float32)

@@ -1,0 +1,341 @@
+"""Two unposed frames -> explicit 3D Gaussians and two cameras (CIPHER's built-in two-view method).
+
+Steps (``reconstruct``):
+1. Intrinsics: given, or estimated from the matches (``two_view.estimate_focal``); forward motion leaves the
+   focal length undetermined, and then a default field of view is used and the result says so.
+2. Relative pose: SIFT matches, essential matrix by MAGSAC++, Gauss-Newton on the Sampson distances.
+3. Dense depth for both frames: a cylinder fitted to the sparse points (or, when the scene is no pipe, a
+   fronto-parallel plane) starts a coarse-to-fine sweep along the rays (``dense``); pixels must pass ZNCC,
+   distinctiveness, texture, parallax and the two-view geometric check.
+4. One Gaussian per valid pixel of both views; where both views see a point, the view that sees it closer (the
+   finer footprint) keeps it. Colour from the pixel, opacity from the confidence, scales from the pixel's
+   footprint on the local surface (thin along its normal), rotation from the normal.
+5. Optional refinement of colours, opacities and positions against the two frames with the renderer.
+
+The world is the reconstruction frame of ``conventions`` (camera A at the origin, baseline 1).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import cv2
+import numpy as np
+
+from . import dense, two_view
+from .conventions import intrinsics as make_K
+from .conventions import recon_w2c_cv, w2c_cv_to_c2w_gl
+from .errors import ConfigError, InputError
+from .gaussians import SH_C0, Gaussians, quaternions_from_matrices
+from .progress import Progress, report
+from .two_view import ReconstructionError
+
+DEFAULT_FOV_DEG = 80.0
+"""Horizontal field of view assumed when the focal length can be neither given nor estimated."""
+FOCAL_BASIN_MAX = 1.5
+"""``estimate_focal``'s basin above which the estimate is not trusted (measured on generated culverts: tilts
+1.27-1.35 with errors of 0.1-2 %, a pan 1.01 with 15 %; forward motion 1.58-8 with errors of 27 % and more)."""
+
+
+@dataclass
+class ReconstructConfig:
+    intrinsics: tuple[float, float, float, float] | None = None
+    """fx, fy, cx, cy in pixels (pixel-centre convention); None: estimate"""
+    max_features: int = 4000
+    """SIFT features per frame"""
+    pose_threshold_px: float = 1.0
+    """MAGSAC++ inlier threshold"""
+    min_inliers: int = 30
+    """fewer matches agreeing with one motion is a failure"""
+    min_median_parallax_deg: float = 0.2
+    """the sparse points' median parallax below this means the camera only turned: no depth"""
+    refine_steps: int = 10
+    """optimisation steps of colours, opacities and positions against the two frames (0: none)"""
+    refine_lr: float = 0.01
+    """Adam learning rate of the colours (opacities x5, positions x0.05 in baseline units)"""
+    splat_sigma: float = 0.6
+    """Gaussian standard deviation across the surface, in pixel footprints"""
+    thickness: float = 0.1
+    """standard deviation along the normal, as a fraction of the one across"""
+    dense: dense.DenseConfig = field(default_factory=dense.DenseConfig)
+
+    def validate(self) -> None:
+        if self.intrinsics is not None and (len(self.intrinsics) != 4 or min(self.intrinsics[:2]) <= 0):
+            raise ConfigError(f"intrinsics must be fx,fy,cx,cy with positive focal lengths, got {self.intrinsics}")
+        if self.refine_steps < 0:
+            raise ConfigError(f"refine_steps must be >= 0, got {self.refine_steps}")
+        if self.max_features < 100:
+            raise ConfigError(f"max_features must be at least 100, got {self.max_features}")
+
+
+@dataclass
+class Reconstruction:
+    """The result. ``K`` (3, 3); ``w2c`` (2, 4, 4) OpenCV world-to-camera of A and B; ``depth``, ``confidence``
+    (2, H, W) z-depth (baseline units, 0 = none) and [0, 1]; ``intrinsics_source`` 'given' or 'estimated' or
+    'default'; ``info`` numbers worth reporting (inliers, pipe fit, refinement losses, timings in s)."""
+    gaussians: Gaussians
+    K: np.ndarray
+    w2c: np.ndarray
+    depth: np.ndarray
+    confidence: np.ndarray
+    intrinsics_source: str
+    info: dict
+
+    @property
+    def c2w_gl(self) -> np.ndarray:
+        """(2, 4, 4) camera-to-world, Blender/OpenGL axes."""
+        return np.stack([w2c_cv_to_c2w_gl(m) for m in self.w2c])
+
+    def cameras_json(self, names: tuple[str, str]) -> dict:
+        """``cameras.json``: the dataset's ``transforms.json`` convention (nerfstudio), frame A then B."""
+        h, w = self.depth.shape[1:]
+        return {"camera_model": "PINHOLE", "fl_x": float(self.K[0, 0]), "fl_y": float(self.K[1, 1]),
+                "cx": float(self.K[0, 2]), "cy": float(self.K[1, 2]), "w": int(w), "h": int(h),
+                "intrinsics_source": self.intrinsics_source,
+                "scale_note": "two-view reconstruction: defined up to scale; the unit of length is the distance "
+                              "between the two cameras",
+                "frames": [{"file_path": n, "transform_matrix": m.tolist()} for n, m in zip(names, self.c2w_gl)]}
+
+
+def as_rgb(image) -> np.ndarray:
+    """A path or an (H, W, 3) uint8 RGB array -> (H, W, 3) uint8 RGB, checked."""
+    if not isinstance(image, np.ndarray):
+        data = cv2.imread(str(image), cv2.IMREAD_COLOR)
+        if data is None:
+            raise InputError(f"cannot read image {image} (missing, or not an image)")
+        image = data[..., ::-1]
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise InputError(f"an image must be (H, W, 3) uint8, got {image.shape} {image.dtype}")
+    if min(image.shape[:2]) < 32:
+        raise InputError(f"image of {image.shape[1]}x{image.shape[0]} pixels is too small to reconstruct")
+    return np.ascontiguousarray(image)
+
+
+def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progress: Progress | None = None,
+                features: tuple[np.ndarray, np.ndarray] | None = None) -> Reconstruction:
+    """Reconstruct two frames (paths or (H, W, 3) uint8 RGB arrays of one size) into Gaussians.
+
+    ``features``: optional per-pixel (H, W, F) feature maps of both frames, carried into the Gaussians.
+    Raises ``ReconstructionError`` when the frames cannot be reconstructed (the message says why), ``Cancelled``
+    when ``progress`` returns False."""
+    cfg = config or ReconstructConfig()
+    cfg.validate()
+    rgb = [as_rgb(image_a), as_rgb(image_b)]
+    if rgb[0].shape != rgb[1].shape:
+        raise InputError(f"the two frames differ in size: {rgb[0].shape[:2]} and {rgb[1].shape[:2]}")
+    h, w = rgb[0].shape[:2]
+    grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in rgb]
+    timings, info = {}, {}
+    clock = time.perf_counter()
+
+    report(progress, "match", 0, 1)
+    pa, pb = two_view.match_features(*grey, max_features=cfg.max_features)
+    if len(pa) < cfg.min_inliers:
+        raise ReconstructionError(f"only {len(pa)} feature matches between the frames (need {cfg.min_inliers}); "
+                                  "are they too dark, too far apart, or of different places?")
+    if np.median(np.linalg.norm(pa - pb, axis=1)) < 0.5:
+        raise ReconstructionError("the two frames are (nearly) the same picture: the camera did not move")
+    if cfg.intrinsics is not None:
+        K, source = make_K(*cfg.intrinsics), "given"
+    else:
+        f, basin = two_view.estimate_focal(pa, pb, w, h)
+        info["focal_estimate"], info["focal_basin"] = f, basin
+        if basin > FOCAL_BASIN_MAX:
+            f, source = w / 2 / np.tan(np.radians(DEFAULT_FOV_DEG) / 2), "default"
+        else:
+            source = "estimated"
+        K = make_K(f, f, w / 2 - 0.5, h / 2 - 0.5)
+    timings["match"] = time.perf_counter() - clock
+    report(progress, "match", 1, 1)
+
+    clock = time.perf_counter()
+    pose = two_view.relative_pose(pa, pb, K, cfg.pose_threshold_px, cfg.min_inliers)
+    R, t = two_view.refine_pose(pose.points_a, pose.points_b, K, pose.R, pose.t)
+    X, par, reproj, front = two_view.triangulate(pose.points_a, pose.points_b, K, R, t)
+    good = front & (reproj < 2 * cfg.pose_threshold_px)
+    if good.sum() < cfg.min_inliers or np.median(par[good]) < cfg.min_median_parallax_deg:
+        raise ReconstructionError(
+            f"the camera barely moved between the frames (median parallax {np.median(par):.2f} deg): a turn "
+            "without travel gives no depth; choose frames further apart")
+    sparse = X[good & (par > cfg.dense.min_parallax_deg)]
+    info.update(matches=len(pa), inliers=len(pose.points_a), sparse_points=len(sparse),
+                sampson_median_px=float(np.median(two_view.sampson_px(pose.points_a, pose.points_b, K, R, t))))
+    timings["pose"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    rel = [(R, t), (R.T, -R.T @ t)]
+    priors, pipe = _priors(sparse, pose.points_a[good & (par > cfg.dense.min_parallax_deg)], K, R, t, (h, w))
+    info["prior"] = "cylinder" if pipe else "plane"
+    if pipe:
+        info["pipe"] = {"radius": pipe.radius, "residual": pipe.residual, "inliers": pipe.inliers}
+    log_range = _log_range(sparse, pose.points_a[good & (par > cfg.dense.min_parallax_deg)], priors[0])
+    depth, ncc = [], []
+    for i, j in ((0, 1), (1, 0)):
+        report(progress, "dense", i, 2)
+        d, score, _ = dense.depth_by_sweep(grey[i], grey[j], K, *rel[i], priors[i], log_range, cfg.dense)
+        depth.append(d)
+        ncc.append(score)
+    report(progress, "dense", 2, 2)
+    conf = []
+    consistent = [dense.cross_check(depth[i], depth[1 - i], K, *rel[i], cfg.dense.consistency_px) for i in (0, 1)]
+    for i in (0, 1):
+        p = dense.parallax_deg(depth[i], K, *rel[i])
+        c = np.clip((p - cfg.dense.min_parallax_deg) / (cfg.dense.good_parallax_deg - cfg.dense.min_parallax_deg), 0, 1)
+        c *= np.clip((ncc[i] - cfg.dense.min_ncc) / (1 - cfg.dense.min_ncc), 0, 1)
+        valid = consistent[i] & (p >= cfg.dense.min_parallax_deg)
+        valid &= dense.remove_speckles(np.where(valid, depth[i], 0), cfg.dense.min_region_px) > 0
+        conf.append(np.where(valid, np.maximum(c, 0.05), 0.0).astype(np.float32))
+        depth[i] = np.where(valid, depth[i], 0.0).astype(np.float32)
+    timings["dense"] = time.perf_counter() - clock
+    if not any((d > 0).sum() >= 100 for d in depth):
+        raise ReconstructionError("no pixel's depth could be verified in both frames (too dark, textureless, or "
+                                  "too little parallax)")
+
+    clock = time.perf_counter()
+    report(progress, "gaussians", 0, 1)
+    w2c = np.stack(recon_w2c_cv(R, t))
+    keep = _finer_view(depth, K, rel)
+    g = gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg, features)
+    timings["gaussians"] = time.perf_counter() - clock
+    report(progress, "gaussians", 1, 1)
+    info["gaussians"] = len(g)
+    if cfg.refine_steps:
+        clock = time.perf_counter()
+        info["refine_loss"] = refine(g, rgb, K, w2c, cfg, progress)
+        timings["refine"] = time.perf_counter() - clock
+    info["timings_s"] = timings
+    return Reconstruction(g, K, w2c, np.stack(depth), np.stack(conf), source, info)
+
+
+def _priors(points, pixels, K, R, t, shape):
+    """Starting depth maps of both views: the fitted pipe where it fits, else a plane at the median depth."""
+    pipe = dense.fit_pipe(points, [-R.T @ t, np.array([0.0, 0.0, 1.0])])
+    if pipe is not None and pipe.inliers >= 0.5 and pipe.residual <= 0.1:
+        priors = [pipe.depth(K, shape), pipe.moved(R, t).depth(K, shape)]
+        far = [np.percentile(p[p > 0], 99) if (p > 0).any() else np.median(points[:, 2]) for p in priors]
+        return [np.where(p > 0, np.minimum(p, 4 * f), 4 * f).astype(np.float32) for p, f in zip(priors, far)], pipe
+    z = float(np.median(points[:, 2]))
+    z_b = float(np.median((points @ R.T + t)[:, 2]))
+    return [np.full(shape, z, np.float32), np.full(shape, z_b, np.float32)], None
+
+
+def _log_range(points, pixels, prior) -> tuple[float, float]:
+    """Log-depth offsets around the prior that the sparse points need, widened."""
+    uv = np.clip(np.rint(pixels).astype(int), 0, [prior.shape[1] - 1, prior.shape[0] - 1])
+    ratio = np.log(points[:, 2] / prior[uv[:, 1], uv[:, 0]])
+    return float(min(np.percentile(ratio, 1) - 0.3, -0.3)), float(max(np.percentile(ratio, 99) + 0.3, 0.3))
+
+
+def _finer_view(depth, K, rel) -> list[np.ndarray]:
+    """Per view, (H, W) bool: keep this pixel's Gaussian (valid, and not seen closer by the other view)."""
+    keep = []
+    for i in (0, 1):
+        R, t = rel[i]
+        h, w = depth[i].shape
+        X = (dense._rays(K, (h, w)) * depth[i][..., None]) @ R.T + t
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.rint(K[0, 0] * X[..., 0] / X[..., 2] + K[0, 2])
+            v = np.rint(K[1, 1] * X[..., 1] / X[..., 2] + K[1, 2])
+        inside = (depth[i] > 0) & (X[..., 2] > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        other = np.zeros((h, w))
+        other[inside] = depth[1 - i][v[inside].astype(int), u[inside].astype(int)]
+        # Seen by both: the closer view keeps it (ties to A).
+        closer = (other > 0) & ((X[..., 2] < depth[i]) if i == 0 else (X[..., 2] <= depth[i]))
+        keep.append((depth[i] > 0) & ~closer)
+    return keep
+
+
+def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig, features=None) -> Gaussians:
+    """One Gaussian per kept pixel of both views. ``rgb`` 2 x (H, W, 3) uint8; ``depth``, ``conf``, ``keep``
+    2 x (H, W); ``w2c`` (2, 4, 4) OpenCV; ``features`` None or 2 x (H, W, F)."""
+    parts = []
+    for i in (0, 1):
+        d = depth[i]
+        rays = dense._rays(K, d.shape)
+        pts = rays * d[..., None]                                        # camera frame
+        normal = _normals(pts, d > 0)
+        sel = keep[i]
+        ray = rays[sel] / np.linalg.norm(rays[sel], axis=1, keepdims=True)
+        n = normal[sel]
+        n = np.where(np.sum(n * ray, 1, keepdims=True) > 0, -n, n)       # facing the camera
+        cos = np.clip(-np.sum(n * ray, 1), 0.2, 1.0)
+        slope = -ray - np.sum(-ray * n, 1, keepdims=True) * n            # across the surface, towards the camera
+        fallback = np.cross(n, [1.0, 0, 0])
+        slope = np.where(np.linalg.norm(slope, axis=1, keepdims=True) > 1e-6, slope, fallback)
+        slope /= np.linalg.norm(slope, axis=1, keepdims=True)
+        side = np.cross(n, slope)
+        footprint = d[sel] / K[0, 0] * cfg.splat_sigma
+        c2w = np.linalg.inv(w2c[i])
+        basis = np.einsum("ij,njk->nik", c2w[:3, :3], np.stack([slope, side, n], axis=2))
+        parts.append(dict(
+            means=pts[sel] @ c2w[:3, :3].T + c2w[:3, 3],
+            scales=np.column_stack([footprint / cos, footprint, footprint * cfg.thickness]),
+            rotations=quaternions_from_matrices(basis),
+            opacities=0.5 + 0.45 * conf[i][sel],
+            colour=rgb[i][sel] / 255.0,
+            features=None if features is None else features[i][sel]))
+    cat = lambda k: np.concatenate([p[k] for p in parts]).astype(np.float32)  # noqa: E731
+    return Gaussians(means=cat("means"), scales=cat("scales"), rotations=cat("rotations"),
+                     opacities=cat("opacities"), sh=((cat("colour") - 0.5) / SH_C0)[:, None, :],
+                     features=None if features is None else cat("features"))
+
+
+def _normals(points: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(H, W, 3) unit normals from central differences of (H, W, 3) points; the viewing ray where a neighbour
+    is missing or lies across a depth edge."""
+    du = np.zeros_like(points)
+    dv = np.zeros_like(points)
+    du[:, 1:-1] = points[:, 2:] - points[:, :-2]
+    dv[1:-1] = points[2:] - points[:-2]
+    ok = np.zeros_like(valid)
+    ok[1:-1, 1:-1] = valid[1:-1, 2:] & valid[1:-1, :-2] & valid[2:, 1:-1] & valid[:-2, 1:-1]
+    z = points[..., 2]
+    span = np.maximum(np.linalg.norm(du, axis=-1), np.linalg.norm(dv, axis=-1))
+    ok &= span < 0.2 * np.maximum(z, 1e-9)                               # no depth edge in between
+    n = np.cross(du, dv)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    ok &= norm[..., 0] > 1e-12
+    ray = points / np.maximum(np.linalg.norm(points, axis=-1, keepdims=True), 1e-12)
+    return np.where(ok[..., None], n / np.maximum(norm, 1e-12), -ray)
+
+
+def refine(g: Gaussians, rgb, K, w2c, cfg: ReconstructConfig, progress: Progress | None = None) -> list[float]:
+    """Adam on colours, opacities and positions against both frames, in place -> loss per step (mean L1 on RGB
+    over the pixels the Gaussians cover)."""
+    import torch
+
+    from .render import render
+
+    f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
+    means = f(g.means).requires_grad_()
+    colour = f(g.colours).requires_grad_()
+    logit = torch.logit(f(g.opacities).clamp(1e-4, 1 - 1e-4)).requires_grad_()
+    scales, rots = f(g.scales), f(g.rotations)
+    targets = [f(im / 255.0) for im in rgb]
+    opt = torch.optim.Adam([{"params": [colour], "lr": cfg.refine_lr},
+                            {"params": [logit], "lr": 5 * cfg.refine_lr},
+                            {"params": [means], "lr": 0.05 * cfg.refine_lr}])
+    h, w = rgb[0].shape[:2]
+    losses = []
+    for step in range(cfg.refine_steps):
+        report(progress, "refine", step, cfg.refine_steps)
+        opt.zero_grad()
+        loss = 0.0
+        for view in (0, 1):
+            out = render(means, scales, rots, torch.sigmoid(logit), colour.clamp(0, 1), K, w2c[view], w, h)
+            covered = (out["alpha"].detach() > 0.5).float()[..., None]   # holes cannot be fixed by colour
+            loss = loss + ((out["rgb"] - targets[view]).abs() * covered).sum() / (2 * 3 * covered.sum().clamp_min(1))
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    report(progress, "refine", cfg.refine_steps, cfg.refine_steps)
+    with torch.no_grad():
+        g.means = means.numpy().astype(np.float32)
+        g.sh = ((colour.clamp(0, 1).numpy() - 0.5) / SH_C0)[:, None, :].astype(np.float32)
+        g.opacities = torch.sigmoid(logit).numpy().astype(np.float32)
+    return losses
+
+
+def config_dict(cfg: ReconstructConfig) -> dict:
+    """The exact configuration, for writing next to the outputs."""
+    return asdict(cfg)

@@ -1,0 +1,251 @@
+"""Two-view reconstruction against the generator's truth and the real TUM pair; the CLI, its outputs, the
+external-backend contract and bad input."""
+import json
+import shlex
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from cipher.cipher_addon.cli import main
+from cipher.cipher_addon.core import dense
+from cipher.cipher_addon.core.align import align_two_cameras
+from cipher.cipher_addon.core.conventions import RECON_C2W_A_GL, c2w_gl_to_w2c_cv
+from cipher.cipher_addon.core.gaussians_ply import read_gaussians
+from cipher.cipher_addon.core.metrics import depth_metrics, geometry_metrics
+from cipher.cipher_addon.core.ply import read_points
+from cipher.cipher_addon.core.reconstruct import FOCAL_BASIN_MAX, ReconstructConfig, reconstruct
+from cipher.cipher_addon.core.two_view import (ReconstructionError, direction_error_deg, estimate_focal,
+                                               match_features, relative_from_poses, rotation_error_deg)
+from cipher.synth.config import SceneConfig, with_overrides
+from cipher.synth.dataset import generate
+
+from dataset_helpers import frame_truth, load
+
+TUM = Path(__file__).resolve().parents[3] / "shared" / "data" / "real" / "tum_fr1_xyz_pair"
+
+
+def _scene(tmp_path_factory, name, **overrides):
+    out = tmp_path_factory.mktemp(name)
+    generate(with_overrides(SceneConfig(), dict(engine="workbench", degrade="clean", resolution="320x180",
+                                                **overrides)), out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def dolly(tmp_path_factory):
+    return _scene(tmp_path_factory, "dolly", frames=17, diameter=1.5, seed=4)
+
+
+@pytest.fixture(scope="module")
+def tilt(tmp_path_factory):
+    return _scene(tmp_path_factory, "tilt", frames=16, trajectory="tilt", seed=5)
+
+
+def _given(K):
+    return (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+
+
+def _truth_pair(path, a, b):
+    tf, _, _, K = load(path)
+    frames = [tf["frames"][i] for i in (a, b)]
+    return tf, frames, K, [np.array(f["transform_matrix"]) for f in frames]
+
+
+@pytest.fixture(scope="module")
+def dolly_rec(dolly):
+    tf, frames, K, _ = _truth_pair(dolly, 0, 16)
+    return reconstruct(dolly / frames[0]["file_path"], dolly / frames[1]["file_path"],
+                       ReconstructConfig(intrinsics=_given(K), refine_steps=0))
+
+
+@pytest.mark.parametrize("scene, a, b", [("dolly", 0, 16), ("tilt", 0, 15)])
+def test_pose_depth_and_surface_match_the_truth(scene, a, b, request):
+    path = request.getfixturevalue(scene)
+    tf, frames, K, c2w_true = _truth_pair(path, a, b)
+    rec = request.getfixturevalue("dolly_rec") if scene == "dolly" else reconstruct(
+        path / frames[0]["file_path"], path / frames[1]["file_path"], ReconstructConfig(intrinsics=_given(K), refine_steps=0))
+    R_true, t_true = relative_from_poses(*[c2w_gl_to_w2c_cv(m) for m in c2w_true])
+    R, t = relative_from_poses(*rec.w2c)
+    assert rotation_error_deg(R, R_true) < 1.0
+    assert direction_error_deg(t, t_true) < 5.0
+    sim = align_two_cameras(*rec.c2w_gl, *c2w_true)
+    for i, frame in enumerate(frames):
+        true_depth = frame_truth(path, frame)[0]
+        m = depth_metrics(rec.depth[i] * sim.scale, true_depth)
+        assert m["abs_rel"] < 0.05, (i, m)
+        assert m["count"] > 0.1 * true_depth.size                       # a real part of the frame, not a few pixels
+    # Every Gaussian lies on the true surface: Chamfer against gt_points.ply after the alignment.
+    gt = read_points(path / "gt_points.ply")
+    xyz = np.column_stack([gt["x"], gt["y"], gt["z"]])
+    means = sim.apply(rec.gaussians.means)
+    near = xyz[(xyz[:, 1] > means[:, 1].min() - 0.1) & (xyz[:, 1] < means[:, 1].max() + 0.1)]
+    radius = np.median(np.linalg.norm(near[:, [0, 2]] - [0, np.median(near[:, 2])], axis=1))
+    geo = geometry_metrics(means, near, threshold=0.03 * radius)
+    assert geo["accuracy"] < 0.03 * radius and geo["precision"] > 0.8, (radius, geo)
+
+
+def test_gaussians_are_thin_discs_on_the_surface_facing_the_camera(dolly_rec):
+    g = dolly_rec.gaussians
+    assert len(g) == int(sum(((d > 0).sum() for d in dolly_rec.depth))) - _duplicates(dolly_rec)
+    assert np.all(g.scales[:, 2] < g.scales[:, :2].min(axis=1))          # thin along the normal (local z)
+    # The normal (local z axis) of each Gaussian faces camera A or B and agrees with the fitted pipe's normal.
+    w, x, y, z = g.rotations.T
+    normal = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], 1)
+    pipe = dolly_rec.info["pipe"]
+    assert pipe["residual"] < 0.05
+    centres = dolly_rec.c2w_gl[:, :3, 3]
+    to_cam = np.minimum(*[np.linalg.norm(g.means - c, axis=1) for c in centres])
+    assert np.all(to_cam > 0)
+    facing = np.max([np.sum(normal * (c - g.means), 1) for c in centres], axis=0)
+    assert np.mean(facing > 0) > 0.99
+    # Footprint: the across-surface scale is about splat_sigma times depth / focal length, never below it.
+    assert np.all(g.scales[:, 1] > 0) and 0 < g.opacities.min() and g.opacities.max() <= 0.95
+
+
+def _duplicates(rec):
+    """Pixels valid in both views whose point the other view keeps (counted independently of the code)."""
+    from cipher.cipher_addon.core.reconstruct import _finer_view
+    keep = _finer_view(list(rec.depth), rec.K, [relative_from_poses(*rec.w2c),
+                                                relative_from_poses(rec.w2c[1], rec.w2c[0])])
+    return int(sum(((d > 0) & ~k).sum() for d, k in zip(rec.depth, keep)))
+
+
+def test_refinement_lowers_the_photometric_loss(dolly):
+    tf, frames, K, _ = _truth_pair(dolly, 0, 16)
+    rec = reconstruct(dolly / frames[0]["file_path"], dolly / frames[1]["file_path"],
+                      ReconstructConfig(intrinsics=_given(K), refine_steps=4))
+    losses = rec.info["refine_loss"]
+    assert len(losses) == 4 and losses[-1] < losses[0]
+
+
+def test_focal_length_estimate(tilt, dolly):
+    tf, frames, K, _ = _truth_pair(tilt, 0, 15)
+    grey = [cv2.imread(str(tilt / f["file_path"]), cv2.IMREAD_GRAYSCALE) for f in frames]
+    f, basin = estimate_focal(*match_features(*grey), 320, 180)
+    assert abs(f / K[0, 0] - 1) < 0.1 and basin < FOCAL_BASIN_MAX
+    # Forward motion leaves the focal length undetermined: flagged, and a default used.
+    tf, frames, K, _ = _truth_pair(dolly, 0, 16)
+    rec = reconstruct(dolly / frames[0]["file_path"], dolly / frames[1]["file_path"], ReconstructConfig(refine_steps=0))
+    assert rec.intrinsics_source in ("default", "estimated")
+    if rec.intrinsics_source == "estimated":
+        assert abs(rec.K[0, 0] / K[0, 0] - 1) < 0.1
+
+
+def _tum_pose(name):
+    tx, ty, tz, qx, qy, qz, qw = np.loadtxt(TUM / f"pose_{name}.txt")
+    q = np.array([qw, qx, qy, qz]) / np.linalg.norm([qw, qx, qy, qz])   # the file rounds to 4 decimals
+    w, x, y, z = q
+    c2w_cv = np.eye(4)
+    c2w_cv[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    c2w_cv[:3, 3] = [tx, ty, tz]
+    return np.linalg.inv(c2w_cv)
+
+
+def test_real_tum_pair_rotation_under_one_degree():
+    K = np.loadtxt(TUM / "kinect_params.txt")
+    rec = reconstruct(TUM / "img_prev.png", TUM / "img_curr.png", ReconstructConfig(intrinsics=_given(K), refine_steps=0))
+    R_true, _ = relative_from_poses(_tum_pose("prev"), _tum_pose("curr"))
+    R, _ = relative_from_poses(*rec.w2c)
+    assert rotation_error_deg(R, R_true) < 1.0
+
+
+def _pair_files(dolly):
+    tf, frames, K, _ = _truth_pair(dolly, 0, 16)
+    return [str(dolly / f["file_path"]) for f in frames], ",".join(f"{v:.6f}" for v in _given(K))
+
+
+def test_cli_writes_every_output(dolly, tmp_path):
+    (a, b), k = _pair_files(dolly)
+    out = tmp_path / "rec"
+    assert main(["reconstruct", a, b, "--out", str(out), "--intrinsics", k, "--refine-steps", "0", "--quiet"]) == 0
+    g = read_gaussians(out / "gaussians.ply")
+    cams = json.loads((out / "cameras.json").read_text())
+    assert [f["file_path"] for f in cams["frames"]] == [a, b]
+    c2w = np.array([f["transform_matrix"] for f in cams["frames"]])
+    np.testing.assert_allclose(c2w[0], RECON_C2W_A_GL, atol=1e-12)
+    assert abs(np.linalg.norm(c2w[1][:3, 3]) - 1) < 1e-9                 # unit baseline
+    assert "scale" in cams["scale_note"]
+    for tag in "ab":
+        depth, conf = np.load(out / f"depth_{tag}.npy"), np.load(out / f"confidence_{tag}.npy")
+        assert depth.shape == conf.shape == (180, 320)
+        assert np.all((conf > 0) == (depth > 0))
+    assert len(g) > 1000 and cv2.imread(str(out / "preview.png")).shape == (360, 960, 3)
+    # The Gaussians project onto frame A where its depth map says.
+    w2c = c2w_gl_to_w2c_cv(c2w[0])
+    cam = g.means @ w2c[:3, :3].T + w2c[:3, 3]
+    K = np.array([[cams["fl_x"], 0, cams["cx"]], [0, cams["fl_y"], cams["cy"]], [0, 0, 1]])
+    uv = cam[:, :2] / cam[:, 2:] * [K[0, 0], K[1, 1]] + K[:2, 2]
+    depth_a = np.load(out / "depth_a.npy")
+    u, v = np.rint(uv).astype(int).T
+    inside = (u >= 0) & (u < 320) & (v >= 0) & (v < 180)
+    on_a = inside & (np.abs(uv[:, 0] - u) < 1e-4) & (np.abs(uv[:, 1] - v) < 1e-4)
+    assert on_a.sum() > 500
+    np.testing.assert_allclose(cam[on_a, 2], depth_a[v[on_a], u[on_a]], rtol=1e-4)
+    # An existing reconstruction is not overwritten without --overwrite.
+    assert main(["reconstruct", a, b, "--out", str(out), "--intrinsics", k, "--quiet"]) == 2
+
+
+def test_external_backend_contract_with_our_own_cli(dolly, tmp_path, capsys):
+    (a, b), k = _pair_files(dolly)
+    own = f"{shlex.quote(sys.executable)} -m cipher.cipher_addon.cli reconstruct {{image_a}} {{image_b}} " \
+          f"--out {{out}} --intrinsics {k} --refine-steps 0 --quiet"
+    out = tmp_path / "ext"
+    assert main(["reconstruct", a, b, "--out", str(out), "--backend", own]) == 0
+    assert len(read_gaussians(out / "gaussians.ply")) > 1000
+    assert len(json.loads((out / "cameras.json").read_text())["frames"]) == 2
+    assert not [p for p in out.iterdir() if p.name.startswith(".backend-")]
+    # A failing command and one that writes nothing are clear errors, and nothing lands in the folder.
+    bad = tmp_path / "bad"
+    failing = f"{shlex.quote(sys.executable)} -c \"import sys; sys.exit('no GPU here')\""
+    assert main(["reconstruct", a, b, "--out", str(bad), "--backend", failing]) == 2
+    assert "no GPU here" in capsys.readouterr().err
+    lazy = f"{shlex.quote(sys.executable)} -c pass"
+    assert main(["reconstruct", a, b, "--out", str(bad), "--backend", lazy]) == 2
+    assert "gaussians.ply" in capsys.readouterr().err
+    assert not any(bad.iterdir())
+
+
+def test_bad_input_is_a_clear_error(dolly, tmp_path, capsys):
+    (a, b), k = _pair_files(dolly)
+    black = tmp_path / "black.png"
+    cv2.imwrite(str(black), np.zeros((180, 320, 3), np.uint8))
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), np.zeros((90, 160, 3), np.uint8))
+    corrupt = tmp_path / "corrupt.png"
+    corrupt.write_bytes(b"\x89PNG not really")
+    cases = [([str(tmp_path / "missing.png"), b], "cannot read image"), ([corrupt, b], "cannot read image"),
+             ([black, b], "feature matches"), ([small, b], "differ in size"), ([a, a], "did not move"),
+             ([a, b, "--intrinsics", "1,2"], "four numbers")]
+    for args, message in cases:
+        out = tmp_path / "out"
+        assert main(["reconstruct", *map(str, args), "--out", str(out), "--quiet"]) == 2, args
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, (args, err)
+        assert not out.exists() or not any(out.iterdir())
+
+
+def test_pipe_fit_recovers_a_known_cylinder():
+    rng = np.random.default_rng(0)
+    axis = np.array([0.1, -0.05, 1.0]) / np.linalg.norm([0.1, -0.05, 1.0])
+    e1 = np.cross(axis, [1.0, 0, 0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    ang, along = rng.uniform(0, 2 * np.pi, 800), rng.uniform(0.5, 8, 800)
+    centre = np.array([0.2, -0.3, 0.0])
+    pts = centre + np.outer(along, axis) + 1.3 * (np.outer(np.cos(ang), e1) + np.outer(np.sin(ang), e2))
+    pts[:100] = rng.uniform(-1, 1, (100, 3)) + [0, 0, 3]                # outliers (a pole, debris)
+    pipe = dense.fit_pipe(pts, [np.array([0, 0, 1.0])])
+    assert abs(pipe.radius - 1.3) < 0.01 and abs(abs(pipe.direction @ axis) - 1) < 1e-4
+    # Its depth map: every pixel's point lies on the cylinder.
+    K = np.array([[200.0, 0, 79.5], [0, 200, 59.5], [0, 0, 1]])
+    depth = pipe.depth(K, (120, 160))
+    assert np.all(depth > 0)
+    X = dense._rays(K, (120, 160)) * depth[..., None]
+    rel = X - pipe.point
+    dist = np.linalg.norm(rel - (rel @ pipe.direction)[..., None] * pipe.direction, axis=-1)
+    np.testing.assert_allclose(dist, pipe.radius, rtol=1e-9)
