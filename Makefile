@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export BLENDER_USER_RESOURCES ?= $(CURDIR)/.venv/blender-user
 export MESA_SHADER_CACHE_DIR ?= $(CURDIR)/.venv/mesa-cache
 
-.PHONY: setup demo test test-quick bench bench-select clean
+.PHONY: setup demo test test-quick bench bench-select bench-import addon wheels clean
 
 $(BIN)/cipher: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -33,7 +33,7 @@ $(VENV45)/bin/python:
 	$(VENV45)/bin/pip install --quiet --no-deps -e .
 
 test-blender45: $(VENV45)/bin/python
-	$(VENV45)/bin/python -m pytest -q tests/synth
+	$(VENV45)/bin/python -m pytest -q tests/synth tests/blender
 
 bench: setup
 	$(BIN)/python bench/bench_synth.py
@@ -41,5 +41,37 @@ bench: setup
 bench-select: setup
 	$(BIN)/python bench/bench_select.py
 
+bench-import: setup
+	$(BIN)/python bench/bench_import.py
+
+# The extension zip, dist/cipher-<version>.zip, built and validated by Blender's own extension builder (the one
+# inside the bpy wheel, so no Blender executable is needed), with the OpenCV wheels the manifest lists.
+# ADDON_PYTHON: any Python with bpy (the tests pass their own); ADDON_DIST: where the zip goes.
+ADDON_PYTHON ?= $(BIN)/python
+ADDON_DIST ?= dist
+ADDON_VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' blender_manifest.toml)
+OPENCV := opencv-python-headless==4.11.0.86
+# pip platform tags for the manifest's platforms: linux-x64 windows-x64 macos-arm64 macos-x64.
+WHEEL_PLATFORMS := manylinux2014_x86_64 win_amd64 macosx_13_0_arm64 macosx_13_0_x86_64
+FIND_BUILDER := import glob, importlib.util as u; \
+	print(glob.glob(u.find_spec('bpy').submodule_search_locations[0] + '/*/scripts/addons_core/bl_pkg/cli/blender_ext.py')[0])
+
+WHEELS_STAMP := wheels/.downloaded-$(subst ==,-,$(OPENCV))
+
+wheels: $(WHEELS_STAMP)
+
+$(WHEELS_STAMP): | $(if $(filter $(BIN)/python,$(ADDON_PYTHON)),setup)
+	for p in $(WHEEL_PLATFORMS); do \
+		$(ADDON_PYTHON) -m pip download --quiet --only-binary=:all: --no-deps --platform $$p \
+			--python-version 3.11 -d wheels $(OPENCV) || exit 1; \
+	done
+	touch $@
+
+addon: $(WHEELS_STAMP)
+	mkdir -p $(ADDON_DIST)
+	builder=$$($(ADDON_PYTHON) -c "$(FIND_BUILDER)") && \
+		$(ADDON_PYTHON) $$builder build --source-dir . --output-filepath $(ADDON_DIST)/cipher-$(ADDON_VERSION).zip && \
+		$(ADDON_PYTHON) $$builder validate $(ADDON_DIST)/cipher-$(ADDON_VERSION).zip
+
 clean:
-	rm -rf $(VENV) $(VENV45) out dist *.egg-info
+	rm -rf $(VENV) $(VENV45) out dist wheels *.egg-info

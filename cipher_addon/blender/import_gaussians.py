@@ -1,0 +1,359 @@
+"""Import a 3D Gaussian splat PLY (and the cameras beside it) into Blender.
+
+One mesh object holds the Gaussians as vertices (a vertex-only mesh is filled from numpy in bulk and works from
+Blender 4.2 on; a point-cloud datablock cannot be resized from Python), with these point attributes:
+
+- ``colour`` FLOAT_COLOR: the 3DGS base colour ``clip(0.5 + SH_C0 * f_dc, 0, 1)`` is a display (sRGB-encoded)
+  value, since 3DGS is trained against sRGB images and draws its colours straight to the screen; it is stored
+  converted to linear (Blender colour attributes are scene-linear), alpha 1. With the view transform
+  *Standard* a render then shows the splat's own colour; AgX/Filmic tone-map it as any emitter.
+- ``opacity`` FLOAT in [0, 1] (the sigmoid of the file's logit). Not wired to alpha: a million overlapping
+  ellipsoids drawn with alpha blending cost EEVEE sorting and Cycles transparent bounces, and a splat's opacity
+  is the peak of a Gaussian, not the alpha of a surface at 2 std devs. Use the import's opacity threshold, or
+  wire the attribute into a material.
+- ``scale`` FLOAT_VECTOR: standard deviations along the local axes, metres (linear, not log).
+- ``rotation`` QUATERNION (w, x, y, z), local to world; Blender versions without quaternion attributes get a
+  FLOAT_VECTOR XYZ Euler angle (radians) instead.
+- ``feature_0..F-1`` FLOAT (per-Gaussian features, the file's ``semantic_*``) and every other field of the file
+  as FLOAT with its PLY name (``ply_<name>`` where the name is taken: ``colour``, ``position``, ...).
+- The higher SH coefficients (``f_rest_*``) are not kept: Blender's materials have no view-dependent colour,
+  and at degree 3 they are 45 floats a Gaussian (180 MB for a million). The file stays the source.
+
+A Geometry Nodes modifier (node group ``CIPHER Gaussians``, reused while its version tag matches) displays
+them: ELLIPSOIDS instances a 20-face ico sphere on each point, rotated by ``rotation`` and scaled by
+``scale * scale_factor``; POINTS converts the points to a point cloud with radius ``mean(scale) *
+scale_factor``. Both inputs stay on the modifier (``Points``, ``Scale Factor``) to change later. The materials
+read ``colour`` with an Attribute node (instancer attribute for the instances, geometry attribute for the point
+cloud) into an Emission shader (the colours are baked radiance), for Cycles and EEVEE (Rendered and Material
+Preview shading). Workbench (Solid shading) draws the shapes in the materials' grey: its *Attribute* colour
+reads a mesh's colour attribute, which instances and point clouds do not have. (The mesh's active colour
+attribute is ``colour`` all the same.)
+
+Cameras: a ``cameras.json`` beside the PLY (nerfstudio ``transforms.json`` layout: top-level ``fl_x fl_y cx cy
+w h``, ``frames`` with ``file_path`` and a camera-to-world ``transform_matrix`` in Blender/OpenGL axes,
+per-frame intrinsics overriding) gives one camera object per frame with ``matrix_world = transform_matrix`` and
+lens, sensor and shift from ``conventions.blender_camera_from_intrinsics``; the scene's resolution and pixel
+aspect are set from the first frame.
+
+Everything made is tagged with the custom property ``cipher_source`` (the PLY's absolute path); importing the
+same file again removes what the earlier import made first. The file (and ``cameras.json``) is read and checked
+before the scene is touched: a known failure raises ``InputError`` / ``ConfigError`` and changes nothing.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from ..core.cameras import CameraFrame, read_cameras
+from ..core.conventions import blender_camera_from_intrinsics
+from ..core.errors import ConfigError
+from ..core.gaussians import Gaussians
+from ..core.gaussians_ply import read_gaussians
+
+COLLECTION = "CIPHER Gaussians"
+SOURCE_KEY = "cipher_source"
+"""Custom property on every object an import makes: the absolute path of the PLY it came from."""
+KIND_KEY = "cipher_kind"
+CAMERAS_JSON = "cameras.json"
+DISPLAYS = ("ELLIPSOIDS", "POINTS")
+SUBSAMPLE_SEED = 0
+
+NODE_GROUP = "CIPHER Gaussians"
+NODE_GROUP_VERSION = 1
+"""Bump when the node group or its materials change: older groups in a file are then left alone, not reused."""
+TAG_KEY = "cipher_tag"
+INPUT_POINTS = "Points"
+INPUT_SCALE = "Scale Factor"
+
+RESERVED_ATTRIBUTES = {"position", "colour", "opacity", "scale", "rotation", "radius", "id"}
+
+
+# ------------------------------------------------------------------------------------------------- options
+@dataclass
+class ImportOptions:
+    opacity_threshold: float = 0.0
+    """Gaussians with an opacity below this are not imported, [0, 1]."""
+    density: float = 1.0
+    """Fraction of the (remaining) Gaussians kept, (0, 1]: a seeded, deterministic random subsample."""
+    display: str = "ELLIPSOIDS"
+    """ELLIPSOIDS (an ico sphere instanced per Gaussian) or POINTS (a point cloud)."""
+    scale_factor: float = 2.0
+    """Displayed radius in standard deviations (ellipsoid semi-axes, or the point radius over the mean)."""
+    import_cameras: bool = True
+    """Also create the cameras of a ``cameras.json`` beside the PLY."""
+
+    def validate(self) -> None:
+        if not 0.0 <= self.opacity_threshold <= 1.0:
+            raise ConfigError(f"opacity_threshold must be in [0, 1], got {self.opacity_threshold}")
+        if not 0.0 < self.density <= 1.0:
+            raise ConfigError(f"density must be in (0, 1], got {self.density}")
+        if self.display not in DISPLAYS:
+            raise ConfigError(f"display must be one of {', '.join(DISPLAYS)}, got {self.display!r}")
+        if not self.scale_factor > 0.0:
+            raise ConfigError(f"scale_factor must be > 0, got {self.scale_factor}")
+
+
+@dataclass
+class ImportResult:
+    object: bpy.types.Object
+    """The mesh object holding the Gaussians."""
+    cameras: list = field(default_factory=list)
+    """The camera objects made from ``cameras.json`` (in frame order)."""
+    count: int = 0
+    """Gaussians imported."""
+    skipped: int = 0
+    """Gaussians of the file left out (opacity threshold, density)."""
+
+
+# -------------------------------------------------------------------------- pure helpers (no bpy below here)
+def select_gaussians(opacities: np.ndarray, options: ImportOptions) -> np.ndarray:
+    """(N,) opacities -> sorted indices of the Gaussians to import: opacity >= threshold, then a fraction
+    ``density`` of those (``round(density * M)``, at least 1 when M > 0), drawn with a fixed seed."""
+    keep = np.flatnonzero(opacities >= options.opacity_threshold)
+    if options.density < 1.0 and len(keep):
+        k = max(1, int(round(options.density * len(keep))))
+        pick = np.random.default_rng(SUBSAMPLE_SEED).permutation(len(keep))[:k]
+        keep = keep[np.sort(pick)]
+    return keep
+
+
+def srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    """sRGB-encoded values in [0, 1] -> linear (the IEC 61966-2-1 curve)."""
+    c = np.asarray(c, np.float32)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def quaternion_to_euler_xyz(q: np.ndarray) -> np.ndarray:
+    """(N, 4) unit quaternions (w, x, y, z) -> (N, 3) Blender XYZ Euler angles (R = Rz @ Ry @ Rx), radians."""
+    w, x, y, z = (q[:, i].astype(np.float64) for i in range(4))
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    r10 = 2 * (x * y + w * z)
+    r00 = 1 - 2 * (y * y + z * z)
+    return np.stack([np.arctan2(r21, r22), np.arcsin(np.clip(-r20, -1, 1)), np.arctan2(r10, r00)],
+                    axis=1).astype(np.float32)
+
+
+def point_attributes(g: Gaussians, index: np.ndarray, quaternions: bool = True) -> list:
+    """The attributes written on the mesh: [(name, Blender data type, (M,) or (M, C) float32 array)] for the
+    Gaussians ``g[index]`` (see the module docstring)."""
+    m = len(index)
+    colour = np.ones((m, 4), np.float32)
+    colour[:, :3] = srgb_to_linear(g.colours[index])
+    rotations = g.rotations[index]
+    attrs = [("colour", "FLOAT_COLOR", colour),
+             ("opacity", "FLOAT", g.opacities[index]),
+             ("scale", "FLOAT_VECTOR", g.scales[index]),
+             ("rotation", "QUATERNION", rotations) if quaternions else
+             ("rotation", "FLOAT_VECTOR", quaternion_to_euler_xyz(rotations))]
+    if g.features is not None:
+        attrs += [(f"feature_{j}", "FLOAT", g.features[index, j]) for j in range(g.features.shape[1])]
+    for name, values in g.extra.items():
+        if name in RESERVED_ATTRIBUTES or name.startswith((".", "feature_", "ply_")):
+            name = f"ply_{name}"
+        attrs.append((name, "FLOAT", np.asarray(values)[index]))
+    return [(name, kind, np.ascontiguousarray(a, np.float32)) for name, kind, a in attrs]
+
+
+# ------------------------------------------------------------------------------------------------ Blender
+_VALUE_KEY = {"FLOAT": "value", "FLOAT_VECTOR": "vector", "FLOAT_COLOR": "color", "QUATERNION": "value"}
+
+
+def supports_quaternion_attributes() -> bool:
+    """Whether this Blender has QUATERNION attributes (4.2 LTS and later do)."""
+    return "QUATERNION" in bpy.types.Attribute.bl_rna.properties["data_type"].enum_items.keys()
+
+
+def import_gaussians(path: str | os.PathLike, options: ImportOptions | None = None,
+                     collection: bpy.types.Collection | None = None) -> ImportResult:
+    """Import the Gaussian splat PLY at ``path`` (and its ``cameras.json``) into the current scene; see the
+    module docstring. ``collection`` defaults to ``CIPHER Gaussians`` (made and linked to the scene if
+    missing). Raises ``InputError`` (missing or malformed file) or ``ConfigError`` (bad options) before
+    anything in the scene changes."""
+    options = options or ImportOptions()
+    options.validate()
+    path = Path(bpy.path.abspath(str(path))).resolve()
+    g = read_gaussians(path)
+    cameras_json = path.parent / CAMERAS_JSON
+    frames = read_cameras(cameras_json) if options.import_cameras and cameras_json.is_file() else []
+    index = select_gaussians(g.opacities, options)
+    attrs = point_attributes(g, index, supports_quaternion_attributes())
+
+    source = str(path)
+    remove_imported(source)
+    collection = collection or _default_collection()
+
+    mesh = bpy.data.meshes.new(path.stem)
+    mesh.vertices.add(len(index))
+    mesh.vertices.foreach_set("co", np.ascontiguousarray(g.means[index], np.float32).ravel())
+    for name, kind, values in attrs:
+        attr = mesh.attributes.new(name, kind, "POINT")
+        attr.data.foreach_set(_VALUE_KEY[kind], values.ravel())
+    mesh.color_attributes.active_color = mesh.color_attributes["colour"]
+    mesh.update()
+    ob = bpy.data.objects.new(path.stem, mesh)
+    ob[SOURCE_KEY], ob[KIND_KEY] = source, "gaussians"
+    ob["cipher_sh_degree"] = g.sh_degree
+    collection.objects.link(ob)
+    modifier = ob.modifiers.new(NODE_GROUP, "NODES")
+    group = display_node_group()
+    modifier.node_group = group
+    modifier[group.interface.items_tree[INPUT_POINTS].identifier] = options.display == "POINTS"
+    modifier[group.interface.items_tree[INPUT_SCALE].identifier] = float(options.scale_factor)
+
+    made = [_camera(frame, source, collection) for frame in frames]
+    if made:
+        _render_settings(bpy.context.scene, frames[0])
+        if bpy.context.scene.camera is None:
+            bpy.context.scene.camera = made[0]
+    return ImportResult(ob, made, len(index), len(g) - len(index))
+
+
+def remove_imported(source: str) -> int:
+    """Remove the objects an earlier import of ``source`` made (and their data when nothing else uses it);
+    returns how many objects went."""
+    obs = [ob for ob in bpy.data.objects if ob.get(SOURCE_KEY) == source]
+    for ob in obs:
+        data = ob.data
+        bpy.data.objects.remove(ob)
+        if data is not None and data.users == 0:
+            (bpy.data.meshes if isinstance(data, bpy.types.Mesh) else bpy.data.cameras).remove(data)
+    return len(obs)
+
+
+def _default_collection() -> bpy.types.Collection:
+    scene = bpy.context.scene
+    collection = bpy.data.collections.get(COLLECTION) or bpy.data.collections.new(COLLECTION)
+    if collection not in scene.collection.children_recursive:
+        scene.collection.children.link(collection)
+    return collection
+
+
+def _camera(frame: CameraFrame, source: str, collection) -> bpy.types.Object:
+    from mathutils import Matrix
+
+    settings = blender_camera_from_intrinsics(frame.fl_x, frame.fl_y, frame.cx, frame.cy, frame.w, frame.h)
+    data = bpy.data.cameras.new(frame.name)
+    for key in ("lens", "sensor_width", "sensor_fit", "shift_x", "shift_y"):
+        setattr(data, key, settings[key])
+    ob = bpy.data.objects.new(frame.name, data)
+    ob.matrix_world = Matrix(frame.c2w.tolist())
+    ob[SOURCE_KEY], ob[KIND_KEY] = source, "camera"
+    collection.objects.link(ob)
+    return ob
+
+
+def _render_settings(scene, frame: CameraFrame) -> None:
+    settings = blender_camera_from_intrinsics(frame.fl_x, frame.fl_y, frame.cx, frame.cy, frame.w, frame.h)
+    r = scene.render
+    r.resolution_x, r.resolution_y, r.resolution_percentage = settings["resolution_x"], settings["resolution_y"], 100
+    r.pixel_aspect_x, r.pixel_aspect_y = settings["pixel_aspect_x"], settings["pixel_aspect_y"]
+
+
+# -------------------------------------------------------------------------------------- display node group
+def display_node_group() -> bpy.types.NodeTree:
+    """The Geometry Nodes group that displays imported Gaussians: the one in the file with CIPHER's name and
+    the current version tag, else a new one (with its two materials)."""
+    quaternions = supports_quaternion_attributes()
+    tag = _tag(quaternions)
+    for ng in bpy.data.node_groups:
+        if ng.name.startswith(NODE_GROUP) and ng.get(TAG_KEY) == tag:
+            return ng
+    return _build_node_group(quaternions)
+
+
+def _tag(quaternions: bool) -> str:
+    """The version tag of the node group and its materials (which rotation attribute the group reads)."""
+    return f"gaussians-display/{NODE_GROUP_VERSION}/{'quaternion' if quaternions else 'euler'}"
+
+
+def _material(name: str, attribute_type: str, tag: str) -> bpy.types.Material:
+    mat = bpy.data.materials.new(name)
+    mat[TAG_KEY] = tag
+    if mat.node_tree is None:  # Blender 4.x; 5.0 gives every new material a node tree (use_nodes is deprecated)
+        mat.use_nodes = True
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    nodes.clear()
+    attr = nodes.new("ShaderNodeAttribute")
+    attr.attribute_type, attr.attribute_name = attribute_type, "colour"
+    emit = nodes.new("ShaderNodeEmission")
+    emit.inputs["Strength"].default_value = 1.0
+    out = nodes.new("ShaderNodeOutputMaterial")
+    links.new(attr.outputs["Color"], emit.inputs["Color"])
+    links.new(emit.outputs["Emission"], out.inputs["Surface"])
+    attr.location, emit.location, out.location = (-400, 0), (-150, 0), (100, 0)
+    return mat
+
+
+def _build_node_group(quaternions: bool) -> bpy.types.NodeTree:
+    tag = _tag(quaternions)
+    ng = bpy.data.node_groups.new(NODE_GROUP, "GeometryNodeTree")
+    ng[TAG_KEY] = tag
+    iface = ng.interface
+    iface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    points = iface.new_socket(INPUT_POINTS, in_out="INPUT", socket_type="NodeSocketBool")
+    points.description = "Show a point cloud instead of one ellipsoid per Gaussian"
+    scale = iface.new_socket(INPUT_SCALE, in_out="INPUT", socket_type="NodeSocketFloat")
+    scale.default_value, scale.min_value = 2.0, 0.0
+    scale.description = "Displayed radius in standard deviations"
+    iface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+
+    nodes, links = ng.nodes, ng.links
+
+    def node(kind, x, y, **settings):
+        n = nodes.new(kind)
+        n.location = (x, y)
+        for key, value in settings.items():
+            setattr(n, key, value)
+        return n
+
+    def named(name, data_type, x, y):
+        n = node("GeometryNodeInputNamedAttribute", x, y, data_type=data_type)
+        n.inputs["Name"].default_value = name
+        return n
+
+    gin = node("NodeGroupInput", -900, 0)
+    gout = node("NodeGroupOutput", 700, 0)
+    scale_attr = named("scale", "FLOAT_VECTOR", -900, -250)
+
+    # Ellipsoids: a unit ico sphere per point, rotated, scaled by scale * factor.
+    ico = node("GeometryNodeMeshIcoSphere", -600, 250)
+    ico.inputs["Radius"].default_value, ico.inputs["Subdivisions"].default_value = 1.0, 1
+    ico_mat = node("GeometryNodeSetMaterial", -400, 250)
+    ico_mat.inputs["Material"].default_value = _material("CIPHER Gaussians (ellipsoids)", "INSTANCER", tag)
+    rot = named("rotation", "QUATERNION" if quaternions else "FLOAT_VECTOR", -600, -50)
+    semi_axes = node("ShaderNodeVectorMath", -600, -250, operation="SCALE")
+    inst = node("GeometryNodeInstanceOnPoints", -150, 150)
+    links.new(ico.outputs["Mesh"], ico_mat.inputs["Geometry"])
+    links.new(gin.outputs["Geometry"], inst.inputs["Points"])
+    links.new(ico_mat.outputs["Geometry"], inst.inputs["Instance"])
+    links.new(rot.outputs["Attribute"], inst.inputs["Rotation"])
+    links.new(scale_attr.outputs["Attribute"], semi_axes.inputs[0])
+    links.new(gin.outputs[INPUT_SCALE], semi_axes.inputs["Scale"])
+    links.new(semi_axes.outputs["Vector"], inst.inputs["Scale"])
+
+    # Points: a point cloud, radius = mean std dev * factor.
+    mean = node("ShaderNodeVectorMath", -600, -450, operation="DOT_PRODUCT")
+    mean.inputs[1].default_value = (1 / 3, 1 / 3, 1 / 3)
+    radius = node("ShaderNodeMath", -400, -450, operation="MULTIPLY")
+    to_points = node("GeometryNodeMeshToPoints", -150, -300)
+    points_mat = node("GeometryNodeSetMaterial", 100, -300)
+    points_mat.inputs["Material"].default_value = _material("CIPHER Gaussians (points)", "GEOMETRY", tag)
+    links.new(scale_attr.outputs["Attribute"], mean.inputs[0])
+    links.new(mean.outputs["Value"], radius.inputs[0])
+    links.new(gin.outputs[INPUT_SCALE], radius.inputs[1])
+    links.new(gin.outputs["Geometry"], to_points.inputs["Mesh"])
+    links.new(radius.outputs["Value"], to_points.inputs["Radius"])
+    links.new(to_points.outputs["Points"], points_mat.inputs["Geometry"])
+
+    switch = node("GeometryNodeSwitch", 400, 0, input_type="GEOMETRY")
+    links.new(gin.outputs[INPUT_POINTS], switch.inputs["Switch"])
+    links.new(inst.outputs["Instances"], switch.inputs["False"])
+    links.new(points_mat.outputs["Geometry"], switch.inputs["True"])
+    links.new(switch.outputs[0], gout.inputs["Geometry"])
+    return ng
