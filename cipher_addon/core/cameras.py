@@ -29,7 +29,6 @@ class CameraFrame:
     w: int
     h: int
 
-
     @property
     def K(self) -> np.ndarray:
         """(3, 3) pinhole matrix."""

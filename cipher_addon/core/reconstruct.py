@@ -7,8 +7,9 @@ Steps (``reconstruct``):
 3. Dense depth for both frames: a cylinder fitted to the sparse points (or, when the scene is no pipe, a
    fronto-parallel plane) starts a coarse-to-fine sweep along the rays (``dense``); pixels must pass ZNCC,
    distinctiveness, texture, parallax and the two-view geometric check.
-4. One Gaussian per valid pixel of both views; where both views see a point, the view that sees it closer (the
-   finer footprint) keeps it. Colour from the pixel, opacity from the confidence, scales from the pixel's
+4. In a pipe, pixels without a verified depth take the pipe's depth corrected by the verified pixels nearby
+   (confidence 0). One Gaussian per pixel with a depth, in both views; where both views hold a point, a verified
+   pixel beats an unverified one, then the view that sees it closer (the finer footprint) keeps it. Colour from the pixel, opacity from the confidence, scales from the pixel's
    footprint on the local surface (thin along its normal), rotation from the normal.
 5. Optional refinement of colours, opacities and positions against the two frames with the renderer.
 
@@ -32,6 +33,8 @@ from .two_view import ReconstructionError
 
 DEFAULT_FOV_DEG = 80.0
 """Horizontal field of view assumed when the focal length can be neither given nor estimated."""
+OPACITY_BASE = 0.6
+"""Opacity of a Gaussian of confidence 0; confidence 1 gives 0.95."""
 FOCAL_BASIN_MAX = 1.5
 """``estimate_focal``'s basin above which the estimate is not trusted (measured on generated culverts: tilts
 1.27-1.35 with errors of 0.1-2 %, a pan 1.01 with 15 %; forward motion 1.58-8 with errors of 27 % and more)."""
@@ -57,6 +60,11 @@ class ReconstructConfig:
     """Gaussian standard deviation across the surface, in pixel footprints"""
     thickness: float = 0.1
     """standard deviation along the normal, as a fraction of the one across"""
+    complete: bool = True
+    """in a pipe, give pixels without a verified depth the fitted pipe's depth, corrected by the verified pixels
+    nearby (their confidence stays 0); no completion when the scene is no pipe"""
+    complete_sigma: float = 0.06
+    """reach of that correction, as a fraction of the image size"""
     dense: dense.DenseConfig = field(default_factory=dense.DenseConfig)
 
     def validate(self) -> None:
@@ -71,7 +79,8 @@ class ReconstructConfig:
 @dataclass
 class Reconstruction:
     """The result. ``K`` (3, 3); ``w2c`` (2, 4, 4) OpenCV world-to-camera of A and B; ``depth``, ``confidence``
-    (2, H, W) z-depth (baseline units, 0 = none) and [0, 1]; ``intrinsics_source`` 'given' or 'estimated' or
+    (2, H, W) z-depth (baseline units, 0 = none) and [0, 1], confidence 0 where the depth was not verified
+    (completed from the pipe, see ``ReconstructConfig.complete``); ``intrinsics_source`` 'given' or 'estimated' or
     'default'; ``info`` numbers worth reporting (inliers, pipe fit, refinement losses, timings in s)."""
     gaussians: Gaussians
     K: np.ndarray
@@ -194,7 +203,11 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     clock = time.perf_counter()
     report(progress, "gaussians", 0, 1)
     w2c = np.stack(recon_w2c_cv(R, t))
-    keep = _finer_view(depth, K, rel)
+    verified = [d > 0 for d in depth]
+    if cfg.complete and pipe is not None:
+        depth = [complete_with_prior(d, p, cfg.complete_sigma * max(h, w)) for d, p in zip(depth, priors)]
+    info["verified_fraction"] = [float(v.mean()) for v in verified]
+    keep = _finer_view(depth, verified, K, rel)
     g = gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg, features)
     timings["gaussians"] = time.perf_counter() - clock
     report(progress, "gaussians", 1, 1)
@@ -226,23 +239,46 @@ def _log_range(points, pixels, prior) -> tuple[float, float]:
     return float(min(np.percentile(ratio, 1) - 0.3, -0.3)), float(max(np.percentile(ratio, 99) + 0.3, 0.3))
 
 
-def _finer_view(depth, K, rel) -> list[np.ndarray]:
-    """Per view, (H, W) bool: keep this pixel's Gaussian (valid, and not seen closer by the other view)."""
+def _finer_view(depth, verified, K, rel) -> list[np.ndarray]:
+    """Per view, (H, W) bool: keep this pixel's Gaussian. A pixel (depth > 0) whose point the other view also
+    holds (its depth there agrees within 5 %) is dropped when the other view's pixel is verified and this one is
+    not, or both are alike and the other view sees the point closer (finer footprint; ties go to A)."""
     keep = []
     for i in (0, 1):
         R, t = rel[i]
         h, w = depth[i].shape
         X = (dense._rays(K, (h, w)) * depth[i][..., None]) @ R.T + t
+        z = X[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.rint(K[0, 0] * X[..., 0] / X[..., 2] + K[0, 2])
-            v = np.rint(K[1, 1] * X[..., 1] / X[..., 2] + K[1, 2])
-        inside = (depth[i] > 0) & (X[..., 2] > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        other = np.zeros((h, w))
-        other[inside] = depth[1 - i][v[inside].astype(int), u[inside].astype(int)]
-        # Seen by both: the closer view keeps it (ties to A).
-        closer = (other > 0) & ((X[..., 2] < depth[i]) if i == 0 else (X[..., 2] <= depth[i]))
-        keep.append((depth[i] > 0) & ~closer)
+            u = np.rint(K[0, 0] * X[..., 0] / z + K[0, 2])
+            v = np.rint(K[1, 1] * X[..., 1] / z + K[1, 2])
+        inside = (depth[i] > 0) & (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        ui, vi = np.where(inside, u, 0).astype(int), np.where(inside, v, 0).astype(int)
+        other = np.where(inside, depth[1 - i][vi, ui], 0.0)
+        same = inside & (other > 0) & (np.abs(other - z) < 0.05 * z)
+        other_verified = verified[1 - i][vi, ui]
+        closer = (z < depth[i]) if i == 0 else (z <= depth[i])
+        better = (other_verified & ~verified[i]) | ((other_verified == verified[i]) & closer)
+        keep.append((depth[i] > 0) & ~(same & better))
     return keep
+
+
+def complete_with_prior(depth: np.ndarray, prior: np.ndarray, sigma_px: float,
+                        max_depth_ratio: float = 1.5) -> np.ndarray:
+    """(H, W) depth: verified depths (> 0) kept, the others the prior corrected by the verified pixels' log ratio
+    to it, smoothly interpolated (normalised Gaussian convolution of ``sigma_px``; the median ratio far from any
+    verified pixel), up to ``max_depth_ratio`` times the farthest verified depth (0 beyond: the far end of a
+    culvert, where two views say nothing)."""
+    valid = depth > 0
+    ratio = np.where(valid, np.log(np.maximum(depth, 1e-12) / prior), 0.0).astype(np.float32)
+    weight = cv2.GaussianBlur(valid.astype(np.float32), (0, 0), sigma_px)
+    spread = cv2.GaussianBlur(ratio, (0, 0), sigma_px)
+    median = float(np.median(ratio[valid])) if valid.any() else 0.0
+    blend = np.clip(weight / 0.05, 0, 1)                               # trust the interpolation where data is near
+    fill = blend * spread / np.maximum(weight, 1e-6) + (1 - blend) * median
+    completed = prior * np.exp(fill)
+    reach = max_depth_ratio * np.percentile(depth[valid], 99) if valid.any() else 0.0
+    return np.where(valid, depth, np.where(completed <= reach, completed, 0.0)).astype(np.float32)
 
 
 def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig, features=None) -> Gaussians:
@@ -271,7 +307,7 @@ def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig,
             means=pts[sel] @ c2w[:3, :3].T + c2w[:3, 3],
             scales=np.column_stack([footprint / cos, footprint, footprint * cfg.thickness]),
             rotations=quaternions_from_matrices(basis),
-            opacities=0.5 + 0.45 * conf[i][sel],
+            opacities=OPACITY_BASE + (0.95 - OPACITY_BASE) * conf[i][sel],
             colour=rgb[i][sel] / 255.0,
             features=None if features is None else features[i][sel]))
     cat = lambda k: np.concatenate([p[k] for p in parts]).astype(np.float32)  # noqa: E731

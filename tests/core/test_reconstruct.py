@@ -74,9 +74,11 @@ def test_pose_depth_and_surface_match_the_truth(scene, a, b, request):
     sim = align_two_cameras(*rec.c2w_gl, *c2w_true)
     for i, frame in enumerate(frames):
         true_depth = frame_truth(path, frame)[0]
-        m = depth_metrics(rec.depth[i] * sim.scale, true_depth)
+        m = depth_metrics(rec.depth[i] * sim.scale, true_depth, rec.confidence[i] > 0)
         assert m["abs_rel"] < 0.05, (i, m)
         assert m["count"] > 0.1 * true_depth.size                       # a real part of the frame, not a few pixels
+        completed = depth_metrics(rec.depth[i] * sim.scale, true_depth, rec.confidence[i] == 0)
+        assert completed["abs_rel"] < 0.1, (i, completed)               # the pipe prior fills the rest
     # Every Gaussian lies on the true surface: Chamfer against gt_points.ply after the alignment.
     gt = read_points(path / "gt_points.ply")
     xyz = np.column_stack([gt["x"], gt["y"], gt["z"]])
@@ -102,14 +104,14 @@ def test_gaussians_are_thin_discs_on_the_surface_facing_the_camera(dolly_rec):
     facing = np.max([np.sum(normal * (c - g.means), 1) for c in centres], axis=0)
     assert np.mean(facing > 0) > 0.99
     # Footprint: the across-surface scale is about splat_sigma times depth / focal length, never below it.
-    assert np.all(g.scales[:, 1] > 0) and 0 < g.opacities.min() and g.opacities.max() <= 0.95
+    assert np.all(g.scales[:, 1] > 0) and 0.6 - 1e-6 <= g.opacities.min() and g.opacities.max() <= 0.95
 
 
 def _duplicates(rec):
     """Pixels valid in both views whose point the other view keeps (counted independently of the code)."""
     from cipher.cipher_addon.core.reconstruct import _finer_view
-    keep = _finer_view(list(rec.depth), rec.K, [relative_from_poses(*rec.w2c),
-                                                relative_from_poses(rec.w2c[1], rec.w2c[0])])
+    keep = _finer_view(list(rec.depth), list(rec.confidence > 0), rec.K,
+                       [relative_from_poses(*rec.w2c), relative_from_poses(rec.w2c[1], rec.w2c[0])])
     return int(sum(((d > 0) & ~k).sum() for d, k in zip(rec.depth, keep)))
 
 
@@ -173,7 +175,7 @@ def test_cli_writes_every_output(dolly, tmp_path):
     for tag in "ab":
         depth, conf = np.load(out / f"depth_{tag}.npy"), np.load(out / f"confidence_{tag}.npy")
         assert depth.shape == conf.shape == (180, 320)
-        assert np.all((conf > 0) == (depth > 0))
+        assert np.all(depth[conf > 0] > 0) and 0.05 < np.mean(conf > 0) < 1
     assert len(g) > 1000 and cv2.imread(str(out / "preview.png")).shape == (360, 960, 3)
     # The Gaussians project onto frame A where its depth map says.
     w2c = c2w_gl_to_w2c_cv(c2w[0])
