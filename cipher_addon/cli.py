@@ -22,6 +22,16 @@ def _reconstruct(args) -> int:
     return run(args)
 
 
+def _run(args) -> int:
+    from .run_cli import run
+    return run(args)
+
+
+def _evaluate(args) -> int:
+    from .run_cli import evaluate
+    return evaluate(args)
+
+
 def _demo(args) -> int:
     from ..synth.demo import run
     return run(args)
@@ -42,6 +52,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reconstruct", help="two frames -> 3D Gaussians, cameras and depth maps")
     reconstruct_arguments(p)
     p.set_defaults(func=_reconstruct)
+    from .run_cli import add_evaluate_arguments, add_run_arguments
+    p = sub.add_parser("evaluate", help="measure a reconstruction against a generated dataset's ground truth")
+    add_evaluate_arguments(p)
+    p.set_defaults(func=_evaluate)
+    p = sub.add_parser("run", help="the whole job: select, reconstruct, evaluate, report.html")
+    add_run_arguments(p)
+    p.set_defaults(func=_run)
     p = sub.add_parser("demo", help="the built-in default job: a small culvert dataset and its contact sheet")
     p.add_argument("--out", default="out/demo", help="output folder")
     p.add_argument("--overwrite", action="store_true")

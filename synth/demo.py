@@ -1,4 +1,5 @@
-"""`cipher demo` / `make demo`: a small culvert dataset end to end, and a contact sheet of what it holds."""
+"""`cipher demo` / `make demo`: the main job on a built-in default: a small culvert dataset, a contact sheet of
+what it holds, then `cipher run` on it (pair selection, reconstruction, evaluation, report.html)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -56,4 +57,10 @@ def run(args) -> int:
                   progress=ProgressBar())
     sheet = contact_sheet(ds.path, out / "contact_sheet.png")
     print(f"dataset: {ds.path}\ncontact sheet: {sheet}")
+    from ..cipher_addon.core.pipeline import run as run_pipeline
+    result = run_pipeline(ds.path, out / "run", overwrite=True, progress=ProgressBar())
+    m = result.metrics
+    print(f"pair {result.pair[0]} {result.pair[1]}: PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.3f}, depth AbsRel "
+          f"{m['depth_abs_rel']:.3f}, rotation error {m['rotation_error_deg']:.2f} deg")
+    print(f"report: {result.report}")
     return 0

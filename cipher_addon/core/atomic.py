@@ -28,8 +28,22 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     return path
 
 
+def plain(obj):
+    """numpy scalars and arrays, tuples, non-finite floats -> JSON-ready Python values (inf and nan: None)."""
+    if isinstance(obj, dict):
+        return {str(k): plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, np.ndarray)):
+        return [plain(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
 def write_json(path: str | os.PathLike, obj) -> Path:
-    return write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+    """``obj`` (made JSON-ready with ``plain``) as indented JSON."""
+    return write_bytes(path, (json.dumps(plain(obj), indent=2, sort_keys=False) + "\n").encode())
 
 
 def write_npy(path: str | os.PathLike, array: np.ndarray) -> Path:

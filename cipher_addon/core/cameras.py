@@ -70,3 +70,23 @@ def read_cameras(path: str | os.PathLike) -> list[CameraFrame]:
         cameras.append(CameraFrame(name, c2w, values["fl_x"], values["fl_y"], values["cx"], values["cy"],
                                    int(round(values["w"])), int(round(values["h"]))))
     return cameras
+
+
+def video_lens(transforms: dict) -> tuple[np.ndarray, np.ndarray] | None:
+    """The ``video`` entry of a dataset's ``transforms.json`` -> (K_video (3, 3), OpenCV distortion
+    coefficients (5,) k1 k2 p1 p2 k3), or None when the dataset has no video camera."""
+    video = transforms.get("video")
+    if not isinstance(video, dict) or "fl_x" not in video:
+        return None
+    K = intrinsics(video["fl_x"], video.get("fl_y", video["fl_x"]), video["cx"], video["cy"])
+    return K, np.array([float(video.get(k, 0.0)) for k in ("k1", "k2", "p1", "p2", "k3")])
+
+
+def undistort(image: np.ndarray, K_src: np.ndarray, dist: np.ndarray, K_out: np.ndarray) -> np.ndarray:
+    """An image from a camera (K_src, OpenCV distortion ``dist``) -> the same size image of the distortion-free
+    pinhole camera K_out (same pose), bilinear."""
+    import cv2
+
+    h, w = image.shape[:2]
+    mx, my = cv2.initUndistortRectifyMap(K_src, dist, None, K_out, (w, h), cv2.CV_32FC1)
+    return cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)

@@ -7,9 +7,10 @@ and the scale is the ratio of the baselines. Everything else is measured in the 
   and the position error of camera B after it;
 - depth of both input views: AbsRel, RMSE, delta < 1.25 on the pixels with a verified depth (confidence > 0),
   and the same with the suffix ``_all`` on every pixel with a depth (completed ones included);
-- geometry: the aligned Gaussian centres against the true surface points (``gt_points.ply``) that either input
-  camera sees (visible in its truth depth map) and that the two true cameras view at least ``min_parallax_deg``
-  apart (the part of the surface any two-view method can place; the same for every method): accuracy, completeness, Chamfer distance (their mean), precision,
+- geometry: the aligned Gaussian centres against the true surface points (``gt_points.ply``): accuracy and
+  precision against all of them; completeness and recall over those that either input camera sees (visible in
+  its truth depth map) and that the two true cameras view at least ``min_parallax_deg`` apart (the part of the
+  surface any two-view method can place; the same for every method): accuracy, completeness, Chamfer distance (their mean), precision,
   recall and F-score at ``threshold`` metres, and per label (the Gaussian's label is the label of the true point
   nearest to it);
 - novel views: the Gaussians rendered at the true poses of held-out frames (those between the pair, up to
@@ -136,8 +137,7 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
         seen = _visible(xyz, true, truth_depth, min_parallax_deg)
         if seen.any():
             pred_labels = _nearest_label(means, xyz, labels) if labels is not None else None
-            geo = geometry_metrics(means, xyz[seen], threshold, pred_labels,
-                                   labels[seen] if labels is not None else None)
+            geo = geometry_metrics(means, xyz, threshold, pred_labels, labels, true_seen=seen)
             names = scene.get("labels", {})
             if "per_label" in geo:
                 geo["per_label"] = {names.get(str(k), str(k)): v for k, v in geo["per_label"].items()}

@@ -97,11 +97,16 @@ def nearest_distances(query: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def geometry_metrics(pred_points: np.ndarray, true_points: np.ndarray, threshold: float,
-                     pred_labels: np.ndarray | None = None, true_labels: np.ndarray | None = None) -> dict:
+                     pred_labels: np.ndarray | None = None, true_labels: np.ndarray | None = None,
+                     true_seen: np.ndarray | None = None) -> dict:
     """Reconstructed (N, 3) vs true (M, 3) points, metres -> {accuracy: mean distance pred -> nearest true,
     completeness: mean true -> nearest pred, chamfer: their mean, precision: fraction of pred within
     ``threshold`` (distance < threshold) of a true point, recall: the same for true points, fscore: their harmonic
     mean (0 when both are 0), threshold, count_pred, count_true}.
+
+    ``true_seen`` (M,) bool: when only part of the truth could have been reconstructed (the part the cameras
+    saw), completeness and recall are taken over those true points only, while accuracy and precision still
+    measure against all of them (``count_true`` counts the seen ones).
 
     With (N,) and (M,) integer ``pred_labels`` and ``true_labels`` the result also holds ``per_label``:
     {label: the same dict for the pred and true points of that label}, for every label on either side. A label
@@ -113,28 +118,30 @@ def geometry_metrics(pred_points: np.ndarray, true_points: np.ndarray, threshold
                          f"{len(true)} true")
     if not (np.isfinite(threshold) and threshold > 0):
         raise InputError(f"threshold must be a positive distance in metres, got {threshold}")
-    out = _pair_metrics(pred, true, threshold)
+    seen = np.ones(len(true), bool) if true_seen is None else _mask(true_seen, (len(true),))
+    out = _pair_metrics(pred, true, seen, threshold)
     if (pred_labels is None) != (true_labels is None):
         raise InputError("give both pred_labels and true_labels, or neither")
     if pred_labels is not None:
         lp, lt = _labels(pred_labels, len(pred), "pred_labels"), _labels(true_labels, len(true), "true_labels")
-        out["per_label"] = {int(k): _pair_metrics(pred[lp == k], true[lt == k], threshold)
-                            for k in np.union1d(lp, lt)}
+        out["per_label"] = {int(k): _pair_metrics(pred[lp == k], true[lt == k], seen[lt == k], threshold)
+                            for k in np.union1d(lp, lt[seen])}
     return out
 
 
-def _pair_metrics(pred: np.ndarray, true: np.ndarray, threshold: float) -> dict:
-    """``geometry_metrics``'s dict for (N, 3) and (M, 3) points, either of which may be empty."""
+def _pair_metrics(pred: np.ndarray, true: np.ndarray, seen: np.ndarray, threshold: float) -> dict:
+    """``geometry_metrics``'s dict for (N, 3) and (M, 3) points, either of which may be empty, and the (M,)
+    ``seen`` mask of the true points that completeness and recall use."""
     d_pred = nearest_distances(pred, true) if len(pred) and len(true) else None
-    d_true = nearest_distances(true, pred) if len(pred) and len(true) else None
+    d_true = nearest_distances(true[seen], pred) if len(pred) and seen.any() else None
     acc = float(d_pred.mean()) if d_pred is not None else None
     comp = float(d_true.mean()) if d_true is not None else None
     precision = float(np.mean(d_pred < threshold)) if d_pred is not None else (0.0 if len(pred) else None)
-    recall = float(np.mean(d_true < threshold)) if d_true is not None else (0.0 if len(true) else None)
+    recall = float(np.mean(d_true < threshold)) if d_true is not None else (0.0 if seen.any() else None)
     pr = (precision or 0.0) + (recall or 0.0)
-    return dict(accuracy=acc, completeness=comp, chamfer=None if acc is None else (acc + comp) / 2,
+    return dict(accuracy=acc, completeness=comp, chamfer=None if acc is None or comp is None else (acc + comp) / 2,
                 precision=precision, recall=recall, fscore=0.0 if pr == 0 else 2 * precision * recall / pr,
-                threshold=float(threshold), count_pred=len(pred), count_true=len(true))
+                threshold=float(threshold), count_pred=len(pred), count_true=int(seen.sum()))
 
 
 class _KDTree:

@@ -76,18 +76,7 @@ def write_reconstruction(rec, out: str | Path, names: tuple[str, str], rgb, extr
         atomic.write_npy(out / f"depth_{tag}.npy", rec.depth[i])
         atomic.write_npy(out / f"confidence_{tag}.npy", rec.confidence[i])
     atomic.write_png(out / "preview.png", preview(rec, rgb))
-    atomic.write_json(out / "reconstruction.json", {**extra, **_plain(rec.info)})
-
-
-def _plain(obj):
-    """numpy scalars and containers -> JSON-ready Python values."""
-    if isinstance(obj, dict):
-        return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
+    atomic.write_json(out / "reconstruction.json", {**extra, **rec.info})
 
 
 def run_backend(command: str, image_a: str | Path, image_b: str | Path, out: str | Path) -> list[str]:

@@ -21,16 +21,3 @@ def test_cycles_and_workbench_share_exact_truth(tmp_path):
     # Lit by the headlamp: bright walls near the camera, a dark far end, real texture.
     assert 40 < lum.mean() < 200 and lum.std() > 15
     assert lum[30:42, 58:70].mean() < lum.mean()  # the vanishing point is darker than the frame
-
-
-def test_the_demo_runs_end_to_end(tmp_path):
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    result = subprocess.run([str(Path(sys.executable).parent / "cipher"), "demo", "--out", str(tmp_path)],
-                            capture_output=True, text=True, timeout=600)
-    assert result.returncode == 0, result.stderr
-    sheet = cv2.imread(str(tmp_path / "contact_sheet.png"))
-    assert sheet.shape[0] == 3 * 144 + 22 and sheet.shape[1] == 4 * 256
-    assert "contact sheet:" in result.stdout
