@@ -56,6 +56,14 @@ def intrinsics(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
+def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """K (3, 3) of the same camera with its image resized by (sx, sy) (pixel-centre convention kept)."""
+    out = np.array(K, float)
+    out[0, 0], out[1, 1] = out[0, 0] * sx, out[1, 1] * sy
+    out[0, 2], out[1, 2] = (out[0, 2] + 0.5) * sx - 0.5, (out[1, 2] + 0.5) * sy - 0.5
+    return out
+
+
 def blender_intrinsics(lens_mm: float, sensor_width_mm: float, width: int, height: int) -> np.ndarray:
     """K of an unshifted Blender camera with sensor fit AUTO and a landscape (width >= height) image."""
     f = lens_mm / sensor_width_mm * width

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .conventions import scale_intrinsics
+
 
 @dataclass
 class DenseConfig:
@@ -220,10 +222,8 @@ def depth_by_sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndar
     for _ in range(cfg.levels - 1):
         refs.append(cv2.pyrDown(refs[-1]))
         others.append(cv2.pyrDown(others[-1]))
-        s = np.array([[refs[-1].shape[1] / refs[-2].shape[1], 0, 0], [0, refs[-1].shape[0] / refs[-2].shape[0], 0], [0, 0, 1]])
-        Kc = s @ Ks[-1]
-        Kc[:2, 2] = (Ks[-1][:2, 2] + 0.5) * s[[0, 1], [0, 1]] - 0.5        # pixel-centre convention
-        Ks.append(Kc)
+        Ks.append(scale_intrinsics(Ks[-1], refs[-1].shape[1] / refs[-2].shape[1],
+                                   refs[-1].shape[0] / refs[-2].shape[0]))
     depth = None
     for level in reversed(range(cfg.levels)):
         r, o, Kl = refs[level], cv2.GaussianBlur(others[level], (0, 0), 0.6), Ks[level]

@@ -27,7 +27,7 @@ import numpy as np
 
 from . import atomic
 from .cameras import read_cameras
-from .conventions import c2w_gl_to_w2c_cv
+from .conventions import c2w_gl_to_w2c_cv, scale_intrinsics
 from .errors import InputError
 from .gaussians_ply import read_gaussians, write_gaussians
 from .two_view import ReconstructionError
@@ -40,8 +40,8 @@ def intrinsics_from_transforms(path: str | Path, width: int, height: int) -> tup
     """fx, fy, cx, cy for images of ``width`` x ``height`` from the first frame of a transforms.json or
     cameras.json (scaled when its ``w``, ``h`` differ; pixel-centre convention kept)."""
     cam = read_cameras(path)[0]
-    sx, sy = width / cam.w, height / cam.h
-    return cam.fl_x * sx, cam.fl_y * sy, (cam.cx + 0.5) * sx - 0.5, (cam.cy + 0.5) * sy - 0.5
+    K = scale_intrinsics(cam.K, width / cam.w, height / cam.h)
+    return K[0, 0], K[1, 1], K[0, 2], K[1, 2]
 
 
 def _depth_image(depth: np.ndarray) -> np.ndarray:

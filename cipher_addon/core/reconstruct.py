@@ -18,6 +18,7 @@ The world is the reconstruction frame of ``conventions`` (camera A at the origin
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 
 import cv2
@@ -25,7 +26,7 @@ import numpy as np
 
 from . import dense, two_view
 from .conventions import intrinsics as make_K
-from .conventions import recon_w2c_cv, w2c_cv_to_c2w_gl
+from .conventions import recon_w2c_cv, scale_intrinsics, w2c_cv_to_c2w_gl
 from .errors import ConfigError, InputError
 from .gaussians import SH_C0, Gaussians, quaternions_from_matrices
 from .progress import Progress, report
@@ -52,9 +53,12 @@ class ReconstructConfig:
     """fewer matches agreeing with one motion is a failure"""
     min_median_parallax_deg: float = 0.2
     """the sparse points' median parallax below this means the camera only turned: no depth"""
-    refine_steps: int = 10
+    refine_steps: int = 5
     """optimisation steps of colours, opacities and positions against the two frames (0: none)"""
-    refine_lr: float = 0.01
+    refine_scale: float = 0.5
+    """refinement renders the frames at this fraction of their size (the colours and opacities it fits vary
+    slowly; a quarter of the pixels makes a step about four times cheaper)"""
+    refine_lr: float = 0.003
     """Adam learning rate of the colours (opacities x5, positions x0.05 in baseline units)"""
     splat_sigma: float = 0.6
     """Gaussian standard deviation across the surface, in pixel footprints"""
@@ -72,6 +76,8 @@ class ReconstructConfig:
             raise ConfigError(f"intrinsics must be fx,fy,cx,cy with positive focal lengths, got {self.intrinsics}")
         if self.refine_steps < 0:
             raise ConfigError(f"refine_steps must be >= 0, got {self.refine_steps}")
+        if not 0.1 <= self.refine_scale <= 1:
+            raise ConfigError(f"refine_scale must be in [0.1, 1], got {self.refine_scale}")
         if self.max_features < 100:
             raise ConfigError(f"max_features must be at least 100, got {self.max_features}")
 
@@ -178,13 +184,12 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     if pipe:
         info["pipe"] = {"radius": pipe.radius, "residual": pipe.residual, "inliers": pipe.inliers}
     log_range = _log_range(sparse, pose.points_a[good & (par > cfg.dense.min_parallax_deg)], priors[0])
-    depth, ncc = [], []
-    for i, j in ((0, 1), (1, 0)):
-        report(progress, "dense", i, 2)
-        d, score, _ = dense.depth_by_sweep(grey[i], grey[j], K, *rel[i], priors[i], log_range, cfg.dense)
-        depth.append(d)
-        ncc.append(score)
-    report(progress, "dense", 2, 2)
+    report(progress, "dense", 0, 1)
+    with ThreadPoolExecutor(2) as pool:                                  # OpenCV and numpy release the GIL
+        swept = list(pool.map(lambda i: dense.depth_by_sweep(grey[i], grey[1 - i], K, *rel[i], priors[i],
+                                                               log_range, cfg.dense), (0, 1)))
+    depth, ncc = [s[0] for s in swept], [s[1] for s in swept]
+    report(progress, "dense", 1, 1)
     conf = []
     consistent = [dense.cross_check(depth[i], depth[1 - i], K, *rel[i], cfg.dense.consistency_px) for i in (0, 1)]
     for i in (0, 1):
@@ -284,8 +289,7 @@ def complete_with_prior(depth: np.ndarray, prior: np.ndarray, sigma_px: float,
 def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig, features=None) -> Gaussians:
     """One Gaussian per kept pixel of both views. ``rgb`` 2 x (H, W, 3) uint8; ``depth``, ``conf``, ``keep``
     2 x (H, W); ``w2c`` (2, 4, 4) OpenCV; ``features`` None or 2 x (H, W, F)."""
-    parts = []
-    for i in (0, 1):
+    def view(i):
         d = depth[i]
         rays = dense._rays(K, d.shape)
         pts = rays * d[..., None]                                        # camera frame
@@ -303,13 +307,16 @@ def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig,
         footprint = d[sel] / K[0, 0] * cfg.splat_sigma
         c2w = np.linalg.inv(w2c[i])
         basis = np.einsum("ij,njk->nik", c2w[:3, :3], np.stack([slope, side, n], axis=2))
-        parts.append(dict(
+        return dict(
             means=pts[sel] @ c2w[:3, :3].T + c2w[:3, 3],
             scales=np.column_stack([footprint / cos, footprint, footprint * cfg.thickness]),
             rotations=quaternions_from_matrices(basis),
             opacities=OPACITY_BASE + (0.95 - OPACITY_BASE) * conf[i][sel],
             colour=rgb[i][sel] / 255.0,
-            features=None if features is None else features[i][sel]))
+            features=None if features is None else features[i][sel])
+
+    with ThreadPoolExecutor(2) as pool:
+        parts = list(pool.map(view, (0, 1)))
     cat = lambda k: np.concatenate([p[k] for p in parts]).astype(np.float32)  # noqa: E731
     return Gaussians(means=cat("means"), scales=cat("scales"), rotations=cat("rotations"),
                      opacities=cat("opacities"), sh=((cat("colour") - 0.5) / SH_C0)[:, None, :],
@@ -336,8 +343,8 @@ def _normals(points: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 
 def refine(g: Gaussians, rgb, K, w2c, cfg: ReconstructConfig, progress: Progress | None = None) -> list[float]:
-    """Adam on colours, opacities and positions against both frames, in place -> loss per step (mean L1 on RGB
-    over the pixels the Gaussians cover)."""
+    """Adam on colours, opacities and positions against both frames (rendered at ``cfg.refine_scale`` of their
+    size), in place -> loss per step (mean L1 on RGB over the pixels the Gaussians cover)."""
     import torch
 
     from .render import render
@@ -347,11 +354,12 @@ def refine(g: Gaussians, rgb, K, w2c, cfg: ReconstructConfig, progress: Progress
     colour = f(g.colours).requires_grad_()
     logit = torch.logit(f(g.opacities).clamp(1e-4, 1 - 1e-4)).requires_grad_()
     scales, rots = f(g.scales), f(g.rotations)
-    targets = [f(im / 255.0) for im in rgb]
+    h, w = (int(round(n * cfg.refine_scale)) for n in rgb[0].shape[:2])
+    targets = [f(cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) / 255.0) for im in rgb]
+    K = scale_intrinsics(K, w / rgb[0].shape[1], h / rgb[0].shape[0])
     opt = torch.optim.Adam([{"params": [colour], "lr": cfg.refine_lr},
                             {"params": [logit], "lr": 5 * cfg.refine_lr},
                             {"params": [means], "lr": 0.05 * cfg.refine_lr}])
-    h, w = rgb[0].shape[:2]
     losses = []
     for step in range(cfg.refine_steps):
         report(progress, "refine", step, cfg.refine_steps)

@@ -1,6 +1,7 @@
 """Evaluation against the truth on a reconstruction with a known answer; `cipher run`, `cipher evaluate` and the
 demo end to end."""
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -109,7 +110,8 @@ def test_cipher_run_on_a_dataset_and_on_plain_images(culvert, tmp_path):
         assert key in m
     assert m["rotation_error_deg"] < 1.0 and m["depth_abs_rel"] < 0.05
     page = (out / "report.html").read_text()
-    assert page.count("data:image/png;base64,") >= 5 and "http" not in page
+    assert page.count("data:image/png;base64,") >= 5                      # images embedded, nothing fetched:
+    assert not re.search(r"""(src|href)=["']?(https?:|//)|<script|<link""", page)
     for name in ("selection.json", "score_plot.png", "reconstruction/gaussians.ply", "reconstruction/cameras.json"):
         assert (out / name).is_file()
     assert main(["evaluate", "--dataset", str(culvert), "--recon", str(out / "reconstruction"), "--quiet",

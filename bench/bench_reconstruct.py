@@ -1,0 +1,106 @@
+"""Benchmark of two-view reconstruction and the Gaussian renderer (prints figures; not a test).
+
+    .venv/bin/python bench/bench_reconstruct.py          # about 2 minutes on 2 cores (+ 20 s for the data, once)
+
+Data (made on first use in ``--data``, default /tmp/cipher_bench_reconstruct): ``cipher synth --engine
+workbench --frames 21 --resolution 512x288 --seed 3 --diameter 1.5 --degrade clean``; the pair is frames 0 and
+20 (a 0.6 m forward move).
+
+Measured in one process, so that the ratios are fair on a shared machine (best of ``--repeat`` runs each):
+- ``reconstruct`` without refinement (intrinsics given), with its steps;
+- the plain baseline the issue names: SIFT matches, essential matrix, then DIS optical flow both ways and
+  linear triangulation of every forward-backward consistent pixel (no pipe prior, no sweep);
+- the renderer: 300k Gaussians (the reconstruction's, repeated with jitter) at 512x288, forward only;
+- refinement: optimisation steps per second on the reconstruction (both views, 512x288).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from cipher.cipher_addon.core import two_view  # noqa: E402
+from cipher.cipher_addon.core.reconstruct import ReconstructConfig, reconstruct, refine  # noqa: E402
+from cipher.cipher_addon.core.render import render_gaussians  # noqa: E402
+from cipher.synth.config import SceneConfig, with_overrides  # noqa: E402
+from cipher.synth.dataset import generate  # noqa: E402
+
+
+def best(fn, repeat):
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return min(times), out
+
+
+def baseline(grey_a, grey_b, K):
+    """Sparse pose + DIS flow both ways + triangulation of the consistent pixels -> (points, count)."""
+    pa, pb = two_view.match_features(grey_a, grey_b)
+    pose = two_view.relative_pose(pa, pb, K)
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    fwd = dis.calc(grey_a, grey_b, None)
+    bwd = dis.calc(grey_b, grey_a, None)
+    h, w = grey_a.shape
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float32)
+    tx, ty = uu + fwd[..., 0], vv + fwd[..., 1]
+    back = cv2.remap(bwd, tx, ty, cv2.INTER_LINEAR)
+    ok = np.hypot(fwd[..., 0] + back[..., 0], fwd[..., 1] + back[..., 1]) < 1.0
+    src = np.stack([uu[ok], vv[ok]], 1).astype(float)
+    dst = np.stack([tx[ok], ty[ok]], 1).astype(float)
+    X, *_ = two_view.triangulate(src, dst, K, pose.R, pose.t)
+    return X, int(ok.sum())
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=Path(tempfile.gettempdir()) / "cipher_bench_reconstruct")
+    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--refine-steps", type=int, default=5)
+    args = parser.parse_args()
+    cfg = with_overrides(SceneConfig(), dict(engine="workbench", frames=21, resolution="512x288", seed=3,
+                                             diameter=1.5, degrade="clean"))
+    ds = generate(cfg, args.data)
+    K = ds.K
+    paths = [args.data / "images" / f"frame_{i:05d}.png" for i in (0, 20)]
+    rgb = [cv2.imread(str(p))[..., ::-1].copy() for p in paths]
+    grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in rgb]
+    rc = ReconstructConfig(intrinsics=(K[0, 0], K[1, 1], K[0, 2], K[1, 2]), refine_steps=0)
+
+    reconstruct(*rgb, rc)                                                # warm-up (imports, caches)
+    t_rec, rec = best(lambda: reconstruct(*rgb, rc), args.repeat)
+    t_base, (_, n_base) = best(lambda: baseline(*grey, K), args.repeat)
+    print(f"512x288 pair, no refinement: reconstruct {t_rec:.3f} s ({len(rec.gaussians)} Gaussians; steps "
+          + ", ".join(f"{k} {v:.3f}" for k, v in rec.info["timings_s"].items()) + ")")
+    print(f"plain sparse + DIS flow baseline: {t_base:.3f} s ({n_base} consistent pixels); "
+          f"ratio {t_rec / t_base:.2f}x")
+
+    g = rec.gaussians
+    reps = int(np.ceil(300_000 / len(g)))
+    rng = np.random.default_rng(0)
+    from cipher.cipher_addon.core.gaussians import Gaussians
+    big = Gaussians(means=np.tile(g.means, (reps, 1))[:300_000] + rng.normal(0, 0.002, (300_000, 3)).astype(np.float32),
+                    scales=np.tile(g.scales, (reps, 1))[:300_000], rotations=np.tile(g.rotations, (reps, 1))[:300_000],
+                    opacities=np.tile(g.opacities, reps)[:300_000], sh=np.tile(g.sh, (reps, 1, 1))[:300_000])
+    t_render, _ = best(lambda: render_gaussians(big, rec.K, rec.w2c[0], 512, 288, with_features=False), args.repeat)
+    print(f"render 300,000 Gaussians at 512x288: {t_render:.3f} s")
+
+    rc_refine = ReconstructConfig(intrinsics=rc.intrinsics, refine_steps=args.refine_steps)
+    t = time.perf_counter()
+    losses = refine(rec.gaussians, rgb, rec.K, rec.w2c, rc_refine)
+    t = time.perf_counter() - t
+    print(f"refinement: {args.refine_steps / t:.2f} steps/s ({len(rec.gaussians)} Gaussians, both views at "
+          f"512x288); loss {losses[0]:.4f} -> {losses[-1]:.4f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
