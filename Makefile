@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export BLENDER_USER_RESOURCES ?= $(CURDIR)/.venv/blender-user
 export MESA_SHADER_CACHE_DIR ?= $(CURDIR)/.venv/mesa-cache
 
-.PHONY: setup demo test test-quick bench bench-select bench-import addon wheels clean
+.PHONY: setup demo test test-quick bench bench-select bench-reconstruct bench-import addon wheels clean
 
 $(BIN)/cipher: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -40,6 +40,9 @@ bench: setup
 
 bench-select: setup
 	$(BIN)/python bench/bench_select.py
+
+bench-reconstruct: setup
+	$(BIN)/python bench/bench_reconstruct.py
 
 bench-import: setup
 	$(BIN)/python bench/bench_import.py
