@@ -251,3 +251,33 @@ def test_pipe_fit_recovers_a_known_cylinder():
     rel = X - pipe.point
     dist = np.linalg.norm(rel - (rel @ pipe.direction)[..., None] * pipe.direction, axis=-1)
     np.testing.assert_allclose(dist, pipe.radius, rtol=1e-9)
+
+
+def test_features_are_carried_into_the_gaussians_and_cancel_stops_the_work(dolly, tmp_path):
+    from cipher.cipher_addon.core.errors import Cancelled
+    from cipher.cipher_addon.core.gaussians_ply import write_gaussians
+    tf, frames, K, _ = _truth_pair(dolly, 0, 16)
+    paths = [dolly / f["file_path"] for f in frames]
+    h, w = 180, 320
+    # Feature of each pixel: its own coordinates and which frame it came from, so every Gaussian says where.
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float32)
+    feats = [np.stack([uu, vv, np.full_like(uu, i)], -1) for i in (0, 1)]
+    rec = reconstruct(*paths, ReconstructConfig(intrinsics=_given(K), refine_steps=0), features=tuple(feats))
+    g = rec.gaussians
+    assert g.features.shape == (len(g), 3)
+    from_a = g.features[:, 2] == 0
+    u, v = g.features[from_a, 0].astype(int), g.features[from_a, 1].astype(int)
+    w2c = rec.w2c[0]
+    cam = g.means[from_a] @ w2c[:3, :3].T + w2c[:3, 3]
+    np.testing.assert_allclose(cam[:, 2], rec.depth[0][v, u], rtol=1e-5)  # each came from the pixel it names
+    write_gaussians(tmp_path / "f.ply", g)
+    np.testing.assert_array_equal(read_gaussians(tmp_path / "f.ply").features, g.features)
+    stages = []
+
+    def stop_at_dense(stage, done, total):
+        stages.append(stage)
+        return stage != "dense"
+
+    with pytest.raises(Cancelled):
+        reconstruct(*paths, ReconstructConfig(intrinsics=_given(K)), progress=stop_at_dense)
+    assert stages[-1] == "dense" and "gaussians" not in stages
