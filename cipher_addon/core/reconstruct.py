@@ -87,7 +87,8 @@ class Reconstruction:
     """The result. ``K`` (3, 3); ``w2c`` (2, 4, 4) OpenCV world-to-camera of A and B; ``depth``, ``confidence``
     (2, H, W) z-depth (baseline units, 0 = none) and [0, 1], confidence 0 where the depth was not verified
     (completed from the pipe, see ``ReconstructConfig.complete``); ``intrinsics_source`` 'given' or 'estimated' or
-    'default'; ``info`` numbers worth reporting (inliers, pipe fit, refinement losses, timings in s)."""
+    'default'; ``info`` numbers worth reporting (inliers, the pipe fit: radius and axis in world coordinates,
+    refinement losses, timings in s)."""
     gaussians: Gaussians
     K: np.ndarray
     w2c: np.ndarray
@@ -182,7 +183,9 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     priors, pipe = _priors(sparse, pose.points_a[good & (par > cfg.dense.min_parallax_deg)], K, R, t, (h, w))
     info["prior"] = "cylinder" if pipe else "plane"
     if pipe:
-        info["pipe"] = {"radius": pipe.radius, "residual": pipe.residual, "inliers": pipe.inliers}
+        to_world = np.linalg.inv(recon_w2c_cv(R, t)[0])[:3, :3]          # camera A's axes into the world
+        info["pipe"] = {"radius": pipe.radius, "residual": pipe.residual, "inliers": pipe.inliers,
+                        "axis_point": to_world @ pipe.point, "axis_direction": to_world @ pipe.direction}
     log_range = _log_range(sparse, pose.points_a[good & (par > cfg.dense.min_parallax_deg)], priors[0])
     report(progress, "dense", 0, 1)
     with ThreadPoolExecutor(2) as pool:                                  # OpenCV and numpy release the GIL
