@@ -8,7 +8,7 @@ from pathlib import Path
 from .core.errors import ConfigError, OutputExistsError
 from .core.progress import ProgressBar
 from .core.recon_files import OUTPUTS, intrinsics_from_transforms, run_backend, write_reconstruction
-from .core.reconstruct import ReconstructConfig, as_rgb, config_dict, reconstruct
+from .core.reconstruct import ReconstructConfig, as_rgb, reconstruct
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = dataclasses.replace(ReconstructConfig(), intrinsics=k, refine_steps=args.refine_steps)
     rec = reconstruct(rgb[0], rgb[1], cfg, progress=None if args.quiet else ProgressBar())
     write_reconstruction(rec, args.out, (str(args.image_a), str(args.image_b)), rgb,
-                         {"config": config_dict(cfg), "intrinsics_source": rec.intrinsics_source})
+                         {"config": dataclasses.asdict(cfg), "intrinsics_source": rec.intrinsics_source})
     info = rec.info
     print(f"{len(rec.gaussians)} Gaussians from {info['inliers']} inlier matches; prior {info['prior']}; "
           f"intrinsics {rec.intrinsics_source} (f = {rec.K[0, 0]:.1f} px)")

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -381,8 +381,3 @@ def refine(g: Gaussians, rgb, K, w2c, cfg: ReconstructConfig, progress: Progress
         g.sh = ((colour.clamp(0, 1).numpy() - 0.5) / SH_C0)[:, None, :].astype(np.float32)
         g.opacities = torch.sigmoid(logit).numpy().astype(np.float32)
     return losses
-
-
-def config_dict(cfg: ReconstructConfig) -> dict:
-    """The exact configuration, for writing next to the outputs."""
-    return asdict(cfg)
