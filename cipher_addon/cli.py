@@ -37,6 +37,11 @@ def _demo(args) -> int:
     return run(args)
 
 
+def _ablation(args) -> int:
+    from .ablation_cli import run
+    return run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cipher", description="CIPHER culvert inspection tools")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -63,6 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/demo", help="output folder")
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=_demo)
+    from .ablation_cli import add_arguments as ablation_arguments
+    p = sub.add_parser("ablation", help="pair selection strategies vs each other and COLMAP (paper Table 2)")
+    ablation_arguments(p)
+    p.set_defaults(func=_ablation)
     return parser
 
 

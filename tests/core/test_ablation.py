@@ -1,0 +1,183 @@
+"""The selection ablation (cipher_addon/core/ablation.py) and the COLMAP peer (cipher_addon/core/colmap_peer.py)."""
+import csv
+import io
+import json
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from cipher.cipher_addon.cli import main
+from cipher.cipher_addon.core.ablation import (BASELINES, STRATEGIES, AblationConfig, aggregate, check_claim, judge,
+                                               plot, run_ablation, scene_list, table_csv)
+from cipher.cipher_addon.core.colmap_peer import MAX_ATE_FRACTION, run_colmap
+from cipher.cipher_addon.core.errors import Cancelled, ConfigError, OutputExistsError
+from cipher.synth.config import SceneConfig, with_overrides
+from cipher.synth.dataset import generate
+
+
+def _record(scene, strategy, psnr=20.0, rot=0.5, trans=3.0, depth=0.03, completed=True):
+    r = {"scene": scene, "strategy": strategy, "kind": "two-view", "completed": completed,
+         "failure": None if completed else "ReconstructionError: too few matches", "pair": [0, 5] if completed else None,
+         "metrics": {"psnr": psnr, "ssim": psnr / 40, "lpips": None, "depth_abs_rel": depth,
+                     "rotation_error_deg": rot, "translation_error_deg": trans} if completed else None,
+         "time_s": 1.0}
+    r["success"], r["why_not"] = judge(r)
+    return r
+
+
+def _claim(records, n):
+    scenes = [{"id": f"s{k}"} for k in range(n)]
+    rows, common = aggregate(records, scenes)
+    return rows, common, {line["part"]: line for line in check_claim(rows, n, common)}
+
+
+def test_scene_list_covers_every_shape_and_trajectory():
+    scenes = scene_list(AblationConfig(scenes=6, seed=10).resolved())
+    assert {(s["shape"], s["trajectory"]) for s in scenes} == {(a, b) for a in ("circular", "box")
+                                                                for b in ("dolly", "pan", "tilt")}
+    assert [s["seed"] for s in scenes] == list(range(10, 16))
+    assert [s["id"] for s in scenes][:2] == ["scene_0000", "scene_0001"]
+
+
+def test_quick_fills_defaults_and_explicit_values_win():
+    cfg = AblationConfig(quick=True, frames=20).resolved()
+    assert (cfg.scenes, cfg.resolution, cfg.frames, cfg.refine_steps, cfg.colmap_scenes) == (6, "160x90", 20, 0, 1)
+    full = AblationConfig().resolved()
+    assert full.colmap_scenes == full.scenes and full.resolution == "256x144"
+    with pytest.raises(ConfigError):
+        AblationConfig(scenes=0).resolved()
+    with pytest.raises(ConfigError):
+        AblationConfig(degrade="foggy").resolved()
+
+
+def test_success_definition_thresholds():
+    assert judge(_record("a", "cipher"))[0]
+    assert not judge(_record("a", "cipher", rot=2.0))[0]                  # strict bounds
+    assert not judge(_record("a", "cipher", trans=10.5))[0]
+    ok, why = judge(_record("a", "cipher", depth=0.2))
+    assert not ok and "depth AbsRel" in why[0]
+    ok, why = judge(_record("a", "cipher", completed=False))
+    assert not ok and "too few matches" in why[0]
+    r = _record("a", "cipher")
+    r["metrics"]["depth_abs_rel"] = None                                  # no verified depth: a failure
+    assert not judge(r)[0]
+
+
+def test_claim_holds_when_ours_wins_everything():
+    records = [_record(f"s{k}", "cipher", psnr=25.0, rot=0.3, trans=1.0, depth=0.02) for k in range(4)]
+    for b in BASELINES:  # each baseline succeeds on one scene of four, with worse numbers
+        records += [_record("s0", b, psnr=18.0, rot=1.0, trans=5.0, depth=0.05)]
+        records += [_record(f"s{k}", b, completed=False) for k in range(1, 4)]
+    rows, common, lines = _claim(records, 4)
+    assert common == ["s0"]
+    cipher = next(r for r in rows if r["strategy"] == "cipher")
+    assert cipher["success_rate"] == 1.0 and cipher["psnr"] == 25.0
+    assert lines["the informative pair reconstructs every scene"]["holds"] is True
+    assert all(lines[f"{lab} succeeds in fewer than half of the scenes"]["holds"]
+               for lab in ("Random Selection", "First and Last", "Q1 and Q3"))
+    assert lines["beats every baseline on PSNR (higher is better)"]["holds"] is True
+    assert lines["beats every baseline on LPIPS (lower is better)"]["holds"] is None  # not measured: not testable
+    assert lines["the informative pair beats every baseline on every metric"]["holds"] is True
+
+
+def test_claim_fails_on_one_better_baseline_and_on_ties():
+    records = [_record(f"s{k}", "cipher", psnr=25.0) for k in range(2)]
+    records += [_record(f"s{k}", "random", psnr=26.0) for k in range(2)]         # better PSNR, always succeeds
+    records += [_record(f"s{k}", "first-last", psnr=25.0) for k in range(2)]     # a tie does not beat
+    records += [_record(f"s{k}", "q1-q3", completed=False) for k in range(2)]
+    _, common, lines = _claim(records, 2)
+    assert common == []
+    psnr = lines["beats every baseline on PSNR (higher is better)"]
+    assert psnr["holds"] is False and "random 26" in psnr["text"] and "counted as beaten" in psnr["text"]
+    assert lines["beats every baseline on SSIM (higher is better)"]["holds"] is False
+    assert lines["Random Selection succeeds in fewer than half of the scenes"]["holds"] is False
+    assert lines["the informative pair beats every baseline on every metric"]["holds"] is False
+
+
+def test_csv_and_plot_from_rows():
+    records = [_record("s0", s) for s in STRATEGIES]
+    records.append({"scene": "s0", "strategy": "colmap-clean", "kind": "colmap", "preset": "clean", "completed": True,
+                    "success": True, "failure": None, "time_s": 2.0,
+                    "colmap": {"registered_fraction": 1.0, "ate_fraction": 0.01, "relative_rotation_error_deg": 0.1,
+                               "relative_translation_error_deg": 2.0, "time_s": 1.5}})
+    rows, _ = aggregate(records, [{"id": "s0"}])
+    table = list(csv.DictReader(io.StringIO(table_csv(rows))))
+    assert [r["strategy"] for r in table] == [*STRATEGIES, "colmap-clean"]
+    assert table[-1]["psnr"] == "" and float(table[-1]["ate_fraction"]) == 0.01
+    img = plot(rows)
+    assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[1] > 1000
+
+
+def test_other_settings_in_the_same_folder_are_refused(tmp_path):
+    stop = lambda stage, done, total: False  # noqa: E731  (cancel right after claiming the folder)
+    cfg = AblationConfig(scenes=2, resolution="160x90", frames=12, colmap=False)
+    with pytest.raises(Cancelled):
+        run_ablation(tmp_path / "a", cfg, stop)
+    fingerprint = json.loads((tmp_path / "a" / "ablation.json").read_text())
+    assert fingerprint["scenes"][1]["trajectory"] == "dolly" and fingerprint["config"]["frames"] == 12
+    with pytest.raises(Cancelled):                        # the same settings: accepted (it would resume)
+        run_ablation(tmp_path / "a", cfg, stop)
+    with pytest.raises(OutputExistsError, match="other settings.*frames"):
+        run_ablation(tmp_path / "a", AblationConfig(scenes=2, resolution="160x90", frames=16, colmap=False), stop)
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "something.txt").write_text("not an ablation")
+    with pytest.raises(OutputExistsError, match="not empty"):
+        run_ablation(tmp_path / "b", cfg, stop)
+    assert main(["ablation", "--out", str(tmp_path / "a"), "--scenes", "3", "--quiet"]) == 2  # one-line error
+
+
+def test_colmap_on_clean_dolly_registers_and_is_accurate(tmp_path):
+    data = tmp_path / "data"
+    generate(with_overrides(SceneConfig(), dict(engine="workbench", frames=24, resolution="160x90", seed=0,
+                                                shape="circular", trajectory="dolly", degrade="clean")), data)
+    r = run_colmap(data, tmp_path / "colmap")
+    assert r.model and r.registered >= 0.9 * r.total_frames, r.reason
+    assert r.ate_fraction < MAX_ATE_FRACTION and r.success               # < 5 % of the path length
+    assert r.rotation_error_deg < 1.0 and r.relative_rotation_error_deg < 1.0
+    assert 0.5 < r.path_length_m < 1.0                                   # 23 steps of 3 cm (0.3 m/s at 10 fps)
+    saved = json.loads((tmp_path / "colmap" / "colmap.json").read_text())
+    assert saved["result"]["registered"] == r.registered and saved["config"]["threads"] == 2
+
+
+@pytest.mark.slow
+def test_tiny_ablation_runs_resumes_and_reuses(tmp_path):
+    out = tmp_path / "abl"
+    cfg = AblationConfig(scenes=2, resolution="160x90", frames=16, degrade="clean", refine_steps=0,
+                         colmap_presets=("clean",), colmap_scenes=1)
+
+    def interrupt(stage, done, total):  # stops after the first scene and two of its runs
+        return done < 3
+
+    with pytest.raises(Cancelled):
+        run_ablation(out, cfg, interrupt)
+    first = sorted(out.glob("runs/*/*/result.json"))
+    assert len(first) == 2
+
+    clock = time.perf_counter()
+    res = run_ablation(out, cfg)
+    full_time = time.perf_counter() - clock
+    assert (res.ran, res.reused) == (7, 2)                                 # 2 x 4 strategies + 1 COLMAP
+    table = list(csv.DictReader(res.table_csv.open()))
+    assert [r["strategy"] for r in table] == [*STRATEGIES, "colmap-clean"]
+    for r in table:
+        assert 0.0 <= float(r["success_rate"]) <= 1.0
+        assert int(r["scenes"]) == (2 if r["kind"] == "two-view" else 1)
+    md = res.table_md.read_text()
+    assert "| Ours (informative pair) |" in md and "COLMAP SfM, all frames (clean)" in md
+    assert "Two-view success" in md and "COLMAP success" in md and "## The paper's claim" in md
+    assert cv2.imread(str(res.plot)) is not None
+    colmap = next(r for r in res.records if r["kind"] == "colmap")
+    assert colmap["colmap"]["total_frames"] == 16
+
+    mtimes = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/*/result.json")}
+    clock = time.perf_counter()
+    again = run_ablation(out, cfg)
+    assert (again.ran, again.reused) == (0, 9)
+    assert time.perf_counter() - clock < full_time / 5
+    assert {p: p.stat().st_mtime_ns for p in out.glob("runs/*/*/result.json")} == mtimes
+    assert again.rows == res.rows
+    with pytest.raises(OutputExistsError):
+        run_ablation(out, AblationConfig(scenes=2, resolution="160x90", frames=16, degrade="realistic",
+                                         refine_steps=0, colmap_presets=("clean",), colmap_scenes=1))
