@@ -32,7 +32,8 @@ Gaussian's mean), i.e. *normalised* by the accumulated alpha where alpha > 0 and
 ``depth_acc`` (H, W) = ``sum_i w_i z_i`` un-normalised; ``features`` (H, W, F) = ``sum_i w_i f_i`` (no background)
 when features are given; ``visible`` (N,) bool, the Gaussians that survived culling.
 
-Implementation: the image is cut into ``tile`` x ``tile`` pixel tiles; every (tile, Gaussian) pair whose
+Implementation: the image is cut into ``tile`` x ``tile`` pixel tiles (8 by default: measured 2.2x faster than 16
+for the small splats of a reconstruction, while 4 is slower for close-ups); every (tile, Gaussian) pair whose
 cut-off bounding box overlaps the tile is listed, sorted by tile then depth. The lists are consumed ``chunk``
 Gaussians at a time for all tiles together (at most ``budget`` pixel-Gaussian entries per call): each call
 computes a dense (tiles, pixels, chunk) block of alphas (the Mahalanobis form as one matmul of per-pixel monomials
@@ -219,7 +220,7 @@ def _quadratic(ml, conic):
 
 
 def render(means, scales, rotations, opacities, colours, K, w2c, width, height, features=None, background=None,
-           near=0.01, t_min=1e-4, tile=16, chunk=32, budget=1 << 22, fused=True):
+           near=0.01, t_min=1e-4, tile=8, chunk=32, budget=1 << 22, fused=True):
     """Render Gaussians into an image (see the module docstring for the exact method and outputs).
 
     means (N, 3), scales (N, 3) linear std devs, rotations (N, 4) (w, x, y, z), opacities (N,) in [0, 1], colours

@@ -136,7 +136,7 @@ def test_matches_brute_force_reference(seed):
     ref = reference(s, K, w2c, 24, 16, background=bg)
     assert ref["alpha"].max() > 0.999 and (ref["alpha"] == 0).any()   # opaque and empty pixels both occur
     t = _torch(s)
-    for kw in ({}, {"tile": 8, "chunk": 3, "budget": 64 * 3 * 2}, {"fused": False}):  # + small tiles, chunks
+    for kw in ({}, {"tile": 16, "chunk": 3, "budget": 256 * 3 * 2}, {"fused": False}):  # + other tiles, chunks
         out = _render(t, K, w2c, 24, 16, background=bg, **kw)
         for key in ("rgb", "depth", "alpha", "features"):
             assert out[key].shape == ref[key].shape
