@@ -11,7 +11,7 @@ Measured in one process, so that the ratios are fair on a shared machine (best o
 - the plain baseline the issue names: SIFT matches, essential matrix, then DIS optical flow both ways and
   linear triangulation of every forward-backward consistent pixel (no pipe prior, no sweep);
 - the renderer: 300k Gaussians (the reconstruction's, repeated with jitter) at 512x288, forward only;
-- refinement: optimisation steps per second on the reconstruction (both views, 512x288).
+- refinement: optimisation steps per second on the reconstruction (both views, rendered at half size).
 """
 from __future__ import annotations
 
@@ -97,8 +97,8 @@ def main() -> int:
     t = time.perf_counter()
     losses = refine(rec.gaussians, rgb, rec.K, rec.w2c, rc_refine)
     t = time.perf_counter() - t
-    print(f"refinement: {args.refine_steps / t:.2f} steps/s ({len(rec.gaussians)} Gaussians, both views at "
-          f"512x288); loss {losses[0]:.4f} -> {losses[-1]:.4f}")
+    print(f"refinement: {args.refine_steps / t:.2f} steps/s ({len(rec.gaussians)} Gaussians, both views, rendered at "
+          f"{rc_refine.refine_scale:g} x 512x288); loss {losses[0]:.4f} -> {losses[-1]:.4f}")
     return 0
 
 
