@@ -192,9 +192,92 @@ def simple_material(name: str, dark, light, scale: float, roughness: float, meta
     return mat
 
 
+# ------------------------------------------------------------------------------------------------- build
+def build_culvert(config: SceneConfig, culvert: Culvert, scene: bpy.types.Scene,
+                  collection: bpy.types.Collection, world: bool = True) -> bpy.types.Object:
+    """Build the culvert's meshes (with their materials), its camera (made ``scene.camera``) and its lights
+    (the headlamps parented to the camera) into ``collection``, and with ``world`` a new world assigned to
+    ``scene``; -> the camera object. Touches nothing else: the add-on builds into the user's own scene."""
+    build_geometry(config, culvert, collection)
+    camera = build_camera(config, scene, collection)
+    build_lights(config, culvert, collection, camera)
+    if world:
+        scene.world = build_world(config)
+    return camera
+
+
+def build_geometry(config: SceneConfig, culvert: Culvert, collection: bpy.types.Collection) -> None:
+    """The wall (with its ``corrosion`` attribute), poles, debris and floor meshes."""
+    c, cfg = culvert, config
+    verts, faces, labels, inst, corrosion = c.wall_mesh()
+    wall = mesh_object("wall", verts, faces, labels, inst, collection, wall_material(cfg, c))
+    attr = wall.data.attributes.new("corrosion", "FLOAT", "POINT")
+    attr.data.foreach_set("value", corrosion.astype(np.float32))
+    pole_mat = simple_material("CIPHER pole", (0.12, 0.05, 0.02), (0.45, 0.2, 0.07), 25.0, 0.6, 0.3)
+    for d in c.of_kind("pole"):
+        v, f = c.pole_mesh(d)
+        mesh_object(f"pole_{d.instance}", v, f, LABEL_ID["pole"], d.instance, collection, pole_mat)
+    rock_mat = simple_material("CIPHER debris", (0.08, 0.07, 0.06), (0.3, 0.27, 0.22), 18.0, 0.8)
+    for d in c.of_kind("debris"):
+        v, f = c.debris_mesh(d)
+        mesh_object(f"debris_{d.instance}", v, f, LABEL_ID["debris"], d.instance, collection, rock_mat)
+    if c.floor_height is not None:
+        if c.floor_label == LABEL_ID["water"]:
+            mat = simple_material("CIPHER water", (0.02, 0.02, 0.015), (0.05, 0.045, 0.03), 3.0, 0.04)
+        else:
+            mat = simple_material("CIPHER sediment", (0.08, 0.06, 0.04), (0.28, 0.22, 0.15), 12.0, 0.95)
+        v, f = c.floor_mesh()
+        mesh_object("floor", v, f, c.floor_label, 0, collection, mat)
+
+
+def build_camera(config: SceneConfig, scene: bpy.types.Scene, collection: bpy.types.Collection) -> bpy.types.Object:
+    """The camera (36 mm sensor, the config's focal length), made ``scene.camera``."""
+    cam = config.camera
+    data = bpy.data.cameras.new("CIPHER camera")
+    data.lens, data.sensor_width, data.sensor_fit = cam.focal_mm, 36.0, "AUTO"
+    data.clip_start, data.clip_end = 0.01, 1000.0
+    ob = bpy.data.objects.new("CIPHER camera", data)
+    collection.objects.link(ob)
+    scene.camera = ob
+    return ob
+
+
+def build_lights(config: SceneConfig, culvert: Culvert, collection: bpy.types.Collection,
+                 camera: bpy.types.Object) -> list:
+    """The lamps of ``lighting.lamps``: spots parented to ``camera``, point lights in the world."""
+    made = []
+    for k, lamp in enumerate(lamps(config, culvert)):
+        data = bpy.data.lights.new(f"CIPHER {lamp.kind} light {k}", lamp.kind.upper())
+        data.energy, data.color = lamp.power, lamp.colour
+        ob = bpy.data.objects.new(data.name, data)
+        collection.objects.link(ob)
+        ob.location = lamp.position
+        if lamp.kind == "spot":
+            data.spot_size, data.spot_blend = np.radians(lamp.spot_deg), lamp.blend
+            data.shadow_soft_size = 0.02
+            ob.parent = camera
+            ob.rotation_euler = (np.radians(lamp.pitch_deg), np.radians(-lamp.yaw_deg), 0.0)
+        else:
+            data.shadow_soft_size = 0.05
+        made.append(ob)
+    return made
+
+
+def build_world(config: SceneConfig) -> bpy.types.World:
+    """A new world: daylight beyond open ends, else the ambient level (``lighting.world_light``)."""
+    world = bpy.data.worlds.new("CIPHER world")
+    world.use_nodes = True
+    bg = world.node_tree.nodes["Background"]
+    colour, strength = world_light(config)
+    bg.inputs["Color"].default_value = (*colour, 1.0)
+    bg.inputs["Strength"].default_value = strength
+    return world
+
+
 # ------------------------------------------------------------------------------------------------- scene
 class CulvertScene:
-    """Builds the culvert, its lights and camera in a fresh Blender file, and renders frames."""
+    """Builds the culvert, its lights and camera in a fresh Blender file (``build_culvert``), and renders
+    frames."""
 
     def __init__(self, config: SceneConfig, culvert: Culvert, K: np.ndarray, workdir: Path):
         self.config, self.culvert, self.K, self.workdir = config, culvert, K, Path(workdir)
@@ -204,66 +287,10 @@ class CulvertScene:
         self.scene.name = "CIPHER"
         self.collection = bpy.data.collections.new(COLLECTION)
         self.scene.collection.children.link(self.collection)
-        self._build_geometry()
-        self.camera = self._build_camera()
-        self._build_lights()
+        self.camera = build_culvert(config, culvert, self.scene, self.collection)
         self._setup_appearance()
         self.truth = self._setup_truth()
         _ensure_oiio()
-
-    def _build_geometry(self):
-        c, cfg = self.culvert, self.config
-        verts, faces, labels, inst, corrosion = c.wall_mesh()
-        wall = mesh_object("wall", verts, faces, labels, inst, self.collection, wall_material(cfg, c))
-        attr = wall.data.attributes.new("corrosion", "FLOAT", "POINT")
-        attr.data.foreach_set("value", corrosion.astype(np.float32))
-        pole_mat = simple_material("CIPHER pole", (0.12, 0.05, 0.02), (0.45, 0.2, 0.07), 25.0, 0.6, 0.3)
-        for d in c.of_kind("pole"):
-            v, f = c.pole_mesh(d)
-            mesh_object(f"pole_{d.instance}", v, f, LABEL_ID["pole"], d.instance, self.collection, pole_mat)
-        rock_mat = simple_material("CIPHER debris", (0.08, 0.07, 0.06), (0.3, 0.27, 0.22), 18.0, 0.8)
-        for d in c.of_kind("debris"):
-            v, f = c.debris_mesh(d)
-            mesh_object(f"debris_{d.instance}", v, f, LABEL_ID["debris"], d.instance, self.collection, rock_mat)
-        if c.floor_height is not None:
-            if c.floor_label == LABEL_ID["water"]:
-                mat = simple_material("CIPHER water", (0.02, 0.02, 0.015), (0.05, 0.045, 0.03), 3.0, 0.04)
-            else:
-                mat = simple_material("CIPHER sediment", (0.08, 0.06, 0.04), (0.28, 0.22, 0.15), 12.0, 0.95)
-            v, f = c.floor_mesh()
-            mesh_object("floor", v, f, c.floor_label, 0, self.collection, mat)
-
-    def _build_camera(self):
-        cam = self.config.camera
-        data = bpy.data.cameras.new("CIPHER camera")
-        data.lens, data.sensor_width, data.sensor_fit = cam.focal_mm, 36.0, "AUTO"
-        data.clip_start, data.clip_end = 0.01, 1000.0
-        ob = bpy.data.objects.new("CIPHER camera", data)
-        self.collection.objects.link(ob)
-        self.scene.camera = ob
-        return ob
-
-    def _build_lights(self):
-        for k, lamp in enumerate(lamps(self.config, self.culvert)):
-            data = bpy.data.lights.new(f"CIPHER {lamp.kind} light {k}", lamp.kind.upper())
-            data.energy, data.color = lamp.power, lamp.colour
-            ob = bpy.data.objects.new(data.name, data)
-            self.collection.objects.link(ob)
-            ob.location = lamp.position
-            if lamp.kind == "spot":
-                data.spot_size, data.spot_blend = np.radians(lamp.spot_deg), lamp.blend
-                data.shadow_soft_size = 0.02
-                ob.parent = self.camera
-                ob.rotation_euler = (np.radians(lamp.pitch_deg), np.radians(-lamp.yaw_deg), 0.0)
-            else:
-                data.shadow_soft_size = 0.05
-        world = bpy.data.worlds.new("CIPHER world")
-        world.use_nodes = True
-        bg = world.node_tree.nodes["Background"]
-        colour, strength = world_light(self.config)
-        bg.inputs["Color"].default_value = (*colour, 1.0)
-        bg.inputs["Strength"].default_value = strength
-        self.scene.world = world
 
     def _common(self, scene):
         r = scene.render

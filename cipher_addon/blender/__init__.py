@@ -1,10 +1,14 @@
 """The Blender layer of CIPHER: imports bpy, translates between Blender and the pure core (``..core``).
 
 Modules, registered in this order by the extension's ``register()`` (and unregistered in reverse):
+- ``generate``: the settings ``CIPHER_PG_settings`` (``scene.cipher``), ``cipher.generate_culvert`` and
+  ``cipher.render_dataset``;
+- ``pipeline``: ``cipher.select_pair``, ``cipher.reconstruct`` and ``cipher.compare_ground_truth``;
 - ``operators``: ``CIPHER_OT_import_gaussians`` (``cipher.import_gaussians``) and its File > Import entry;
 - ``ui``: the ``CIPHER_PT_main`` sidebar panel.
-Not registered (no classes): ``import_gaussians``, the Gaussian/camera import behind the operator.
+Not registered (no classes): ``import_gaussians``, the Gaussian/camera import behind the operator, and
+``jobs``, the threaded / child-process job runner of the long operators.
 """
-from . import operators, ui
+from . import generate, operators, pipeline, ui
 
-modules = (operators, ui)
+modules = (generate, pipeline, operators, ui)

@@ -2,10 +2,114 @@
 
 The panel draws the sections of ``SECTIONS`` in order, each a titled box: a feature adds its section with one
 ``(title, draw(layout, context))`` entry here (or ``SECTIONS.append`` from its own module), no new panel.
+Sections: Generate (the generator's parameters, Generate Culvert, Render Dataset), Select (input, Select Pair,
+the pair), Reconstruct (folder, refinement, Reconstruct), Compare (ground truth, Compare, metrics and the
+colour legend), Gaussians (import).
 """
 from __future__ import annotations
 
 import bpy
+
+
+def _settings(context):
+    return getattr(context.scene, "cipher", None)
+
+
+def draw_generate(layout, context) -> None:
+    s = _settings(context)
+    col = layout.column(align=True)
+    col.prop(s, "shape", text="")
+    if s.shape == "circular":
+        col.prop(s, "diameter")
+    else:
+        col.prop(s, "width")
+        col.prop(s, "height")
+    col.prop(s, "length")
+    col.label(text="0 size / -1 count: drawn from the seed")
+    col = layout.column(align=True)
+    col.prop(s, "corrosion_patches")
+    col.prop(s, "poles")
+    col = layout.column(align=True)
+    col.prop(s, "lamp_power")
+    col.prop(s, "uneven")
+    col.prop(s, "extra_lights")
+    col = layout.column(align=True)
+    col.prop(s, "trajectory", text="")
+    col.prop(s, "frames")
+    col.prop(s, "fps")
+    row = col.row(align=True)
+    row.prop(s, "resolution_x", text="X")
+    row.prop(s, "resolution_y", text="Y")
+    col.prop(s, "seed")
+    col = layout.column(align=True)
+    col.prop(s, "engine", text="")
+    col.prop(s, "degrade", text="")
+    layout.operator("cipher.generate_culvert", icon="MESH_CYLINDER")
+    col = layout.column(align=True)
+    col.prop(s, "dataset_path", text="")
+    col.prop(s, "overwrite")
+    col.operator("cipher.render_dataset", icon="RENDER_ANIMATION")
+
+
+def draw_select(layout, context) -> None:
+    from .pipeline import frame_images
+
+    s = _settings(context)
+    layout.prop(s, "input_path", text="")
+    layout.prop(s, "selection_method", text="")
+    layout.operator("cipher.select_pair", icon="IMAGE_REFERENCE")
+    row = layout.row(align=True)
+    row.prop(s, "frame_a", text="A")
+    row.prop(s, "frame_b", text="B")
+    if s.selection_info:
+        layout.label(text=f"Pair {s.frame_a}, {s.frame_b}: {s.selection_info}")
+    images = frame_images()
+    if images:
+        row = layout.row()
+        for slot in ("A", "B"):
+            image = images.get(slot)
+            if image is None:
+                continue
+            col = row.column()
+            if image.preview is not None:
+                col.template_icon(icon_value=image.preview.icon_id, scale=4.0)
+            col.label(text=image.name)
+
+
+def draw_reconstruct(layout, context) -> None:
+    from .pipeline import torch_available
+
+    s = _settings(context)
+    layout.prop(s, "recon_path", text="")
+    row = layout.row()
+    row.enabled = torch_available()
+    row.prop(s, "refine_steps")
+    if not row.enabled:
+        layout.label(text="No torch in Blender's Python: no refinement", icon="INFO")
+    layout.operator("cipher.reconstruct", icon="POINTCLOUD_DATA")
+
+
+def draw_compare(layout, context) -> None:
+    from .pipeline import distance_ramp, metric_rows, metrics
+
+    s = _settings(context)
+    layout.prop(s, "compare_path", text="")
+    layout.operator("cipher.compare_ground_truth", icon="DRIVER_DISTANCE")
+    found = metrics(context.scene)
+    if found:
+        col = layout.column(align=True)
+        for name, value in metric_rows(found):
+            row = col.row()
+            row.label(text=name)
+            row.label(text=value)
+    ramp = distance_ramp()
+    if ramp is not None:
+        layout.label(text="Distance to the true surface")
+        layout.template_color_ramp(ramp, "color_ramp", expand=False)
+        row = layout.row()
+        row.label(text="0 cm")
+        row.label(text=f"{s.distance_max * 100:.3g} cm and more")
+        layout.prop(s, "distance_max")
 
 
 def draw_gaussians(layout, context) -> None:
@@ -13,6 +117,10 @@ def draw_gaussians(layout, context) -> None:
 
 
 SECTIONS: list = [
+    ("Generate", draw_generate),
+    ("Select", draw_select),
+    ("Reconstruct", draw_reconstruct),
+    ("Compare", draw_compare),
     ("Gaussians", draw_gaussians),
 ]
 """(title, draw function) in display order."""
@@ -34,12 +142,4 @@ class CIPHER_PT_main(bpy.types.Panel):
 
 classes = (CIPHER_PT_main,)
 
-
-def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(classes)

@@ -138,9 +138,9 @@ def _pair_metrics(pred: np.ndarray, true: np.ndarray, seen: np.ndarray, threshol
     comp = float(d_true.mean()) if d_true is not None else None
     precision = float(np.mean(d_pred < threshold)) if d_pred is not None else (0.0 if len(pred) else None)
     recall = float(np.mean(d_true < threshold)) if d_true is not None else (0.0 if seen.any() else None)
-    pr = (precision or 0.0) + (recall or 0.0)
+    p, r = precision or 0.0, recall or 0.0
     return dict(accuracy=acc, completeness=comp, chamfer=None if acc is None or comp is None else (acc + comp) / 2,
-                precision=precision, recall=recall, fscore=0.0 if pr == 0 else 2 * precision * recall / pr,
+                precision=precision, recall=recall, fscore=0.0 if p + r == 0 else 2 * p * r / (p + r),
                 threshold=float(threshold), count_pred=len(pred), count_true=int(seen.sum()))
 
 

@@ -9,7 +9,6 @@ import bpy
 import numpy as np
 import pytest
 
-import cipher
 from cipher.cipher_addon.blender import import_gaussians as imp
 from cipher.cipher_addon.core import ply
 from cipher.cipher_addon.core.conventions import blender_camera_from_intrinsics, blender_intrinsics
@@ -20,18 +19,6 @@ from cipher.cipher_addon.core.gaussians_ply import write_gaussians
 ROOT = Path(__file__).resolve().parents[2]
 DONUT = ROOT.parent / "shared" / "data" / "real" / "gaussians_sh0" / "donut_fused.ply"
 DONUT_COUNT = 45_624
-
-
-@pytest.fixture(scope="module", autouse=True)
-def addon():
-    cipher.register()
-    yield
-    cipher.unregister()
-
-
-@pytest.fixture(autouse=True)
-def empty_scene():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -114,7 +101,7 @@ def test_operator_menu_and_panel_are_registered():
     from cipher.cipher_addon.blender import operators, ui
 
     assert operators.menu_import in bpy.types.TOPBAR_MT_file_import._dyn_ui_initialize()
-    assert [title for title, _ in ui.SECTIONS] == ["Gaussians"]
+    assert [title for title, _ in ui.SECTIONS] == ["Generate", "Select", "Reconstruct", "Compare", "Gaussians"]
 
 
 @pytest.mark.slow  # a few seconds once wheels/ is filled; a fresh machine first downloads 183 MB of OpenCV wheels

@@ -198,3 +198,12 @@ def test_lpips_refuses_a_checkpoint_without_its_keys(fake_lpips_weights):
     x = np.zeros((32, 32, 3))
     with pytest.raises(InputError, match="lin3.model.1.weight missing"):
         lp.lpips(x, x)
+
+
+def test_a_label_the_cameras_never_saw_has_no_recall_and_no_crash():
+    pred = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    true = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    m = geometry_metrics(pred, true, 0.1, np.array([1, 2]), np.array([1, 2]), true_seen=np.array([True, False]))
+    assert m["per_label"][1]["fscore"] == 1.0
+    assert m["per_label"][2]["recall"] is None and m["per_label"][2]["fscore"] == 0.0
+    assert m["recall"] == 1.0 and m["count_true"] == 1 and m["accuracy"] == 0.0

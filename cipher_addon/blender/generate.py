@@ -1,0 +1,399 @@
+"""The generator in Blender: the add-on's settings (``scene.cipher``), a culvert built into the current scene, and
+a dataset rendered exactly as ``cipher synth`` renders it.
+
+- ``CIPHER_PG_settings`` (``scene.cipher``): the generator's main parameters, the paths of the pipeline and the
+  results the pipeline's operators store (chosen pair, metrics). Defaults are ``SceneConfig``'s; a size of 0
+  and a count of -1 mean "drawn from the seed", as ``None`` does in the config.
+- ``CIPHER_OT_generate_culvert`` (``cipher.generate_culvert``): the culvert's meshes, lights and camera in a
+  collection of their own (``CIPHER Culvert``) in the current scene, built by ``synth.blender_scene`` (the same
+  builders as the dataset's renders); the camera is keyframed along the trajectory, one key a frame: dataset
+  frame i is scene frame i (the frame range is 0 .. frames-1, the scene's fps the dataset's). Everything it
+  makes is tagged with the custom property ``cipher_generated``; running it again first removes what the
+  previous run made (objects, their data, materials, the camera's action, the collection), nothing else. It
+  leaves the scene's world and render engine alone (the dataset's renders set their own).
+- ``CIPHER_OT_render_dataset`` (``cipher.render_dataset``): the dataset of the same parameters, written by
+  ``synth/cli.py`` in a child process (a dataset render starts from a factory file, which would replace the
+  user's scene): a Blender executable runs it as ``blender -b --factory-startup --python-expr ...`` (the
+  expression puts this Blender's ``sys.path`` first, so the extension's bundled wheels are found, and runs
+  ``synth/cli.py``), the ``bpy`` module runs ``python synth/cli.py``. The parameters travel as the
+  unresolved ``SceneConfig`` in a ``--config`` JSON, so the files are byte for byte those of
+  ``synth.dataset.generate`` with the same config. Esc terminates the child: the generator claims its folder
+  with a marker and writes each file atomically (a frame's image last, ``transforms.json`` at the very end),
+  so a cancelled dataset is incomplete but never corrupt: the folder holds the marker ``.cipher_synth.json``,
+  the frames whose image was written (with their depth, mask and instance maps; the frame in flight may have
+  some of those without its image), the render scratch folder ``.render_tmp/`` and no ``transforms.json``
+  (the temporary files of an interrupted atomic write are removed). Rendering again with the same settings
+  resumes it (only frames without an image are rendered); other settings are refused unless Overwrite is on.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import tempfile
+import uuid
+from pathlib import Path
+
+import bpy
+import numpy as np
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
+                       StringProperty)
+
+from ..core.errors import ConfigError
+from .jobs import JobOperator, ProcessJob
+
+COLLECTION = "CIPHER Culvert"
+GENERATED_KEY = "cipher_generated"
+"""Custom property on every data-block ``generate_culvert`` made: the id of that run."""
+CONFIG_KEY = "cipher_config"
+"""Custom property on the culvert collection: the resolved configuration (JSON) it was built from."""
+EXTENSION_ROOT = Path(__file__).resolve().parents[2]
+SYNTH_CLI = EXTENSION_ROOT / "synth" / "cli.py"
+DEGRADE_PRESETS = ("clean", "realistic", "harsh")
+"""``synth.degrade.PRESETS`` (not imported here: it pulls in OpenCV, which registration must not)."""
+_ID_COLLECTIONS = ("objects", "meshes", "materials", "cameras", "lights", "actions", "node_groups", "images",
+                   "textures", "worlds", "curves", "collections")
+
+
+def _distance_range_changed(self, context):
+    from .pipeline import update_distance_range
+
+    update_distance_range(self.distance_max)
+
+
+# ------------------------------------------------------------------------------------------------ settings
+class CIPHER_PG_settings(bpy.types.PropertyGroup):
+    """CIPHER's settings and results, per scene (``scene.cipher``)."""
+
+    # -- generator (defaults: synth.config.SceneConfig)
+    shape: EnumProperty(name="Shape", default="circular", description="Cross-section of the culvert",
+                        items=(("circular", "Circular", "A round pipe"), ("box", "Box", "A box culvert")))
+    diameter: FloatProperty(name="Diameter", default=0.0, min=0.0, max=5.0, unit="LENGTH",
+                            description="Inner diameter of a circular culvert, m (0: drawn from the seed, 0.9-2.4)")
+    width: FloatProperty(name="Width", default=0.0, min=0.0, max=6.0, unit="LENGTH",
+                         description="Inner width of a box culvert, m (0: drawn from the seed, 1.2-3.0)")
+    height: FloatProperty(name="Height", default=0.0, min=0.0, max=5.0, unit="LENGTH",
+                          description="Inner height of a box culvert, m (0: drawn from the seed, 0.9-2.4)")
+    length: FloatProperty(name="Length", default=24.0, min=2.0, max=200.0, unit="LENGTH",
+                          description="Length along the axis, m")
+    corrosion_patches: IntProperty(name="Corrosion Patches", default=-1, min=-1, max=50,
+                                   description="Number of corrosion patches (-1: drawn from the seed, 1-3)")
+    poles: IntProperty(name="Poles", default=-1, min=-1, max=50,
+                       description="Number of poles through the wall (-1: drawn from the seed, 1-2)")
+    lamp_power: FloatProperty(name="Lamp Power", default=40.0, min=0.0, max=1e5, unit="POWER",
+                              description="Headlamp power, W")
+    uneven: FloatProperty(name="Uneven Lighting", default=0.0, min=0.0, max=1.0, subtype="FACTOR",
+                          description="Lamp aimed off-axis plus a weaker second lamp")
+    extra_lights: IntProperty(name="Extra Lights", default=0, min=0, max=100,
+                              description="Dim point lights hung along the culvert")
+    trajectory: EnumProperty(name="Trajectory", default="dolly", description="Camera path",
+                             items=(("dolly", "Dolly", "Straight ahead along the axis"),
+                                    ("pan", "Pan", "A horizontal sweep while creeping forward"),
+                                    ("tilt", "Tilt", "Turns toward the first defect ahead")))
+    frames: IntProperty(name="Frames", default=60, min=1, max=100000, description="Number of frames")
+    fps: FloatProperty(name="FPS", default=10.0, min=0.1, max=240.0, description="Frames per second")
+    resolution_x: IntProperty(name="Resolution X", default=256, min=16, max=8192, subtype="PIXEL",
+                              description="Image width (landscape)")
+    resolution_y: IntProperty(name="Resolution Y", default=144, min=16, max=8192, subtype="PIXEL",
+                              description="Image height")
+    seed: IntProperty(name="Seed", default=0, min=0, max=2**31 - 1,
+                      description="The same seed and settings give the same scene, poses and pixels")
+    engine: EnumProperty(name="Engine", default="cycles", description="Renderer of the dataset",
+                         items=(("cycles", "Cycles", "Path traced on the CPU"),
+                                ("workbench", "Workbench", "Fast: only the truth is rendered and the picture "
+                                                           "is shaded from it")))
+    degrade: EnumProperty(name="Camera", default="realistic", description="Camera realism preset",
+                          items=(("clean", "Clean", "A perfect camera (auto exposure only)"),
+                                 ("realistic", "Realistic", "A consumer inspection camera"),
+                                 ("harsh", "Harsh", "An old CCTV sewer crawler")))
+
+    # -- paths
+    dataset_path: StringProperty(name="Dataset Folder", subtype="DIR_PATH", default="",
+                                 description="Folder the rendered dataset is written to")
+    overwrite: BoolProperty(name="Overwrite", default=False,
+                            description="Replace a dataset of other settings in the folder (same settings resume)")
+    input_path: StringProperty(name="Input", subtype="FILE_PATH", default="",
+                               description="Video file, image folder or CIPHER dataset folder to select frames from")
+    recon_path: StringProperty(name="Reconstruction Folder", subtype="DIR_PATH", default="",
+                               description="Folder the reconstruction is written to (its files are replaced)")
+    compare_path: StringProperty(name="Ground Truth", subtype="DIR_PATH", default="",
+                                 description="Dataset to compare the reconstruction with (empty: the input, "
+                                             "when it is a dataset)")
+
+    # -- selection and reconstruction
+    selection_method: EnumProperty(name="Method", default="cipher", description="How the pair is chosen",
+                                   items=(("cipher", "Informative", "The informative pair (CIPHER)"),
+                                          ("random", "Random", "A seeded random pair"),
+                                          ("first-last", "First and Last", "The first and the last usable frame"),
+                                          ("q1-q3", "Quartiles", "The usable frames at the first and third quartile")))
+    frame_a: IntProperty(name="Frame A", default=0, min=0, description="First frame of the pair (0-based)")
+    frame_b: IntProperty(name="Frame B", default=0, min=0, description="Second frame of the pair (0-based)")
+    selection_score: FloatProperty(name="Score", default=0.0)
+    selection_info: StringProperty(name="Selection", default="", description="What the last selection found")
+    refine_steps: IntProperty(name="Refine Steps", default=5, min=0, max=10000,
+                              description="Refinement steps against the two frames (needs torch; 0: none)")
+
+    # -- comparison
+    distance_max: FloatProperty(name="Range", default=0.05, min=1e-4, soft_max=0.5, unit="LENGTH",
+                                update=_distance_range_changed,
+                                description="Distance shown at the top of the colour scale, m")
+    metrics_json: StringProperty(name="Metrics", default="", description="The last comparison's metrics (JSON)")
+
+    # -- what the generator made
+    culvert_collection: PointerProperty(name="Culvert", type=bpy.types.Collection)
+
+
+def _number(value: float) -> float:
+    """A float property's single-precision value as the decimal the user typed (1.2, not 1.2000000477)."""
+    return float(f"{value:.6g}")
+
+
+def scene_config(s: CIPHER_PG_settings):
+    """The ``SceneConfig`` of the settings (unresolved: what is left to the seed stays None); ``ConfigError``
+    names a bad parameter."""
+    from ...synth.config import SceneConfig, validate, with_overrides
+
+    size = lambda v: _number(v) if v > 0 else None  # noqa: E731
+    count = lambda v: int(v) if v >= 0 else None  # noqa: E731
+    box = s.shape == "box"
+    config = with_overrides(SceneConfig(), {
+        "seed": int(s.seed), "shape": s.shape, "diameter": None if box else size(s.diameter),
+        "width": size(s.width) if box else None, "height": size(s.height) if box else None,
+        "length": _number(s.length), "corrosion_patches": count(s.corrosion_patches), "poles": count(s.poles),
+        "lamp_power": _number(s.lamp_power), "uneven": _number(s.uneven), "extra_lights": int(s.extra_lights),
+        "trajectory": s.trajectory, "frames": int(s.frames), "fps": _number(s.fps),
+        "resolution": f"{s.resolution_x}x{s.resolution_y}", "engine": s.engine, "degrade": s.degrade})
+    validate(config)
+    return config
+
+
+def abspath(text: str) -> Path | None:
+    """A path property (``//`` relative to the .blend file) as an absolute path; None when empty."""
+    text = text.strip()
+    return Path(bpy.path.abspath(text)).expanduser().resolve() if text else None
+
+
+# ------------------------------------------------------------------------------------------------ culvert
+def _id_sets() -> dict:
+    return {name: set(getattr(bpy.data, name)) for name in _ID_COLLECTIONS}
+
+
+def remove_generated(tag: str) -> int:
+    """Remove every data-block tagged ``cipher_generated == tag`` (objects first, then their data, the
+    collection last); user objects that were put into the collection move to the scene's top collection.
+    Returns how many data-blocks went."""
+    removed = 0
+    for ob in [ob for ob in bpy.data.objects if ob.get(GENERATED_KEY) == tag]:
+        bpy.data.objects.remove(ob)
+        removed += 1
+    for name in _ID_COLLECTIONS:
+        if name in ("objects", "collections"):
+            continue
+        ids = getattr(bpy.data, name)
+        for block in [b for b in ids if b.get(GENERATED_KEY) == tag]:
+            ids.remove(block)
+            removed += 1
+    for coll in [c for c in bpy.data.collections if c.get(GENERATED_KEY) == tag]:
+        for ob in [ob for ob in coll.objects if len(ob.users_collection) == 1]:  # the user's: keep it
+            for scene in bpy.data.scenes:
+                if coll in scene.collection.children_recursive:
+                    scene.collection.objects.link(ob)
+        bpy.data.collections.remove(coll)
+        removed += 1
+    return removed
+
+
+def previous_tag(scene: bpy.types.Scene) -> str | None:
+    """The tag of the culvert ``generate_culvert`` last built in ``scene``, if it is still there."""
+    coll = scene.cipher.culvert_collection
+    if coll is not None and coll.get(GENERATED_KEY):
+        return coll[GENERATED_KEY]
+    for coll in scene.collection.children_recursive:
+        if coll.get(GENERATED_KEY):
+            return coll[GENERATED_KEY]
+    return None
+
+
+def _fcurve(action, ob, path: str, index: int):
+    if hasattr(action, "fcurve_ensure_for_datablock"):  # 4.4+ (slotted actions)
+        return action.fcurve_ensure_for_datablock(ob, path, index=index)
+    return action.fcurves.new(path, index=index, action_group="Object Transforms")
+
+
+def animate_camera(ob: bpy.types.Object, poses: np.ndarray, first_frame: int = 0) -> bpy.types.Action:
+    """Keyframe ``ob`` (location, quaternion rotation) at the (N, 4, 4) c2w_gl ``poses``, pose i at frame
+    ``first_frame + i``, with linear interpolation in between."""
+    from mathutils import Matrix
+
+    n = len(poses)
+    loc, quat = np.zeros((n, 3)), np.zeros((n, 4))
+    for i, pose in enumerate(poses):
+        t, q, _ = Matrix(np.asarray(pose, float).tolist()).decompose()
+        loc[i], quat[i] = t, q
+        if i and quat[i] @ quat[i - 1] < 0:  # the same rotation, on the side that interpolates the short way
+            quat[i] = -quat[i]
+    ob.rotation_mode = "QUATERNION"
+    ob.location, ob.rotation_quaternion = loc[0].tolist(), quat[0].tolist()
+    action = bpy.data.actions.new(f"{ob.name} path")
+    ob.animation_data_create().action = action
+    frames = first_frame + np.arange(n, dtype=np.float64)
+    for path, values in (("location", loc), ("rotation_quaternion", quat)):
+        for j in range(values.shape[1]):
+            fc = _fcurve(action, ob, path, j)
+            fc.keyframe_points.add(n)
+            fc.keyframe_points.foreach_set("co", np.column_stack([frames, values[:, j]]).astype(np.float32).ravel())
+            for key in fc.keyframe_points:
+                key.interpolation = "LINEAR"
+            fc.update()
+    return action
+
+
+def build_culvert_in_scene(scene: bpy.types.Scene, config) -> tuple[bpy.types.Collection, object, np.ndarray]:
+    """Replace the culvert CIPHER made in ``scene`` by the one of ``config`` (``SceneConfig``) -> (collection,
+    resolved config, (N, 4, 4) poses). The config is resolved (and may raise ``ConfigError``) first."""
+    from ...synth.blender_scene import build_culvert
+    from ...synth.dataset import plan
+
+    resolved, culvert, _, poses = plan(config)
+    old = previous_tag(scene)
+    if old:
+        remove_generated(old)
+    tag = uuid.uuid4().hex
+    before = _id_sets()
+    collection = bpy.data.collections.new(COLLECTION)
+    scene.collection.children.link(collection)
+    camera = build_culvert(resolved, culvert, scene, collection, world=False)
+    animate_camera(camera, poses, 0)
+    for name, ids in before.items():
+        for block in set(getattr(bpy.data, name)) - ids:
+            block[GENERATED_KEY] = tag
+    collection[CONFIG_KEY] = json.dumps(resolved.to_dict())
+    scene.cipher.culvert_collection = collection
+
+    r = scene.render
+    w, h = resolved.resolution_wh
+    r.resolution_x, r.resolution_y, r.resolution_percentage = w, h, 100
+    r.pixel_aspect_x = r.pixel_aspect_y = 1.0
+    fps = resolved.camera.fps
+    r.fps = max(1, int(round(fps)))
+    r.fps_base = r.fps / fps
+    scene.frame_start, scene.frame_end = 0, len(poses) - 1
+    scene.frame_set(0)
+    return collection, resolved, poses
+
+
+class CIPHER_OT_generate_culvert(bpy.types.Operator):
+    """Build the culvert of the CIPHER settings in this scene: meshes, lights and a camera keyframed along the
+    trajectory (replaces the culvert CIPHER made here before, nothing else)"""
+    bl_idname = "cipher.generate_culvert"
+    bl_label = "Generate Culvert"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        try:
+            config = scene_config(context.scene.cipher)
+            collection, resolved, poses = build_culvert_in_scene(context.scene, config)
+        except ConfigError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        cv = resolved.culvert
+        size = (f"{cv.diameter:g} m circular" if cv.shape == "circular" else f"{cv.width:g} x {cv.height:g} m box")
+        self.report({"INFO"}, f"Culvert: {size} {cv.material}, {cv.length:g} m; camera keyed on frames "
+                              f"0-{len(poses) - 1}")
+        return {"FINISHED"}
+
+
+# ------------------------------------------------------------------------------------------------ dataset
+def is_blender_executable(path: str) -> bool:
+    return bool(path) and os.path.basename(path).lower().startswith("blender") and os.access(path, os.X_OK)
+
+
+def render_command(config_file: Path, out: Path, overwrite: bool, binary: str | None = None) -> list[str]:
+    """The child process that writes the dataset (see the module docstring); ``binary`` defaults to
+    ``bpy.app.binary_path`` (empty in the ``bpy`` module)."""
+    args = ["--out", str(out), "--config", str(config_file)] + (["--overwrite"] if overwrite else [])
+    binary = bpy.app.binary_path if binary is None else binary
+    if is_blender_executable(binary):
+        paths = [p for p in sys.path if p and os.path.isdir(p)]
+        expr = (f"import runpy, sys; sys.path[:0] = [p for p in {paths!r} if p not in sys.path]; "
+                f"runpy.run_path({str(SYNTH_CLI)!r}, run_name='__main__')")
+        return [binary, "-b", "--factory-startup", "--python-exit-code", "1", "--python-expr", expr, "--", *args]
+    return [sys.executable, str(SYNTH_CLI), *args]
+
+
+def remove_partial_writes(out: Path) -> int:
+    """Remove the temporary files of atomic writes (``.NAME.XXXX.tmp``, ``core.atomic``) that a terminated
+    render left in the dataset folder; -> how many. The finished files are never touched."""
+    removed = 0
+    for folder in (out, *(out / name for name in ("images", "depth", "masks", "instances"))):
+        if folder.is_dir():
+            for p in folder.glob(".*.tmp"):
+                p.unlink(missing_ok=True)
+                removed += 1
+    return removed
+
+
+def dataset_state(out: Path, frames: int) -> str:
+    """What the user finds in a dataset folder after a cancelled render."""
+    done = len(list((out / "images").glob("frame_*.png"))) if (out / "images").is_dir() else 0
+    return f"{out} holds {done} of {frames} frames, no transforms.json"
+
+
+class CIPHER_OT_render_dataset(JobOperator, bpy.types.Operator):
+    """Render the dataset of the CIPHER settings into the dataset folder, as `cipher synth` does (in a separate
+    Blender process; Esc cancels, rendering again with the same settings resumes)"""
+    bl_idname = "cipher.render_dataset"
+    bl_label = "Render Dataset"
+    bl_options = {"REGISTER"}
+
+    def make_job(self, context):
+        from ...synth.config import resolve
+
+        s = context.scene.cipher
+        out = abspath(s.dataset_path)
+        if out is None:
+            raise ConfigError("set the dataset folder first")
+        config = scene_config(s)
+        self._frames = resolve(config).camera.frames  # every parameter checked before the child starts
+        self._out = out
+        tmp = Path(tempfile.mkdtemp(prefix="cipher-render-"))
+        (tmp / "config.json").write_text(json.dumps(config.to_dict()))
+
+        def cleanup(returncode):
+            shutil.rmtree(tmp, ignore_errors=True)
+            if returncode != 0:
+                remove_partial_writes(out)
+
+        return ProcessJob(render_command(tmp / "config.json", out, s.overwrite), label="Render dataset",
+                          on_exit=cleanup)
+
+    def finish(self, context, value):
+        out, s = self._out, context.scene.cipher
+        if not (out / "transforms.json").is_file():
+            self.report({"ERROR"}, f"the render ended without writing {out / 'transforms.json'}")
+            return {"CANCELLED"}
+        if not s.input_path:
+            s.input_path = str(out)
+        self.report({"INFO"}, f"Dataset written: {out} ({self._frames} frames)")
+        return {"FINISHED"}
+
+    def cancelled_message(self, context, outcome):
+        return (f"Cancelled: {dataset_state(self._out, self._frames)}; Render Dataset again with the same "
+                "settings resumes it")
+
+
+classes = (CIPHER_PG_settings, CIPHER_OT_generate_culvert, CIPHER_OT_render_dataset)
+
+
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
+
+
+def register():
+    _register_classes()
+    bpy.types.Scene.cipher = PointerProperty(type=CIPHER_PG_settings)
+
+
+def unregister():
+    del bpy.types.Scene.cipher
+    _unregister_classes()
