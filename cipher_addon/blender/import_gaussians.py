@@ -85,6 +85,10 @@ class ImportOptions:
     """Displayed radius in standard deviations (ellipsoid semi-axes, or the point radius over the mean)."""
     import_cameras: bool = True
     """Also create the cameras of a ``cameras.json`` beside the PLY."""
+    keep_sh: bool = False
+    """Also keep the spherical-harmonic coefficients exactly, as FLOAT attributes ``f_dc_*`` and ``f_rest_*``
+    named and ordered as in the PLY (channel-major), for scripts that need the file's values (Blender's materials
+    show only the base colour)."""
 
     def validate(self) -> None:
         if not 0.0 <= self.opacity_threshold <= 1.0:
@@ -139,9 +143,9 @@ def quaternion_to_euler_xyz(q: np.ndarray) -> np.ndarray:
                     axis=1).astype(np.float32)
 
 
-def point_attributes(g: Gaussians, index: np.ndarray, quaternions: bool = True) -> list:
+def point_attributes(g: Gaussians, index: np.ndarray, quaternions: bool = True, keep_sh: bool = False) -> list:
     """The attributes written on the mesh: [(name, Blender data type, (M,) or (M, C) float32 array)] for the
-    Gaussians ``g[index]`` (see the module docstring)."""
+    Gaussians ``g[index]`` (see the module docstring; ``keep_sh`` as in ``ImportOptions``)."""
     m = len(index)
     colour = np.ones((m, 4), np.float32)
     colour[:, :3] = srgb_to_linear(g.colours[index])
@@ -151,6 +155,10 @@ def point_attributes(g: Gaussians, index: np.ndarray, quaternions: bool = True) 
              ("scale", "FLOAT_VECTOR", g.scales[index]),
              ("rotation", "QUATERNION", rotations) if quaternions else
              ("rotation", "FLOAT_VECTOR", quaternion_to_euler_xyz(rotations))]
+    if keep_sh:
+        k = g.sh.shape[1]
+        attrs += [(f"f_dc_{c}", "FLOAT", g.sh[index, 0, c]) for c in range(3)]
+        attrs += [(f"f_rest_{c * (k - 1) + j - 1}", "FLOAT", g.sh[index, j, c]) for c in range(3) for j in range(1, k)]
     if g.features is not None:
         attrs += [(f"feature_{j}", "FLOAT", g.features[index, j]) for j in range(g.features.shape[1])]
     for name, values in g.extra.items():
@@ -182,7 +190,7 @@ def import_gaussians(path: str | os.PathLike, options: ImportOptions | None = No
     cameras_json = path.parent / CAMERAS_JSON
     frames = read_cameras(cameras_json) if options.import_cameras and cameras_json.is_file() else []
     index = select_gaussians(g.opacities, options)
-    attrs = point_attributes(g, index, supports_quaternion_attributes())
+    attrs = point_attributes(g, index, supports_quaternion_attributes(), options.keep_sh)
 
     source = str(path)
     remove_imported(source)

@@ -37,11 +37,14 @@ class CIPHER_OT_import_gaussians(bpy.types.Operator, ImportHelper):
     import_cameras: BoolProperty(
         name="Import Cameras", default=_DEFAULTS.import_cameras,
         description="Also create the cameras of a cameras.json next to the PLY")
+    keep_sh: BoolProperty(
+        name="Keep SH Coefficients", default=_DEFAULTS.keep_sh,
+        description="Also store the spherical-harmonic coefficients exactly (f_dc_*, f_rest_* attributes)")
 
     def import_options(self) -> ImportOptions:
         return ImportOptions(opacity_threshold=self.opacity_threshold, density=self.density,
                              display=self.display, scale_factor=self.scale_factor,
-                             import_cameras=self.import_cameras)
+                             import_cameras=self.import_cameras, keep_sh=self.keep_sh)
 
     def execute(self, context):
         try:

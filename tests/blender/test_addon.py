@@ -349,3 +349,46 @@ def test_a_given_collection_is_used_and_none_is_made(tmp_path):
     bpy.context.scene.collection.children.link(target)
     ob = imp.import_gaussians(tmp_path / "a.ply", collection=target).object
     assert [c.name for c in ob.users_collection] == ["mine"] and imp.COLLECTION not in bpy.data.collections
+
+
+def test_a_degree_3_file_with_extra_fields_survives_whole(tmp_path):
+    rng = np.random.default_rng(7)
+    g = small_gaussians(n=64, features=5, extra={"semantic_label": rng.integers(0, 9, 64).astype(np.uint8),
+                                                 "age": rng.normal(size=64).astype(np.float64)})
+    g.sh = rng.normal(size=(64, 16, 3)).astype(np.float32)
+    write_gaussians(tmp_path / "sh3.ply", g)
+    file = ply.read_points(tmp_path / "sh3.ply")
+    ob = imp.import_gaussians(tmp_path / "sh3.ply", imp.ImportOptions(keep_sh=True)).object
+    np.testing.assert_array_equal(attribute(ob, "position", 3), np.column_stack([file["x"], file["y"], file["z"]]))
+    for c in range(3):
+        np.testing.assert_array_equal(attribute(ob, f"f_dc_{c}"), file[f"f_dc_{c}"])
+    for k in range(45):                                                  # degree 3: 15 coefficients x 3 colours
+        np.testing.assert_array_equal(attribute(ob, f"f_rest_{k}"), file[f"f_rest_{k}"])
+    for j in range(5):
+        np.testing.assert_array_equal(attribute(ob, f"feature_{j}"), file[f"semantic_{j}"])
+    np.testing.assert_array_equal(attribute(ob, "semantic_label"), file["semantic_label"])
+    np.testing.assert_allclose(attribute(ob, "age"), file["age"], rtol=1e-7)  # float64 field kept as float32
+    np.testing.assert_allclose(attribute(ob, "opacity"), 1 / (1 + np.exp(-file["opacity"].astype(float))), rtol=1e-6)
+    np.testing.assert_allclose(attribute(ob, "scale", 3), np.exp(np.column_stack(
+        [file[f"scale_{i}"] for i in range(3)]).astype(float)), rtol=1e-6)
+    q = np.column_stack([file[f"rot_{i}"] for i in range(4)]).astype(float)
+    np.testing.assert_allclose(attribute(ob, "rotation", 4), q / np.linalg.norm(q, axis=1, keepdims=True), atol=1e-6)
+    assert ob["cipher_sh_degree"] == 3
+
+
+def test_scene_changing_operators_push_undo_and_the_extension_unregisters_cleanly():
+    # Undo itself needs a window (ed.undo's poll fails headless): check that every operator that changes the
+    # scene registers an undo step; rendering a dataset only writes files.
+    ops = {cls.bl_idname: cls for cls in bpy.types.Operator.__subclasses__() if cls.bl_idname.startswith("cipher.")}
+    changing = {"cipher.import_gaussians", "cipher.generate_culvert", "cipher.select_pair", "cipher.reconstruct",
+                "cipher.compare_ground_truth"}
+    assert changing <= set(ops) and all("UNDO" in ops[name].bl_options for name in changing)
+    import cipher
+    cipher.unregister()
+    try:
+        registered = {cls.bl_idname for cls in bpy.types.Operator.__subclasses__()
+                      if cls.bl_idname.startswith("cipher.") and getattr(cls, "is_registered", False)}
+        assert not registered
+        assert not hasattr(bpy.types.Scene, "cipher") and not hasattr(bpy.types, "CIPHER_PT_main")
+    finally:
+        cipher.register()                                                # the module fixture unregisters last
