@@ -42,6 +42,16 @@ def _ablation(args) -> int:
     return run(args)
 
 
+def _train_segmenter(args) -> int:
+    from .segment_cli import run
+    return run(args)
+
+
+def _segment(args) -> int:
+    from .segment_cli import run_segment
+    return run_segment(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cipher", description="CIPHER culvert inspection tools")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -72,6 +82,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("ablation", help="pair selection strategies vs each other and COLMAP (paper Table 2)")
     ablation_arguments(p)
     p.set_defaults(func=_ablation)
+    from .segment_cli import add_arguments as train_segmenter_arguments, add_segment_arguments
+    p = sub.add_parser("train-segmenter", help="train the frame segmenter on generated culverts; its model card")
+    train_segmenter_arguments(p)
+    p.set_defaults(func=_train_segmenter)
+    p = sub.add_parser("segment", help="label overlays of a folder of frames (the shipped segmenter or yours)")
+    add_segment_arguments(p)
+    p.set_defaults(func=_segment)
     return parser
 
 

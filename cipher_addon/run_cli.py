@@ -17,6 +17,9 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", choices=METHODS, default="cipher", help="pair selection strategy")
     parser.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels (default: a dataset's own, else estimated)")
     parser.add_argument("--refine-steps", type=int, default=ReconstructConfig.refine_steps)
+    parser.add_argument("--segmenter", help='your own segmenter instead of the shipped one: "command {image} {out}" '
+                                            "writing an (H, W, 9) .npy of class probabilities")
+    parser.add_argument("--no-semantics", action="store_true", help="no segmentation and no defect list")
     parser.add_argument("--overwrite", action="store_true")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -27,7 +30,8 @@ def run(args: argparse.Namespace) -> int:
 
     recon = dataclasses.replace(ReconstructConfig(), refine_steps=args.refine_steps,
                                 intrinsics=parse_intrinsics(args.intrinsics) if args.intrinsics else None)
-    cfg = RunConfig(selection=SelectionConfig(method=args.method), reconstruction=recon)
+    cfg = RunConfig(selection=SelectionConfig(method=args.method), reconstruction=recon,
+                    semantics=not args.no_semantics, segmenter_command=args.segmenter)
     result = run_pipeline(args.input, args.out, cfg, overwrite=args.overwrite,
                           progress=None if args.quiet else ProgressBar())
     m = result.metrics

@@ -233,7 +233,8 @@ def _two_view_run(dataset: Path, folder: Path, scene: dict, strategy: str, cfg: 
     from .pipeline import RunConfig, run as run_pipeline
 
     run_cfg = RunConfig(selection=SelectionConfig(method=strategy, seed=scene["seed"]),
-                        reconstruction=replace(ReconstructConfig(), refine_steps=cfg.refine_steps))
+                        reconstruction=replace(ReconstructConfig(), refine_steps=cfg.refine_steps),
+                        semantics=False)                              # the ablation measures pair selection
     record = {"scene": scene["id"], "strategy": strategy, "kind": "two-view", "completed": False,
               "failure": None, "pair": None, "metrics": None}
     (folder / "selection.json").unlink(missing_ok=True)  # left by an interrupted attempt: not this run's pair

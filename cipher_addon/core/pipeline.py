@@ -38,6 +38,11 @@ class RunConfig:
     reconstruction: ReconstructConfig = field(default_factory=ReconstructConfig)
     evaluate: bool = True
     """measure against the ground truth when the input is a generated dataset"""
+    semantics: bool = True
+    """segment the two frames (the shipped segmenter, or ``segmenter_command``), carry class probabilities and
+    features into the Gaussians, list the defects (``defects.json``; ``semantic_pipeline``)"""
+    segmenter_command: str | None = None
+    """your own segmenter, ``"command {image} {out}"`` (the contract in ``segmenter``); None: the shipped one"""
 
 
 @dataclass
@@ -94,8 +99,13 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     for tag, index, im in zip("ab", (a, b), rgb):
         names.append(f"frames/frame_{tag}_{index:05d}.png")
         atomic.write_png(out / names[-1], im)
+    sem = None
+    if cfg.semantics:
+        from .semantic_pipeline import segment_frames
+        sem = segment_frames(rgb, cfg.segmenter_command, [out / n for n in names])
     clock = time.perf_counter()
-    rec = reconstruct(rgb[0], rgb[1], recon_cfg, progress)
+    rec = reconstruct(rgb[0], rgb[1], recon_cfg, progress,
+                      **({"features": sem.gaussian_features()} if sem is not None else {}))
     timings["reconstruction"] = time.perf_counter() - clock
     write_reconstruction(rec, out / "reconstruction", tuple(names), rgb,
                          {"config": asdict(recon_cfg), "intrinsics_source": rec.intrinsics_source,
@@ -116,6 +126,11 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     else:
         metrics["unavailable"]["ground_truth"] = "the input is not a generated dataset: nothing to compare with" \
             if dataset is None else "evaluation was switched off"
+    if sem is not None:
+        from .semantic_pipeline import add_semantics
+        clock = time.perf_counter()
+        add_semantics(sem, rec, rgb, out, dataset, evaluation, metrics)
+        timings["semantics"] = sem.seconds + time.perf_counter() - clock
     metrics["timings_s"] = {**timings, "reconstruction_steps": rec.info["timings_s"]}
     atomic.write_json(out / "metrics.json", metrics)
     from .report import write_report

@@ -16,9 +16,7 @@ two frames; other files are kept when present).
 """
 from __future__ import annotations
 
-import shlex
 import shutil
-import subprocess
 import tempfile
 from pathlib import Path
 
@@ -29,6 +27,7 @@ from . import atomic
 from .cameras import read_cameras
 from .conventions import c2w_gl_to_w2c_cv, scale_intrinsics
 from .errors import InputError
+from .external import run_command
 from .gaussians_ply import read_gaussians, write_gaussians
 from .two_view import ReconstructionError
 
@@ -85,17 +84,8 @@ def run_backend(command: str, image_a: str | Path, image_b: str | Path, out: str
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out, prefix=".backend-") as tmp:
-        try:
-            argv = [part.format(image_a=str(image_a), image_b=str(image_b), out=tmp) for part in shlex.split(command)]
-        except (ValueError, KeyError, IndexError) as e:
-            raise ReconstructionError(f"bad --backend command {command!r}: {e}") from None
-        try:
-            done = subprocess.run(argv, capture_output=True, text=True)
-        except OSError as e:
-            raise ReconstructionError(f"cannot run the backend {argv[0]!r}: {e}") from None
-        if done.returncode != 0:
-            tail = "\n".join((done.stderr or done.stdout).strip().splitlines()[-5:])
-            raise ReconstructionError(f"the backend exited with status {done.returncode}: {tail}")
+        run_command(command, {"image_a": str(image_a), "image_b": str(image_b), "out": tmp}, "the backend",
+                    ReconstructionError)
         tmp = Path(tmp)
         for name in ("gaussians.ply", "cameras.json"):
             if not (tmp / name).is_file():

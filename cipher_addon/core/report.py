@@ -46,6 +46,47 @@ def _table(rows, header=("metric", "value")) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
+def _defects_section(out: Path, metrics: dict) -> str:
+    """Semantics and defects (``semantic_pipeline``): the label overlays, a table of the defects with crops, and
+    their scores when the run had ground truth; '' when the run had no semantic step."""
+    if "defects" not in metrics:
+        return ""
+    found = metrics["defects"]
+    units = found[0]["units"] if found else None
+    parts = [f"<h2>Semantics and defects</h2><p class=note>Segmented by {html.escape(metrics.get('semantics', ''))};"
+             " the most likely class of each pixel over frames A and B. Defects: clusters of Gaussians of a defect "
+             "class; distance along the culvert axis from camera A, clock position looking along the direction of "
+             "travel (12 = camera A's up)" + (", in metres (scale from the alignment to the true cameras)"
+                                               if units == "m" else ", in baselines (the scale is unknown)")
+             + ".</p>"]
+    overlays = [out / "semantics" / f"labels_{t}.png" for t in "ab"]
+    parts.append(" ".join(_img(p, 480) for p in overlays if p.is_file()))
+    rows = []
+    for d in found:
+        crop = out / d["crop"] if d.get("crop") else None
+        rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in (
+            html.escape(d["type"]), _value(d["distance_along_axis"]), _value(d["clock_hours"]),
+            _value(d["extent_along_axis"]), _value(d["extent_around"]), _value(d["confidence"]),
+            _value(d["gaussians"]), {True: "yes", False: "no"}.get(d.get("matches_truth"), "n/a"),
+            _img(crop) if crop is not None and crop.is_file() else "")) + "</tr>")
+    head = "".join(f"<th>{h}</th>" for h in ("type", "distance along axis", "clock (h)", "extent along",
+                                              "extent around", "confidence", "Gaussians", "matches truth", "crop"))
+    parts.append(f"<table><tr>{head}</tr>{''.join(rows)}</table>" if rows else "<p>No defect found.</p>")
+    scores = metrics.get("defect_scores")
+    if scores:
+        parts.append("<h3>Against the truth</h3><p class=note>" + html.escape(
+            f"Match: same type within {scores['tolerances']['axis_m']} m along the axis and "
+            f"{scores['tolerances']['clock_h']} h of the true defect's extent; recall over the "
+            f"{scores['recall_counts']}.") + "</p>" + _table(
+            [(k, v["found"], v["true"], v["precision"], v["recall"]) for k, v in scores.items()
+             if isinstance(v, dict) and "found" in v], ("type", "found", "true (visible)", "precision", "recall")))
+    measured = [(k, metrics.get(k)) for k in ("defect_precision", "defect_recall", "label_accuracy_3d", "miou_2d")
+                if k in metrics]
+    if measured:
+        parts.append(_table(measured))
+    return "".join(parts)
+
+
 def write_report(out: Path, metrics: dict, selection, rec, cfg, evaluation) -> Path:
     """Write ``out/report.html`` from a run's files and results -> its path."""
     a, b = selection.pair
@@ -87,6 +128,7 @@ def write_report(out: Path, metrics: dict, selection, rec, cfg, evaluation) -> P
             pictures = [(v["frame"], out / "evaluation" / f"view_{v['frame']:05d}.png") for v in views]
             parts.append("<p class=note>Render | truth | absolute error x4.</p>" + "".join(
                 f"<p>frame {i}<br>{_img(p)}</p>" for i, p in pictures if p.is_file()))
+    parts.append(_defects_section(out, metrics))
     timings = metrics.get("timings_s", {})
     steps = timings.get("reconstruction_steps", {})
     parts.append("<h2>Timings</h2>" + _table(

@@ -1,0 +1,342 @@
+"""The segmenter (network, training step, shipped weights, a user's command), semantic fusion into Gaussians, the
+defect list and its scores (issue #7)."""
+import json
+import re
+import shlex
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from cipher.cipher_addon.cli import main
+from cipher.cipher_addon.core import segmenter as seg
+from cipher.cipher_addon.core import semantics as S
+from cipher.cipher_addon.core import train_segmenter as T
+from cipher.cipher_addon.core.align import Sim3, align_two_cameras
+from cipher.cipher_addon.core.cameras import read_cameras
+from cipher.cipher_addon.core.gaussians import Gaussians
+from cipher.cipher_addon.core.ply import read_points
+from cipher.synth.config import SceneConfig, with_overrides
+from cipher.synth.dataset import generate
+from cipher.synth.geometry import DEFECT_LABELS, LABELS
+
+torch = pytest.importorskip("torch")
+ROOT = Path(__file__).resolve().parents[2]
+REAL = ROOT.parent / "shared" / "data" / "real"
+PY = shlex.quote(sys.executable)
+
+
+# ---------------------------------------------------------------------------------------------- the network
+def test_classes_are_the_generators():
+    assert seg.CLASS_NAMES == tuple(LABELS[i] for i in range(len(LABELS)))
+    assert set(seg.DEFECT_CLASSES) == set(DEFECT_LABELS)
+
+
+def test_network_shapes_and_size():
+    torch.manual_seed(0)
+    model = seg.SegmenterNet()
+    assert 300_000 <= seg.parameter_count(model) <= 1_500_000
+    rgb = np.random.default_rng(0).integers(0, 256, (37, 53, 3), dtype=np.uint8)   # not a multiple of 16
+    probs, feat = seg.segment(model, rgb)
+    assert probs.shape == (37, 53, seg.NUM_CLASSES) and probs.dtype == np.float32
+    assert feat.shape == (37, 53, seg.FEATURE_DIM) and feat.dtype == np.float32
+    np.testing.assert_allclose(probs.sum(-1), 1, atol=1e-5)
+    # The features are what the head reads: the head applied to them gives the same probabilities.
+    logits = model.head(torch.from_numpy(feat).permute(2, 0, 1)[None])[0].permute(1, 2, 0)
+    np.testing.assert_allclose(torch.softmax(logits, -1).detach().numpy(), probs, atol=1e-5)
+    with pytest.raises(seg.InputError):
+        seg.segment(model, rgb.astype(np.float32))
+
+
+def test_weights_round_trip(tmp_path):
+    torch.manual_seed(1)
+    model = seg.SegmenterNet().eval()
+    path = seg.save_weights(model, tmp_path / "w.pt")
+    again = seg.load_segmenter(path)
+    rgb = np.random.default_rng(1).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(seg.segment(model, rgb)[0], seg.segment(again, rgb)[0])
+    (tmp_path / "bad.pt").write_bytes(b"not torch")
+    with pytest.raises(seg.SegmentationError, match="cannot read"):
+        seg.load_segmenter(tmp_path / "bad.pt")
+    with pytest.raises(seg.SegmentationError, match="no segmenter weights"):
+        seg.load_segmenter(tmp_path / "missing.pt")
+
+
+@pytest.fixture
+def one_thread():
+    """One torch thread, as the trainer uses (two threads on a shared two-core machine are many times slower)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_training_step_runs_and_learns(tmp_path, one_thread):
+    """The code path of ``cipher train-segmenter`` on a 2-scene 64x36 set: data, weights, augmentation, steps."""
+    paths = T.generate_scenes(tmp_path, "train", 2, "64x36", 2)
+    images, labels, scene = T.load_frames(paths)
+    assert images.shape == (4, 36, 64, 3) and labels.shape == (4, 36, 64) and list(scene) == [0, 0, 1, 1]
+    weights = T.class_weights(labels)
+    assert np.isfinite(weights).all() and (weights > 0).all()
+    rng = np.random.default_rng(0)
+    samples = [T.augment(images[i], labels[i], rng, crop_width=48) for i in range(4)]
+    assert samples[0][0].shape == (36, 48, 3) and samples[0][1].shape == (36, 48)
+    torch.manual_seed(0)
+    model = seg.SegmenterNet()
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    w = torch.from_numpy(weights)
+    x, y = T.batch_tensors([a for a, _ in samples], [b for _, b in samples])
+    assert x.shape == (4, 3, 48, 48) and (y[:, 36:] == -100).all()                 # padding ignored
+    for _ in range(2):                                                               # two iterations, augmented
+        fresh = [T.augment(images[i], labels[i], rng) for i in range(4)]
+        assert np.isfinite(T.train_step(model, opt, *T.batch_tensors(*zip(*fresh)), w))
+    fixed = T.batch_tensors([im.astype(np.float32) / 255 for im in images], [lb.astype(np.int64) for lb in labels])
+    losses = [T.train_step(model, opt, *fixed, w) for _ in range(6)]
+    assert np.isfinite(losses).all()
+    assert losses[-1] < losses[0]
+
+
+def test_scene_recipe_is_documented_and_seeded():
+    a = T.scene_overrides("train", 3, "256x144", 8)
+    assert a == T.scene_overrides("train", 3, "256x144", 8)
+    assert a["seed"] == 10003 and a["corrosion_patches"] == 0                       # one scene in eight: none
+    held = [T.scene_overrides("heldout", k, "256x144", 5)["seed"] for k in range(6)]
+    train = [T.scene_overrides("train", k, "256x144", 8)["seed"] for k in range(100)]
+    assert not set(held) & set(train)
+    assert T.scene_overrides("cycles", 0, "256x144", 3)["engine"] == "cycles"
+    with pytest.raises(T.ConfigError):
+        T.scene_overrides("test", 0, "256x144", 3)
+
+
+# ------------------------------------------------------------------------------------------ shipped weights
+def _card_figure():
+    card = (ROOT / "assets" / "segmenter.md").read_text()
+    m = re.search(r"Held-out scene 0 \(seed (\d+), workbench, (\d+) frames at (\d+x\d+)\): mIoU ([0-9.]+)", card)
+    assert m, "assets/segmenter.md states the held-out scene 0 figure"
+    return int(m[1]), int(m[2]), m[3], float(m[4])
+
+
+def test_shipped_weights_reach_the_card_figure(tmp_path):
+    seed, frames, resolution, figure = _card_figure()
+    assert seed == T.SEED_BASE["heldout"] and seed >= T.SEED_BASE["heldout"] > T.SEED_BASE["train"] + 9999
+    model = seg.load_segmenter()
+    paths = T.generate_scenes(tmp_path, "heldout", 1, resolution, frames)
+    images, labels, instances, _ = T.load_frames(paths, with_instances=True)
+    scores = T.scores_2d(T.predict(model, images), labels, instances)
+    assert scores["miou"] >= figure - 0.03, scores["per_class_iou"]
+
+
+# ---------------------------------------------------------------------------------------- user's segmenter
+def _command(body: str) -> str:
+    code = f"import sys, numpy as np, cv2; h, w = cv2.imread(sys.argv[1]).shape[:2]; {body}"
+    return f"{PY} -c {shlex.quote(code)} {{image}} {{out}}"
+
+
+@pytest.fixture
+def image(tmp_path):
+    path = tmp_path / "frame.png"
+    cv2.imwrite(str(path), np.full((36, 64, 3), 90, np.uint8))
+    return path
+
+
+def test_command_contract_uniform(image):
+    probs = seg.segment_with_command(_command("np.save(sys.argv[2], np.full((h, w, 9), 1 / 9, np.float32))"), image)
+    assert probs.shape == (36, 64, 9) and probs.dtype == np.float32
+    np.testing.assert_allclose(probs.sum(-1), 1, atol=1e-5)
+
+
+@pytest.mark.parametrize("body, message", [
+    ("np.save(sys.argv[2], np.full((h, w, 5), 0.2, np.float32))", r"shape \(36, 64, 5\).*\(36, 64, 9\)"),
+    ("np.save(sys.argv[2], np.full((w, h, 9), 1 / 9, np.float32))", r"shape \(64, 36, 9\)"),
+    ("np.save(sys.argv[2], np.full((h, w, 9), 0.2, np.float32))", r"sum to 1 .*sum to 1\.8"),
+    ("a = np.full((h, w, 9), 1 / 9, np.float32); a[3, 4, 0] = np.nan; np.save(sys.argv[2], a)", "non-finite"),
+    ("np.save(sys.argv[2], np.zeros((h, w, 9), np.int64))", "float32"),
+    ("sys.exit(3)", "exited with status 3"),
+    ("pass", "wrote nothing"),
+])
+def test_command_contract_errors(image, body, message):
+    with pytest.raises(seg.SegmentationError, match=message):
+        seg.segment_with_command(_command(body), image)
+
+
+def test_command_that_cannot_start(image):
+    with pytest.raises(seg.SegmentationError, match="cannot run"):
+        seg.segment_with_command("/nonexistent/segmenter {image} {out}", image)
+    with pytest.raises(seg.SegmentationError, match="placeholders"):
+        seg.segment_with_command("tool {img} {out}", image)
+
+
+def test_cipher_segment_page(tmp_path, image, capsys):
+    out = tmp_path / "seg"
+    assert main(["segment", str(image.parent), "--out", str(out), "--quiet", "--segmenter",
+                 _command("np.save(sys.argv[2], np.eye(9, dtype=np.float32)[np.full((h, w), 4)])")]) == 0
+    page = (out / "index.html").read_text()
+    assert "domain gap is unmeasured" in page and "pole 100.0%" in page
+    assert (cv2.imread(str(out / "labels" / "frame.png"), cv2.IMREAD_UNCHANGED) == 4).all()
+
+
+@pytest.mark.skipif(not (REAL / "sewer_stills").is_dir(), reason="the real sewer stills are not here")
+def test_cipher_segment_real_stills(tmp_path):
+    out = tmp_path / "real"
+    assert main(["segment", str(REAL / "sewer_stills"), "--out", str(out), "--quiet"]) == 0
+    page = (out / "index.html").read_text()
+    assert "domain gap is unmeasured" in page and "Co-UDlabs" in page
+    assert len(list((out / "overlays").glob("*.png"))) == 8
+
+
+# ---------------------------------------------------------------------------------------------- clustering
+def test_components_and_clusters():
+    assert list(S._components(5, np.array([[0, 1], [3, 4], [4, 1]]))) == [0, 0, 2, 0, 0]
+    rng = np.random.default_rng(0)
+    blob = lambda c: rng.normal(c, 0.02, (200, 3))  # noqa: E731
+    pts = np.concatenate([blob([0, 0, 0]), blob([1, 0, 0])])
+    comp = S.cluster_points(pts, np.full(len(pts), 0.01))
+    assert len(np.unique(comp)) == 2 and len(np.unique(comp[:200])) == 1
+    # A line sampled ever more sparsely (a surface seen further away) stays one component.
+    t = np.cumsum(np.geomspace(0.01, 0.2, 60))
+    line = np.column_stack([t, np.zeros_like(t), np.zeros_like(t)])
+    assert len(np.unique(S.cluster_points(line, np.geomspace(0.01, 0.2, 60) / 1.5))) == 1
+
+
+def test_iou_helpers():
+    true = np.array([[0, 1, 1], [2, 2, 1]])
+    pred = np.array([[0, 1, 2], [2, 2, 1]])
+    ious = S.iou_per_class(pred, true, [0, 1, 2, 3])
+    assert ious[0] == 1.0 and ious[1] == pytest.approx(2 / 3) and ious[2] == pytest.approx(2 / 3)
+    assert ious[3] is None
+    assert S.mean_iou(ious) == pytest.approx((1 + 4 / 3) / 3)
+
+
+def test_defect_scores_on_exact_and_shifted_positions():
+    scene = {"culvert": {"rise_m": 1.5, "perimeter_m": np.pi * 1.5},
+             "defects": [{"kind": "pole", "instance": 1, "position": [0.5, 4.0, 1.2], "distance_along_axis_m": 4.0,
+                          "clock_deg": float(np.degrees(np.arctan2(0.5, 0.45))), "extent_m": [0.03, 0.3],
+                          "axis": [-1, 0, 0]},
+                         {"kind": "corrosion", "instance": 2, "position": [0.0, 6.0, 1.5],
+                          "distance_along_axis_m": 6.0, "clock_deg": 0.0, "extent_m": [0.4, 0.6]}]}
+    found = [{"type": d["kind"], "centroid": d["position"]} for d in scene["defects"]]
+    identity = Sim3(1.0, np.eye(3), np.zeros(3))
+    exact = S.defect_scores(found, scene, identity)
+    assert exact["precision"] == 1 and exact["recall"] == 1
+    moved = S.defect_scores(found, scene, Sim3(1.0, np.eye(3), np.array([0.0, 0.7, 0.0])))
+    assert moved["per_type"]["pole"]["recall"] == 0 and moved["per_type"]["corrosion"]["recall"] == 0
+    # Within the corrosion patch's extent plus the tolerance still matches.
+    near = S.defect_scores(found, scene, Sim3(1.0, np.eye(3), np.array([0.0, 0.45, 0.0])))
+    assert near["per_type"]["corrosion"]["recall"] == 1 and near["per_type"]["pole"]["recall"] == 0
+    only_pole = S.defect_scores(found[:1], scene, identity, visible_instances={1})
+    assert only_pole["recall"] == 1 and only_pole["per_type"]["corrosion"]["true"] == 0
+
+
+# --------------------------------------------------------------------------------- fusion on a reconstruction
+@pytest.fixture(scope="module")
+def culvert_rec(tmp_path_factory):
+    """The issue's scene: a 320x180 Workbench dolly culvert, reconstructed from frames 0 and 16 (true intrinsics;
+    no colour refinement, which the labels do not depend on)."""
+    from cipher.cipher_addon.core.reconstruct import ReconstructConfig, reconstruct
+
+    out = tmp_path_factory.mktemp("sem_culvert")
+    generate(with_overrides(SceneConfig(), dict(engine="workbench", degrade="clean", resolution="320x180", frames=17,
+                                                diameter=1.5, seed=4)), out)
+    tf = json.loads((out / "transforms.json").read_text())
+    rec = reconstruct(out / tf["frames"][0]["file_path"], out / tf["frames"][16]["file_path"],
+                      ReconstructConfig(intrinsics=(tf["fl_x"], tf["fl_y"], tf["cx"], tf["cy"]), refine_steps=0))
+    masks = [cv2.imread(str(out / tf["frames"][i]["mask_path"]), cv2.IMREAD_UNCHANGED) for i in (0, 16)]
+    inst = [cv2.imread(str(out / tf["frames"][i]["instance_path"]), cv2.IMREAD_UNCHANGED) for i in (0, 16)]
+    cams = read_cameras(out / "transforms.json")
+    sim = align_two_cameras(rec.c2w_gl[0], rec.c2w_gl[1], cams[0].c2w, cams[16].c2w)
+    return out, rec, masks, inst, sim, cams
+
+
+def _one_hot(masks):
+    return [np.eye(seg.NUM_CLASSES, dtype=np.float32)[m] for m in masks]
+
+
+def _gt(out):
+    gt = read_points(out / "gt_points.ply")
+    return np.column_stack([gt["x"], gt["y"], gt["z"]]), gt["label"]
+
+
+def test_fuse_true_labels_label_accuracy(culvert_rec):
+    out, rec, masks, _, sim, _ = culvert_rec
+    origins = S.gaussian_origins(rec)
+    assert origins is not None and len(origins[0]) == len(rec.gaussians)
+    fused = S.fuse_views(rec, *_one_hot(masks))
+    assert fused.shape == (len(rec.gaussians), seg.NUM_CLASSES)
+    np.testing.assert_allclose(fused.sum(1), 1, atol=1e-5)
+    acc = S.label_accuracy_3d(fused.argmax(1), sim.apply(rec.gaussians.means), *_gt(out))
+    assert acc > 0.9
+
+
+def test_fuse_without_known_origins(culvert_rec):
+    """Gaussians in another order (as from another backend) are fused from every view that sees them."""
+    out, rec, masks, _, sim, _ = culvert_rec
+    perm = np.random.default_rng(0).permutation(len(rec.gaussians))
+    g = rec.gaussians
+    shuffled = Gaussians(g.means[perm], g.scales[perm], g.rotations[perm], g.opacities[perm], g.sh[perm])
+    other = type(rec)(shuffled, rec.K, rec.w2c, rec.depth, rec.confidence, rec.intrinsics_source, rec.info)
+    assert S.gaussian_origins(other) is None
+    fused = S.fuse_views(other, *_one_hot(masks))
+    assert S.label_accuracy_3d(fused.argmax(1), sim.apply(shuffled.means), *_gt(out)) > 0.9
+
+
+def test_defects_from_true_labels(culvert_rec):
+    out, rec, masks, inst, sim, cams = culvert_rec
+    scene = json.loads((out / "scene.json").read_text())
+    fused = S.fuse_views(rec, *_one_hot(masks))
+    origins = S.gaussian_origins(rec)
+    conf = rec.confidence[origins[0], origins[1][:, 1], origins[1][:, 0]]
+    found = S.defects(rec.gaussians, fused, rec.info, rec.c2w_gl[0], scale=sim.scale, origins=origins,
+                      confidence=conf)
+    assert all(d["units"] == "m" and d["axis"] == "fitted pipe" for d in found)
+    camera_a_y = cams[0].c2w[1, 3]
+    ids, counts = np.unique(np.concatenate([m.ravel() for m in inst]), return_counts=True)
+    visible = {int(i) for i, c in zip(ids, counts) if i and c >= 20}
+    checked = 0
+    for truth in scene["defects"]:
+        if truth["kind"] not in ("pole", "corrosion") or truth["instance"] not in visible:
+            continue
+        near = [d for d in found if d["type"] == truth["kind"]
+                and abs(d["distance_along_axis"] + camera_a_y - truth["distance_along_axis_m"]) <= 0.3
+                and abs((d["clock_hours"] - truth["clock_hours"] + 6) % 12 - 6) <= 1.0]
+        assert near, (truth["kind"], truth["distance_along_axis_m"], truth["clock_hours"], found)
+        checked += 1
+    assert checked >= 2
+    scores = S.defect_scores(found, scene, sim, visible_instances=visible)
+    assert scores["per_type"]["pole"]["recall"] == 1 and scores["per_type"]["corrosion"]["recall"] == 1
+    # Without a scale: the same defects in baselines.
+    unscaled = S.defects(rec.gaussians, fused, rec.info, rec.c2w_gl[0], origins=origins, confidence=conf)
+    assert [d["units"] for d in unscaled] == ["baseline"] * len(unscaled)
+    assert unscaled[0]["distance_along_axis"] * sim.scale == pytest.approx(found[0]["distance_along_axis"])
+    path = S.write_defects(out / "defects.json", found, {"units": "m"})
+    doc = json.loads(path.read_text())
+    assert doc["format"] == S.FORMAT and len(doc["defects"]) == len(found) and "members" not in doc["defects"][0]
+
+
+# -------------------------------------------------------------------------------------------- the whole run
+@pytest.mark.slow
+def test_run_with_and_without_semantics(culvert_rec, tmp_path):
+    from cipher.cipher_addon.core.pipeline import RunConfig, run
+    from cipher.cipher_addon.core.reconstruct import ReconstructConfig
+
+    out, *_ = culvert_rec
+    on = run(out, tmp_path / "on", RunConfig(reconstruction=ReconstructConfig(refine_steps=0)))
+    m = on.metrics
+    assert (tmp_path / "on" / "defects.json").is_file() and "defects" in m
+    for key in ("defect_precision", "defect_recall", "label_accuracy_3d", "miou_2d"):
+        assert key in m, key
+    assert "Semantics and defects" in on.report.read_text()
+    ply = (tmp_path / "on" / "reconstruction" / "gaussians.ply").read_bytes()
+    assert b"semantic_" in ply[:4000]
+    off = run(out, tmp_path / "off", RunConfig(reconstruction=ReconstructConfig(refine_steps=0), semantics=False))
+    assert not (tmp_path / "off" / "defects.json").exists() and "defects" not in off.metrics
+    assert "Semantics and defects" not in off.report.read_text()
+    assert b"semantic_" not in (tmp_path / "off" / "reconstruction" / "gaussians.ply").read_bytes()[:4000]
+
+
+@pytest.mark.slow
+def test_train_segmenter_quick(tmp_path, capsys):
+    assert main(["train-segmenter", "--out", str(tmp_path), "--quick", "--quiet"]) == 0
+    assert (tmp_path / "segmenter.pt").is_file() and "Held-out scores" in (tmp_path / "model_card.md").read_text()
+    seg.load_segmenter(tmp_path / "segmenter.pt")
