@@ -49,6 +49,11 @@ def contact_sheet(dataset: Path, out: Path, columns: int = 4) -> Path:
     return out
 
 
+def add_arguments(parser) -> None:
+    parser.add_argument("--out", default="out/demo", help="output folder")
+    parser.add_argument("--overwrite", action="store_true")
+
+
 def run(args) -> int:
     from .dataset import generate
 
