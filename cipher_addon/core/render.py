@@ -245,7 +245,10 @@ def render(means, scales, rotations, opacities, colours, K, w2c, width, height, 
     z = t[:, 2]
     a, b, c = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
     det = a * c - b * b
-    conic = torch.stack([c, -b, a], -1) / det[:, None]
+    # Culled Gaussians (behind or at the camera) can have huge or degenerate covariances: divide by a safe value
+    # so that their (unused) conics stay finite and their zero gradients do not turn into 0 * inf = NaN.
+    det_safe = torch.where(det > 1e-12, det, torch.ones_like(det))
+    conic = torch.stack([c, -b, a], -1) / det_safe[:, None]
 
     ts = int(tile)
     ntx, nty = (W + ts - 1) // ts, (H + ts - 1) // ts

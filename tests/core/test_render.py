@@ -358,3 +358,23 @@ def test_render_gaussians_dataclass():
     assert out["rgb"].dtype == torch.float32 and out["features"].shape == (16, 24, 2)
     for key in ("rgb", "depth", "alpha", "features"):
         np.testing.assert_allclose(out[key].numpy(), ref[key].numpy(), atol=1e-5)
+
+
+def test_gaussians_at_the_camera_plane_leave_the_gradients_finite():
+    """Culled Gaussians whose projection blows up (z about 0, flat) must not poison the others' gradients."""
+    rng = np.random.default_rng(3)
+    K = intrinsics(150.0, 150.0, 63.5, 35.5)
+    w2c = np.eye(4)
+    visible = {"means": np.column_stack([rng.uniform(-1, 1, (20, 2)), rng.uniform(2, 4, 20)]),
+               "scales": rng.uniform(0.02, 0.1, (20, 3)), "rotations": rng.normal(size=(20, 4)),
+               "opacities": np.full(20, 0.8), "colours": rng.uniform(0, 1, (20, 3))}
+    at_plane = {"means": np.column_stack([rng.uniform(-1, 1, (5, 2)), rng.uniform(-3e-4, 3e-4, 5)]),
+                "scales": np.tile([0.01, 0.004, 0.0004], (5, 1)), "rotations": rng.normal(size=(5, 4)),
+                "opacities": np.full(5, 0.8), "colours": rng.uniform(0, 1, (5, 3))}
+    g = {k: np.concatenate([visible[k], at_plane[k]]) for k in visible}
+    t = _torch(g, dtype=torch.float32, requires_grad=True)              # as refinement runs it
+    out = _render(t, K, w2c, 128, 72)
+    out["rgb"].sum().backward()
+    for name in ("means", "scales", "rotations", "opacities", "colours"):
+        assert torch.isfinite(t[name].grad).all(), name
+    assert (t["means"].grad[20:] == 0).all() and (t["means"].grad[:20] != 0).any()
