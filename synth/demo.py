@@ -9,12 +9,10 @@ import numpy as np
 
 from ..cipher_addon.core import atomic
 from ..cipher_addon.core.progress import ProgressBar
+from ..cipher_addon.core.semantics import LABEL_COLOURS
 from .config import SceneConfig, with_overrides
 from .geometry import LABELS
 
-# Colours (RGB) of the labels in contact sheets.
-LABEL_COLOURS = np.array([[0, 0, 0], [128, 128, 128], [60, 160, 230], [230, 110, 20], [240, 220, 30],
-                          [120, 80, 40], [30, 60, 200], [200, 40, 160], [90, 200, 90]], np.uint8)
 
 DEMO = dict(frames=24, resolution="256x144", seed=7)
 """The built-in default: a few seconds of dolly video of a small circular culvert."""

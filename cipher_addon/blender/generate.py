@@ -42,6 +42,7 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, P
 
 from ..core.errors import ConfigError
 from .jobs import JobOperator, ProcessJob
+from .registration import with_scene_property
 
 COLLECTION = "CIPHER Culvert"
 GENERATED_KEY = "cipher_generated"
@@ -386,14 +387,4 @@ class CIPHER_OT_render_dataset(JobOperator, bpy.types.Operator):
 classes = (CIPHER_PG_settings, CIPHER_OT_generate_culvert, CIPHER_OT_render_dataset)
 
 
-_register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
-
-
-def register():
-    _register_classes()
-    bpy.types.Scene.cipher = PointerProperty(type=CIPHER_PG_settings)
-
-
-def unregister():
-    del bpy.types.Scene.cipher
-    _unregister_classes()
+register, unregister = with_scene_property(classes, "cipher", CIPHER_PG_settings)

@@ -7,6 +7,12 @@ Blender 4.2 on; a point-cloud datablock cannot be resized from Python), with the
   value, since 3DGS is trained against sRGB images and draws its colours straight to the screen; it is stored
   converted to linear (Blender colour attributes are scene-linear), alpha 1. With the view transform
   *Standard* a render then shows the splat's own colour; AgX/Filmic tone-map it as any emitter.
+  ``ImportOptions.colour_by`` picks what ``colour`` shows: ``RGB`` (that base colour), ``LABEL`` (the colour
+  of each Gaussian's most likely class, ``semantics.LABEL_COLOURS``, from the argmax of its first 9 features,
+  the class probabilities in ``segmenter.CLASS_NAMES`` order) or ``FEATURES`` (the features after those 9, or
+  all of them when there are fewer than 10, projected on their first 3 principal components, each channel
+  min-max normalised to [0, 1] over the imported Gaussians). Both are display colours, converted to linear
+  as the base colour is; the base colour is then kept as ``colour_rgb`` (FLOAT_COLOR, linear).
 - ``opacity`` FLOAT in [0, 1] (the sigmoid of the file's logit). Not wired to alpha: a million overlapping
   ellipsoids drawn with alpha blending cost EEVEE sorting and Cycles transparent bounces, and a splat's opacity
   is the peak of a Gaussian, not the alpha of a surface at 2 std devs. Use the import's opacity threshold, or
@@ -60,6 +66,9 @@ SOURCE_KEY = "cipher_source"
 KIND_KEY = "cipher_kind"
 CAMERAS_JSON = "cameras.json"
 DISPLAYS = ("ELLIPSOIDS", "POINTS")
+COLOUR_MODES = ("RGB", "LABEL", "FEATURES")
+LABEL_FEATURES = 9
+"""The first features of a semantic PLY: the class probabilities (``segmenter.CLASS_NAMES`` order)."""
 SUBSAMPLE_SEED = 0
 
 NODE_GROUP = "CIPHER Gaussians"
@@ -69,7 +78,7 @@ TAG_KEY = "cipher_tag"
 INPUT_POINTS = "Points"
 INPUT_SCALE = "Scale Factor"
 
-RESERVED_ATTRIBUTES = {"position", "colour", "opacity", "scale", "rotation", "radius", "id"}
+RESERVED_ATTRIBUTES = {"position", "colour", "colour_rgb", "opacity", "scale", "rotation", "radius", "id"}
 
 
 # ------------------------------------------------------------------------------------------------- options
@@ -89,6 +98,9 @@ class ImportOptions:
     """Also keep the spherical-harmonic coefficients exactly, as FLOAT attributes ``f_dc_*`` and ``f_rest_*``
     named and ordered as in the PLY (channel-major), for scripts that need the file's values (Blender's materials
     show only the base colour)."""
+    colour_by: str = "RGB"
+    """What the ``colour`` attribute shows: RGB (the base colour), LABEL (the most likely class's colour, needs
+    at least 9 features) or FEATURES (a PCA of the features); see the module docstring."""
 
     def validate(self) -> None:
         if not 0.0 <= self.opacity_threshold <= 1.0:
@@ -99,6 +111,8 @@ class ImportOptions:
             raise ConfigError(f"display must be one of {', '.join(DISPLAYS)}, got {self.display!r}")
         if not self.scale_factor > 0.0:
             raise ConfigError(f"scale_factor must be > 0, got {self.scale_factor}")
+        if self.colour_by not in COLOUR_MODES:
+            raise ConfigError(f"colour_by must be one of {', '.join(COLOUR_MODES)}, got {self.colour_by!r}")
 
 
 @dataclass
@@ -131,6 +145,47 @@ def srgb_to_linear(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
+def feature_colours(features: np.ndarray | None, mode: str) -> np.ndarray:
+    """(M, F) per-Gaussian features -> (M, 3) display (sRGB-encoded) colours in [0, 1] for ``colour_by`` mode
+    LABEL (``semantics.LABEL_COLOURS`` of the argmax of the first 9 features) or FEATURES (the features after
+    the first 9, all of them when F < 10, centred and projected on their first 3 principal components (SVD;
+    each component's sign set so its largest loading is positive), each channel min-max normalised to [0, 1];
+    a constant channel is 0.5, a missing one (fewer than 3 components) 0). ``ConfigError`` when the features
+    cannot give that mode."""
+    f = np.zeros((0, 0), np.float64) if features is None else np.asarray(features, np.float64)
+    if f.ndim != 2:
+        f = f.reshape(len(f), -1)
+    m, n = f.shape
+    if mode == "LABEL":
+        if n < LABEL_FEATURES:
+            raise ConfigError(f"Colour by label needs the {LABEL_FEATURES} class probabilities as the first "
+                              f"features (semantic_0..{LABEL_FEATURES - 1}); this file has {n} feature"
+                              f"{'' if n == 1 else 's'}")
+        from ..core.semantics import LABEL_COLOURS
+
+        labels = np.argmax(f[:, :LABEL_FEATURES], axis=1)
+        return LABEL_COLOURS[labels].astype(np.float32) / np.float32(255.0)
+    if mode != "FEATURES":
+        raise ConfigError(f"feature colours: mode must be LABEL or FEATURES, got {mode!r}")
+    if n == 0:
+        raise ConfigError("Colour by features needs per-Gaussian features (semantic_* fields); this file has none")
+    x = f[:, LABEL_FEATURES:] if n > LABEL_FEATURES else f
+    out = np.zeros((m, 3), np.float32)
+    if m == 0:
+        return out
+    x = x - x.mean(axis=0)
+    _, _, vt = np.linalg.svd(x, full_matrices=False)
+    k = min(3, vt.shape[0])
+    vt = vt[:k]
+    vt *= np.where(vt[np.arange(k), np.abs(vt).argmax(axis=1)] < 0, -1.0, 1.0)[:, None]
+    proj = x @ vt.T
+    lo, hi = proj.min(axis=0), proj.max(axis=0)
+    span = hi - lo
+    flat = span <= 1e-12 * np.maximum(1.0, np.abs(hi))
+    out[:, :k] = np.where(flat, 0.5, (proj - lo) / np.where(flat, 1.0, span))
+    return np.clip(out, 0.0, 1.0)
+
+
 def quaternion_to_euler_xyz(q: np.ndarray) -> np.ndarray:
     """(N, 4) unit quaternions (w, x, y, z) -> (N, 3) Blender XYZ Euler angles (R = Rz @ Ry @ Rx), radians."""
     w, x, y, z = (q[:, i].astype(np.float64) for i in range(4))
@@ -143,14 +198,22 @@ def quaternion_to_euler_xyz(q: np.ndarray) -> np.ndarray:
                     axis=1).astype(np.float32)
 
 
-def point_attributes(g: Gaussians, index: np.ndarray, quaternions: bool = True, keep_sh: bool = False) -> list:
+def point_attributes(g: Gaussians, index: np.ndarray, quaternions: bool = True, keep_sh: bool = False,
+                     colour_by: str = "RGB") -> list:
     """The attributes written on the mesh: [(name, Blender data type, (M,) or (M, C) float32 array)] for the
-    Gaussians ``g[index]`` (see the module docstring; ``keep_sh`` as in ``ImportOptions``)."""
+    Gaussians ``g[index]`` (see the module docstring; ``keep_sh`` and ``colour_by`` as in ``ImportOptions``)."""
     m = len(index)
     colour = np.ones((m, 4), np.float32)
     colour[:, :3] = srgb_to_linear(g.colours[index])
+    extra_colour = []
+    if colour_by != "RGB":
+        shown = np.ones((m, 4), np.float32)
+        features = None if g.features is None else g.features[index]
+        shown[:, :3] = srgb_to_linear(feature_colours(features, colour_by))
+        extra_colour = [("colour_rgb", "FLOAT_COLOR", colour)]
+        colour = shown
     rotations = g.rotations[index]
-    attrs = [("colour", "FLOAT_COLOR", colour),
+    attrs = [("colour", "FLOAT_COLOR", colour), *extra_colour,
              ("opacity", "FLOAT", g.opacities[index]),
              ("scale", "FLOAT_VECTOR", g.scales[index]),
              ("rotation", "QUATERNION", rotations) if quaternions else
@@ -190,7 +253,7 @@ def import_gaussians(path: str | os.PathLike, options: ImportOptions | None = No
     cameras_json = path.parent / CAMERAS_JSON
     frames = read_cameras(cameras_json) if options.import_cameras and cameras_json.is_file() else []
     index = select_gaussians(g.opacities, options)
-    attrs = point_attributes(g, index, supports_quaternion_attributes(), options.keep_sh)
+    attrs = point_attributes(g, index, supports_quaternion_attributes(), options.keep_sh, options.colour_by)
 
     source = str(path)
     remove_imported(source)

@@ -40,11 +40,18 @@ class CIPHER_OT_import_gaussians(bpy.types.Operator, ImportHelper):
     keep_sh: BoolProperty(
         name="Keep SH Coefficients", default=_DEFAULTS.keep_sh,
         description="Also store the spherical-harmonic coefficients exactly (f_dc_*, f_rest_* attributes)")
+    colour_by: EnumProperty(
+        name="Colour By", default=_DEFAULTS.colour_by,
+        items=(("RGB", "RGB", "The Gaussians' own base colour"),
+               ("LABEL", "Label", "The colour of each Gaussian's most likely class (needs the 9 class "
+                                  "probabilities of a semantic reconstruction)"),
+               ("FEATURES", "Features", "The per-Gaussian features projected on 3 principal components "
+                                        "(the base colour is kept as colour_rgb)")))
 
     def import_options(self) -> ImportOptions:
         return ImportOptions(opacity_threshold=self.opacity_threshold, density=self.density,
                              display=self.display, scale_factor=self.scale_factor,
-                             import_cameras=self.import_cameras, keep_sh=self.keep_sh)
+                             import_cameras=self.import_cameras, keep_sh=self.keep_sh, colour_by=self.colour_by)
 
     def execute(self, context):
         try:

@@ -4,7 +4,8 @@ The panel draws the sections of ``SECTIONS`` in order, each a titled box: a feat
 ``(title, draw(layout, context))`` entry here (or ``SECTIONS.append`` from its own module), no new panel.
 Sections: Generate (the generator's parameters, Generate Culvert, Render Dataset), Select (input, Select Pair,
 the pair), Reconstruct (folder, refinement, Reconstruct), Compare (ground truth, Compare, metrics and the
-colour legend), Gaussians (import).
+colour legend), Gaussians (import), Defects (``defects.draw_defects``: load a run's defects.json, the list,
+frame one).
 """
 from __future__ import annotations
 
@@ -116,12 +117,19 @@ def draw_gaussians(layout, context) -> None:
     layout.operator("cipher.import_gaussians", text="Import Gaussians", icon="IMPORT")
 
 
+def draw_defects(layout, context) -> None:
+    from .defects import draw_defects as draw
+
+    draw(layout, context)
+
+
 SECTIONS: list = [
     ("Generate", draw_generate),
     ("Select", draw_select),
     ("Reconstruct", draw_reconstruct),
     ("Compare", draw_compare),
     ("Gaussians", draw_gaussians),
+    ("Defects", draw_defects),
 ]
 """(title, draw function) in display order."""
 

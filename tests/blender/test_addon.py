@@ -16,6 +16,8 @@ from cipher.cipher_addon.core.errors import ConfigError, InputError
 from cipher.cipher_addon.core.gaussians import SH_C0, Gaussians
 from cipher.cipher_addon.core.gaussians_ply import write_gaussians
 
+from blender_helpers import attribute
+
 ROOT = Path(__file__).resolve().parents[2]
 DONUT = ROOT.parent / "shared" / "data" / "real" / "gaussians_sh0" / "donut_fused.ply"
 DONUT_COUNT = 45_624
@@ -26,13 +28,6 @@ def raw(path=DONUT):
     """The file's own vertex table, read without the Gaussian conventions."""
     return ply.read_vertices(path)[0]
 
-
-def attribute(ob, name, width=1):
-    attr = ob.data.attributes[name]
-    key = {"FLOAT": "value", "FLOAT_VECTOR": "vector", "FLOAT_COLOR": "color", "QUATERNION": "value"}[attr.data_type]
-    out = np.empty(len(attr.data) * width, np.float32)
-    attr.data.foreach_get(key, out)
-    return out.reshape(-1, width) if width > 1 else out
 
 
 def evaluated(ob):
@@ -101,7 +96,8 @@ def test_operator_menu_and_panel_are_registered():
     from cipher.cipher_addon.blender import operators, ui
 
     assert operators.menu_import in bpy.types.TOPBAR_MT_file_import._dyn_ui_initialize()
-    assert [title for title, _ in ui.SECTIONS] == ["Generate", "Select", "Reconstruct", "Compare", "Gaussians"]
+    assert [title for title, _ in ui.SECTIONS] == ["Generate", "Select", "Reconstruct", "Compare", "Gaussians",
+                                                   "Defects"]
 
 
 @pytest.mark.slow  # a few seconds once wheels/ is filled; a fresh machine first downloads 183 MB of OpenCV wheels

@@ -17,6 +17,8 @@ from cipher.cipher_addon.core.errors import Cancelled, ConfigError, InputError
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate, plan
 
+from blender_helpers import attribute
+
 TINY = dict(frames=3, resolution_x=64, resolution_y=36, engine="workbench")
 """Settings of the smallest dataset the tests render (64x36, 3 frames, Workbench)."""
 PAIR_DATASET = dict(resolution="320x180", trajectory="dolly", frames=17, diameter=1.5, seed=4, degrade="clean",
@@ -36,12 +38,6 @@ def scene_counts():
     return {kind: len(getattr(bpy.data, kind)) for kind in
             ("objects", "meshes", "cameras", "lights", "collections", "materials", "images", "actions",
              "node_groups")}
-
-
-def attribute(ob, name):
-    values = np.empty(len(ob.data.attributes[name].data), np.float32)
-    ob.data.attributes[name].data.foreach_get("value", values)
-    return values
 
 
 def one_clean_error(call, *needles):
@@ -106,7 +102,7 @@ def test_operators_settings_and_sections_are_registered():
                  "import_gaussians"):
         assert getattr(bpy.ops.cipher, name).get_rna_type().identifier.startswith("CIPHER_OT_")
     assert isinstance(bpy.context.scene.cipher, gen.CIPHER_PG_settings)
-    assert [title for title, _ in ui.SECTIONS] == ["Generate", "Select", "Reconstruct", "Compare", "Gaussians"]
+    assert [title for title, _ in ui.SECTIONS] == ["Generate", "Select", "Reconstruct", "Compare", "Gaussians", "Defects"]
 
 
 def test_default_settings_are_the_generators_defaults():
