@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import points3
 from .errors import InputError
 
 RANK_TOL = 1e-9
@@ -66,8 +67,8 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> Sim3:
     minimising sum |dst - (s R src + t)|^2, with s = 1 when ``with_scale`` is False. Raises ``InputError`` for
     N < 3, unpaired or non-finite points, and point sets that leave the rotation undetermined (coincident or
     collinear, or uncorrelated)."""
-    src = _points(src, "src")
-    dst = _points(dst, "dst")
+    src = points3(src, "src")
+    dst = points3(dst, "dst")
     if src.shape != dst.shape:
         raise InputError(f"src has {len(src)} points and dst {len(dst)}: they must pair up one to one")
     n = len(src)
@@ -130,15 +131,6 @@ def ate_rmse(est_c2w: np.ndarray, true_c2w: np.ndarray, sim3: Sim3) -> float:
         raise InputError(f"{len(est)} estimated and {len(true)} true cameras: they must pair up one to one")
     diff = sim3.apply(est[:, :3, 3]) - true[:, :3, 3]
     return float(np.sqrt(np.mean(np.sum(diff ** 2, axis=1))))
-
-
-def _points(points, name: str) -> np.ndarray:
-    p = np.asarray(points, float)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise InputError(f"{name} must be (N, 3) points, got shape {p.shape}")
-    if not np.isfinite(p).all():
-        raise InputError(f"{name} holds non-finite coordinates")
-    return p
 
 
 def _poses(c2w, name: str) -> np.ndarray:

@@ -68,7 +68,7 @@ class Pipe:
 
     def depth(self, K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """(H, W) z-depth at which each pixel's ray meets the cylinder from inside (0 where it does not)."""
-        rays = _rays(K, shape)
+        rays = pixel_rays(K, shape)
         a = self.direction
         w = -self.point - np.dot(-self.point, a) * a                      # camera centre, across the axis
         v = rays - (rays @ a)[..., None] * a
@@ -81,7 +81,7 @@ class Pipe:
         return np.where((disc > 0) & (qa > 1e-12) & (z > 0), z, 0.0)
 
 
-def _rays(K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+def pixel_rays(K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """(H, W, 3) rays K^-1 (u, v, 1) (z = 1)."""
     h, w = shape
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -164,7 +164,7 @@ def sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: n
     ``offsets`` (S, H, W) or (S, 1, 1) log-depth offsets in increasing order. Returns the depth with a parabolic
     sub-hypothesis fit, its ZNCC, and the margin over the best hypothesis more than two steps away."""
     h, w = ref.shape
-    rays = _rays(K, (h, w))
+    rays = pixel_rays(K, (h, w))
     a = (rays @ (K @ R).T).astype(np.float32)                          # pixel of depth z: (z a + b) / (z a + b)_z
     b = (K @ t).astype(np.float32)
     mu_r = _box(ref, window)
@@ -203,7 +203,7 @@ def sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: n
 
 def _sensitivity(K, R, t, depth) -> np.ndarray:
     """(H, W) pixels moved in the other view per unit of log depth, at ``depth``."""
-    rays = _rays(K, depth.shape)
+    rays = pixel_rays(K, depth.shape)
     a, b = rays @ (K @ R).T, K @ t
 
     def pix(z):
@@ -215,8 +215,8 @@ def _sensitivity(K, R, t, depth) -> np.ndarray:
 
 def depth_by_sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
                    prior: np.ndarray, log_range: tuple[float, float], cfg: DenseConfig):
-    """Coarse-to-fine sweep -> ((H, W) depth (0 = rejected by the sweep itself), (H, W) ZNCC, (H, W) texture
-    mask). ``ref``/``other`` uint8 or float grey (H, W); ``prior`` (H, W) > 0 the starting depth;
+    """Coarse-to-fine sweep -> ((H, W) depth (0 = rejected by the sweep itself: ZNCC, distinctiveness,
+    texture), (H, W) ZNCC). ``ref``/``other`` uint8 or float grey (H, W); ``prior`` (H, W) > 0 the starting depth;
     ``log_range`` the log-depth offsets around it that the coarsest level searches."""
     refs, others, Ks = [np.float32(ref)], [np.float32(other)], [K]
     for _ in range(cfg.levels - 1):
@@ -242,12 +242,20 @@ def depth_by_sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndar
     mu = _box(refs[0], cfg.window)
     texture = np.sqrt(np.maximum(_box(refs[0] ** 2, cfg.window) - mu ** 2, 0)) >= cfg.min_texture
     keep = (result.ncc >= cfg.min_ncc) & (result.distinct >= cfg.min_distinct) & texture
-    return np.where(keep, depth, 0.0).astype(np.float32), result.ncc, texture
+    return np.where(keep, depth, 0.0).astype(np.float32), result.ncc
+
+
+def project_depth(depth: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray):
+    """Each pixel's point (z-depth (H, W)) seen by the camera X' = R X + t -> ((H, W) its z there, (H, W) u,
+    (H, W) v pixel coordinates; not finite where z = 0)."""
+    X = (pixel_rays(K, depth.shape) * depth[..., None]) @ R.T + t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return X[..., 2], K[0, 0] * X[..., 0] / X[..., 2] + K[0, 2], K[1, 1] * X[..., 1] / X[..., 2] + K[1, 2]
 
 
 def parallax_deg(depth: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(H, W) angle between the two cameras' rays to each pixel's point, degrees."""
-    X = _rays(K, depth.shape) * depth[..., None]
+    X = pixel_rays(K, depth.shape) * depth[..., None]
     centre = -R.T @ t
     d = X - centre
     c = np.sum(X * d, -1) / np.maximum(np.linalg.norm(X, axis=-1) * np.linalg.norm(d, axis=-1), 1e-12)
@@ -259,13 +267,9 @@ def cross_check(depth_a: np.ndarray, depth_b: np.ndarray, K: np.ndarray, R: np.n
     """(H, W) bool: pixels of a whose point, carried into b, meets b's depth there and comes back to within
     ``max_px`` pixels of where it started (the geometric forward-backward check)."""
     h, w = depth_a.shape
-    rays = _rays(K, (h, w))
-    X = (rays * depth_a[..., None]) @ R.T + t
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = (K[0, 0] * X[..., 0] / X[..., 2] + K[0, 2]).astype(np.float32)
-        v = (K[1, 1] * X[..., 1] / X[..., 2] + K[1, 2]).astype(np.float32)
-    inside = (depth_a > 0) & (X[..., 2] > 0) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
-    u, v = np.where(inside, u, 0), np.where(inside, v, 0)
+    z, u, v = project_depth(depth_a, K, R, t)
+    inside = (depth_a > 0) & (z > 0) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    u, v = np.where(inside, u, 0).astype(np.float32), np.where(inside, v, 0).astype(np.float32)
     zb = cv2.remap(depth_b.astype(np.float32), u, v, cv2.INTER_LINEAR)  # bilinear, among valid pixels only:
     covered = cv2.remap((depth_b > 0).astype(np.float32), u, v, cv2.INTER_LINEAR)
     zb = np.where(inside & (covered > 0.999), zb, 0.0)

@@ -65,17 +65,16 @@ def _dataset_frames(dataset: Path) -> tuple[list, list[dict], dict]:
     return cams, raw["frames"], scene
 
 
-def _pair_indices(recon: Path, names: list[str], raw_frames: list[dict]) -> tuple[int, int]:
+def _pair_indices(recon: Path, names: list[str], dataset_names: list[str]) -> tuple[int, int]:
     """Dataset frame indices of A and B: ``reconstruction.json``'s ``source_frames`` when present, else the
-    cameras' file names matched against the dataset's."""
+    cameras' file names (``CameraFrame.name``, the stems) matched against the dataset's."""
     info = recon / "reconstruction.json"
     if info.is_file():
         frames = json.loads(info.read_text()).get("source_frames")
         if frames:
             return int(frames[0]), int(frames[1])
-    stems = [Path(f["file_path"]).stem for f in raw_frames]
     try:
-        return tuple(stems.index(Path(n).stem) for n in names)
+        return tuple(dataset_names.index(n) for n in names)
     except ValueError:
         raise InputError(f"cannot tell which dataset frames {names} are: name them like the dataset's images, "
                          "or give source_frames in reconstruction.json") from None
@@ -91,8 +90,7 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
     if len(est) != 2:
         raise InputError(f"{recon / 'cameras.json'} must hold two cameras (A then B), it holds {len(est)}")
     g = read_gaussians(recon / "gaussians.ply")
-    a, b = _pair_indices(recon, [json.loads((recon / "cameras.json").read_text())["frames"][i]["file_path"]
-                                 for i in (0, 1)], raw_frames)
+    a, b = _pair_indices(recon, [c.name for c in est], [c.name for c in cams])
     true = [cams[a], cams[b]]
     sim = align_two_cameras(est[0].c2w, est[1].c2w, true[0].c2w, true[1].c2w)
     m: dict = {"frames": [a, b], "scale": sim.scale, "unavailable": {}}

@@ -16,6 +16,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .checks import points3
 from .errors import InputError
 
 LEAF_SIZE = 16
@@ -87,8 +88,8 @@ def ssim(img: np.ndarray, ref: np.ndarray, mask: np.ndarray | None = None) -> fl
 def nearest_distances(query: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Exact Euclidean distance from each (N, 3) query point to its nearest of the (M, 3) points, M >= 1 ->
     (N,) float64, in the points' unit. See the module docstring for the method."""
-    q = _points(query, "query")
-    p = _points(points, "points")
+    q = points3(query, "query")
+    p = points3(points, "points")
     if len(p) == 0:
         raise InputError("nearest_distances: the point set is empty")
     if len(q) == 0:
@@ -112,7 +113,7 @@ def geometry_metrics(pred_points: np.ndarray, true_points: np.ndarray, threshold
     {label: the same dict for the pred and true points of that label}, for every label on either side. A label
     missing on one side gets None for the distances and the fraction that is undefined, 0 for the other fraction
     and for fscore."""
-    pred, true = _points(pred_points, "pred_points"), _points(true_points, "true_points")
+    pred, true = points3(pred_points, "pred_points"), points3(true_points, "true_points")
     if len(pred) == 0 or len(true) == 0:
         raise InputError(f"geometry_metrics needs points on both sides, got {len(pred)} predicted and "
                          f"{len(true)} true")
@@ -238,15 +239,6 @@ def _mask(mask, shape) -> np.ndarray:
     if m.shape != tuple(shape) or m.dtype != bool:
         raise InputError(f"mask must be a bool array of shape {tuple(shape)}, got {m.dtype} {m.shape}")
     return m
-
-
-def _points(points, name: str) -> np.ndarray:
-    p = np.asarray(points, float)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise InputError(f"{name} must be (N, 3) points, got shape {p.shape}")
-    if not np.isfinite(p).all():
-        raise InputError(f"{name} holds non-finite coordinates")
-    return p
 
 
 def _labels(labels, n: int, name: str) -> np.ndarray:

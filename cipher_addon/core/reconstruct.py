@@ -173,25 +173,26 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
         raise ReconstructionError(
             f"the camera barely moved between the frames (median parallax {np.median(par):.2f} deg): a turn "
             "without travel gives no depth; choose frames further apart")
-    sparse = X[good & (par > cfg.dense.min_parallax_deg)]
+    placed = good & (par > cfg.dense.min_parallax_deg)                   # sparse points with a usable depth
+    sparse = X[placed]
     info.update(matches=len(pa), inliers=len(pose.points_a), sparse_points=len(sparse),
                 sampson_median_px=float(np.median(two_view.sampson_px(pose.points_a, pose.points_b, K, R, t))))
     timings["pose"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
     rel = [(R, t), (R.T, -R.T @ t)]
-    priors, pipe = _priors(sparse, pose.points_a[good & (par > cfg.dense.min_parallax_deg)], K, R, t, (h, w))
+    priors, pipe = _priors(sparse, K, R, t, (h, w))
     info["prior"] = "cylinder" if pipe else "plane"
     if pipe:
         to_world = np.linalg.inv(recon_w2c_cv(R, t)[0])[:3, :3]          # camera A's axes into the world
         info["pipe"] = {"radius": pipe.radius, "residual": pipe.residual, "inliers": pipe.inliers,
                         "axis_point": to_world @ pipe.point, "axis_direction": to_world @ pipe.direction}
-    log_range = _log_range(sparse, pose.points_a[good & (par > cfg.dense.min_parallax_deg)], priors[0])
+    log_range = _log_range(sparse, pose.points_a[placed], priors[0])
     report(progress, "dense", 0, 1)
     with ThreadPoolExecutor(2) as pool:                                  # OpenCV and numpy release the GIL
         swept = list(pool.map(lambda i: dense.depth_by_sweep(grey[i], grey[1 - i], K, *rel[i], priors[i],
                                                                log_range, cfg.dense), (0, 1)))
-    depth, ncc = [s[0] for s in swept], [s[1] for s in swept]
+    depth, ncc = [list(s) for s in zip(*swept)]
     report(progress, "dense", 1, 1)
     conf = []
     consistent = [dense.cross_check(depth[i], depth[1 - i], K, *rel[i], cfg.dense.consistency_px) for i in (0, 1)]
@@ -228,7 +229,7 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     return Reconstruction(g, K, w2c, np.stack(depth), np.stack(conf), source, info)
 
 
-def _priors(points, pixels, K, R, t, shape):
+def _priors(points, K, R, t, shape):
     """Starting depth maps of both views: the fitted pipe where it fits, else a plane at the median depth."""
     pipe = dense.fit_pipe(points, [-R.T @ t, np.array([0.0, 0.0, 1.0])])
     if pipe is not None and pipe.inliers >= 0.5 and pipe.residual <= 0.1:
@@ -253,13 +254,9 @@ def _finer_view(depth, verified, K, rel) -> list[np.ndarray]:
     not, or both are alike and the other view sees the point closer (finer footprint; ties go to A)."""
     keep = []
     for i in (0, 1):
-        R, t = rel[i]
         h, w = depth[i].shape
-        X = (dense._rays(K, (h, w)) * depth[i][..., None]) @ R.T + t
-        z = X[..., 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.rint(K[0, 0] * X[..., 0] / z + K[0, 2])
-            v = np.rint(K[1, 1] * X[..., 1] / z + K[1, 2])
+        z, u, v = dense.project_depth(depth[i], K, *rel[i])
+        u, v = np.rint(u), np.rint(v)
         inside = (depth[i] > 0) & (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
         ui, vi = np.where(inside, u, 0).astype(int), np.where(inside, v, 0).astype(int)
         other = np.where(inside, depth[1 - i][vi, ui], 0.0)
@@ -294,7 +291,7 @@ def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig,
     2 x (H, W); ``w2c`` (2, 4, 4) OpenCV; ``features`` None or 2 x (H, W, F)."""
     def view(i):
         d = depth[i]
-        rays = dense._rays(K, d.shape)
+        rays = dense.pixel_rays(K, d.shape)
         pts = rays * d[..., None]                                        # camera frame
         normal = _normals(pts, d > 0)
         sel = keep[i]

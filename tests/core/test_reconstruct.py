@@ -247,7 +247,7 @@ def test_pipe_fit_recovers_a_known_cylinder():
     K = np.array([[200.0, 0, 79.5], [0, 200, 59.5], [0, 0, 1]])
     depth = pipe.depth(K, (120, 160))
     assert np.all(depth > 0)
-    X = dense._rays(K, (120, 160)) * depth[..., None]
+    X = dense.pixel_rays(K, (120, 160)) * depth[..., None]
     rel = X - pipe.point
     dist = np.linalg.norm(rel - (rel @ pipe.direction)[..., None] * pipe.direction, axis=-1)
     np.testing.assert_allclose(dist, pipe.radius, rtol=1e-9)
