@@ -33,6 +33,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
+from ..core import atomic
 from ..core.errors import ConfigError, InputError
 from . import import_gaussians as imp
 from .generate import abspath
@@ -119,42 +120,16 @@ def frame_name(index: int) -> str:
     return f"frame_{index:05d}.png"
 
 
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
 def write_folder(rec, out: Path, pair: tuple[int, int], rgb: list, extra: dict, preview: bool) -> list[str]:
     """The reconstruction folder (``recon_files``) with the two frames beside it; without ``preview`` (no
     torch) every file but ``preview.png``, and an older ``preview.png`` is removed. -> file names written."""
-    from ..core import atomic
-    from ..core.gaussians_ply import write_gaussians
     from ..core.recon_files import write_reconstruction
 
     out.mkdir(parents=True, exist_ok=True)
     names = tuple(frame_name(i) for i in pair)
     for name, image in zip(names, rgb):
         atomic.write_png(out / name, image)
-    if preview:
-        write_reconstruction(rec, out, names, rgb, extra)
-        return [*names, "gaussians.ply", "cameras.json", "depth_a.npy", "depth_b.npy", "confidence_a.npy",
-                "confidence_b.npy", "preview.png", "reconstruction.json"]
-    write_gaussians(out / "gaussians.ply", rec.gaussians)
-    atomic.write_json(out / "cameras.json", rec.cameras_json(names))
-    for i, tag in enumerate("ab"):
-        atomic.write_npy(out / f"depth_{tag}.npy", rec.depth[i])
-        atomic.write_npy(out / f"confidence_{tag}.npy", rec.confidence[i])
-    (out / "preview.png").unlink(missing_ok=True)
-    atomic.write_json(out / "reconstruction.json", _jsonable({**extra, **rec.info}))
-    return [*names, "gaussians.ply", "cameras.json", "depth_a.npy", "depth_b.npy", "confidence_a.npy",
-            "confidence_b.npy", "reconstruction.json"]
+    return [*names, *write_reconstruction(rec, out, names, rgb, extra, with_preview=preview)]
 
 
 def imported_indices(positions: np.ndarray, means: np.ndarray) -> np.ndarray:
@@ -547,7 +522,7 @@ class CIPHER_OT_compare_ground_truth(JobOperator, bpy.types.Operator):
         for slot, frame in zip("AB", result.true_cameras):
             _camera_object(f"true {slot} {frame.name}", frame, collection, tag)
 
-        metrics = _jsonable(ev.metrics)
+        metrics = atomic.plain(ev.metrics)
         s.metrics_json = json.dumps(metrics)
         median = float(np.median(errors[index])) if len(index) else float("nan")
         self.report({"INFO"}, f"Compared: median distance {median * 100:.2f} cm over {len(index):,} Gaussians; "

@@ -66,16 +66,23 @@ def preview(rec, rgb) -> np.ndarray:
     return np.vstack([top, bottom])
 
 
-def write_reconstruction(rec, out: str | Path, names: tuple[str, str], rgb, extra: dict) -> None:
-    """All of the folder layout above; ``extra`` goes into ``reconstruction.json`` with ``rec.info``."""
+def write_reconstruction(rec, out: str | Path, names: tuple[str, str], rgb, extra: dict,
+                         with_preview: bool = True) -> list[str]:
+    """All of the folder layout above; ``extra`` goes into ``reconstruction.json`` with ``rec.info``. Without
+    ``with_preview`` (the renderer needs torch) no ``preview.png``, and an older one is removed. -> the names of
+    the files written."""
     out = Path(out)
     write_gaussians(out / "gaussians.ply", rec.gaussians)
     atomic.write_json(out / "cameras.json", rec.cameras_json(names))
     for i, tag in enumerate("ab"):
         atomic.write_npy(out / f"depth_{tag}.npy", rec.depth[i])
         atomic.write_npy(out / f"confidence_{tag}.npy", rec.confidence[i])
-    atomic.write_png(out / "preview.png", preview(rec, rgb))
+    if with_preview:
+        atomic.write_png(out / "preview.png", preview(rec, rgb))
+    else:
+        (out / "preview.png").unlink(missing_ok=True)
     atomic.write_json(out / "reconstruction.json", {**extra, **rec.info})
+    return [name for name in OUTPUTS if with_preview or name != "preview.png"]
 
 
 def run_backend(command: str, image_a: str | Path, image_b: str | Path, out: str | Path) -> list[str]:
