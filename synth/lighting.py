@@ -78,15 +78,20 @@ def _value_noise(points: np.ndarray, cell: float, seed: int) -> np.ndarray:
     base = np.floor(q).astype(np.int64)
     f = q - base
     f = f * f * (3 - 2 * f)
-    out = np.zeros(len(points))
-    for corner in np.ndindex(2, 2, 2):
-        c = base + corner
-        h = (c[:, 0] * 73856093) ^ (c[:, 1] * 19349663) ^ (c[:, 2] * 83492791) ^ (seed * 2654435761)
+    # Per-axis hash terms of the lower and upper lattice planes; a corner's hash XORs one of each.
+    terms = [(base[:, a] * m, (base[:, a] + 1) * m) for a, m in enumerate((73856093, 19349663, 83492791))]
+    salt = seed * 2654435761
+
+    def value(i, j, k):
+        h = terms[0][i] ^ terms[1][j] ^ terms[2][k] ^ salt
         h = (h ^ (h >> 13)) * 1274126177
-        value = ((h ^ (h >> 16)) & 0xFFFF) / 65536.0
-        weight = np.prod(np.where(np.array(corner, bool), f, 1 - f), axis=1)
-        out += weight * value
-    return out
+        return ((h ^ (h >> 16)) & 0xFFFF) / 65536.0
+
+    def lerp(a, b, t):
+        return a + (b - a) * t
+
+    fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
+    return lerp(*(lerp(*(lerp(value(0, j, k), value(1, j, k), fx) for j in (0, 1)), fy) for k in (0, 1)), fz)
 
 
 def _stains(points: np.ndarray, seed: int) -> np.ndarray:
