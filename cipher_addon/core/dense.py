@@ -61,10 +61,16 @@ class Pipe:
     radius: float
     residual: float
     inliers: float
+    shape = "cylinder"
 
     def moved(self, R: np.ndarray, t: np.ndarray) -> "Pipe":
         """The same cylinder in the frame X' = R X + t."""
         return Pipe(R @ self.point + t, R @ self.direction, self.radius, self.residual, self.inliers)
+
+    def describe(self, to_world: np.ndarray) -> dict:
+        """The fit for a report, its vectors turned into the world by the rotation ``to_world`` (3, 3)."""
+        return {"shape": self.shape, "radius": self.radius, "residual": self.residual, "inliers": self.inliers,
+                "axis_point": to_world @ self.point, "axis_direction": to_world @ self.direction}
 
     def depth(self, K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """(H, W) z-depth at which each pixel's ray meets the cylinder from inside (0 where it does not)."""
@@ -79,6 +85,57 @@ class Pipe:
         with np.errstate(invalid="ignore", divide="ignore"):
             z = (-qb + np.sqrt(disc)) / (2 * qa)
         return np.where((disc > 0) & (qa > 1e-12) & (z > 0), z, 0.0)
+
+
+@dataclass
+class BoxPipe:
+    """A box culvert in a camera's frame: axis through ``point`` (3,) along unit ``direction`` (3,), and a
+    rectangular cross-section centred on it, ``half_width`` along the unit ``across`` (3,) (perpendicular to the
+    axis) and ``half_height`` along ``up`` = direction x across (baseline units). ``residual`` the median
+    distance of the inliers to the nearest side over sqrt(half_width * half_height); ``inliers`` the fraction of
+    the points within 10 % of that size. ``observed``: which sides (-across, +across, -up, +up) points were
+    found on; a side without points is only a bound (a dark floor, a ceiling out of view), and rays that leave
+    through it get no depth."""
+    point: np.ndarray
+    direction: np.ndarray
+    across: np.ndarray
+    half_width: float
+    half_height: float
+    residual: float
+    inliers: float
+    observed: tuple = (True, True, True, True)
+    shape = "box"
+
+    @property
+    def up(self) -> np.ndarray:
+        return np.cross(self.direction, self.across)
+
+    def moved(self, R: np.ndarray, t: np.ndarray) -> "BoxPipe":
+        """The same box in the frame X' = R X + t."""
+        return BoxPipe(R @ self.point + t, R @ self.direction, R @ self.across, self.half_width, self.half_height,
+                       self.residual, self.inliers, self.observed)
+
+    def depth(self, K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """(H, W) z-depth at which each pixel's ray leaves the box through a side (0 where it runs along the axis
+        and meets none, or leaves through an unobserved side)."""
+        rays = pixel_rays(K, shape)
+        exit_z, seen = np.full(shape, np.inf), np.zeros(shape, bool)
+        for k, (side, half) in enumerate(((self.across, self.half_width), (self.up, self.half_height))):
+            start, speed = float(-self.point @ side), rays @ side             # the camera centre is the origin
+            with np.errstate(divide="ignore", invalid="ignore"):
+                hit = np.where(speed > 1e-12, (half - start) / speed,
+                               np.where(speed < -1e-12, (-half - start) / speed, np.inf))
+            through_seen = np.where(speed > 0, self.observed[2 * k + 1], self.observed[2 * k])
+            seen = np.where(hit < exit_z, through_seen, seen)
+            exit_z = np.minimum(exit_z, hit)
+        return np.where(np.isfinite(exit_z) & (exit_z > 0) & seen, exit_z, 0.0)
+
+    def describe(self, to_world: np.ndarray) -> dict:
+        """The fit for a report, its vectors turned into the world by the rotation ``to_world`` (3, 3)."""
+        return {"shape": self.shape, "half_width": self.half_width, "half_height": self.half_height,
+                "observed_sides": [bool(o) for o in self.observed], "residual": self.residual,
+                "inliers": self.inliers, "axis_point": to_world @ self.point,
+                "axis_direction": to_world @ self.direction, "across": to_world @ self.across}
 
 
 def pixel_rays(K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -143,6 +200,129 @@ def fit_pipe(points: np.ndarray, hints: list[np.ndarray]) -> Pipe | None:
     rel = np.abs(np.linalg.norm(points - p - np.outer(points @ a - p @ a, a), axis=1) - r) / r
     inl = rel < 0.1
     return Pipe(p, a, float(r), float(np.median(rel[inl])) if inl.any() else 1.0, float(inl.mean()))
+
+
+def _fit_rectangle(x: np.ndarray, y: np.ndarray, iterations: int = 3, min_points: int = 10,
+                   min_span: float = 0.3):
+    """Axis-aligned rectangle around (M,) points (x, y) seen from the origin: each point is given to its nearest
+    side and each side moved to the median of its points. A side is observed when at least ``min_points`` and
+    2 % of the points lie on it spread over ``min_span`` of its length; the others are bounds: beyond every
+    point, and as far from the origin as the opposite side when that was observed (robots drive near the
+    middle). -> (sides (x_lo, x_hi, y_lo, y_hi), (M,) distances to the nearest observed side, size
+    sqrt(half_width * half_height) (0 when fewer than two sides were observed or the origin is outside), (4,)
+    observed flags, the worst observed side's median distance of its points: how straight the walls are)."""
+    sides = np.array([np.percentile(x, 2), np.percentile(x, 98), np.percentile(y, 2), np.percentile(y, 98)])
+    coord, other = (x, x, y, y), (y, y, x, x)
+    for _ in range(iterations):
+        nearest = np.argmin(np.abs(np.stack([x - sides[0], x - sides[1], y - sides[2], y - sides[3]])), axis=0)
+        for k in range(4):
+            mine = nearest == k
+            if mine.sum() >= 5:
+                sides[k] = np.median(coord[k][mine])
+    dist = np.abs(np.stack([x - sides[0], x - sides[1], y - sides[2], y - sides[3]]))
+    nearest = np.argmin(dist, axis=0)
+    observed, spread_out = np.zeros(4, bool), 0.0
+    for k in range(4):
+        mine = (nearest == k) & (dist[k] < 0.1 * np.abs(sides[k]) + 1e-9)
+        length = abs(sides[3] - sides[2]) if k < 2 else abs(sides[1] - sides[0])
+        if mine.sum() >= max(min_points, 0.02 * len(x)):
+            spread = np.percentile(other[k][mine], 95) - np.percentile(other[k][mine], 5)
+            observed[k] = spread >= min_span * length
+            if observed[k]:
+                spread_out = max(spread_out, float(np.median(dist[k][nearest == k])))
+    for k, sign in enumerate((-1, 1, -1, 1)):
+        if not observed[k]:
+            reach = np.max(sign * coord[k])
+            opposite = sides[k ^ 1] if observed[k ^ 1] else 0.0
+            sides[k] = sign * max(reach, abs(opposite), 0.0)
+    near = np.min(np.where(observed[:, None], np.abs(np.stack([x - sides[0], x - sides[1], y - sides[2],
+                                                                 y - sides[3]])), np.inf), axis=0)
+    inside = sides[0] < 0 < sides[1] and sides[2] < 0 < sides[3]
+    size = float(np.sqrt((sides[1] - sides[0]) * (sides[3] - sides[2])) / 2) if inside and observed.sum() >= 2 \
+        else 0.0
+    return sides, near, size, observed, spread_out
+
+
+def axis_from_normals(normals: np.ndarray, hint: np.ndarray) -> np.ndarray:
+    """The direction (3,) most nearly perpendicular to (M, 3) unit surface normals: every wall of a straight
+    culvert (cylinder or box) runs along its axis, so the axis is the eigenvector of sum(n n^T) with the least
+    eigenvalue. When the normals all point one way (a single wall seen), any direction in that wall fits, and
+    the one nearest ``hint`` is taken."""
+    values, vectors = np.linalg.eigh(normals.T @ normals)
+    if values[1] < 0.05 * values[2]:                                    # one wall: its plane holds the axis
+        n = vectors[:, 2]
+        a = hint - (hint @ n) * n
+    else:
+        a = vectors[:, 0]
+    a = a / np.linalg.norm(a)
+    return a if a @ hint >= 0 else -a
+
+
+def _roll_from_normals(normals: np.ndarray, a: np.ndarray, across0: np.ndarray, up0: np.ndarray) -> float:
+    """Turn (degrees) of a box's sides about the axis ``a`` from (across0, up0): its wall normals, seen along the
+    axis, point four ways 90 degrees apart, so the mean of 4 x their angle gives it."""
+    q = normals - np.outer(normals @ a, a)
+    theta = np.arctan2(q @ up0, q @ across0)
+    weight = np.linalg.norm(q, axis=1)
+    return float(np.degrees(np.arctan2((weight * np.sin(4 * theta)).sum(), (weight * np.cos(4 * theta)).sum()) / 4))
+
+
+def fit_box(points: np.ndarray, normals: np.ndarray, hint: np.ndarray, up_hint=(0.0, -1.0, 0.0),
+            max_points: int = 1500, seed: int = 0) -> BoxPipe | None:
+    """Fit a box culvert to (M, 3) points in a camera's frame and their (M, 3) unit surface ``normals`` (from
+    dense depth): the axis from the normals (``axis_from_normals``, ``hint`` for a single wall), the sides' turn
+    about it from the normals too (measured from ``up_hint``, the camera's image up), then a search within 2
+    degrees and 4 degrees of both for the rectangle that fits the points best (``_fit_rectangle``: observed
+    sides and bounds). None if no box surrounds the camera."""
+    pts, normals = np.asarray(points, float), np.asarray(normals, float)
+    if len(pts) < 50:
+        return None
+    if len(pts) > max_points:                                           # a sample fits as well, faster
+        keep = np.random.default_rng(seed).choice(len(pts), max_points, replace=False)
+        pts, normals = pts[keep], normals[keep]
+    hint, up_hint = np.asarray(hint, float) / np.linalg.norm(hint), np.asarray(up_hint, float)
+    axis = axis_from_normals(normals, hint)
+    if abs(up_hint @ axis) > 0.99:
+        return None
+    tolerance = 0.05 * float(np.median(np.linalg.norm(np.cross(pts, axis), axis=1)))
+
+    def frame(a, roll_deg):
+        up0 = up_hint - (up_hint @ a) * a
+        up0 /= np.linalg.norm(up0)
+        across0 = np.cross(up0, a)
+        c, s = np.cos(np.radians(roll_deg)), np.sin(np.radians(roll_deg))
+        return across0, up0, c * across0 + s * up0, -s * across0 + c * up0
+
+    best = None
+    across0, up0, *_ = frame(axis, 0.0)
+    roll0 = _roll_from_normals(normals, axis, across0, up0)
+    e1, e2 = _basis(axis)
+    for x in np.linspace(-2, 2, 5):
+        for y in np.linspace(-2, 2, 5):
+            a = axis + np.tan(np.radians(x)) * e1 + np.tan(np.radians(y)) * e2
+            a /= np.linalg.norm(a)
+            for roll in roll0 + np.linspace(-4, 4, 5):
+                *_, across, up = frame(a, roll)
+                # Every point counts, up to a tolerance, and so does the most crooked wall: a slightly wrong
+                # axis smears the walls that do not contain it.
+                sides, dist, size, _, crooked = _fit_rectangle(pts @ across, pts @ up)
+                if size <= 0:
+                    continue
+                cost = float(np.mean(np.minimum(dist, tolerance))) / tolerance + crooked / tolerance
+                if best is None or cost < best[0]:
+                    best = (cost, a, across, up)
+    if best is None:
+        return None
+    _, a, across, up = best
+    # The fit over every point; the axis runs through the rectangle's middle.
+    sides, dist, size, observed, _ = _fit_rectangle(points @ across, points @ up)
+    if size <= 0:
+        return None
+    point = (sides[0] + sides[1]) / 2 * across + (sides[2] + sides[3]) / 2 * up
+    rel = dist / size
+    inl = rel < 0.1
+    return BoxPipe(point, a, across, float((sides[1] - sides[0]) / 2), float((sides[3] - sides[2]) / 2),
+                   float(np.median(rel[inl])) if inl.any() else 1.0, float(inl.mean()), tuple(map(bool, observed)))
 
 
 def _box(img: np.ndarray, window: int) -> np.ndarray:

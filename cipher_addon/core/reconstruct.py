@@ -7,8 +7,10 @@ Steps (``reconstruct``):
 3. Dense depth for both frames: a cylinder fitted to the sparse points (or, when the scene is no pipe, a
    fronto-parallel plane) starts a coarse-to-fine sweep along the rays (``dense``); pixels must pass ZNCC,
    distinctiveness, texture, parallax and the two-view geometric check.
-4. In a pipe, pixels without a verified depth take the pipe's depth corrected by the verified pixels nearby
-   (confidence 0). One Gaussian per pixel with a depth, in both views; where both views hold a point, a verified
+4. The pipe is fitted again to the verified pixels of both views (many more points than the sparse matches, on
+   more of the walls, and with normals): a cylinder or a box culvert, whichever fits closer. In a pipe, pixels
+   without a verified depth take its depth corrected by the verified pixels nearby (confidence 0); a box side
+   without verified pixels on it is only a bound, and gets none. One Gaussian per pixel with a depth, in both views; where both views hold a point, a verified
    pixel beats an unverified one, then the view that sees it closer (the finer footprint) keeps it. Colour from the pixel, opacity from the confidence, scales from the pixel's
    footprint on the local surface (thin along its normal), rotation from the normal.
 5. Optional refinement of colours, opacities and positions against the two frames with the renderer.
@@ -65,8 +67,8 @@ class ReconstructConfig:
     thickness: float = 0.1
     """standard deviation along the normal, as a fraction of the one across"""
     complete: bool = True
-    """in a pipe, give pixels without a verified depth the fitted pipe's depth, corrected by the verified pixels
-    nearby (their confidence stays 0); no completion when the scene is no pipe"""
+    """in a pipe, give pixels without a verified depth the pipe's depth (fitted to the verified pixels),
+    corrected by the verified pixels nearby (their confidence stays 0); no completion when the scene is no pipe"""
     complete_sigma: float = 0.06
     """reach of that correction, as a fraction of the image size"""
     dense: dense.DenseConfig = field(default_factory=dense.DenseConfig)
@@ -182,11 +184,7 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     clock = time.perf_counter()
     rel = [(R, t), (R.T, -R.T @ t)]
     priors, pipe = _priors(sparse, K, R, t, (h, w))
-    info["prior"] = "cylinder" if pipe else "plane"
-    if pipe:
-        to_world = np.linalg.inv(recon_w2c_cv(R, t)[0])[:3, :3]          # camera A's axes into the world
-        info["pipe"] = {"radius": pipe.radius, "residual": pipe.residual, "inliers": pipe.inliers,
-                        "axis_point": to_world @ pipe.point, "axis_direction": to_world @ pipe.direction}
+    info["prior"] = pipe.shape if pipe else "plane"
     log_range = _log_range(sparse, pose.points_a[placed], priors[0])
     report(progress, "dense", 0, 1)
     with ThreadPoolExecutor(2) as pool:                                  # OpenCV and numpy release the GIL
@@ -213,6 +211,12 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     report(progress, "gaussians", 0, 1)
     w2c = np.stack(recon_w2c_cv(R, t))
     verified = [d > 0 for d in depth]
+    refit = _pipe_from_depth(depth, K, R, t, [pipe.direction] if pipe else [])
+    if refit is not None:
+        pipe, priors = refit, _pipe_priors(refit, K, R, t, (h, w))
+    if pipe:
+        info["pipe"] = pipe.describe(np.linalg.inv(w2c[0])[:3, :3])     # camera A's axes -> world
+        info["pipe"]["fitted_to"] = "verified pixels" if refit is not None else "sparse matches"
     if cfg.complete and pipe is not None:
         depth = [complete_with_prior(d, p, cfg.complete_sigma * max(h, w)) for d, p in zip(depth, priors)]
     info["verified_fraction"] = [float(v.mean()) for v in verified]
@@ -230,15 +234,48 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
 
 
 def _priors(points, K, R, t, shape):
-    """Starting depth maps of both views: the fitted pipe where it fits, else a plane at the median depth."""
-    pipe = dense.fit_pipe(points, [-R.T @ t, np.array([0.0, 0.0, 1.0])])
-    if pipe is not None and pipe.inliers >= 0.5 and pipe.residual <= 0.1:
-        priors = [pipe.depth(K, shape), pipe.moved(R, t).depth(K, shape)]
-        far = [np.percentile(p[p > 0], 99) if (p > 0).any() else np.median(points[:, 2]) for p in priors]
-        return [np.where(p > 0, np.minimum(p, 4 * f), 4 * f).astype(np.float32) for p, f in zip(priors, far)], pipe
+    """Starting depth maps of both views: a cylinder fitted to the sparse points where one fits (the sweep
+    searches around it: a box culvert does with it), else a plane at the median depth."""
+    pipe = _fit_culvert(points, [-R.T @ t, np.array([0.0, 0.0, 1.0])])
+    if pipe is not None:
+        return _pipe_priors(pipe, K, R, t, shape, np.median(points[:, 2])), pipe
     z = float(np.median(points[:, 2]))
     z_b = float(np.median((points @ R.T + t)[:, 2]))
     return [np.full(shape, z, np.float32), np.full(shape, z_b, np.float32)], None
+
+
+def _fit_culvert(points, hints, normals=None):
+    """The cylinder (``dense.fit_pipe``) or, given the points' normals, the box (``dense.fit_box``) that fits
+    (M, 3) points closer, if either fits (half of them within 10 % of its size, median residual at most 10 %);
+    else None."""
+    fits = [dense.fit_pipe(points, hints)] + ([dense.fit_box(points, normals, hints[0])] if normals is not None else [])
+    fits = [f for f in fits if f is not None and f.inliers >= 0.5 and f.residual <= 0.1]
+    return min(fits, key=lambda f: f.residual) if fits else None
+
+
+def _pipe_priors(pipe, K, R, t, shape, fallback: float = 1.0) -> list[np.ndarray]:
+    """The pipe's depth in both views, capped at 4x its 99th percentile (where rays run along the axis)."""
+    priors = [pipe.depth(K, shape), pipe.moved(R, t).depth(K, shape)]
+    far = [np.percentile(p[p > 0], 99) if (p > 0).any() else fallback for p in priors]
+    return [np.where(p > 0, np.minimum(p, 4 * f), 4 * f).astype(np.float32) for p, f in zip(priors, far)]
+
+
+def _pipe_from_depth(depth, K, R, t, hints, max_points: int = 3000, normal_step: int = 3):
+    """The pipe fitted to the verified pixels of both views (depth maps > 0; view B's points carried into camera
+    A's frame) with normals from differences ``normal_step`` pixels apart (where they exist), a seeded sample of
+    at most ``max_points``; None when too few or none fits."""
+    pts, nrm = [], []
+    for i, d in enumerate(depth):
+        X = dense.pixel_rays(K, d.shape) * d[..., None]
+        n, sel = _surface_normals(X, d > 0, normal_step)
+        X, n = X[sel], n[sel]
+        pts.append(X if i == 0 else (X - t) @ R)                          # X_a = R^T (X_b - t)
+        nrm.append(n if i == 0 else n @ R)
+    pts, nrm = np.concatenate(pts), np.concatenate(nrm)
+    if len(pts) < 200:
+        return None
+    keep = np.random.default_rng(0).choice(len(pts), min(max_points, len(pts)), replace=False)
+    return _fit_culvert(pts[keep], [-R.T @ t, *hints, np.array([0.0, 0.0, 1.0])], nrm[keep])
 
 
 def _log_range(points, pixels, prior) -> tuple[float, float]:
@@ -326,20 +363,28 @@ def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig,
 def _normals(points: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """(H, W, 3) unit normals from central differences of (H, W, 3) points; the viewing ray where a neighbour
     is missing or lies across a depth edge."""
+    n, ok = _surface_normals(points, valid)
+    ray = points / np.maximum(np.linalg.norm(points, axis=-1, keepdims=True), 1e-12)
+    return np.where(ok[..., None], n, -ray)
+
+
+def _surface_normals(points: np.ndarray, valid: np.ndarray, step: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W, 3) points -> ((H, W, 3) unit normals from central differences of neighbours ``step`` pixels away,
+    (H, W) bool where they exist: both neighbours valid each way, no depth edge in between)."""
+    k = step
     du = np.zeros_like(points)
     dv = np.zeros_like(points)
-    du[:, 1:-1] = points[:, 2:] - points[:, :-2]
-    dv[1:-1] = points[2:] - points[:-2]
+    du[:, k:-k] = points[:, 2 * k:] - points[:, :-2 * k]
+    dv[k:-k] = points[2 * k:] - points[:-2 * k]
     ok = np.zeros_like(valid)
-    ok[1:-1, 1:-1] = valid[1:-1, 2:] & valid[1:-1, :-2] & valid[2:, 1:-1] & valid[:-2, 1:-1]
+    ok[k:-k, k:-k] = valid[k:-k, 2 * k:] & valid[k:-k, :-2 * k] & valid[2 * k:, k:-k] & valid[:-2 * k, k:-k]
     z = points[..., 2]
     span = np.maximum(np.linalg.norm(du, axis=-1), np.linalg.norm(dv, axis=-1))
-    ok &= span < 0.2 * np.maximum(z, 1e-9)                               # no depth edge in between
+    ok &= span < 0.2 * k * np.maximum(z, 1e-9)                           # no depth edge in between
     n = np.cross(du, dv)
     norm = np.linalg.norm(n, axis=-1, keepdims=True)
     ok &= norm[..., 0] > 1e-12
-    ray = points / np.maximum(np.linalg.norm(points, axis=-1, keepdims=True), 1e-12)
-    return np.where(ok[..., None], n / np.maximum(norm, 1e-12), -ray)
+    return n / np.maximum(norm, 1e-12), ok
 
 
 def refine(g: Gaussians, rgb, K, w2c, cfg: ReconstructConfig, progress: Progress | None = None) -> list[float]:

@@ -44,6 +44,11 @@ def tilt(tmp_path_factory):
     return _scene(tmp_path_factory, "tilt", frames=16, trajectory="tilt", seed=5)
 
 
+@pytest.fixture(scope="module")
+def box(tmp_path_factory):
+    return _scene(tmp_path_factory, "box", frames=17, shape="box", seed=3)
+
+
 def _given(K):
     return (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
 
@@ -61,12 +66,13 @@ def dolly_rec(dolly):
                        ReconstructConfig(intrinsics=_given(K), refine_steps=0))
 
 
-@pytest.mark.parametrize("scene, a, b", [("dolly", 0, 16), ("tilt", 0, 15)])
+@pytest.mark.parametrize("scene, a, b", [("dolly", 0, 16), ("tilt", 0, 15), ("box", 0, 16)])
 def test_pose_depth_and_surface_match_the_truth(scene, a, b, request):
     path = request.getfixturevalue(scene)
     tf, frames, K, c2w_true = _truth_pair(path, a, b)
     rec = request.getfixturevalue("dolly_rec") if scene == "dolly" else reconstruct(
         path / frames[0]["file_path"], path / frames[1]["file_path"], ReconstructConfig(intrinsics=_given(K), refine_steps=0))
+    assert rec.info["pipe"]["shape"] == ("box" if scene == "box" else "cylinder")
     R_true, t_true = relative_from_poses(*[c2w_gl_to_w2c_cv(m) for m in c2w_true])
     R, t = relative_from_poses(*rec.w2c)
     assert rotation_error_deg(R, R_true) < 1.0
@@ -251,6 +257,45 @@ def test_pipe_fit_recovers_a_known_cylinder():
     rel = X - pipe.point
     dist = np.linalg.norm(rel - (rel @ pipe.direction)[..., None] * pipe.direction, axis=-1)
     np.testing.assert_allclose(dist, pipe.radius, rtol=1e-9)
+
+
+def test_box_fit_recovers_a_known_box_and_bounds_its_unseen_side():
+    rng = np.random.default_rng(1)
+    axis = np.array([0.05, 0.08, 1.0]) / np.linalg.norm([0.05, 0.08, 1.0])
+    roll = np.radians(6.0)                                             # the box's up, turned from the image's up
+    up0 = np.array([0.0, -1.0, 0.0]) - (np.array([0.0, -1.0, 0.0]) @ axis) * axis
+    up0 /= np.linalg.norm(up0)
+    across0 = np.cross(up0, axis)
+    across = np.cos(roll) * across0 + np.sin(roll) * up0
+    up = np.cross(axis, across)
+    centre, hw, hh = 0.3 * across - 0.2 * up, 1.4, 0.9                   # the camera is off the middle
+    along = rng.uniform(0.5, 9.0, 1500)
+    # Points on the wall at -across, the floor and the ceiling; none on the one at +across (too dark).
+    side = rng.integers(0, 3, 1500)
+    u = rng.uniform(-1, 1, 1500)
+    x = np.select([side == 0, side == 1, side == 2], [np.full(1500, -hw), u * hw, u * hw])
+    y = np.select([side == 0, side == 1, side == 2], [u * hh, np.full(1500, -hh), np.full(1500, hh)])
+    pts = centre + np.outer(along, axis) + np.outer(x, across) + np.outer(y, up)
+    pts[:60] = rng.uniform(-0.5, 0.5, (60, 3)) + [0, 0, 4]              # outliers (a pole, debris)
+    normals = np.select([(side == k)[:, None] for k in range(3)], [across, up, -up])
+    normals = normals + rng.normal(0, 0.05, normals.shape)             # as noisy as depth differences give
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    assert abs(abs(dense.axis_from_normals(normals, np.array([0, 0, 1.0])) @ axis) - 1) < 1e-3
+    box = dense.fit_box(pts, normals, np.array([0, 0, 1.0]))
+    assert abs(abs(box.direction @ axis) - 1) < 1e-4
+    assert abs(box.half_height - hh) < 0.01 and box.observed == (True, False, True, True)
+    assert np.linalg.norm(np.cross(box.direction, box.point - centre)) < 0.01 + abs(box.half_width - hw)
+    assert box.residual < 0.01 and box.inliers > 0.9
+    # Its depth map: a pixel with a depth lies on an observed side; pixels towards the unseen side get none.
+    K = np.array([[200.0, 0, 79.5], [0, 200, 59.5], [0, 0, 1]])
+    depth = box.depth(K, (120, 160))
+    X = dense.pixel_rays(K, (120, 160)) * depth[..., None]
+    rel = X - centre
+    on = np.minimum.reduce([np.abs(rel @ across + hw), np.abs(np.abs(rel @ up) - hh)])
+    seen = (depth > 0) & (depth < 9.0)                                    # as far along as the points reach
+    assert np.all(on[seen] < 0.02), np.sort(on[seen])[-5:]
+    unseen, seen_col = (-1, 0) if across[0] > 0 else (0, -1)           # image columns towards +across, -across
+    assert (depth[:, unseen] == 0).mean() > 0.5 and (depth[:, seen_col] > 0).all()
 
 
 def test_features_are_carried_into_the_gaussians_and_cancel_stops_the_work(dolly, tmp_path):
