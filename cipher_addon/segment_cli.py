@@ -31,6 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resolution", help=f"WxH of the generated frames (default {d.resolution})")
     parser.add_argument("--heldout", type=int, help=f"held-out Workbench scenes (default {d.heldout_scenes})")
     parser.add_argument("--cycles", type=int, help=f"held-out Cycles scenes (default {d.cycles_scenes})")
+    parser.add_argument("--val", type=int, help=f"validation scenes for the logit calibration (default "
+                                                f"{d.val_scenes}; 0 = none)")
     parser.add_argument("--defect-scenes", type=int,
                         help=f"held-out scenes reconstructed for the 3D defect scores (default {d.defect_scenes})")
     parser.add_argument("--threads", type=int, help=f"torch threads (default {d.threads})")
@@ -46,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
 
     given = {"scenes": args.scenes, "frames": args.frames, "epochs": args.epochs, "minutes": args.minutes,
              "seed": args.seed, "resolution": args.resolution, "heldout_scenes": args.heldout,
-             "cycles_scenes": args.cycles, "defect_scenes": args.defect_scenes, "threads": args.threads}
+             "cycles_scenes": args.cycles, "val_scenes": args.val, "defect_scenes": args.defect_scenes, "threads": args.threads}
     given = {k: v for k, v in given.items() if v is not None}
     cfg = quick_config(**given) if args.quick else TrainConfig(**given)
     result = train(args.out, cfg, progress=None if args.quiet else ProgressBar(), overwrite=args.overwrite)

@@ -1,7 +1,8 @@
 """Training and held-out evaluation of the segmenter (``cipher train-segmenter``).
 
-Data: scenes made by the generator (``synth``), Workbench engine, realistic camera preset, pinhole images and their
-exact label masks. Scene k of a split uses seed ``SEED_BASE[split] + k``; every other setting of the scene is
+Data: scenes made by the generator (``synth``), realistic camera preset, pinhole images and their exact label
+masks; three training scenes in four are rendered by Workbench (the fast mode), one in four by Cycles (k % 8 in
+1, 6), so that the network sees path-traced light too. Scene k of a split uses seed ``SEED_BASE[split] + k``; every other setting of the scene is
 drawn from ``numpy.random.default_rng(seed)`` by ``scene_overrides`` (recipe below), so a scene is the same
 wherever it is generated:
 - shape circular / box alternating (k even / odd), path dolly / pan / tilt (``PATHS``, cycling every two
@@ -14,18 +15,22 @@ wherever it is generated:
 - frames 1/3 s apart (``fps`` 3) so one scene gives views that differ, with the shutter shortened to 0.15 of the
   frame time so the exposure and therefore the motion blur are the realistic preset's at its 10 fps (50 ms).
 
-Splits (seed ranges): ``train`` 10000+k; ``heldout`` 20000+k (other seeds, hence other sizes, materials, defect
+Splits (seed ranges): ``train`` 10000+k; ``val`` 50000+k (the training recipe, other seeds: the per-class logit
+offsets are calibrated on it); ``heldout`` 20000+k (other seeds, hence other sizes, materials, defect
 layouts and lighting, and shape-path pairs in another order); ``cycles`` 30000+k (the held-out recipe rendered by
 Cycles, to measure the gap between the render engines); ``defects3d`` 40000+k: 17-frame dolly or tilt videos at
-the realistic preset's own 10 fps, reconstructed from the pair (0, 16) to score the 3D defect list.
+the realistic preset's own 10 fps, reconstructed from the pair that CIPHER's selection picks (as ``cipher run``
+would) to score the 3D defect list.
 
-Training: cross-entropy weighted per class by ``class_weights`` (inverse square root of the class's pixel
-frequency in the training set, normalised to a mean weight of 1 over the pixels, clipped to [0.05, 30]); AdamW
-with a one-cycle schedule; augmentations: horizontal flips, gamma, brightness, per-channel gain, Gaussian noise,
+Training: cross-entropy weighted per class by ``class_weights`` (the class's pixel frequency in the training set
+to the power -``weight_power``, normalised to a mean weight of 1 over the pixels, clipped to [0.05, 30]) plus
+``jaccard`` x ``soft_jaccard_loss``; AdamW with a one-cycle schedule; augmentations: horizontal flips, gamma, brightness, per-channel gain, Gaussian noise,
 occasional blur, and a random crop of ``crop_width`` columns (full height: the floor stays at the bottom).
 Reproducible: ``torch.manual_seed(seed)`` before the weights are made, and the order and augmentations of epoch e
 from ``numpy.random.default_rng([seed, e])``. After every epoch (and on Ctrl-C) the state is saved atomically in
-``checkpoint.pt``; the same command resumes from it.
+``checkpoint.pt``; the same command resumes from it. Afterwards ``calibrate_offsets`` picks per-class logit
+offsets that maximise the validation mIoU (a loss weighted for rare classes over-predicts them, which costs IoU)
+and adds them to the head's bias.
 
 Held-out scores (``evaluate_2d``): a confusion matrix summed over every pixel of every held-out frame; per class
 IoU = TP / (TP + FP + FN); the headline mIoU is the mean over the classes present in the held-out truth except
@@ -51,7 +56,7 @@ from .errors import ConfigError, OutputExistsError
 from .progress import Progress, report
 from .segmenter import CLASS_NAMES, DEFECT_CLASSES, NUM_CLASSES, SegmenterNet, parameter_count, save_weights
 
-SEED_BASE = {"train": 10000, "heldout": 20000, "cycles": 30000, "defects3d": 40000}
+SEED_BASE = {"train": 10000, "heldout": 20000, "cycles": 30000, "defects3d": 40000, "val": 50000}
 PATHS = ("dolly", "pan", "tilt")
 MIN_INSTANCE_PX = 20
 DEFORMATION = CLASS_NAMES.index("deformation")
@@ -59,11 +64,11 @@ DEFORMATION = CLASS_NAMES.index("deformation")
 
 @dataclass
 class TrainConfig:
-    scenes: int = 60
-    """training scenes (seeds 10000 ...)"""
+    scenes: int = 64
+    """training scenes (seeds 10000 ...; one in four rendered by Cycles)"""
     frames: int = 8
     """frames per training scene"""
-    epochs: int = 28
+    epochs: int = 36
     """passes over the training frames"""
     minutes: float | None = None
     """stop training after this many minutes (the schedule is not shortened: the card says it stopped early)"""
@@ -76,10 +81,18 @@ class TrainConfig:
     weight_decay: float = 1e-4
     crop_width: int = 128
     """training crops: this many columns (full height); 0 = whole frames"""
+    weight_power: float = 0.5
+    """cross-entropy class weights: pixel frequency to the power -weight_power (0 = unweighted)"""
+    jaccard: float = 0.5
+    """weight of the soft-Jaccard (IoU) term added to the cross-entropy (0 = cross-entropy only)"""
+    val_scenes: int = 16
+    """validation scenes of the training recipe (seeds 50000+) on which the per-class logit offsets are
+    calibrated (0 = no calibration)"""
+    val_frames: int = 4
     heldout_scenes: int = 6
     heldout_frames: int = 5
-    cycles_scenes: int = 2
-    cycles_frames: int = 3
+    cycles_scenes: int = 4
+    cycles_frames: int = 4
     defect_scenes: int = 8
     """reconstructed held-out scenes for the 3D defect scores (0 = none)"""
     threads: int = 1
@@ -97,12 +110,15 @@ class TrainConfig:
             raise ConfigError(f"threads must be at least 1, got {self.threads}")
         if self.minutes is not None and self.minutes <= 0:
             raise ConfigError(f"minutes must be positive, got {self.minutes}")
+        for name in ("weight_power", "jaccard", "val_scenes"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must not be negative, got {getattr(self, name)}")
         if not self.lr > 0:
             raise ConfigError(f"lr must be positive, got {self.lr}")
 
 
 QUICK = dict(scenes=2, frames=3, epochs=2, resolution="128x72", crop_width=0, heldout_scenes=1, heldout_frames=2,
-             cycles_scenes=0, defect_scenes=0, batch=4)
+             cycles_scenes=0, defect_scenes=0, val_scenes=1, val_frames=2, batch=4)
 
 
 def quick_config(**overrides) -> TrainConfig:
@@ -116,7 +132,7 @@ def scene_overrides(split: str, k: int, resolution: str, frames: int) -> dict:
         raise ConfigError(f"split must be one of {', '.join(SEED_BASE)}, got {split!r}")
     seed = SEED_BASE[split] + k
     rng = np.random.default_rng(seed)
-    shift = {"train": 0, "heldout": 1, "cycles": 2, "defects3d": 0}[split]
+    shift = {"train": 0, "val": 0, "heldout": 1, "cycles": 2, "defects3d": 0}[split]
     shape = ("circular", "box")[k % 2]
     path = PATHS[(k // 2 + shift) % 3]
     o = dict(seed=seed, shape=shape, trajectory=path, resolution=resolution, frames=frames, engine="workbench",
@@ -134,7 +150,9 @@ def scene_overrides(split: str, k: int, resolution: str, frames: int) -> dict:
                  poles=int(rng.integers(1, 4)))
     else:
         o.update(fps=3.0)
-    if split == "cycles":
+    # Cycles renders all of the "cycles" split and, so that the network learns path-traced light too, one
+    # training (and validation) scene in four: k % 8 in (1, 6) gives both shapes and, over 24 scenes, all paths.
+    if split == "cycles" or (split in ("train", "val") and k % 8 in (1, 6)):
         o.update(engine="cycles")
     return o
 
@@ -189,12 +207,12 @@ def load_frames(paths: list[Path], with_instances: bool = False):
     return (*out, np.array(scene))
 
 
-def class_weights(labels: np.ndarray, n: int = NUM_CLASSES) -> np.ndarray:
-    """(n,) float32 loss weight per class: 1/sqrt(pixel frequency), normalised so the mean weight over the
+def class_weights(labels: np.ndarray, n: int = NUM_CLASSES, power: float = 0.5) -> np.ndarray:
+    """(n,) float32 loss weight per class: pixel frequency ** -power, normalised so the mean weight over the
     pixels is 1, clipped to [0.05, 30]; 1 for classes absent from ``labels``."""
     counts = np.bincount(labels.ravel(), minlength=n)[:n].astype(np.float64)
     freq = counts / counts.sum()
-    w = np.where(freq > 0, 1 / np.sqrt(np.maximum(freq, 1e-12)), 0.0)
+    w = np.where(freq > 0, np.maximum(freq, 1e-12) ** -power, 0.0)
     w /= (freq * w).sum()
     return np.where(freq > 0, np.clip(w, 0.05, 30.0), 1.0).astype(np.float32)
 
@@ -231,22 +249,39 @@ def batch_tensors(images, labels):
     return x, y
 
 
-def train_step(model, optimiser, x, y, weights) -> float:
-    """One optimisation step on a batch -> the loss (weighted cross-entropy)."""
+def soft_jaccard_loss(logits, y):
+    """1 - mean soft IoU over the classes present in the batch's truth: (B, C, H, W) logits, (B, H, W) labels
+    (-100 ignored) -> scalar tensor. Soft IoU of class c: sum(p_c t_c) / sum(p_c + t_c - p_c t_c) with p the
+    softmax and t the one-hot truth, so the loss falls as the IoU that is scored rises."""
+    import torch
+
+    valid = (y >= 0).unsqueeze(1)
+    p = torch.softmax(logits, 1) * valid
+    t = torch.nn.functional.one_hot(y.clamp(min=0), logits.shape[1]).permute(0, 3, 1, 2) * valid
+    inter = (p * t).sum((0, 2, 3))
+    union = (p + t).sum((0, 2, 3)) - inter
+    present = t.sum((0, 2, 3)) > 0
+    return 1 - (inter[present] / union[present].clamp(min=1e-6)).mean()
+
+
+def train_step(model, optimiser, x, y, weights, jaccard: float = 0.0) -> float:
+    """One optimisation step on a batch -> the loss (weighted cross-entropy + jaccard * soft-Jaccard loss)."""
     import torch
 
     model.train()
     optimiser.zero_grad()
     logits, _ = model(x)
     loss = torch.nn.functional.cross_entropy(logits, y, weight=weights, ignore_index=-100)
+    if jaccard:
+        loss = loss + jaccard * soft_jaccard_loss(logits, y)
     loss.backward()
     optimiser.step()
     return float(loss.detach())
 
 
 # ------------------------------------------------------------------------------------------------ evaluation
-def predict(model, images: np.ndarray, batch: int = 4) -> np.ndarray:
-    """(N, H, W, 3) uint8 -> (N, H, W) uint8 labels."""
+def predict_logits(model, images: np.ndarray, batch: int = 4) -> np.ndarray:
+    """(N, H, W, 3) uint8 -> (N, classes, H, W) float32 logits."""
     import torch
 
     from .segmenter import to_input
@@ -256,8 +291,39 @@ def predict(model, images: np.ndarray, batch: int = 4) -> np.ndarray:
         for i in range(0, len(images), batch):
             x, (h, w) = to_input(images[i:i + batch])
             logits, _ = model(x)
-            out.append(logits[:, :, :h, :w].argmax(1).numpy().astype(np.uint8))
+            out.append(logits[:, :, :h, :w].numpy())
     return np.concatenate(out)
+
+
+def predict(model, images: np.ndarray, batch: int = 4) -> np.ndarray:
+    """(N, H, W, 3) uint8 -> (N, H, W) uint8 labels."""
+    return predict_logits(model, images, batch).argmax(1).astype(np.uint8)
+
+
+def _miou_with_offsets(logits: np.ndarray, labels: np.ndarray, offsets: np.ndarray) -> float:
+    return scores_2d((logits + offsets[None, :, None, None]).argmax(1).astype(np.uint8), labels)["miou"] or 0.0
+
+
+def calibrate_offsets(logits: np.ndarray, labels: np.ndarray, steps=np.arange(-3.0, 3.01, 0.25),
+                      rounds: int = 3) -> tuple[np.ndarray, float, float]:
+    """Per-class logit offsets that maximise the mIoU (as ``scores_2d``) of (N, C, H, W) logits against
+    (N, H, W) labels: coordinate ascent, each class in turn over ``steps``, until a round changes nothing
+    (at most ``rounds``). A class weight that suits the loss over-predicts rare classes for the IoU; the offsets
+    undo that. -> (offsets (C,) float32, mIoU before, mIoU after)."""
+    offsets = np.zeros(logits.shape[1], np.float32)
+    before = best = _miou_with_offsets(logits, labels, offsets)
+    for _ in range(rounds):
+        changed = False
+        for c in range(logits.shape[1]):
+            for step in steps:
+                trial = offsets.copy()
+                trial[c] = step
+                m = _miou_with_offsets(logits, labels, trial)
+                if m > best + 1e-4:
+                    best, offsets, changed = m, trial, True
+        if not changed:
+            break
+    return offsets, before, best
 
 
 def scores_2d(pred: np.ndarray, labels: np.ndarray, instances: np.ndarray | None = None) -> dict:
@@ -307,14 +373,18 @@ def evaluate_2d(model, paths: list[Path]) -> dict:
 
 
 def evaluate_3d(model, paths: list[Path], progress: Progress | None = None) -> dict:
-    """Reconstruct frames (0, 16) of each dataset, segment, fuse and list the defects -> defect precision and
-    recall per type (true defects visible with >= MIN_INSTANCE_PX pixels in either frame), 3D label accuracy."""
+    """For each dataset, the pair ``cipher run`` would take (``select_pair`` on its images), reconstructed,
+    segmented, fused and its defects listed -> defect precision and recall per type (true defects visible with
+    >= MIN_INSTANCE_PX pixels in either frame), 3D label accuracy."""
     import cv2
 
     from .align import align_two_cameras
     from .cameras import read_cameras
+    from .errors import InputError
+    from .frames import open_source
     from .ply import read_points
     from .reconstruct import ReconstructConfig, reconstruct
+    from .selection import select_pair
     from .segmenter import segment
     from .semantics import defect_scores, defects, fuse_views, gaussian_origins, label_accuracy_3d
     from .two_view import ReconstructionError
@@ -326,7 +396,11 @@ def evaluate_3d(model, paths: list[Path], progress: Progress | None = None) -> d
         path = Path(path)
         tf = json.loads((path / "transforms.json").read_text())
         scene = json.loads((path / "scene.json").read_text())
-        a, b = 0, 16
+        try:
+            a, b = select_pair(open_source(path / "images")).pair
+        except InputError as e:
+            rows.append({"scene": path.name, "error": str(e)})
+            continue
         names = [tf["frames"][i]["file_path"] for i in (a, b)]
         rgb = [cv2.imread(str(path / nm), cv2.IMREAD_COLOR)[..., ::-1].copy() for nm in names]
         clock = time.perf_counter()
@@ -336,7 +410,7 @@ def evaluate_3d(model, paths: list[Path], progress: Progress | None = None) -> d
                                                                 refine_steps=0),
                               features=tuple(np.concatenate(s, -1) for s in seg))
         except ReconstructionError as e:
-            rows.append({"scene": path.name, "error": str(e)})
+            rows.append({"scene": path.name, "pair": [a, b], "error": str(e)})
             continue
         cams = read_cameras(path / "transforms.json")
         sim = align_two_cameras(rec.c2w_gl[0], rec.c2w_gl[1], cams[a].c2w, cams[b].c2w)
@@ -361,7 +435,7 @@ def evaluate_3d(model, paths: list[Path], progress: Progress | None = None) -> d
             if m["instance"] in visible:
                 totals[m["type"]]["matched_visible"] += 1
             errors.append(m)
-        rows.append({"scene": path.name, "label_accuracy_3d": acc, "defects_found": len(found),
+        rows.append({"scene": path.name, "pair": [a, b], "label_accuracy_3d": acc, "defects_found": len(found),
                      "per_type": sc["per_type"], "seconds": time.perf_counter() - clock})
     report(progress, "3D defects", len(paths), len(paths))
     per_type = {k: {"found": v["found"], "true_visible": v["true"],
@@ -386,7 +460,8 @@ def _save_checkpoint(path: Path, model, optimiser, scheduler, epoch: int, log: l
 
 
 def _fingerprint(cfg: TrainConfig) -> dict:
-    keep = ("scenes", "frames", "epochs", "seed", "resolution", "batch", "lr", "weight_decay", "crop_width")
+    keep = ("scenes", "frames", "epochs", "seed", "resolution", "batch", "lr", "weight_decay", "crop_width",
+            "weight_power", "jaccard")
     return {k: getattr(cfg, k) for k in keep}
 
 
@@ -417,7 +492,7 @@ def train(out: str | Path, cfg: TrainConfig | None = None, progress: Progress | 
     if made:
         timings["generate_train_s"] = timings.get("generate_train_s", 0.0) + time.perf_counter() - clock
     images, labels, _ = load_frames(train_paths)
-    weights = class_weights(labels)
+    weights = class_weights(labels, power=cfg.weight_power)
 
     fingerprint = _fingerprint(cfg)
     ckpt_path = out / "checkpoint.pt"
@@ -456,7 +531,7 @@ def train(out: str | Path, cfg: TrainConfig | None = None, progress: Progress | 
             idx = order[s * cfg.batch:(s + 1) * cfg.batch]
             samples = [augment(images[i], labels[i], rng, cfg.crop_width) for i in idx]
             x, y = batch_tensors([a for a, _ in samples], [b for _, b in samples])
-            losses.append(train_step(model, optimiser, x, y, w))
+            losses.append(train_step(model, optimiser, x, y, w, cfg.jaccard))
             scheduler.step()
         report(progress, f"epoch {epoch + 1}/{cfg.epochs}", steps_per_epoch, steps_per_epoch)
         log.append({"epoch": epoch + 1, "loss": float(np.mean(losses)), "seconds": time.perf_counter() - clock})
@@ -469,6 +544,16 @@ def train(out: str | Path, cfg: TrainConfig | None = None, progress: Progress | 
         timings["epochs_timed"] = timings.get("epochs_timed", 0) + epoch_done
     atomic.write_json(timings_path, timings)
     model.eval()
+    clock = time.perf_counter()
+    calibration = None
+    if cfg.val_scenes:
+        val = generate_scenes(data, "val", cfg.val_scenes, cfg.resolution, cfg.val_frames, progress)
+        val_images, val_labels, _ = load_frames(val)
+        offsets, before, after = calibrate_offsets(predict_logits(model, val_images), val_labels)
+        with torch.no_grad():
+            model.head.bias += torch.from_numpy(offsets)
+        calibration = {"offsets": offsets.tolist(), "val_miou_before": before, "val_miou_after": after}
+    timings["calibrate_s"] = time.perf_counter() - clock
     weights_path = save_weights(model, out / "segmenter.pt")
 
     clock = time.perf_counter()
@@ -488,11 +573,13 @@ def train(out: str | Path, cfg: TrainConfig | None = None, progress: Progress | 
     atomic.write_json(timings_path, timings)
 
     record = {"config": asdict(cfg), "parameters": parameter_count(model), "class_weights": weights.tolist(),
+              "calibration": calibration,
               "evaluated": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "training_frames": int(len(images)), "log": log, "stopped_early": stopped_early,
               "timings_s": timings, "metrics": metrics, "software": _software(),
               "scenes": {split: [scene_overrides(split, k, cfg.resolution, n) for k in range(count)]
                          for split, count, n in (("train", cfg.scenes, cfg.frames),
+                                                 ("val", cfg.val_scenes, cfg.val_frames),
                                                  ("heldout", cfg.heldout_scenes, cfg.heldout_frames),
                                                  ("cycles", cfg.cycles_scenes, cfg.cycles_frames),
                                                  ("defects3d", cfg.defect_scenes, 17))}}
@@ -512,6 +599,17 @@ def _f(v, digits=3) -> str:
     return "n/a" if v is None else f"{v:.{digits}f}"
 
 
+def _calibration_lines(calibration: dict | None, cfg: dict) -> list[str]:
+    if not calibration:
+        return ["- No logit calibration."]
+    return [f"- Calibration: per-class offsets added to the logits (folded into the head's bias), chosen by "
+            f"coordinate ascent on the mIoU of {cfg['val_scenes']} validation scenes x {cfg['val_frames']} frames of "
+            f"the training recipe (seeds {SEED_BASE['val']}+, one in four Cycles; not the held-out scenes): "
+            + ", ".join(f"{n} {o:+.2f}" for n, o in zip(CLASS_NAMES, calibration["offsets"]))
+            + f"; validation mIoU {calibration['val_miou_before']:.3f} before, {calibration['val_miou_after']:.3f} "
+              "after."]
+
+
 def model_card(record: dict) -> str:
     """The model card (markdown) of a training record (``training.json``)."""
     cfg, m, t = record["config"], record["metrics"], record["timings_s"]
@@ -521,9 +619,10 @@ def model_card(record: dict) -> str:
              "`cipher train-segmenter`. Classes: " + ", ".join(f"{i} {n}" for i, n in enumerate(CLASS_NAMES)) + ".",
              "", "## Training data", "",
              f"- {cfg['scenes']} scenes x {cfg['frames']} frames = {record['training_frames']} frames at "
-             f"{cfg['resolution']}, seeds {SEED_BASE['train']}-{SEED_BASE['train'] + cfg['scenes'] - 1}; Workbench "
-             "engine (fast mode: flat albedo per label with procedural stains, direct lamp light), realistic camera "
-             "preset (noise, vignetting, motion blur, particles), pinhole images.",
+             f"{cfg['resolution']}, seeds {SEED_BASE['train']}-{SEED_BASE['train'] + cfg['scenes'] - 1}; three "
+             "scenes in four rendered by Workbench (fast mode: flat albedo per label with procedural stains, direct "
+             "lamp light), one in four (k % 8 in 1, 6) path traced by Cycles with the generator's default settings; "
+             "realistic camera preset (noise, vignetting, motion blur, particles), pinhole images.",
              "- Recipe per scene (`scene_overrides` in `cipher_addon/core/train_segmenter.py`): circular / box "
              "alternating, dolly / pan / tilt cycling, 2-4 corrosion patches and 1-3 poles (none in one scene of "
              "eight each), 0-2 dents, 0-3 debris, start 1-12 m, lamp 25-80 W, uneven light in half, 0-2 hanging "
@@ -533,10 +632,15 @@ def model_card(record: dict) -> str:
              f"{cfg['weight_decay']}) with a one-cycle schedule, seed {cfg['seed']}; crops of "
              f"{cfg['crop_width'] or 'all'} columns at full height; augmentations: horizontal flip, gamma 0.7-1.4, "
              "brightness 0.6-1.5, per-channel gain 0.92-1.08, Gaussian noise up to 0.03, blur in a fifth.",
-             "- Loss: cross-entropy with class weights (1/sqrt of pixel frequency, normalised, clipped to "
-             "[0.05, 30]): " + ", ".join(f"{n} {w:.2f}" for n, w in zip(CLASS_NAMES, record["class_weights"])) + ".",
+             f"- Loss: cross-entropy with class weights (pixel frequency to the power -{cfg['weight_power']}, "
+             "normalised, clipped to [0.05, 30]): " + ", ".join(
+                 f"{n} {w:.2f}" for n, w in zip(CLASS_NAMES, record["class_weights"])) +
+             f"; plus {cfg['jaccard']} x a soft-Jaccard loss (1 - mean soft IoU over the classes in the batch), "
+             "which optimises what the scores measure.",
+             *_calibration_lines(record.get("calibration"), cfg),
              f"- Timings: generating the training scenes {t.get('generate_train_s', 0):.0f} s, training "
-             f"{t.get('train_s', 0):.0f} s ({t.get('epochs_timed', 0)} epochs); the latest evaluation: 2D "
+             f"{t.get('train_s', 0):.0f} s ({t.get('epochs_timed', 0)} epochs), calibration "
+             f"{t.get('calibrate_s', 0):.0f} s; the latest evaluation: 2D "
              f"{t.get('evaluate_2d_s', 0):.0f} s, 3D {t.get('evaluate_3d_s', 0):.0f} s (held-out scenes generated "
              "before are reused); on "
              f"{record['software']['machine']} ({record['software']['threads']} torch thread(s), a 2-core CPU shared "
@@ -585,7 +689,10 @@ def model_card(record: dict) -> str:
     if d3:
         lines += ["", "## Defects in 3D (held-out reconstructions)", "",
                   f"{cfg['defect_scenes']} scenes (seeds {SEED_BASE['defects3d']}+, dolly and tilt, 17 frames at the "
-                  "realistic preset's 10 fps), frames 0 and 16 reconstructed (true intrinsics, no refinement), both "
+                  "realistic preset's 10 fps); in each, the pair CIPHER's selection chooses ("
+                  + ", ".join(f"{r['scene']} {r['pair'][0]}-{r['pair'][1]}" for r in d3.get("per_scene", [])
+                              if "pair" in r) +
+                  ") reconstructed (true intrinsics, no refinement), both frames "
                   "segmented, fused, clustered (`semantics.defects`) and scored with `semantics.defect_scores` "
                   "(same type within 0.3 m along the axis and 1 h of the true defect's extent; recall over the true "
                   f"defects with at least {MIN_INSTANCE_PX} pixels in either frame). The clustering's two rules (a "
@@ -603,7 +710,9 @@ def model_card(record: dict) -> str:
     lines += ["", "## Limitations", "",
               "- Trained on generated culverts only. On real footage the domain gap is **unmeasured** (no ground "
               "truth): `cipher segment` shows what it does on real frames, nothing more.",
-              "- Workbench frames have flat, label-coloured albedo; the Cycles column measures how much of it "
-              "survives path-traced light.",
+              "- Workbench frames have flat, label-coloured albedo; a quarter of the training scenes are path "
+              "traced, and the Cycles column measures what remains of the gap between the engines.",
+              "- Joints are grooves 3 cm wide: 1-3 pixels near the camera at 256x144, less than a pixel (and a dotted "
+              "line in the truth) further away, which bounds their IoU.",
               "- Deformation has no colour of its own; the network sees it only through shading.", ""]
     return "\n".join(lines)

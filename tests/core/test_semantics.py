@@ -93,9 +93,48 @@ def test_training_step_runs_and_learns(tmp_path, one_thread):
         fresh = [T.augment(images[i], labels[i], rng) for i in range(4)]
         assert np.isfinite(T.train_step(model, opt, *T.batch_tensors(*zip(*fresh)), w))
     fixed = T.batch_tensors([im.astype(np.float32) / 255 for im in images], [lb.astype(np.int64) for lb in labels])
-    losses = [T.train_step(model, opt, *fixed, w) for _ in range(6)]
+    losses = [T.train_step(model, opt, *fixed, w, jaccard=1.0) for _ in range(6)]
     assert np.isfinite(losses).all()
     assert losses[-1] < losses[0]
+
+
+def soft_iou_reference(probs, labels, c):
+    """Soft IoU of class c written pixel by pixel (labels < 0 ignored)."""
+    inter = union = 0.0
+    for b, i, j in np.ndindex(*labels.shape):
+        if labels[b, i, j] < 0:
+            continue
+        p, t = float(probs[b, c, i, j]), float(labels[b, i, j] == c)
+        inter += p * t
+        union += p + t - p * t
+    return inter / union
+
+
+def test_soft_jaccard_loss_against_a_per_pixel_reference():
+    g = torch.Generator().manual_seed(1)
+    logits = torch.randn(2, 4, 5, 6, generator=g)
+    y = torch.randint(0, 3, (2, 5, 6), generator=g)                                 # class 3 absent: not scored
+    y[0, 0, :3] = -100
+    probs = torch.softmax(logits, 1).numpy()
+    expected = 1 - np.mean([soft_iou_reference(probs, y.numpy(), c) for c in range(3)])
+    assert float(T.soft_jaccard_loss(logits, y)) == pytest.approx(expected, abs=1e-6)
+    sure = torch.nn.functional.one_hot(y.clamp(min=0), 4).permute(0, 3, 1, 2).float() * 40
+    assert float(T.soft_jaccard_loss(sure, y)) < 1e-6                               # certain and right: no loss
+
+
+def test_calibrated_offsets_undo_a_biased_class():
+    rng = np.random.default_rng(2)
+    labels = rng.integers(0, 4, (3, 20, 30)).astype(np.uint8)
+    labels[:, :, :4] = 0
+    logits = 2.0 * np.eye(4, dtype=np.float32)[labels].transpose(0, 3, 1, 2)
+    logits += rng.normal(0, 0.8, logits.shape).astype(np.float32)
+    logits[:, 2] -= 2.5                                                              # class 2 under-predicted
+    offsets, before, after = T.calibrate_offsets(logits, labels)
+    assert before == pytest.approx(T.scores_2d(logits.argmax(1).astype(np.uint8), labels)["miou"])
+    assert after > before + 0.1
+    assert offsets[2] - np.median(np.delete(offsets, 2)) >= 1.5                      # it found the class's bias
+    shifted = (logits + offsets[None, :, None, None]).argmax(1).astype(np.uint8)
+    assert T.scores_2d(shifted, labels)["miou"] == pytest.approx(after)
 
 
 def test_scene_recipe_is_documented_and_seeded():
@@ -106,6 +145,12 @@ def test_scene_recipe_is_documented_and_seeded():
     train = [T.scene_overrides("train", k, "256x144", 8)["seed"] for k in range(100)]
     assert not set(held) & set(train)
     assert T.scene_overrides("cycles", 0, "256x144", 3)["engine"] == "cycles"
+    engines = [T.scene_overrides("train", k, "256x144", 8)["engine"] for k in range(64)]
+    assert engines.count("cycles") == 16                                             # one training scene in four
+    cyc = [T.scene_overrides("train", k, "256x144", 8) for k in range(24) if engines[k] == "cycles"]
+    assert {o["shape"] for o in cyc} == {"circular", "box"} and {o["trajectory"] for o in cyc} == set(T.PATHS)
+    val = [T.scene_overrides("val", k, "256x144", 4)["seed"] for k in range(16)]
+    assert not set(val) & set(train) and not set(val) & set(held)
     with pytest.raises(T.ConfigError):
         T.scene_overrides("test", 0, "256x144", 3)
 
