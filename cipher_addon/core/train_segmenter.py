@@ -93,7 +93,7 @@ class TrainConfig:
     heldout_frames: int = 5
     cycles_scenes: int = 4
     cycles_frames: int = 4
-    defect_scenes: int = 8
+    defect_scenes: int = 16
     """reconstructed held-out scenes for the 3D defect scores (0 = none)"""
     threads: int = 1
     """torch threads (on a shared machine one thread is several times faster than two fighting for cores)"""
