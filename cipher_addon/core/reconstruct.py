@@ -10,9 +10,10 @@ Steps (``reconstruct``):
 4. The pipe is fitted again to the verified pixels of both views (many more points than the sparse matches, on
    more of the walls, and with normals): a cylinder or a box culvert, whichever fits closer. In a pipe, pixels
    without a verified depth take its depth corrected by the verified pixels nearby (confidence 0); a box side
-   without verified pixels on it is only a bound, and gets none. One Gaussian per pixel with a depth, in both views; where both views hold a point, a verified
-   pixel beats an unverified one, then the view that sees it closer (the finer footprint) keeps it. Colour from the pixel, opacity from the confidence, scales from the pixel's
-   footprint on the local surface (thin along its normal), rotation from the normal.
+   without verified pixels on it is only a bound, and gets none. One Gaussian per pixel with a depth, in both
+   views; where both views hold a point, a verified pixel beats an unverified one, then the view that sees it
+   closer (the finer footprint) keeps it. Colour from the pixel, opacity from the confidence, scales from the
+   pixel's footprint on the local surface (thin along its normal), rotation from the normal.
 5. Optional refinement of colours, opacities and positions against the two frames with the renderer.
 
 The world is the reconstruction frame of ``conventions`` (camera A at the origin, baseline 1).
@@ -234,8 +235,8 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
 
 
 def _priors(points, K, R, t, shape):
-    """Starting depth maps of both views: a cylinder fitted to the sparse points where one fits (the sweep
-    searches around it: a box culvert does with it), else a plane at the median depth."""
+    """Starting depth maps of both views: a cylinder fitted to the sparse points where one fits, else a plane at
+    the median depth (box culverts start from the cylinder too: the sweep searches around its start)."""
     pipe = _fit_culvert(points, [-R.T @ t, np.array([0.0, 0.0, 1.0])])
     if pipe is not None:
         return _pipe_priors(pipe, K, R, t, shape, np.median(points[:, 2])), pipe
@@ -248,7 +249,9 @@ def _fit_culvert(points, hints, normals=None):
     """The cylinder (``dense.fit_pipe``) or, given the points' normals, the box (``dense.fit_box``) that fits
     (M, 3) points closer, if either fits (half of them within 10 % of its size, median residual at most 10 %);
     else None."""
-    fits = [dense.fit_pipe(points, hints)] + ([dense.fit_box(points, normals, hints[0])] if normals is not None else [])
+    fits = [dense.fit_pipe(points, hints)]
+    if normals is not None:
+        fits.append(dense.fit_box(points, normals, hints[0]))
     fits = [f for f in fits if f is not None and f.inliers >= 0.5 and f.residual <= 0.1]
     return min(fits, key=lambda f: f.residual) if fits else None
 

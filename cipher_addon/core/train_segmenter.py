@@ -1,10 +1,10 @@
 """Training and held-out evaluation of the segmenter (``cipher train-segmenter``).
 
 Data: scenes made by the generator (``synth``), realistic camera preset, pinhole images and their exact label
-masks; three training scenes in four are rendered by Workbench (the fast mode), one in four by Cycles (k % 8 in
-1, 6), so that the network sees path-traced light too. Scene k of a split uses seed ``SEED_BASE[split] + k``; every other setting of the scene is
-drawn from ``numpy.random.default_rng(seed)`` by ``scene_overrides`` (recipe below), so a scene is the same
-wherever it is generated:
+masks; three training scenes in four are rendered by Workbench (the fast mode), one in four by Cycles (k % 8 in 1,
+6), so that the network sees path-traced light too. Scene k of a split uses seed ``SEED_BASE[split] + k``; every
+other setting of the scene is drawn from ``numpy.random.default_rng(seed)`` by ``scene_overrides`` (recipe below),
+so a scene is the same wherever it is generated:
 - shape circular / box alternating (k even / odd), path dolly / pan / tilt (``PATHS``, cycling every two
   scenes; the held-out splits start elsewhere in the cycle so their shape-path pairs come in another order);
 - defects turned up: 2-4 corrosion patches and 1-3 poles (none in one scene of eight, for each, so the network
@@ -22,15 +22,15 @@ Cycles, to measure the gap between the render engines); ``defects3d`` 40000+k: 1
 the realistic preset's own 10 fps, reconstructed from the pair that CIPHER's selection picks (as ``cipher run``
 would) to score the 3D defect list.
 
-Training: cross-entropy weighted per class by ``class_weights`` (the class's pixel frequency in the training set
-to the power -``weight_power``, normalised to a mean weight of 1 over the pixels, clipped to [0.05, 30]) plus
-``jaccard`` x ``soft_jaccard_loss``; AdamW with a one-cycle schedule; augmentations: horizontal flips, gamma, brightness, per-channel gain, Gaussian noise,
-occasional blur, and a random crop of ``crop_width`` columns (full height: the floor stays at the bottom).
-Reproducible: ``torch.manual_seed(seed)`` before the weights are made, and the order and augmentations of epoch e
-from ``numpy.random.default_rng([seed, e])``. After every epoch (and on Ctrl-C) the state is saved atomically in
-``checkpoint.pt``; the same command resumes from it. Afterwards ``calibrate_offsets`` picks per-class logit
-offsets that maximise the validation mIoU (a loss weighted for rare classes over-predicts them, which costs IoU)
-and adds them to the head's bias.
+Training: cross-entropy weighted per class by ``class_weights`` (the class's pixel frequency in the training set to
+the power -``weight_power``, normalised to a mean weight of 1 over the pixels, clipped to [0.05, 30]) plus
+``jaccard`` x ``soft_jaccard_loss``; AdamW with a one-cycle schedule; augmentations: horizontal flips, gamma,
+brightness, per-channel gain, Gaussian noise, occasional blur, and a random crop of ``crop_width`` columns (full
+height: the floor stays at the bottom). Reproducible: ``torch.manual_seed(seed)`` before the weights are made, and
+the order and augmentations of epoch e from ``numpy.random.default_rng([seed, e])``. After every epoch (and on
+Ctrl-C) the state is saved atomically in ``checkpoint.pt``; the same command resumes from it. Afterwards
+``calibrate_offsets`` picks per-class logit offsets that maximise the validation mIoU (a loss weighted for rare
+classes over-predicts them, which costs IoU) and adds them to the head's bias.
 
 Held-out scores (``evaluate_2d``): a confusion matrix summed over every pixel of every held-out frame; per class
 IoU = TP / (TP + FP + FN); the headline mIoU is the mean over the classes present in the held-out truth except
