@@ -68,7 +68,7 @@ class TrainConfig:
     """training scenes (seeds 10000 ...; one in four rendered by Cycles)"""
     frames: int = 8
     """frames per training scene"""
-    epochs: int = 36
+    epochs: int = 48
     """passes over the training frames"""
     minutes: float | None = None
     """stop training after this many minutes (the schedule is not shortened: the card says it stopped early)"""
