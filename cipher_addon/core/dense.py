@@ -202,6 +202,11 @@ def fit_pipe(points: np.ndarray, hints: list[np.ndarray]) -> Pipe | None:
     return Pipe(p, a, float(r), float(np.median(rel[inl])) if inl.any() else 1.0, float(inl.mean()))
 
 
+def _side_distances(x: np.ndarray, y: np.ndarray, sides: np.ndarray) -> np.ndarray:
+    """(4, M) distances of the points (x, y) to the lines x = x_lo, x = x_hi, y = y_lo, y = y_hi."""
+    return np.abs(np.stack([x - sides[0], x - sides[1], y - sides[2], y - sides[3]]))
+
+
 def _fit_rectangle(x: np.ndarray, y: np.ndarray, iterations: int = 3, min_points: int = 10,
                    min_span: float = 0.3):
     """Axis-aligned rectangle around (M,) points (x, y) seen from the origin: each point is given to its nearest
@@ -214,12 +219,12 @@ def _fit_rectangle(x: np.ndarray, y: np.ndarray, iterations: int = 3, min_points
     sides = np.array([np.percentile(x, 2), np.percentile(x, 98), np.percentile(y, 2), np.percentile(y, 98)])
     coord, other = (x, x, y, y), (y, y, x, x)
     for _ in range(iterations):
-        nearest = np.argmin(np.abs(np.stack([x - sides[0], x - sides[1], y - sides[2], y - sides[3]])), axis=0)
+        nearest = np.argmin(_side_distances(x, y, sides), axis=0)
         for k in range(4):
             mine = nearest == k
             if mine.sum() >= 5:
                 sides[k] = np.median(coord[k][mine])
-    dist = np.abs(np.stack([x - sides[0], x - sides[1], y - sides[2], y - sides[3]]))
+    dist = _side_distances(x, y, sides)
     nearest = np.argmin(dist, axis=0)
     observed, spread_out = np.zeros(4, bool), 0.0
     for k in range(4):
@@ -235,8 +240,7 @@ def _fit_rectangle(x: np.ndarray, y: np.ndarray, iterations: int = 3, min_points
             reach = np.max(sign * coord[k])
             opposite = sides[k ^ 1] if observed[k ^ 1] else 0.0
             sides[k] = sign * max(reach, abs(opposite), 0.0)
-    near = np.min(np.where(observed[:, None], np.abs(np.stack([x - sides[0], x - sides[1], y - sides[2],
-                                                                 y - sides[3]])), np.inf), axis=0)
+    near = np.min(np.where(observed[:, None], _side_distances(x, y, sides), np.inf), axis=0)
     inside = sides[0] < 0 < sides[1] and sides[2] < 0 < sides[3]
     size = float(np.sqrt((sides[1] - sides[0]) * (sides[3] - sides[2])) / 2) if inside and observed.sum() >= 2 \
         else 0.0
