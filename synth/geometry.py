@@ -11,6 +11,7 @@ rendered depth against them, and ``sample_surface`` writes them as ``gt_points.p
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -178,6 +179,52 @@ def _dedupe(values: np.ndarray, tolerance: float = 1e-3) -> np.ndarray:
     return g[np.concatenate([[True], np.diff(g) > tolerance])]
 
 
+def _nearest(grid: np.ndarray, values: np.ndarray, period: float | None = None) -> np.ndarray:
+    """Index of the value of sorted ``grid`` nearest each of ``values`` (on a circle of ``period`` if given)."""
+    ext = np.append(grid, grid[0] + period) if period else grid
+    i = np.clip(np.searchsorted(ext, values), 1, len(ext) - 1)
+    i = np.where(values - ext[i - 1] < ext[i] - values, i - 1, i)
+    return i % len(grid) if period else i
+
+
+class _Zone(NamedTuple):
+    """A patch of fine wall detail in the mesh's sample grids: its arc (start and length, m), its arc samples
+    (indices), its rows (a mask over the row grid) and the first and last of them."""
+    start: float
+    length: float
+    arcs: np.ndarray
+    rows: np.ndarray
+    lo: int
+    hi: int
+
+
+def _zip_cell(sa, sb, ja: int, jb: int, ext: np.ndarray, left, right) -> list:
+    """Triangles of one column cell, as ((arc index, row index) * 3) clockwise in (s, y): between row ``ja``
+    sampled at arc indices ``sa`` and row ``jb`` at ``sb`` (both running from the column's left side to its
+    right), each step advancing the row whose next sample comes first. Rows ``left`` / ``right`` (ascending)
+    end on the cell's left / right side and split the triangle on that side into a fan."""
+    a, b = [(i, ja) for i in sa], [(i, jb) for i in sb]
+    tris, i, j = [], 0, 0
+    while i < len(a) - 1 or j < len(b) - 1:
+        if j == len(b) - 1 or (i < len(a) - 1 and ext[sa[i + 1]] <= ext[sb[j + 1]]):
+            tris.append((a[i], b[j], a[i + 1]))
+            i += 1
+        else:
+            tris.append((a[i], b[j], b[j + 1]))
+            j += 1
+    first = _fan(tris[0], a[0], b[0], [(sa[0], r) for r in left])
+    last = _fan(tris[-1], b[-1], a[-1], [(sa[-1], r) for r in right[::-1]])
+    return first + tris[1:-1] + last
+
+
+def _fan(tri: tuple, p, q, between: list) -> list:
+    """Split triangle ``tri`` (corners in winding order, with the edge p -> q) at the points ``between`` on
+    that edge (ordered from p to q) -> triangles winding as ``tri`` does."""
+    k = next(k for k in range(3) if tri[k] == p and tri[(k + 1) % 3] == q)
+    chain = [p, *between, q]
+    return [(chain[m], chain[m + 1], tri[(k + 2) % 3]) for m in range(len(chain) - 1)]
+
+
 def _wrap(ds, period):
     return (ds + period / 2) % period - period / 2
 
@@ -324,14 +371,16 @@ class Culvert:
         return (np.stack([p[:, 0], np.broadcast_to(y, p[:, 0].shape), p[:, 1]], -1),
                 np.stack([n[:, 0], np.zeros(len(n)), n[:, 1]], -1))
 
-    def wall_rings(self):
-        """The wall mesh's rings: (R,) axis positions and, per ring, the sorted arc lengths of its vertices.
+    def _wall_samples(self):
+        """Where the wall mesh samples the wall -> (arcs (NS,) sorted arc lengths in [0, P), rows (NY,) sorted
+        axis positions, edges (B,) indices into ``arcs`` of the coarse columns' sides (the first is 0),
+        common (NY,) bool: the rows every column has, zones: the patches of fine detail as ``_Zone``).
 
-        ``mesh_spacing`` applies where the wall has fine detail: corrosion zones (around the wall only on the
-        rings crossing them) and joint grooves. Dents are smooth and get a few centimetres out to 3 sigma.
-        Elsewhere rings are 4x coarser around the wall (and fine enough for the profile's curvature) and, along a
-        wall that does not change along the axis, 25x coarser. The mesh then stays within about 1 mm of the
-        exact surface (typically 0.1 mm; see tests/synth/test_geometry.py)."""
+        ``mesh_spacing`` applies where the wall has fine detail: corrosion zones and joint grooves. Dents are
+        smooth and get a few centimetres out to 3 sigma. Elsewhere the columns are 4x coarser around the wall (and
+        fine enough for the profile's curvature) and, along a wall that does not change along the axis, rows are
+        25x coarser. A zone's rows exist only in the columns it touches. The mesh then stays within about 1 mm
+        of the exact surface (typically 0.1 mm; see tests/synth/test_geometry.py)."""
         cv, P = self.config.culvert, self.profile.perimeter
         fine = cv.mesh_spacing
         zones = [(d, 1.3, fine) if d.kind == "corrosion" else (d, 3.0, max(fine, min(4 * fine, 0.04)))
@@ -339,59 +388,93 @@ class Culvert:
         # Around the wall: chords within 0.25 mm of curved pieces (sagitta r * theta^2 / 8).
         base = np.concatenate([_steps(a, b, min(4 * fine, np.sqrt(0.002 * r))) for a, b, r in self.profile.pieces])
         zone_s = [_steps(d.s - k * d.size_s, d.s + k * d.size_s, step) % P for d, k, step in zones]
-        y_iv = [(d.y - k * d.size_y, d.y + k * d.size_y) for d, k, _ in zones]
+        zone_y = [_steps(d.y - k * d.size_y, d.y + k * d.size_y, step) for d, k, step in zones]
         along = cv.corrugation_pitch / 14 if self.corrugated else 25 * fine
-        y = [_steps(0.0, self.length, along)] + [_steps(lo, hi, step) for (lo, hi), (_, _, step) in zip(y_iv, zones)]
+        common = [_steps(0.0, self.length, along)]
         # A joint groove is narrow and curved: 12 samples across its width.
-        y += [j + np.linspace(-0.6, 0.6, 15) * cv.joint_width for j in self.joints if cv.joint_width > 0]
-        y = _dedupe(np.concatenate(y))
-        y = y[(y >= 0) & (y <= self.length)]
-        grids: dict[tuple, np.ndarray] = {}
-        rings = []
-        for yj in y:
-            key = tuple(k for k, (lo, hi) in enumerate(y_iv) if lo <= yj <= hi)
-            if key not in grids:
-                g = _dedupe(np.concatenate([base, *(zone_s[k] for k in key)]))
-                grids[key] = g[g < P - 1e-3]
-            rings.append(grids[key])
-        return y, rings
+        common += [j + np.linspace(-0.6, 0.6, 15) * cv.joint_width for j in self.joints if cv.joint_width > 0]
+        arcs = _dedupe(np.concatenate([base % P, *zone_s]))
+        arcs = arcs[arcs < P - 1e-3]
+        rows = _dedupe(np.concatenate(common + zone_y))
+        rows = rows[(rows >= 0) & (rows <= self.length)]
 
-    @staticmethod
-    def _zip(a: np.ndarray, b: np.ndarray, sa: np.ndarray, sb: np.ndarray, period: float) -> np.ndarray:
-        """Triangles (T, 3) between two closed rings of vertex ids ``a`` and ``b`` at sorted arc lengths
-        ``sa``, ``sb`` (both starting at 0), without gaps: each step advances the ring whose next vertex comes
-        first. Winding matches the quads of ``wall_mesh``."""
-        if len(sa) == len(sb) and np.array_equal(sa, sb):
-            nxt = np.roll(np.arange(len(a)), -1)
-            return np.concatenate([np.stack([a, b, b[nxt]], 1), np.stack([a, b[nxt], a[nxt]], 1)])
-        ea, eb = np.append(sa, period), np.append(sb, period)
-        tris, i, j = [], 0, 0
-        while i < len(sa) or j < len(sb):
-            if j == len(sb) or (i < len(sa) and ea[i + 1] <= eb[j + 1]):
-                tris.append((a[i], b[j % len(b)], a[(i + 1) % len(a)]))
-                i += 1
-            else:
-                tris.append((a[i % len(a)], b[j], b[(j + 1) % len(b)]))
-                j += 1
-        return np.array(tris)
+        def row_mask(values):
+            mask = np.zeros(len(rows), bool)
+            mask[_nearest(rows, values[(values >= 0) & (values <= self.length)])] = True
+            return mask
+
+        patches = []
+        for (d, k, _), zs, zy in zip(zones, zone_s, zone_y):
+            mask = row_mask(zy)
+            if mask.any():
+                ids = np.flatnonzero(mask)
+                patches.append(_Zone((d.s - k * d.size_s) % P, 2 * k * d.size_s,
+                                     np.unique(_nearest(arcs, zs, P)), mask, ids[0], ids[-1]))
+        return arcs, rows, np.unique(_nearest(arcs, base % P, P)), row_mask(np.concatenate(common)), patches
+
+    def _wall_triangles(self, arcs, rows, edges, common, zones) -> np.ndarray:
+        """The wall's triangles over the sample grids of ``_wall_samples`` -> (T, 3, 2) int (arc index, row
+        index) corners, clockwise in (s, y) so that normals point into the culvert; arc index ``len(arcs)`` is
+        the seam again (s = P).
+
+        Column c runs between arc samples ``edges[c]`` and the next edge; its rows are the common rows and those
+        of the zones it touches. Each cell between two of its rows is zipped from the samples the zones put
+        inside the column on those rows; where a neighbouring column has rows this one lacks, they end on the
+        cell's side and split its side triangle into a fan, so no vertex lies on another face's edge."""
+        P, ns = self.profile.perimeter, len(arcs)
+        ext = np.append(arcs, P)
+        sides = np.append(edges, ns)
+        n_cols = len(edges)
+        col_zones, col_rows = [], []
+        for c in range(n_cols):
+            a, b = ext[sides[c]], ext[sides[c + 1]]
+            touching = [z for z in zones if (a - z.start) % P < z.length or (z.start - a) % P < b - a]
+            mask = common.copy()
+            for z in touching:
+                mask |= z.rows
+            col_zones.append(touching)
+            col_rows.append(np.flatnonzero(mask))
+        tris = []
+        for c in range(n_cols):
+            lo, hi, rows_c = sides[c], sides[c + 1], col_rows[c]
+            inner = [(z.arcs[(z.arcs > lo) & (z.arcs < hi)], z.lo, z.hi) for z in col_zones[c]]
+            inner = [(ids, zlo, zhi) for ids, zlo, zhi in inner if len(ids)]
+            plain = np.ones(len(rows_c), bool)
+            for _, zlo, zhi in inner:
+                plain &= (rows_c < zlo) | (rows_c > zhi)
+            j0, j1 = rows_c[:-1], rows_c[1:]
+            left, right = col_rows[c - 1], col_rows[(c + 1) % n_cols]
+            hanging = ((np.searchsorted(left, j1) > np.searchsorted(left, j0, side="right"))
+                       | (np.searchsorted(right, j1) > np.searchsorted(right, j0, side="right")))
+            simple = plain[:-1] & plain[1:] & ~hanging
+            k = np.flatnonzero(simple)
+            a0, b0 = np.stack([np.full(len(k), lo), j0[k]], -1), np.stack([np.full(len(k), lo), j1[k]], -1)
+            a1, b1 = np.stack([np.full(len(k), hi), j0[k]], -1), np.stack([np.full(len(k), hi), j1[k]], -1)
+            tris += [np.stack([a0, b0, b1], 1), np.stack([a0, b1, a1], 1)]
+
+            def samples(j):
+                return np.unique(np.concatenate([[lo, hi]] + [ids for ids, zlo, zhi in inner if zlo <= j <= zhi]))
+
+            for k in np.flatnonzero(~simple):
+                ja, jb = j0[k], j1[k]
+                cell = _zip_cell(samples(ja), samples(jb), ja, jb, ext,
+                                 left[(left > ja) & (left < jb)], right[(right > ja) & (right < jb)])
+                tris.append(np.array(cell, dtype=np.int64).reshape(-1, 3, 2))
+        return np.concatenate(tris).astype(np.int64)
 
     def wall_mesh(self):
         """Triangles of the wall: ((V, 3) vertices, (F, 3) vertex indices, (F,) labels, (F,) instances,
         (V,) corrosion weight). Faces wind so their normals point into the culvert."""
-        y, rings = self.wall_rings()
-        P = self.profile.perimeter
-        offsets = np.concatenate([[0], np.cumsum([len(r) for r in rings])])
-        ss = np.concatenate(rings)
-        yy = np.repeat(y, [len(r) for r in rings])
+        arcs, rows, edges, common, zones = self._wall_samples()
+        tris = self._wall_triangles(arcs, rows, edges, common, zones)
+        ns, ny, P = len(arcs), len(rows), self.profile.perimeter
+        used, faces = np.unique((tris[..., 0] % ns) * ny + tris[..., 1], return_inverse=True)
+        ss, yy = arcs[used // ny], rows[used % ny]
         verts, _ = self.wall_point(ss, yy)
-        faces = np.concatenate([self._zip(np.arange(offsets[k], offsets[k + 1]),
-                                          np.arange(offsets[k + 1], offsets[k + 2]), rings[k], rings[k + 1], P)
-                                for k in range(len(rings) - 1)])
-        # Label each face at its centroid in (s, y); arc lengths are unwrapped around the seam first.
-        fs, fy = ss[faces], yy[faces]
-        fs = np.where(fs - fs[:, :1] > P / 2, fs - P, np.where(fs - fs[:, :1] < -P / 2, fs + P, fs))
-        labels, inst = self.wall_labels(fs.mean(axis=1) % P, fy.mean(axis=1))
-        return verts, faces, labels, inst, self.corrosion_weight(ss, yy)
+        # Label each face at its centroid in (s, y).
+        centre_s = np.append(arcs, P)[tris[..., 0]].mean(axis=1) % P
+        labels, inst = self.wall_labels(centre_s, rows[tris[..., 1]].mean(axis=1))
+        return verts, faces.reshape(-1, 3), labels, inst, self.corrosion_weight(ss, yy)
 
     # ----------------------------------------------------------------------------------------------- poles
     def pole_axis(self, d: Defect):
@@ -460,13 +543,14 @@ class Culvert:
         """(N,), (N,) -> (N,) height of the sediment or water surface, m."""
         h = np.full(np.shape(x), float(self.floor_height))
         if self.floor_label == LABEL_ID["sediment"]:
-            for fx, fy, ph in self.floor_bumps:
+            # Wavenumbers 3-5 rad/m across and 1.6-3.6 along (wavelengths of 1.2 m or more).
+            for fx, fy, ph in self.floor_bumps / [2 * np.pi, 2 * np.pi, 1.0]:
                 h = h + 0.004 * np.sin((1.5 + fx) * 2 * x + ph) * np.sin((0.8 + fy) * 2 * y + 2 * ph)
         return h
 
     def floor_mesh(self):
         """Grid over the floor, reaching 5 cm into the wall on both sides: ((V, 3), (F, 4)). Its bumps are
-        smooth (wavelengths of a metre or more), so a 5 cm grid stays within 0.1 mm of them."""
+        smooth (wavelengths of a metre or more), so a 5 cm grid stays within 0.2 mm of them."""
         spacing = 0.05
         half = float(self.profile.half_chord(self.floor_height)) + 0.05
         x = np.linspace(-half, half, int(np.ceil(2 * half / spacing)) + 1)

@@ -1,4 +1,6 @@
 """The exact geometry's own consistency, checked by independent computations."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -41,6 +43,58 @@ def test_mesh_between_vertices_stays_within_a_millimetre():
     centres = quads.mean(axis=1)  # bilinear patch centre
     s, sd = culvert.profile.closest(centres[:, [0, 2]])
     assert np.abs(sd - culvert.wall_offset(s, centres[:, 1])).max() < 1e-3
+
+
+def _seam_crossing(culvert):
+    """The culvert with its first corrosion patch moved across the arc-length seam (s = 0, the crown)."""
+    k = next(k for k, d in enumerate(culvert.defects) if d.kind == "corrosion")
+    culvert.defects[k] = dataclasses.replace(culvert.defects[k], s=0.01)
+    return culvert
+
+
+@pytest.mark.parametrize("overrides", [{"seed": 1}, {"seed": 2, "dents": 2}, {"seed": 3, "shape": "box"}])
+def test_wall_mesh_is_a_watertight_tube_without_t_junctions(overrides):
+    """Every edge is shared by exactly two faces running it in opposite directions (so no vertex lies on
+    another face's edge), except along the two end rings; the faces cover the (s, y) domain exactly once."""
+    _, culvert, _, _ = plan(with_overrides(SceneConfig(), {**overrides, "corrosion_patches": 3}))
+    culvert = _seam_crossing(culvert)
+    verts, faces, *_ = culvert.wall_mesh()
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    key = directed[:, 0] * len(verts) + directed[:, 1]
+    reverse = directed[:, 1] * len(verts) + directed[:, 0]
+    assert len(np.unique(key)) == len(key)  # no directed edge twice
+    unmatched = directed[~np.isin(key, reverse)]
+    y = verts[:, 1]
+    at_end = (np.isclose(y[unmatched], 0).all(axis=1) | np.isclose(y[unmatched], culvert.length).all(axis=1))
+    assert at_end.all() and len(unmatched) > 0
+    # Unrolled to (s, y), every face winds clockwise and together they tile P x L.
+    s, _ = culvert.profile.closest(verts[:, [0, 2]])
+    P = culvert.profile.perimeter
+    fs, fy = s[faces], y[faces]
+    fs = np.where(fs - fs[:, :1] > P / 2, fs - P, np.where(fs - fs[:, :1] < -P / 2, fs + P, fs))
+    area = 0.5 * ((fs[:, 1] - fs[:, 0]) * (fy[:, 2] - fy[:, 0]) - (fs[:, 2] - fs[:, 0]) * (fy[:, 1] - fy[:, 0]))
+    assert (area < 0).all()
+    assert -area.sum() == pytest.approx(P * culvert.length, rel=1e-9)
+
+
+def test_fine_detail_adds_rows_only_where_it_is():
+    """A corrosion patch's fine rows exist only in the columns it touches: the mesh is much smaller than full
+    rings at the patch's row spacing would make it."""
+    _, culvert, _, _ = plan(with_overrides(SceneConfig(), {"seed": 1, "corrosion_patches": 3, "dents": 0}))
+    arcs, rows, edges, common, zones = culvert._wall_samples()
+    verts, *_ = culvert.wall_mesh()
+    full_rings = len(rows) * len(edges)
+    assert len(verts) < 0.75 * full_rings
+    assert len(verts) > common.sum() * len(edges)  # the common rows are complete rings, the patches add more
+
+
+def test_floor_mesh_stays_within_a_fraction_of_a_millimetre():
+    _, culvert, _, _ = plan(with_overrides(SceneConfig(), {"seed": 3, "invert": "sediment"}))
+    verts, quads = culvert.floor_mesh()
+    a, b, c = (verts[quads[:, k]] for k in range(3))
+    for wb, wc in ((0.5, 0.25), (0.75, 0.5), (0.5, 0.5)):  # points inside the quads' first triangle
+        p = a + wb * (b - a) + wc * (c - b)
+        assert np.abs(p[:, 2] - culvert.floor_z(p[:, 0], p[:, 1])).max() < 3e-4
 
 
 def test_camera_conventions_round_trip():
