@@ -224,19 +224,24 @@ def motion_blur(linear: np.ndarray, depth: np.ndarray, K: np.ndarray, c2w_prev: 
     c2w = np.asarray(c2w, float)
     (fx, fy), (cx, cy) = np.diag(K)[:2], K[:2, 2]
     h, w = depth.shape
-    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    vv, uu = np.mgrid[0:h, 0:w].astype(float)
     valid = depth > 0
-    points = np.stack([(uu - cx) / fx, (vv - cy) / fy, np.ones_like(uu)], axis=-1) * depth[..., None]
+    # Pixel (u, v) of a sub-pose's view sees about the point at the render's depth there, depth * Kinv (u, v, 1)
+    # in the sub-pose's camera; in the render camera that is depth * M (u, v, 1) + t with M = R Kinv: three
+    # planes in (u, v).
+    K_inv = np.linalg.inv(np.asarray(K, float)[:3, :3])
+    z_map = np.asarray(depth, float)
     w2c_cv = conventions.c2w_gl_to_w2c_cv(c2w)
     acc = np.zeros_like(linear, dtype=np.float32)
     for a in lo + (np.arange(samples) + 0.5) / samples * (hi - lo):
         pose = _pose_toward(c2w, np.asarray(c2w_prev if a < 0 else c2w_next, float), abs(a))
         rel = w2c_cv @ pose @ conventions.GL_FROM_CV  # sub-pose camera -> render camera, OpenCV axes
-        p = points @ rel[:3, :3].T + rel[:3, 3]
-        ok = valid & (p[..., 2] > 0)
-        z = np.where(ok, p[..., 2], 1.0)
-        map_x = np.where(ok, fx * p[..., 0] / z + cx, uu).astype(np.float32)
-        map_y = np.where(ok, fy * p[..., 1] / z + cy, vv).astype(np.float32)
+        M, t = rel[:3, :3] @ K_inv, rel[:3, 3]
+        x, y, z = (z_map * (m[0] * uu + m[1] * vv + m[2]) + tk for m, tk in zip(M, t))
+        ok = valid & (z > 0)
+        inv_z = np.divide(1.0, z, out=np.zeros_like(z), where=ok)
+        map_x = np.where(ok, fx * x * inv_z + cx, uu).astype(np.float32)
+        map_y = np.where(ok, fy * y * inv_z + cy, vv).astype(np.float32)
         acc += cv2.remap(linear, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return acc / samples
 
