@@ -20,7 +20,7 @@ import numpy as np
 
 from .config import SceneConfig
 from .geometry import LABEL_ID, Culvert
-from .lighting import lamps, shade, world_light
+from .lighting import lamps, world_light
 
 COLLECTION = "CIPHER Culvert"
 LABEL_ATTR = "cipher_label"
@@ -28,9 +28,9 @@ LABEL_ATTR = "cipher_label"
 
 @dataclass
 class FrameRender:
-    """One rendered frame: linear RGB (H, W, 3) float32, z-depth (H, W) float32 m (0 = no surface),
-    labels (H, W) uint8, instances (H, W) uint16."""
-    rgb: np.ndarray
+    """One rendered frame: linear RGB (H, W, 3) float32 (None in the fast mode), z-depth (H, W) float32 m
+    (0 = no surface), labels (H, W) uint8, instances (H, W) uint16."""
+    rgb: np.ndarray | None
     depth: np.ndarray
     labels: np.ndarray
     instances: np.ndarray
@@ -376,8 +376,8 @@ class CulvertScene:
         return layers
 
     def render_frame(self, index: int) -> FrameRender:
-        """Render the truth and the picture at the current camera pose (in the fast mode the picture is
-        shaded from the truth, ``lighting.shade``)."""
+        """Render the truth and, with Cycles, the picture at the current camera pose (in the fast mode
+        ``rgb`` is None: the picture is shaded from the truth by ``lighting.shade``, which needs no Blender)."""
         truth = self._render(self.truth, self.workdir / f"truth_{index:05d}.exr")
         code, alpha = truth["Combined"][..., :3], truth["Combined"][..., 3]
         valid = alpha > 0.5
@@ -385,11 +385,11 @@ class CulvertScene:
         labels = np.where(valid, ids[..., 0], LABEL_ID["background"]).astype(np.uint8)
         instances = np.where(valid, ids[..., 1] + 256 * ids[..., 2], 0).astype(np.uint16)
         depth = np.where(valid, truth["Depth"][..., 0], 0.0).astype(np.float32)
-        if self.config.render.engine == "workbench":
-            rgb = shade(depth, labels, self.K, self.pose, self.config, self.culvert)
-        else:
+        rgb = None
+        if self.config.render.engine != "workbench":
             rgb = self._render(self.scene, self.workdir / f"rgb_{index:05d}.exr")["Combined"][..., :3]
-        return FrameRender(rgb.astype(np.float32), depth, labels, instances)
+            rgb = rgb.astype(np.float32)
+        return FrameRender(rgb, depth, labels, instances)
 
 
 # ------------------------------------------------------------------------------------------------ EXR I/O

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import platform
 import shutil
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from ..cipher_addon.core.progress import Progress, report
 from . import degrade
 from .config import SceneConfig, resolve
 from .geometry import LABELS, Culvert
+from .lighting import shade
 from .trajectory import camera_poses
 
 MARKER = ".cipher_synth.json"
@@ -90,7 +92,6 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     n = len(poses)
     names = [dataset.frame_name(i) for i in range(n)]
     todo = [i for i in range(n) if not (out / "images" / f"{names[i]}.png").exists()]
-    rendered_poses = poses.copy()
     if todo:
         from .blender_scene import CulvertScene
 
@@ -99,17 +100,29 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
         tmp.mkdir(exist_ok=True)
         scene = CulvertScene(resolved, culvert, K, tmp)
         report(progress, "building", 1, 1)
-        for k, i in enumerate(todo):
-            report(progress, "rendering", k, len(todo))
-            rendered_poses[i] = scene.set_pose(poses[i])
-            frame = scene.render_frame(i)
-            neighbours = (poses[i - 1] if i > 0 else None, poses[i + 1] if i + 1 < n else None)
+
+        def finish(i: int, frame, pose: np.ndarray) -> None:
+            """Everything after the renders of frame ``i`` (no Blender): fast-mode shading, camera model, files."""
+            rgb = frame.rgb if frame.rgb is not None else shade(frame.depth, frame.labels, K, pose, resolved, culvert)
             atomic.write_npy(out / "depth" / f"{names[i]}.npy", frame.depth)
             atomic.write_png(out / "masks" / f"{names[i]}.png", frame.labels)
             atomic.write_png(out / "instances" / f"{names[i]}.png", frame.instances)
-            image, _ = degrade.apply_camera(frame.rgb, frame.depth, K, neighbours[0], poses[i], neighbours[1],
-                                            realism, resolved.seed, i)
+            image, _ = degrade.apply_camera(rgb, frame.depth, K, poses[i - 1] if i > 0 else None, poses[i],
+                                            poses[i + 1] if i + 1 < n else None, realism, resolved.seed, i)
             atomic.write_png(out / "images" / f"{names[i]}.png", image)
+
+        # One frame's finishing runs on a second thread while Blender renders the next (frames stay in order;
+        # leaving the block waits for the last one).
+        with ThreadPoolExecutor(max_workers=1) as finisher:
+            pending = None
+            for k, i in enumerate(todo):
+                report(progress, "rendering", k, len(todo))
+                pose = scene.set_pose(poses[i])
+                frame = scene.render_frame(i)
+                if pending is not None:
+                    pending.result()
+                pending = finisher.submit(finish, i, frame, pose)
+            pending.result()
         report(progress, "rendering", len(todo), len(todo))
         shutil.rmtree(tmp, ignore_errors=True)
     report(progress, "video", 0, 1)

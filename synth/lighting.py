@@ -112,12 +112,12 @@ def shade(depth: np.ndarray, labels: np.ndarray, K: np.ndarray, c2w_gl: np.ndarr
     normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
     to_camera = c2w_gl[:3, 3] - pts
     normal *= np.where(np.sum(normal * to_camera, axis=-1, keepdims=True) < 0, -1.0, 1.0)
-    albedo = np.zeros((h, w, 3))
+    palette = np.zeros((256, 3))
     for name, colour in ALBEDO.items():
-        if name in ("wall", "deformation") and config.culvert.material == "steel":
-            colour = STEEL_WALL
-        albedo[labels == LABEL_ID[name]] = colour
-    albedo *= _stains(pts.reshape(-1, 3), config.seed).reshape(h, w, 1)
+        steel_wall = name in ("wall", "deformation") and config.culvert.material == "steel"
+        palette[LABEL_ID[name]] = STEEL_WALL if steel_wall else colour
+    albedo = palette[labels]
+    albedo[valid] *= _stains(pts[valid], config.seed)[:, None]
     radiance = np.zeros((h, w, 3))
     for lamp in lamps(config, culvert):
         if lamp.kind == "spot":
