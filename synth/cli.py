@@ -107,6 +107,9 @@ def main(argv: list[str] | None = None) -> int:
     except CipherError as e:
         print(f"cipher synth: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # a folder that cannot be written, a full disk: what is written so far stays whole
+        print(f"cipher synth: error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("\ncipher synth: interrupted; run the same command again to resume", file=sys.stderr)
         return 130

@@ -105,6 +105,27 @@ def test_cancelling_keeps_finished_frames(tmp_path):
     assert not list(tmp_path.rglob("*.tmp"))
 
 
+def test_a_write_error_stops_the_run_and_keeps_the_finished_frames(tmp_path):
+    """An error while a frame is finished on the second thread reaches the caller; the frames before it are
+    complete, and no temporary file is left behind."""
+    def block_frame_two(stage, done, total):
+        if stage == "rendering" and done == 1:
+            (tmp_path / "images" / "frame_00002.png").mkdir(parents=True)  # its image cannot be renamed there
+
+    with pytest.raises(IsADirectoryError, match="frame_00002"):
+        generate(with_overrides(SceneConfig(), TINY), tmp_path, progress=block_frame_two)
+    assert sorted(p.name for p in (tmp_path / "images").glob("*.png")) == \
+        ["frame_00000.png", "frame_00001.png", "frame_00002.png"]  # two images and the blocking folder
+    assert (tmp_path / "depth" / "frame_00001.npy").is_file() and not list(tmp_path.rglob("*.tmp"))
+
+
+def test_an_unwritable_output_is_a_clear_error(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    result = run_cli("--out", str(blocker / "ds"), *TINY_FLAGS)
+    assert result.returncode == 1 and "a_file" in result.stderr and "Traceback" not in result.stderr
+
+
 def test_the_same_seed_gives_the_same_scene_and_another_seed_another():
     a = plan(with_overrides(SceneConfig(), {"seed": 21}))
     b = plan(with_overrides(SceneConfig(), {"seed": 21}))
