@@ -549,12 +549,12 @@ class Culvert:
         return h
 
     def floor_mesh(self):
-        """Grid over the floor, reaching 5 cm into the wall on both sides: ((V, 3), (F, 4)). Its bumps are
-        smooth (wavelengths of a metre or more), so a 5 cm grid stays within 0.2 mm of them."""
-        spacing = 0.05
+        """Grid over the floor, reaching 5 cm into the wall on both sides: ((V, 3), (F, 4)). Sediment bumps are
+        smooth (wavelengths of a metre or more), so a 5 cm grid stays within 0.2 mm of them; water is flat,
+        one quad."""
         half = float(self.profile.half_chord(self.floor_height)) + 0.05
-        x = np.linspace(-half, half, int(np.ceil(2 * half / spacing)) + 1)
-        y = np.linspace(0, self.length, int(np.ceil(self.length / spacing)) + 1)
+        step = 0.05 if self.floor_label == LABEL_ID["sediment"] else np.inf
+        x, y = _steps(-half, half, step), _steps(0.0, self.length, step)
         xx, yy = np.meshgrid(x, y)
         verts = np.stack([xx.ravel(), yy.ravel(), self.floor_z(xx.ravel(), yy.ravel())], -1)
         nx = len(x)
