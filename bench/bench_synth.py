@@ -8,7 +8,8 @@ What it measures, all in one process so that the ratios are fair on a shared mac
   camera model, every file write), timed from ``generate``'s own progress reports, so the one-off scene build
   is left out; the first frame is shown apart (it builds Cycles' scene data once, with persistent data), and
   so is the video stage that follows the loop (per frame);
-- for the default Cycles settings at 256x144 and 512x288, for Workbench at 256x144, and for "stock" Cycles:
+- for the default Cycles settings at 256x144 and 512x288, for Workbench at 256x144 (the seed's culvert, and the
+  same with a corrugated steel wall, the fast mode's slowest case), and for "stock" Cycles:
   the Cycles settings of a brand-new Blender scene (4096 samples, adaptive threshold 0.01, 12 bounces, light
   tree, caustics, accurate denoising prefilter, no persistent data), on the same scene, camera and outputs;
 - noise, to compare at equal noise: RMSE in 8-bit sRGB levels (after the frame's auto-exposure gain, before
@@ -300,6 +301,7 @@ def main(argv=None) -> int:
     s_high = row("stock Cycles, equal noise", HIGH, max(2, n_stock - 2), stock_n, None, stock=True)
     shipped = None if q else row("stock Cycles as shipped", LOW, 2, 4096, shipped_noise, stock=True)
     wb = row("Workbench", LOW, n_wb, None, None, engine="workbench")
+    row("Workbench, corrugated steel", LOW, max(4, n_wb // 3), None, None, engine="workbench", material="steel")
 
     print()
     print(f"{'setting':<30} {'size':>8} {'spp':>5} {'noise':>6} {'first s':>8} {'s/frame':>8} {'frames/s':>8} "
