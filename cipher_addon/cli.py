@@ -5,7 +5,7 @@ import argparse
 import importlib
 import sys
 
-from .core.errors import CipherError
+from .core.errors import run_command
 
 
 COMMANDS = (
@@ -39,18 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except CipherError as e:
-        print(f"cipher {args.command}: error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:  # a folder that cannot be written, a full disk: what is written so far stays whole
-        print(f"cipher {args.command}: error: {e}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"\ncipher {args.command}: interrupted; run the same command again to resume", file=sys.stderr)
-        return 130
-
+    return run_command(f"cipher {args.command}", lambda: args.func(args))
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -48,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
 
     given = {"scenes": args.scenes, "frames": args.frames, "epochs": args.epochs, "minutes": args.minutes,
              "seed": args.seed, "resolution": args.resolution, "heldout_scenes": args.heldout,
-             "cycles_scenes": args.cycles, "val_scenes": args.val, "defect_scenes": args.defect_scenes, "threads": args.threads}
+             "cycles_scenes": args.cycles, "val_scenes": args.val, "defect_scenes": args.defect_scenes,
+             "threads": args.threads}
     given = {k: v for k, v in given.items() if v is not None}
     cfg = quick_config(**given) if args.quick else TrainConfig(**given)
     result = train(args.out, cfg, progress=None if args.quiet else ProgressBar(), overwrite=args.overwrite)

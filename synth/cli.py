@@ -24,7 +24,7 @@ if __package__ in (None, ""):  # run as a script (by a Blender executable): impo
               f"av==18.1.1", file=sys.stderr)
         sys.exit(2)
 
-from ..cipher_addon.core.errors import CipherError, ConfigError  # noqa: E402
+from ..cipher_addon.core.errors import ConfigError, run_command  # noqa: E402
 from ..cipher_addon.core.progress import ProgressBar  # noqa: E402
 from .config import SceneConfig, flat_fields, with_overrides  # noqa: E402
 
@@ -102,18 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cipher synth", description=__doc__.splitlines()[0])
     add_arguments(parser)
     args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except CipherError as e:
-        print(f"cipher synth: error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:  # a folder that cannot be written, a full disk: what is written so far stays whole
-        print(f"cipher synth: error: {e}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("\ncipher synth: interrupted; run the same command again to resume", file=sys.stderr)
-        return 130
-
+    return run_command("cipher synth", lambda: run(args))
 
 if __name__ == "__main__":
     sys.exit(main())
