@@ -16,7 +16,9 @@ What it measures, all in one process so that the ratios are fair on a shared mac
   the camera model) of a render against a high-sample render of the same frame with the same settings (noise
   of each setting against its own converged image; the bias of our bounce limits is printed apart). The stock
   sample count is raised until its noise is no worse than the default's, and stock is timed at that count
-  (the full run also times stock as shipped, 4096 samples with its adaptive stop).
+  (the full run also times stock as shipped, 4096 samples with its adaptive stop);
+- where an appearance render's time goes, for both settings: the part that does not grow with the samples, the
+  seconds per sample and the denoiser; and what adaptive sampling saves at a few samples.
 """
 from __future__ import annotations
 
@@ -206,6 +208,27 @@ class NoiseProbe:
         self.reference("ours", frame)
         cv2.imwrite(str(path), self.display(rgb, frame)[..., ::-1].astype(np.uint8))
 
+    def render_cost(self, name: str, samples: int, n: int = 3) -> dict:
+        """Median seconds (after a warm-up) of the appearance render split as ``rest + samples x per sample +
+        denoiser``, from renders at 1 and ``samples`` samples without denoising and ``samples`` with it."""
+        settings = self.ours if name == "ours" else self.stock
+
+        def seconds(spp, **cycles):
+            return statistics.median(self.render(settings, 3, 1, samples=spp, **cycles)[1] for _ in range(n + 1))
+
+        one, plain, denoised = seconds(1, use_denoising=False), seconds(samples, use_denoising=False), \
+            seconds(samples)
+        per_sample = (plain - one) / max(samples - 1, 1)
+        return {"rest": one - per_sample, "per sample": per_sample, "denoiser": denoised - plain}
+
+    def adaptive_saving(self, samples: int = 15) -> float:
+        """Time of a render with adaptive sampling at its loosest (threshold 1, at least 1 sample) over the same
+        render without it, ``samples`` samples at most: 1.0 means no pixel stopped early."""
+        loose = dict(use_adaptive_sampling=True, adaptive_threshold=1.0, adaptive_min_samples=1)
+        times = [self.render(self.ours, 3, 1, samples=samples, **c)[1]
+                 for c in ({}, loose, dict(use_adaptive_sampling=False), loose, dict(use_adaptive_sampling=False))]
+        return (times[1] + times[3]) / (times[2] + times[4])
+
     def breakdown(self, name: str, n: int = 3, **cycles) -> dict:
         """Median seconds of the parts of a frame in steady state (after one warm-up frame): truth render,
         appearance render with the ``name`` settings, camera model."""
@@ -261,6 +284,9 @@ def main(argv=None) -> int:
         stock_n = ladder[-1][0]
     parts = probe.breakdown("ours")
     stock_parts = probe.breakdown("stock", samples=stock_n)
+    costs = {"default": probe.render_cost("ours", rc.samples),
+             f"stock {stock_n} spp": probe.render_cost("stock", stock_n)}
+    adaptive = probe.adaptive_saving()
     if args.png:
         import cv2
 
@@ -281,6 +307,13 @@ def main(argv=None) -> int:
     for label, pp in (("default", parts), (f"stock {stock_n} spp", stock_parts)):
         print(f"  {label} frame parts at {LOW}: " + ", ".join(f"{k} {v:.3f} s" for k, v in pp.items()),
               flush=True)
+    for label, c in costs.items():
+        n = rc.samples if label == "default" else stock_n
+        print(f"  {label} appearance render at {LOW}: {c['rest']:.3f} s + {n} x {c['per sample']:.3f} s per sample"
+              f" + denoiser {c['denoiser']:.3f} s")
+    print(f"  adaptive sampling at its loosest (threshold 1, min 1 sample), 15 samples at most: {adaptive:.2f} of "
+          "the time without it (Cycles tests convergence every 16 samples, so below 16 no pixel stops early)",
+          flush=True)
     del probe
 
     rows = []
