@@ -19,7 +19,7 @@ import bpy
 import numpy as np
 
 from .config import SceneConfig
-from .geometry import LABEL_ID, Culvert
+from .geometry import LABEL_ID, Culvert, quads_from_pairs
 from .lighting import lamps, world_light
 
 COLLECTION = "CIPHER Culvert"
@@ -39,8 +39,15 @@ class FrameRender:
 # ------------------------------------------------------------------------------------------------ meshes
 def mesh_object(name: str, verts: np.ndarray, faces, labels, instances, collection, material) -> bpy.types.Object:
     """A mesh object from (V, 3) vertices and faces (an (F, k) array or a list of index tuples), with the
-    per-face ``labels`` and ``instances`` (scalars or (F,) arrays) stored in the truth colour attribute."""
-    if isinstance(faces, np.ndarray):
+    per-face ``labels`` and ``instances`` (scalars or (F,) arrays) stored in the truth colour attribute.
+    Triangles that pair into quads with the same label are stored as quads (``geometry.quads_from_pairs``):
+    Blender draws the same triangles, and the truth render, whose time goes with the corners, is faster."""
+    labels = np.broadcast_to(labels, (len(faces),))
+    instances = np.broadcast_to(instances, (len(faces),)).astype(int)
+    if isinstance(faces, np.ndarray) and faces.shape[1] == 3:
+        flat, sizes, source = quads_from_pairs(faces, labels * 65536 + instances)
+        labels, instances = labels[source], instances[source]
+    elif isinstance(faces, np.ndarray):
         sizes, flat = np.full(len(faces), faces.shape[1]), faces.ravel()
     else:
         sizes = np.array([len(f) for f in faces])
@@ -53,8 +60,6 @@ def mesh_object(name: str, verts: np.ndarray, faces, labels, instances, collecti
     me.polygons.add(len(sizes))
     me.polygons.foreach_set("loop_start", (np.cumsum(sizes) - sizes).astype(np.int32))
     me.update(calc_edges=True)
-    labels = np.broadcast_to(labels, sizes.shape)
-    instances = np.broadcast_to(instances, sizes.shape).astype(int)
     code = np.stack([labels / 255, (instances % 256) / 255, (instances // 256) / 255, np.ones(len(sizes))], -1)
     attr = me.color_attributes.new(LABEL_ATTR, "FLOAT_COLOR", "CORNER")
     attr.data.foreach_set("color", np.repeat(code, sizes, axis=0).astype(np.float32).ravel())

@@ -225,6 +225,31 @@ def _fan(tri: tuple, p, q, between: list) -> list:
     return [(chain[m], chain[m + 1], tri[(k + 2) % 3]) for m in range(len(chain) - 1)]
 
 
+def quads_from_pairs(faces: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fewer corners for the same triangles: (F, 3) triangles and (F,) keys -> polygons as (flat corner vertex
+    indices, (P,) corner counts, (P,) index of each polygon's first source triangle).
+
+    A triangle (p, q, r) and one (p, r, s) with the same key become the quad (p, q, r, s): split along its
+    first diagonal p-r, as Blender splits a convex quad, it is those two triangles again. A triangle that could
+    join two others stays one; every other triangle stays as it is."""
+    faces = np.asarray(faces, np.int64)
+    n = int(faces.max()) + 1 if len(faces) else 0
+    first = faces[:, 0] * n + faces[:, 1]          # edge p -> q of each triangle
+    closing = faces[:, 0] * n + faces[:, 2]        # p -> r: the first edge its partner would start with
+    order = np.argsort(first)
+    at = np.minimum(np.searchsorted(first[order], closing), len(faces) - 1)
+    partner = order[at]
+    i = np.flatnonzero((first[partner] == closing) & (keys[partner] == keys))
+    j = partner[i]
+    chained = np.isin(i, j) | np.isin(j, i)
+    i, j = i[~chained], j[~chained]
+    single = np.setdiff1d(np.arange(len(faces)), np.concatenate([i, j]))
+    quads = np.concatenate([faces[i], faces[j, 2:]], axis=1)
+    flat = np.concatenate([quads.ravel(), faces[single].ravel()])
+    sizes = np.concatenate([np.full(len(i), 4), np.full(len(single), 3)])
+    return flat, sizes, np.concatenate([i, single])
+
+
 def _wrap(ds, period):
     return (ds + period / 2) % period - period / 2
 

@@ -7,7 +7,7 @@ import pytest
 from cipher.cipher_addon.core import conventions
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import plan
-from cipher.synth.geometry import BoxProfile, CircularProfile
+from cipher.synth.geometry import BoxProfile, CircularProfile, quads_from_pairs
 
 
 @pytest.mark.parametrize("profile", [CircularProfile(1.4), BoxProfile(2.0, 1.2, 0.15), BoxProfile(1.0, 1.0, 0.0)])
@@ -86,6 +86,39 @@ def test_fine_detail_adds_rows_only_where_it_is():
     full_rings = len(rows) * len(edges)
     assert len(verts) < 0.75 * full_rings
     assert len(verts) > common.sum() * len(edges)  # the common rows are complete rings, the patches add more
+
+
+def _split(flat, sizes):
+    """Polygons -> their triangles as Blender splits convex ones: fans from the first corner, sorted rows."""
+    tris, start = [], 0
+    for n in sizes:
+        poly = flat[start:start + n]
+        tris += [sorted((poly[0], poly[k], poly[k + 1])) for k in range(1, n - 1)]
+        start += n
+    return sorted(map(tuple, tris))
+
+
+def test_quads_from_pairs_keeps_the_triangles_and_their_labels():
+    _, culvert, _, _ = plan(with_overrides(SceneConfig(), {"seed": 2, "corrosion_patches": 2, "dents": 1}))
+    _, faces, labels, inst, _ = culvert.wall_mesh()
+    keys = labels * 65536 + inst
+    flat, sizes, source = quads_from_pairs(faces, keys)
+    assert _split(flat, sizes) == sorted(map(tuple, np.sort(faces, axis=1)))
+    assert (sizes == 4).sum() > 0.4 * len(faces)  # most of the wall is plain cells: two triangles each
+    index = {tuple(t): k for k, t in enumerate(np.sort(faces, axis=1))}
+    start = np.cumsum(sizes) - sizes
+    for k in np.flatnonzero(sizes == 4):  # a quad's two triangles had one label; it keeps it
+        quad = flat[start[k]:start[k] + 4]
+        halves = [index[tuple(sorted(quad[c]))] for c in ([0, 1, 2], [0, 2, 3])]
+        assert keys[halves[0]] == keys[halves[1]] == keys[source[k]]
+
+
+def test_quads_from_pairs_leaves_mixed_labels_and_chains_as_triangles():
+    faces = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7], [8, 9, 10], [8, 10, 11], [8, 11, 12]])
+    keys = np.array([1, 1, 1, 2, 3, 3, 3])
+    flat, sizes, source = quads_from_pairs(faces, keys)
+    assert list(sizes) == [4, 3, 3, 3, 3, 3] and list(flat[:4]) == [0, 1, 2, 3]
+    assert sorted(source) == [0, 2, 3, 4, 5, 6]
 
 
 def test_floor_mesh_stays_within_a_fraction_of_a_millimetre():

@@ -151,3 +151,24 @@ def test_the_video_is_the_images_seen_through_the_recorded_lens(tmp_path):
     assert diff < 0.5 * shuffled and diff < 12
     # No black corners: every video pixel sees the render.
     assert video[:3, :3].mean() > 8 and video[-3:, -3:].mean() > 8
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_blender_draws_exactly_the_walls_triangles(name, tmp_path):
+    """The wall is stored with quads where triangle pairs allow; Blender must split them back into the very
+    triangles of the geometry (else the truth would be rendered from another surface)."""
+    from cipher.synth.blender_scene import CulvertScene
+
+    resolved, culvert, K, _ = plan(with_overrides(SceneConfig(), dict(SCENES[name], frames=2,
+                                                                        resolution="64x36")))
+    mesh = CulvertScene(resolved, culvert, K, tmp_path).collection.all_objects["wall"].data
+    _, faces, labels, *_ = culvert.wall_mesh()
+    mesh.calc_loop_triangles()
+    drawn = np.empty(3 * len(mesh.loop_triangles), np.int32)
+    mesh.loop_triangles.foreach_get("vertices", drawn)
+    assert len(mesh.polygons) < 0.6 * len(faces)
+    assert np.array_equal(np.unique(np.sort(drawn.reshape(-1, 3), axis=1), axis=0),
+                          np.unique(np.sort(faces, axis=1), axis=0))
+    code = np.empty(4 * len(mesh.loops), np.float32)
+    mesh.color_attributes["cipher_label"].data.foreach_get("color", code)
+    assert np.array_equal(np.unique(np.rint(code[::4] * 255)), np.unique(labels))
