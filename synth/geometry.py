@@ -329,11 +329,16 @@ class Culvert:
 
     # ------------------------------------------------------------------------------------------ the wall
     def _corrosion_mask(self, d: Defect, s, y):
+        """Patch ``d`` at (N,) points -> (indices of the points it may reach, their mask in [0, 1]); the mask
+        is 0 everywhere else. Its radius is at most 1 + sum |a| in units of the patch's size."""
         P = self.profile.perimeter
+        reach = 1 + sum(abs(a) for a, _ in d.shape)
         u, v = _wrap(s - d.s, P) / d.size_s, (y - d.y) / d.size_y
+        near = np.flatnonzero((np.abs(u) < reach) & (np.abs(v) < reach))
+        u, v = u[near], v[near]
         r, ang = np.hypot(u, v), np.arctan2(v, u)
         r = r / (1 + sum(a * np.sin((k + 2) * ang + ph) for k, (a, ph) in enumerate(d.shape)))
-        return _smoothstep(1.0, 0.7, r)
+        return near, _smoothstep(1.0, 0.7, r)
 
     def _pit_field(self, d: Defect, s, y):
         P = self.profile.perimeter
@@ -351,32 +356,39 @@ class Culvert:
         w = self.config.culvert.joint_width
         if len(self.joints) == 0 or w <= 0:
             return np.zeros_like(y)
-        dy = np.min(np.abs(np.asarray(y)[..., None] - self.joints), axis=-1)
+        y = np.asarray(y, float)
+        k, last = np.searchsorted(self.joints, y), len(self.joints) - 1  # the joints are sorted: the nearest
+        dy = np.minimum(np.abs(y - self.joints[np.clip(k - 1, 0, last)]),  # is one of the two around y
+                        np.abs(y - self.joints[np.clip(k, 0, last)]))
         return np.where(dy < w / 2, 0.5 * (1 + np.cos(2 * np.pi * dy / w)), 0.0)
 
     def corrosion_weight(self, s, y):
         """(N,) in [0, 1]: how corroded the wall is (the material blends with it)."""
-        m = np.zeros_like(np.asarray(s, float))
+        s, y = np.broadcast_arrays(np.asarray(s, float), np.asarray(y, float))
+        m = np.zeros_like(s)
         for d in self.of_kind("corrosion"):
-            m = np.maximum(m, self._corrosion_mask(d, s, y))
+            near, mask = self._corrosion_mask(d, s, y)
+            m[near] = np.maximum(m[near], mask)
         return m
 
     def wall_offset(self, s, y):
         """(N,) arc length and axis position, m -> (N,) outward displacement of the wall, m."""
-        s, y = np.asarray(s, float), np.asarray(y, float)
+        s, y = np.broadcast_arrays(np.asarray(s, float), np.asarray(y, float))
         cv = self.config.culvert
         h = cv.joint_depth * self.joint_weight(y)
         if self.corrugated:
             h = h + cv.corrugation_depth / 2 * np.sin(2 * np.pi * y / cv.corrugation_pitch)
+        h = np.broadcast_to(h, s.shape).copy()
         for d in self.of_kind("corrosion"):
-            h = h + d.depth * self._corrosion_mask(d, s, y) * (0.35 + 0.65 * self._pit_field(d, s, y))
+            near, mask = self._corrosion_mask(d, s, y)
+            h[near] = h[near] + d.depth * mask * (0.35 + 0.65 * self._pit_field(d, s[near], y[near]))
         for d in self.of_kind("deformation"):
             h = h - d.depth * self._dent(d, s, y)
         return h
 
     def wall_labels(self, s, y):
         """(N,) -> ((N,) label ids, (N,) instance ids) of the wall at (s, y)."""
-        s, y = np.asarray(s, float), np.asarray(y, float)
+        s, y = np.broadcast_arrays(np.asarray(s, float), np.asarray(y, float))
         label = np.full(s.shape, LABEL_ID["wall"])
         inst = np.zeros(s.shape, int)
         label[self.joint_weight(y) > 0] = LABEL_ID["joint"]
@@ -384,7 +396,8 @@ class Culvert:
             m = self._dent(d, s, y) > 0.3
             label[m], inst[m] = LABEL_ID["deformation"], d.instance
         for d in self.of_kind("corrosion"):
-            m = self._corrosion_mask(d, s, y) > 0.5
+            near, mask = self._corrosion_mask(d, s, y)
+            m = near[mask > 0.5]
             label[m], inst[m] = LABEL_ID["corrosion"], d.instance
         return label, inst
 

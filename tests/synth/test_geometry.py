@@ -45,6 +45,44 @@ def test_mesh_between_vertices_stays_within_a_millimetre():
     assert np.abs(sd - culvert.wall_offset(s, centres[:, 1])).max() < 1e-3
 
 
+def test_wall_functions_match_a_brute_force_evaluation():
+    """The fast wall functions (corrosion evaluated only near each patch, the nearest joint by bisection) give
+    what evaluating every term at every point gives."""
+    _, culvert, _, _ = plan(with_overrides(SceneConfig(), {"seed": 7, "corrosion_patches": 3, "dents": 1}))
+    P, cv = culvert.profile.perimeter, culvert.config.culvert
+    rng = np.random.default_rng(0)
+    s, y = rng.uniform(0, P, 200_000), rng.uniform(-0.5, culvert.length + 0.5, 200_000)
+    corroded = [d for d in culvert.defects if d.kind == "corrosion"]
+    for d in corroded:  # also many points on and around each patch
+        s = np.append(s, (d.s + rng.normal(0, 1.5 * d.size_s, 20_000)) % P)
+        y = np.append(y, d.y + rng.normal(0, 1.5 * d.size_y, 20_000))
+    dy = np.abs(y[:, None] - culvert.joints).min(axis=1)
+    joint = np.where(dy < cv.joint_width / 2, 0.5 * (1 + np.cos(2 * np.pi * dy / cv.joint_width)), 0.0)
+    assert np.array_equal(culvert.joint_weight(y), joint)
+    h, weight = cv.joint_depth * joint, np.zeros_like(s)
+    if culvert.corrugated:
+        h += cv.corrugation_depth / 2 * np.sin(2 * np.pi * y / cv.corrugation_pitch)
+    for d in corroded:
+        u, v = ((s - d.s + P / 2) % P - P / 2) / d.size_s, (y - d.y) / d.size_y
+        ang = np.arctan2(v, u)
+        r = np.hypot(u, v) / (1 + sum(a * np.sin((k + 2) * ang + ph) for k, (a, ph) in enumerate(d.shape)))
+        t = np.clip((r - 1.0) / (0.7 - 1.0), 0, 1)
+        mask = t * t * (3 - 2 * t)
+        pits = sum(w * np.exp(-(((s - ps + P / 2) % P - P / 2) ** 2 + (y - py) ** 2) / (2 * sigma ** 2))
+                   for ps, py, sigma, w in d.pits)
+        h += d.depth * mask * (0.35 + 0.65 * np.minimum(pits, 1.0))
+        weight = np.maximum(weight, mask)
+        rusty = mask > 0.5
+    for d in culvert.defects:
+        if d.kind == "deformation":
+            h -= d.depth * culvert._dent(d, s, y)
+    assert weight.max() > 0.99 and np.mean(weight > 0) > 0.02
+    assert np.abs(culvert.wall_offset(s, y) - h).max() < 1e-15
+    assert np.abs(culvert.corrosion_weight(s, y) - weight).max() < 1e-15
+    labels, instances = culvert.wall_labels(s, y)
+    assert np.array_equal(instances[rusty], np.full(rusty.sum(), corroded[-1].instance))  # the last patch wins
+
+
 def _seam_crossing(culvert):
     """The culvert with its first corrosion patch moved across the arc-length seam (s = 0, the crown)."""
     k = next(k for k, d in enumerate(culvert.defects) if d.kind == "corrosion")
