@@ -8,7 +8,7 @@ from pathlib import Path
 from .core.errors import ConfigError, OutputExistsError
 from .core.progress import ProgressBar
 from .core.recon_files import OUTPUTS, intrinsics_from_transforms, run_backend, write_reconstruction
-from .core.reconstruct import ReconstructConfig, as_rgb, reconstruct
+from .core.reconstruct import ReconstructConfig, as_rgb, pose_warning, reconstruct
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -59,6 +59,11 @@ def run(args: argparse.Namespace) -> int:
     info = rec.info
     print(f"{len(rec.gaussians)} Gaussians from {info['inliers']} inlier matches; prior {info['prior']}; "
           f"intrinsics {rec.intrinsics_source} (f = {rec.K[0, 0]:.1f} px)")
+    rms = info["pose_rms_deg"]
+    print(f"pose uncertainty from the matches: rotation +-{rms['rotation']:.2f}, direction of travel "
+          f"+-{rms['translation_direction']:.2f} degrees (RMS over resampled matches)")
+    if warning := pose_warning(info):
+        print(f"warning: {warning}")
     if rec.intrinsics_source == "default":
         print("the focal length could not be estimated from these frames (forward motion leaves it undetermined): "
               "a default field of view was used; pass --intrinsics or --transforms for metric shape")

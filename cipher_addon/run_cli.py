@@ -40,6 +40,8 @@ def run(args: argparse.Namespace) -> int:
                                      "translation_error_deg", "chamfer") if m.get(k) is not None]
     if shown:
         print(", ".join(f"{k} {v:.4g}" for k, v in shown))
+    for warning in m["warnings"]:
+        print(f"warning: {warning}")
     for what, why in m.get("unavailable", {}).items():
         print(f"not measured: {what}: {why}")
     print(f"report: {result.report}")

@@ -39,6 +39,9 @@ DEFAULT_FOV_DEG = 80.0
 """Horizontal field of view assumed when the focal length can be neither given nor estimated."""
 OPACITY_BASE = 0.6
 """Opacity of a Gaussian of confidence 0; confidence 1 gives 0.95."""
+POSE_WARNING_DEG = 5.0
+"""``two_view.pose_uncertainty``'s direction RMS from which a reconstruction is flagged: on generated culverts
+(520 pairs, realistic camera) three in four such pairs were more than 10 degrees off, against 2 % under 2."""
 FOCAL_BASIN_MAX = 1.5
 """``estimate_focal``'s basin above which the estimate is not trusted (measured on generated culverts: tilts
 1.27-1.35 with errors of 0.1-2 %, a pan 1.01 with 15 %; forward motion 1.58-8 with errors of 27 % and more)."""
@@ -85,13 +88,23 @@ class ReconstructConfig:
             raise ConfigError(f"max_features must be at least 100, got {self.max_features}")
 
 
+def pose_warning(info: dict) -> str | None:
+    """The warning for a reconstruction whose direction of travel the matches leave uncertain, or None."""
+    rms = info.get("pose_rms_deg", {}).get("translation_direction")
+    if rms is None or rms < POSE_WARNING_DEG:
+        return None
+    return (f"the two frames leave the direction of travel uncertain (+-{rms:.1f} degrees from the matches; three "
+            "in four such pairs of generated culverts were more than 10 degrees off): the depth may be wrong; "
+            "frames with more travel between them are safer")
+
+
 @dataclass
 class Reconstruction:
     """The result. ``K`` (3, 3); ``w2c`` (2, 4, 4) OpenCV world-to-camera of A and B; ``depth``, ``confidence``
     (2, H, W) z-depth (baseline units, 0 = none) and [0, 1], confidence 0 where the depth was not verified
     (completed from the pipe, see ``ReconstructConfig.complete``); ``intrinsics_source`` 'given' or 'estimated' or
-    'default'; ``info`` numbers worth reporting (inliers, the pipe fit: radius and axis in world coordinates,
-    refinement losses, timings in s)."""
+    'default'; ``info`` numbers worth reporting (inliers, the pose's RMS uncertainty in degrees, the pipe fit:
+    radius and axis in world coordinates, refinement losses, timings in s)."""
     gaussians: Gaussians
     K: np.ndarray
     w2c: np.ndarray
@@ -178,8 +191,10 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
             "without travel gives no depth; choose frames further apart")
     placed = good & (par > cfg.dense.min_parallax_deg)                   # sparse points with a usable depth
     sparse = X[placed]
+    rms = two_view.pose_uncertainty(pose.points_a, pose.points_b, K, R, t)
     info.update(matches=len(pa), inliers=len(pose.points_a), sparse_points=len(sparse),
-                sampson_median_px=float(np.median(two_view.sampson_px(pose.points_a, pose.points_b, K, R, t))))
+                sampson_median_px=float(np.median(two_view.sampson_px(pose.points_a, pose.points_b, K, R, t))),
+                pose_rms_deg={"rotation": rms[0], "translation_direction": rms[1]})
     timings["pose"] = time.perf_counter() - clock
 
     clock = time.perf_counter()

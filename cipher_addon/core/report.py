@@ -14,7 +14,7 @@ from . import atomic
 STYLE = """body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}
 img{max-width:100%;image-rendering:pixelated}table{border-collapse:collapse;margin:.5em 0}
 td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}th{background:#eee}td:first-child{text-align:left}
-.note{color:#666}pre{background:#f6f6f6;padding:.6em;overflow-x:auto;font-size:85%}"""
+.note{color:#666}.warn{color:#a40;font-weight:bold}pre{background:#f6f6f6;padding:.6em;overflow-x:auto;font-size:85%}"""
 
 SECTIONS = (
     ("Pose", ("rotation_error_deg", "translation_error_deg", "camera_b_position_error_m")),
@@ -99,8 +99,12 @@ def write_report(out: Path, metrics: dict, selection, rec, cfg, evaluation) -> P
                  "grey: measured but rejected; the ring marks the choice.</p>" + _img(out / "score_plot.png"))
     parts.append("<h2>Reconstruction</h2><p>" + f"{len(rec.gaussians)} Gaussians; prior: {rec.info['prior']}; "
                  f"intrinsics {rec.intrinsics_source} (f = {rec.K[0, 0]:.1f} px); verified depth on "
-                 + ", ".join(f"{v:.0%}" for v in rec.info.get("verified_fraction", [])) + " of the two frames."
-                 "</p><p class=note>Top: frame A, frame B, a render halfway between them. Bottom: their depth "
+                 + ", ".join(f"{v:.0%}" for v in rec.info.get("verified_fraction", [])) + " of the two frames. "
+                 f"Pose uncertainty (RMS over resampled matches): rotation "
+                 f"{rec.info['pose_rms_deg']['rotation']:.2f}, direction of travel "
+                 f"{rec.info['pose_rms_deg']['translation_direction']:.2f} degrees.</p>"
+                 + "".join(f"<p class=warn>Warning: {html.escape(w)}</p>" for w in metrics.get("warnings", []))
+                 + "<p class=note>Top: frame A, frame B, a render halfway between them. Bottom: their depth "
                  "maps (unverified pixels completed from the fitted pipe included).</p>"
                  + _img(out / "reconstruction" / "preview.png"))
     if metrics.get("unavailable"):

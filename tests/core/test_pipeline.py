@@ -109,7 +109,9 @@ def test_cipher_run_on_a_dataset_and_on_plain_images(culvert, tmp_path):
     for key in ("psnr", "ssim", "lpips", "depth_abs_rel", "rotation_error_deg", "translation_error_deg", "chamfer"):
         assert key in m
     assert m["rotation_error_deg"] < 1.0 and m["depth_abs_rel"] < 0.05
+    assert m["warnings"] == [] and m["translation_error_deg"] < 5 * m["pose_rms_deg"]["translation_direction"] + 1
     page = (out / "report.html").read_text()
+    assert "Pose uncertainty" in page and "Warning" not in page
     assert page.count("data:image/png;base64,") >= 5                      # images embedded, nothing fetched:
     assert not re.search(r"""(src|href)=["']?(https?:|//)|<script|<link""", page)
     for name in ("selection.json", "score_plot.png", "reconstruction/gaussians.ply", "reconstruction/cameras.json"):

@@ -169,10 +169,14 @@ def _pair_files(dolly):
     return [str(dolly / f["file_path"]) for f in frames], ",".join(f"{v:.6f}" for v in _given(K))
 
 
-def test_cli_writes_every_output(dolly, tmp_path):
+def test_cli_writes_every_output(dolly, tmp_path, capsys):
     (a, b), k = _pair_files(dolly)
     out = tmp_path / "rec"
     assert main(["reconstruct", a, b, "--out", str(out), "--intrinsics", k, "--refine-steps", "0", "--quiet"]) == 0
+    said = capsys.readouterr().out
+    assert "pose uncertainty" in said and "warning" not in said                # a good dolly pair
+    rms = json.loads((out / "reconstruction.json").read_text())["pose_rms_deg"]
+    assert 0 < rms["rotation"] < 0.5 and 0 < rms["translation_direction"] < 2.0
     g = read_gaussians(out / "gaussians.ply")
     cams = json.loads((out / "cameras.json").read_text())
     assert [f["file_path"] for f in cams["frames"]] == [a, b]

@@ -5,8 +5,9 @@ import pytest
 
 from cipher.cipher_addon.core.conventions import c2w_gl_to_w2c_cv
 from cipher.cipher_addon.core.two_view import (ReconstructionError, direction_error_deg, match_features,
-                                               relative_from_poses, relative_pose, rotation_error_deg,
-                                               triangulate)
+                                               pose_uncertainty, refine_pose, relative_from_poses,
+                                               relative_pose, rotation_error_deg, triangulate)
+from cipher.cipher_addon.core.reconstruct import pose_warning
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate
 
@@ -52,3 +53,49 @@ def test_degenerate_input_is_a_clear_error():
     pts = np.random.default_rng(0).uniform(0, 300, (60, 2))
     with pytest.raises(ReconstructionError):
         relative_pose(pts, pts.copy(), K)  # no motion at all
+
+
+def _noisy_matches(rng, K, R, t, noise_px, n=150):
+    """Points inside a pipe-like volume seen by camera A (identity) and B (R, t), projected with noise."""
+    X = np.column_stack([rng.uniform(-1, 1, n), rng.uniform(-0.7, 0.7, n), rng.uniform(1.5, 6, n)])
+    uv = []
+    for Rc, tc in ((np.eye(3), np.zeros(3)), (R, t)):
+        x = (X @ Rc.T + tc) @ K.T
+        uv.append(x[:, :2] / x[:, 2:] + rng.normal(0, noise_px, (n, 2)))
+    return uv
+
+
+def test_pose_uncertainty_predicts_the_scatter_of_repeated_estimates():
+    """Monte Carlo: over many noisy draws of the same two views (0.3 baseline units of travel, 0.5 px noise),
+    the RMS errors of the estimates match the RMS that each estimate predicts from its own matches."""
+    rng = np.random.default_rng(3)
+    K = np.array([[300.0, 0, 160], [0, 300, 90], [0, 0, 1]])
+    R = cv2.Rodrigues(np.radians([2.0, 5.0, 1.0]))[0]
+    t = np.array([0.2, -0.1, 1.0]) * 0.3 / np.linalg.norm([0.2, -0.1, 1.0])
+    errors, predicted = [], []
+    for _ in range(40):
+        pa, pb = _noisy_matches(rng, K, R, t, 0.5)
+        pose = relative_pose(pa, pb, K, threshold_px=2.0)
+        Re, te = refine_pose(pose.points_a, pose.points_b, K, pose.R, pose.t)
+        errors.append((rotation_error_deg(Re, R), direction_error_deg(te, t)))
+        predicted.append(pose_uncertainty(pose.points_a, pose.points_b, K, Re, te))
+    ratio = np.sqrt(np.mean(np.square(errors), axis=0)) / np.mean(predicted, axis=0)
+    assert (0.7 < ratio).all() and (ratio < 1.4).all(), ratio
+
+
+def test_pose_uncertainty_grows_as_the_travel_shrinks_and_flags_a_near_rotation():
+    rng = np.random.default_rng(5)
+    K = np.array([[300.0, 0, 160], [0, 300, 90], [0, 0, 1]])
+    R = cv2.Rodrigues(np.radians([0.0, 8.0, 0.0]))[0]
+    direction = []
+    for travel in (0.4, 0.1, 0.03):  # baseline units; the points are 1.5 to 6 away
+        rms = []
+        for _ in range(4):
+            pa, pb = _noisy_matches(rng, K, R, np.array([0.1, 0.0, 1.0]) * travel, 0.5, n=300)
+            pose = relative_pose(pa, pb, K, threshold_px=2.0)
+            Re, te = refine_pose(pose.points_a, pose.points_b, K, pose.R, pose.t)
+            rms.append(pose_uncertainty(pose.points_a, pose.points_b, K, Re, te)[1])
+        direction.append(np.median(rms))
+    assert direction[0] < 1.0 and direction[0] < direction[1] < direction[2], direction
+    assert pose_warning({"pose_rms_deg": {"translation_direction": direction[2]}}) is not None, direction
+    assert pose_warning({"pose_rms_deg": {"translation_direction": direction[0]}}) is None
