@@ -111,41 +111,28 @@ def sampson_px(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.
     return np.abs(num) / np.sqrt(Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Fb[:, 0] ** 2 + Fb[:, 1] ** 2 + 1e-18)
 
 
-def _moved(R: np.ndarray, t: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(R, unit t) moved by the 5 pose parameters p: a rotation vector (3) applied after R, and a step (2) in
-    the plane tangent to the unit sphere at t -> (R', unit t')."""
-    basis = np.linalg.svd(t.reshape(1, 3))[2][1:].T                      # (3, 2) tangent of the unit sphere
-    moved = t + basis @ p[3:]
-    return cv2.Rodrigues(p[:3])[0] @ R, moved / np.linalg.norm(moved)
-
-
-def _jacobian(residual, R: np.ndarray, t: np.ndarray, step: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
-    """``residual(R, t)`` (M,) at (R, t) and its (M, 5) Jacobian in the parameters of ``_moved``."""
-    r0 = residual(*_moved(R, t, np.zeros(5)))
-    J = np.empty((len(r0), 5))
-    for k in range(5):
-        p = np.zeros(5)
-        p[k] = step
-        J[:, k] = (residual(*_moved(R, t, p)) - r0) / step
-    return r0, J
-
-
 def refine_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
                 iterations: int = 10, huber_px: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Newton on the 5 degrees of freedom of (R, unit t), minimising the Huber-weighted Sampson distances
     of the (M, 2) inlier matches -> refined (R, t)."""
-    def distances(Rn, tn):
-        return sampson_px(points_a, points_b, K, Rn, tn)
-
-    def cost(r):
-        return np.sum(np.where(r < huber_px, r * r, 2 * huber_px * r - huber_px ** 2))
+    def residual(p, R0, t0, basis):
+        Rn = cv2.Rodrigues(p[:3])[0] @ R0
+        tn = t0 + basis @ p[3:]
+        return sampson_px(points_a, points_b, K, Rn, tn / np.linalg.norm(tn)), Rn, tn / np.linalg.norm(tn)
 
     for _ in range(iterations):
-        r0, J = _jacobian(distances, R, t)
+        basis = np.linalg.svd(t.reshape(1, 3))[2][1:].T                  # (3, 2) tangent of the unit sphere at t
+        r0, _, _ = residual(np.zeros(5), R, t, basis)
+        J = np.empty((len(r0), 5))
+        for k in range(5):
+            step = np.zeros(5)
+            step[k] = 1e-6
+            J[:, k] = (residual(step, R, t, basis)[0] - r0) / 1e-6
         w = np.sqrt(np.minimum(1.0, huber_px / np.maximum(r0, 1e-12)))
         delta = np.linalg.lstsq(J * w[:, None], -r0 * w, rcond=None)[0]
-        R1, t1 = _moved(R, t, delta)
-        if cost(distances(R1, t1)) >= cost(r0):
+        r1, R1, t1 = residual(delta, R, t, basis)
+        cost = lambda r: np.sum(np.where(r < huber_px, r * r, 2 * huber_px * r - huber_px ** 2))
+        if cost(r1) >= cost(r0):
             break
         R, t = R1, t1
     return R, t
