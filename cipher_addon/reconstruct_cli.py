@@ -8,7 +8,7 @@ from pathlib import Path
 from .core.errors import ConfigError, OutputExistsError
 from .core.progress import ProgressBar
 from .core.recon_files import OUTPUTS, intrinsics_from_transforms, run_backend, write_reconstruction
-from .core.reconstruct import ReconstructConfig, as_rgb, pose_warning, reconstruct
+from .core.reconstruct import ReconstructConfig, as_rgb, reconstruct
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     rms = info["pose_rms_deg"]
     print(f"pose uncertainty from the matches: rotation +-{rms['rotation']:.2f}, direction of travel "
           f"+-{rms['translation_direction']:.2f} degrees (RMS over resampled matches)")
-    if warning := pose_warning(info):
+    for warning in info["warnings"]:
         print(f"warning: {warning}")
     if rec.intrinsics_source == "default":
         print("the focal length could not be estimated from these frames (forward motion leaves it undetermined): "

@@ -356,10 +356,10 @@ class Culvert:
         w = self.config.culvert.joint_width
         if len(self.joints) == 0 or w <= 0:
             return np.zeros_like(y)
+        # The joints are sorted: the nearest is one of the two around y.
         y = np.asarray(y, float)
-        k, last = np.searchsorted(self.joints, y), len(self.joints) - 1  # the joints are sorted: the nearest
-        dy = np.minimum(np.abs(y - self.joints[np.clip(k - 1, 0, last)]),  # is one of the two around y
-                        np.abs(y - self.joints[np.clip(k, 0, last)]))
+        k, last = np.searchsorted(self.joints, y), len(self.joints) - 1
+        dy = np.minimum(np.abs(y - self.joints[np.clip(k - 1, 0, last)]), np.abs(y - self.joints[np.clip(k, 0, last)]))
         return np.where(dy < w / 2, 0.5 * (1 + np.cos(2 * np.pi * dy / w)), 0.0)
 
     def corrosion_weight(self, s, y):

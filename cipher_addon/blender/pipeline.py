@@ -251,8 +251,8 @@ class ReconResult:
     count: int
     intrinsics_source: str
     refined: bool
-    warning: str | None
-    """``reconstruct.pose_warning``'s, or None"""
+    warnings: list[str]
+    """the reconstruction's (``Reconstruction.info``)"""
 
 
 class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
@@ -274,7 +274,7 @@ class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
 
         def work(progress):
             from ..core.recon_files import intrinsics_from_transforms
-            from ..core.reconstruct import pose_warning, reconstruct
+            from ..core.reconstruct import reconstruct
 
             frames = read_frames(source, pair)
             rgb = [frames[pair[0]], frames[pair[1]]]
@@ -289,7 +289,7 @@ class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
             if not refine:
                 extra["skipped"] = "refinement and preview.png: torch is not installed"
             write_folder(rec, out, pair, rgb, extra, preview=refine)
-            return ReconResult(out, len(rec.gaussians), rec.intrinsics_source, refine, pose_warning(rec.info))
+            return ReconResult(out, len(rec.gaussians), rec.intrinsics_source, refine, rec.info["warnings"])
 
         self._wanted_steps = int(s.refine_steps)
         return ThreadJob(work, label="Reconstruct")
@@ -300,8 +300,8 @@ class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
             f"; no refinement and no preview.png: torch is not installed (install it: {torch_hint()})")
         self.report({"INFO"}, f"Reconstructed {result.count:,} Gaussians (intrinsics {result.intrinsics_source}) "
                               f"into {result.folder}{note}")
-        if result.warning:
-            self.report({"WARNING"}, result.warning[0].upper() + result.warning[1:])
+        for warning in result.warnings:
+            self.report({"WARNING"}, warning[0].upper() + warning[1:])
         return {"FINISHED"}
 
 

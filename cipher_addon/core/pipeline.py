@@ -26,7 +26,7 @@ from .errors import InputError, OutputExistsError
 from .frames import open_source
 from .progress import Progress
 from .recon_files import write_reconstruction
-from .reconstruct import ReconstructConfig, pose_warning, reconstruct
+from .reconstruct import ReconstructConfig, reconstruct
 from .selection import SelectionConfig, select_pair
 
 OUTPUTS = ("metrics.json", "report.html", "selection.json", "reconstruction")
@@ -114,7 +114,7 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     metrics = {"input": str(input_path), "pair": [a, b], "selection_score": selection.score,
                "selection_method": selection.method, "gaussians": len(rec.gaussians),
                "intrinsics_source": rec.intrinsics_source, "pose_rms_deg": rec.info["pose_rms_deg"],
-               "warnings": [w for w in (pose_warning(rec.info),) if w], "unavailable": {}}
+               "warnings": rec.info["warnings"], "unavailable": {}}
     evaluation = None
     if dataset is not None and cfg.evaluate:
         from .evaluate import error_image, evaluate

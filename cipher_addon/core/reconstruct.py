@@ -103,8 +103,9 @@ class Reconstruction:
     """The result. ``K`` (3, 3); ``w2c`` (2, 4, 4) OpenCV world-to-camera of A and B; ``depth``, ``confidence``
     (2, H, W) z-depth (baseline units, 0 = none) and [0, 1], confidence 0 where the depth was not verified
     (completed from the pipe, see ``ReconstructConfig.complete``); ``intrinsics_source`` 'given' or 'estimated' or
-    'default'; ``info`` numbers worth reporting (inliers, the pose's RMS uncertainty in degrees, the pipe fit:
-    radius and axis in world coordinates, refinement losses, timings in s)."""
+    'default'; ``info`` numbers worth reporting (inliers, the pose's RMS uncertainty in degrees and the
+    ``warnings`` it calls for, the pipe fit: radius and axis in world coordinates, refinement losses, timings
+    in s)."""
     gaussians: Gaussians
     K: np.ndarray
     w2c: np.ndarray
@@ -195,6 +196,8 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     info.update(matches=len(pa), inliers=len(pose.points_a), sparse_points=len(sparse),
                 sampson_median_px=float(np.median(two_view.sampson_px(pose.points_a, pose.points_b, K, R, t))),
                 pose_rms_deg={"rotation": rms[0], "translation_direction": rms[1]})
+    warning = pose_warning(info)
+    info["warnings"] = [warning] if warning else []
     timings["pose"] = time.perf_counter() - clock
 
     clock = time.perf_counter()

@@ -103,7 +103,7 @@ def write_report(out: Path, metrics: dict, selection, rec, cfg, evaluation) -> P
                  f"Pose uncertainty (RMS over resampled matches): rotation "
                  f"{rec.info['pose_rms_deg']['rotation']:.2f}, direction of travel "
                  f"{rec.info['pose_rms_deg']['translation_direction']:.2f} degrees.</p>"
-                 + "".join(f"<p class=warn>Warning: {html.escape(w)}</p>" for w in metrics.get("warnings", []))
+                 + "".join(f"<p class=warn>Warning: {html.escape(w)}</p>" for w in rec.info["warnings"])
                  + "<p class=note>Top: frame A, frame B, a render halfway between them. Bottom: their depth "
                  "maps (unverified pixels completed from the fitted pipe included).</p>"
                  + _img(out / "reconstruction" / "preview.png"))

@@ -65,6 +65,13 @@ def _noisy_matches(rng, K, R, t, noise_px, n=150):
     return uv
 
 
+def _estimate(pa, pb, K):
+    """The pose as ``reconstruct`` estimates it -> (R, t, (rotation RMS, direction RMS) in degrees)."""
+    pose = relative_pose(pa, pb, K, threshold_px=2.0)
+    R, t = refine_pose(pose.points_a, pose.points_b, K, pose.R, pose.t)
+    return R, t, pose_uncertainty(pose.points_a, pose.points_b, K, R, t)
+
+
 def test_pose_uncertainty_predicts_the_scatter_of_repeated_estimates():
     """Monte Carlo: over many noisy draws of the same two views (0.3 baseline units of travel, 0.5 px noise),
     the RMS errors of the estimates match the RMS that each estimate predicts from its own matches."""
@@ -74,11 +81,9 @@ def test_pose_uncertainty_predicts_the_scatter_of_repeated_estimates():
     t = np.array([0.2, -0.1, 1.0]) * 0.3 / np.linalg.norm([0.2, -0.1, 1.0])
     errors, predicted = [], []
     for _ in range(40):
-        pa, pb = _noisy_matches(rng, K, R, t, 0.5)
-        pose = relative_pose(pa, pb, K, threshold_px=2.0)
-        Re, te = refine_pose(pose.points_a, pose.points_b, K, pose.R, pose.t)
+        Re, te, rms = _estimate(*_noisy_matches(rng, K, R, t, 0.5), K)
         errors.append((rotation_error_deg(Re, R), direction_error_deg(te, t)))
-        predicted.append(pose_uncertainty(pose.points_a, pose.points_b, K, Re, te))
+        predicted.append(rms)
     ratio = np.sqrt(np.mean(np.square(errors), axis=0)) / np.mean(predicted, axis=0)
     assert (0.7 < ratio).all() and (ratio < 1.4).all(), ratio
 
@@ -91,10 +96,7 @@ def test_pose_uncertainty_grows_as_the_travel_shrinks_and_flags_a_near_rotation(
     for travel in (0.4, 0.1, 0.03):  # baseline units; the points are 1.5 to 6 away
         rms = []
         for _ in range(4):
-            pa, pb = _noisy_matches(rng, K, R, np.array([0.1, 0.0, 1.0]) * travel, 0.5, n=300)
-            pose = relative_pose(pa, pb, K, threshold_px=2.0)
-            Re, te = refine_pose(pose.points_a, pose.points_b, K, pose.R, pose.t)
-            rms.append(pose_uncertainty(pose.points_a, pose.points_b, K, Re, te)[1])
+            rms.append(_estimate(*_noisy_matches(rng, K, R, np.array([0.1, 0.0, 1.0]) * travel, 0.5, n=300), K)[2][1])
         direction.append(np.median(rms))
     assert direction[0] < 1.0 and direction[0] < direction[1] < direction[2], direction
     assert pose_warning({"pose_rms_deg": {"translation_direction": direction[2]}}) is not None, direction
