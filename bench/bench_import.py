@@ -24,8 +24,8 @@ os.environ.setdefault("BLENDER_USER_RESOURCES", str(_TMP / "blender-user"))
 
 import numpy as np  # noqa: E402
 
-from cipher.cipher_addon.core.gaussians import Gaussians  # noqa: E402
-from cipher.cipher_addon.core.gaussians_ply import read_gaussians, write_gaussians  # noqa: E402
+from cipher.cipher_addon.core.io.gaussians import Gaussians  # noqa: E402
+from cipher.cipher_addon.core.io.gaussians_ply import read_gaussians, write_gaussians  # noqa: E402
 
 
 def random_gaussians(n: int, sh_degree: int, seed: int = 0) -> Gaussians:

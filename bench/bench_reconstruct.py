@@ -26,9 +26,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from cipher.cipher_addon.core import two_view  # noqa: E402
-from cipher.cipher_addon.core.reconstruct import ReconstructConfig, reconstruct, refine  # noqa: E402
-from cipher.cipher_addon.core.render import render_gaussians  # noqa: E402
+from cipher.cipher_addon.core.geometry import two_view  # noqa: E402
+from cipher.cipher_addon.core.splats.reconstruct import ReconstructConfig, reconstruct, refine  # noqa: E402
+from cipher.cipher_addon.core.splats.render import render_gaussians  # noqa: E402
 from cipher.synth.config import SceneConfig, with_overrides  # noqa: E402
 from cipher.synth.dataset import generate  # noqa: E402
 
@@ -86,7 +86,7 @@ def main() -> int:
     g = rec.gaussians
     reps = int(np.ceil(300_000 / len(g)))
     rng = np.random.default_rng(0)
-    from cipher.cipher_addon.core.gaussians import Gaussians
+    from cipher.cipher_addon.core.io.gaussians import Gaussians
     big = Gaussians(means=np.tile(g.means, (reps, 1))[:300_000] + rng.normal(0, 0.002, (300_000, 3)).astype(np.float32),
                     scales=np.tile(g.scales, (reps, 1))[:300_000], rotations=np.tile(g.rotations, (reps, 1))[:300_000],
                     opacities=np.tile(g.opacities, reps)[:300_000], sh=np.tile(g.sh, (reps, 1, 1))[:300_000])

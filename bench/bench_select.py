@@ -19,7 +19,7 @@ What it measures, all in one run so that the ratios are fair on a shared machine
   target returns within 0.002 of the diagonal; reliable = at least half the pixels consistent and at least
   ``min_inliers`` fundamental-matrix inliers (RANSAC) among the consistent pixels of an 8-pixel grid;
   beta = median flow magnitude over consistent pixels; theta from ``estimateAffinePartial2D`` on those inliers;
-  parallax as in ``selection._parallax`` (homography transfer error against epipolar distance) on them; the
+  parallax as in ``selection.pairs._parallax`` (homography transfer error against epipolar distance) on them; the
   same thresholds and score formula as ``select_pair`` (the thresholds ``select_pair`` used on the same frames).
   All 44,850 pairs of (a) take too long: a random sample is timed and the full time extrapolated. (d) also runs
   exhaustively on every ``--step``-th frame of (a) and its best pair is compared with ``select_pair``'s choice
@@ -44,8 +44,8 @@ os.environ.setdefault("MESA_SHADER_CACHE_DIR", str(_TMP / "cipher_bench_select_m
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from cipher.cipher_addon.core.frames import open_source  # noqa: E402
-from cipher.cipher_addon.core.selection import SelectionConfig, _judge, select_pair  # noqa: E402
+from cipher.cipher_addon.core.io.frames import open_source  # noqa: E402
+from cipher.cipher_addon.core.selection.pairs import SelectionConfig, _judge, select_pair  # noqa: E402
 
 SYNTH_ARGS = ["--engine", "workbench", "--frames", "300", "--resolution", "512x288", "--seed", "1",
               "--trajectory", "dolly"]
@@ -204,7 +204,7 @@ class Dense:
 
 def judge(r: dict, thresholds: dict) -> dict:
     """The thresholds and score formula of ``select_pair`` (its own ``_judge``) applied to a dense measurement."""
-    from cipher.cipher_addon.core.selection import Candidate
+    from cipher.cipher_addon.core.selection.pairs import Candidate
 
     c = Candidate(r["a"], r["b"], inliers=r["inliers"], flow=r["flow"], beta=r["beta"], theta=r["theta"],
                   parallax=r["parallax"], parallax_ratio=r["parallax_ratio"], rejected=r["rejected"])

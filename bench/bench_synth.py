@@ -38,7 +38,7 @@ os.environ.setdefault("MESA_SHADER_CACHE_DIR", str(_TMP / "mesa-cache"))
 
 import numpy as np  # noqa: E402
 
-from cipher.cipher_addon.core.errors import Cancelled  # noqa: E402
+from cipher.cipher_addon.core.base.errors import Cancelled  # noqa: E402
 from cipher.synth import degrade  # noqa: E402
 from cipher.synth.config import RenderConfig, SceneConfig, with_overrides  # noqa: E402
 from cipher.synth.dataset import generate, plan  # noqa: E402

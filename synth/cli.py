@@ -24,8 +24,8 @@ if __package__ in (None, ""):  # run as a script (by a Blender executable): impo
               f"av==18.1.1", file=sys.stderr)
         sys.exit(2)
 
-from ..cipher_addon.core.errors import ConfigError, run_command  # noqa: E402
-from ..cipher_addon.core.progress import ProgressBar  # noqa: E402
+from ..cipher_addon.core.base.errors import ConfigError, run_command  # noqa: E402
+from ..cipher_addon.core.base.progress import ProgressBar  # noqa: E402
 from .config import SceneConfig, flat_fields, with_overrides  # noqa: E402
 
 ALIASES = {"corrosion_patches": ["--corrosion"], "trajectory": ["--path"]}

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..cipher_addon.core.errors import ConfigError
+from ..cipher_addon.core.base.errors import ConfigError
 from . import degrade
 
 

@@ -17,10 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cipher_addon.core import atomic, ply
-from ..cipher_addon.core.conventions import blender_intrinsics
-from ..cipher_addon.core.errors import InputError, OutputExistsError
-from ..cipher_addon.core.progress import Progress, report
+from ..cipher_addon.core.base import atomic
+from ..cipher_addon.core.io import ply
+from ..cipher_addon.core.base.conventions import blender_intrinsics
+from ..cipher_addon.core.base.errors import InputError, OutputExistsError
+from ..cipher_addon.core.base.progress import Progress, report
 from . import degrade
 from .config import SceneConfig, resolve
 from .geometry import LABELS, Culvert

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..cipher_addon.core import conventions
-from ..cipher_addon.core.errors import ConfigError
+from ..cipher_addon.core.base import conventions
+from ..cipher_addon.core.base.errors import ConfigError
 
 LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
 """Rec. 709 luminance weights of linear RGB."""

@@ -7,9 +7,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..cipher_addon.core import atomic
-from ..cipher_addon.core.progress import ProgressBar
-from ..cipher_addon.core.semantics import LABEL_COLOURS
+from ..cipher_addon.core.base import atomic
+from ..cipher_addon.core.base.progress import ProgressBar
+from ..cipher_addon.core.semantics.fusion import LABEL_COLOURS
 from .config import SceneConfig, with_overrides
 from .geometry import LABELS
 
@@ -60,7 +60,7 @@ def run(args) -> int:
                   progress=ProgressBar())
     sheet = contact_sheet(ds.path, out / "contact_sheet.png")
     print(f"dataset: {ds.path}\ncontact sheet: {sheet}")
-    from ..cipher_addon.core.pipeline import run as run_pipeline
+    from ..cipher_addon.core.run.job import run as run_pipeline
     result = run_pipeline(ds.path, out / "run", overwrite=True, progress=ProgressBar())
     m = result.metrics
     print(f"pair {result.pair[0]} {result.pair[1]}: PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.3f}, depth AbsRel "

@@ -15,8 +15,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..cipher_addon.core.conventions import clock_deg_from_xz, clock_hours
-from ..cipher_addon.core.errors import ConfigError
+from ..cipher_addon.core.base.conventions import clock_deg_from_xz, clock_hours
+from ..cipher_addon.core.base.errors import ConfigError
 from .config import SceneConfig, _rng, forward_speed
 
 LABELS = {0: "background", 1: "wall", 2: "joint", 3: "corrosion", 4: "pole", 5: "sediment", 6: "water",

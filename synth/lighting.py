@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..cipher_addon.core.conventions import unproject
+from ..cipher_addon.core.base.conventions import unproject
 from .config import SceneConfig, _rng, parse_vector
 from .geometry import LABEL_ID, Culvert
 

@@ -5,7 +5,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cipher.cipher_addon.core.conventions import intrinsics, unproject
+from cipher.cipher_addon.core.base.conventions import intrinsics, unproject
 from cipher.synth.config import SceneConfig
 from cipher.synth.geometry import Culvert
 

@@ -3,13 +3,13 @@
 Modules, registered in this order by the extension's ``register()`` (and unregistered in reverse):
 - ``generate``: the settings ``CIPHER_PG_settings`` (``scene.cipher``), ``cipher.generate_culvert`` and
   ``cipher.render_dataset``;
-- ``pipeline``: ``cipher.select_pair``, ``cipher.reconstruct`` and ``cipher.compare_ground_truth``;
+- ``analysis``: ``cipher.select_pair``, ``cipher.reconstruct`` and ``cipher.compare_ground_truth``;
 - ``operators``: ``CIPHER_OT_import_gaussians`` (``cipher.import_gaussians``) and its File > Import entry;
 - ``defects``: ``scene.cipher_defects``, ``cipher.load_defects``, ``cipher.frame_defect`` and the defect list;
 - ``ui``: the ``CIPHER_PT_main`` sidebar panel.
 Not registered (no classes): ``import_gaussians``, the Gaussian/camera import behind the operator, and
 ``jobs``, the threaded / child-process job runner of the long operators.
 """
-from . import defects, generate, operators, pipeline, ui
+from . import analysis, defects, generate, operators, ui
 
-modules = (generate, pipeline, operators, defects, ui)
+modules = (generate, analysis, operators, defects, ui)

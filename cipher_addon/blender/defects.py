@@ -3,7 +3,7 @@
 - ``CIPHER_PG_defects`` (``scene.cipher_defects``): the loaded list (``items``, one ``CIPHER_PG_defect`` each:
   type, distance along the axis, clock hours, confidence, extents, centroid, its empty), the list's active
   row, the folder it came from and its units.
-- ``CIPHER_OT_load_defects`` (``cipher.load_defects``): reads ``defects.json`` (``semantics.write_defects``)
+- ``CIPHER_OT_load_defects`` (``cipher.load_defects``): reads ``defects.json`` (``semantics.fusion.write_defects``)
   from a run or reconstruction folder (``folder``, default the Reconstruct section's folder), or from that
   folder's parent, and makes one Empty per defect (display SPHERE, named ``CIPHER defect <k>: <type>``) in the
   ``CIPHER Defects`` collection at its centroid (the reconstruction's world). When the Gaussians of that
@@ -29,7 +29,7 @@ import bpy
 from bpy.props import (CollectionProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty,
                        StringProperty)
 
-from ..core.errors import InputError
+from ..core.base.errors import InputError
 from . import import_gaussians as imp
 from .registration import with_scene_property
 

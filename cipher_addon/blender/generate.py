@@ -40,7 +40,7 @@ import numpy as np
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
                        StringProperty)
 
-from ..core.errors import ConfigError
+from ..core.base.errors import ConfigError
 from .jobs import JobOperator, ProcessJob
 from .registration import with_scene_property
 
@@ -58,7 +58,7 @@ _ID_COLLECTIONS = ("objects", "meshes", "materials", "cameras", "lights", "actio
 
 
 def _distance_range_changed(self, context):
-    from .pipeline import update_distance_range
+    from .analysis import update_distance_range
 
     update_distance_range(self.distance_max)
 

@@ -8,7 +8,7 @@ Blender 4.2 on; a point-cloud datablock cannot be resized from Python), with the
   converted to linear (Blender colour attributes are scene-linear), alpha 1. With the view transform
   *Standard* a render then shows the splat's own colour; AgX/Filmic tone-map it as any emitter.
   ``ImportOptions.colour_by`` picks what ``colour`` shows: ``RGB`` (that base colour), ``LABEL`` (the colour
-  of each Gaussian's most likely class, ``semantics.LABEL_COLOURS``, from the argmax of its first 9 features,
+  of each Gaussian's most likely class, ``semantics.fusion.LABEL_COLOURS``, from the argmax of its first 9 features,
   the class probabilities in ``segmenter.CLASS_NAMES`` order) or ``FEATURES`` (the features after those 9, or
   all of them when there are fewer than 10, projected on their first 3 principal components, each channel
   min-max normalised to [0, 1] over the imported Gaussians). Both are display colours, converted to linear
@@ -54,11 +54,11 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..core.cameras import CameraFrame, read_cameras
-from ..core.conventions import blender_camera_from_intrinsics
-from ..core.errors import ConfigError
-from ..core.gaussians import Gaussians
-from ..core.gaussians_ply import read_gaussians
+from ..core.io.cameras import CameraFrame, read_cameras
+from ..core.base.conventions import blender_camera_from_intrinsics
+from ..core.base.errors import ConfigError
+from ..core.io.gaussians import Gaussians
+from ..core.io.gaussians_ply import read_gaussians
 
 COLLECTION = "CIPHER Gaussians"
 SOURCE_KEY = "cipher_source"
@@ -147,7 +147,7 @@ def srgb_to_linear(c: np.ndarray) -> np.ndarray:
 
 def feature_colours(features: np.ndarray | None, mode: str) -> np.ndarray:
     """(M, F) per-Gaussian features -> (M, 3) display (sRGB-encoded) colours in [0, 1] for ``colour_by`` mode
-    LABEL (``semantics.LABEL_COLOURS`` of the argmax of the first 9 features) or FEATURES (the features after
+    LABEL (``semantics.fusion.LABEL_COLOURS`` of the argmax of the first 9 features) or FEATURES (the features after
     the first 9, all of them when F < 10, centred and projected on their first 3 principal components (SVD;
     each component's sign set so its largest loading is positive), each channel min-max normalised to [0, 1];
     a constant channel is 0.5, a missing one (fewer than 3 components) 0). ``ConfigError`` when the features
@@ -161,7 +161,7 @@ def feature_colours(features: np.ndarray | None, mode: str) -> np.ndarray:
             raise ConfigError(f"Colour by label needs the {LABEL_FEATURES} class probabilities as the first "
                               f"features (semantic_0..{LABEL_FEATURES - 1}); this file has {n} feature"
                               f"{'' if n == 1 else 's'}")
-        from ..core.semantics import LABEL_COLOURS
+        from ..core.semantics.fusion import LABEL_COLOURS
 
         labels = np.argmax(f[:, :LABEL_FEATURES], axis=1)
         return LABEL_COLOURS[labels].astype(np.float32) / np.float32(255.0)

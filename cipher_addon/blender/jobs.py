@@ -31,7 +31,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from ..core.errors import Cancelled, CipherError
+from ..core.base.errors import Cancelled, CipherError
 
 DONE, CANCELLED, FAILED = "done", "cancelled", "failed"
 TIMER_STEP = 0.1
@@ -351,7 +351,7 @@ class JobOperator:
         except Exception as e:
             return self._failed(describe(e))
         if bpy_background():
-            from ..core.progress import ProgressBar
+            from ..core.base.progress import ProgressBar
 
             job.echo = ProgressBar()
         return self._conclude(context, job.run())

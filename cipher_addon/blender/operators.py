@@ -6,7 +6,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
-from ..core.errors import CipherError
+from ..core.base.errors import CipherError
 from .import_gaussians import ImportOptions, import_gaussians
 
 _DEFAULTS = ImportOptions()

@@ -53,7 +53,7 @@ def draw_generate(layout, context) -> None:
 
 
 def draw_select(layout, context) -> None:
-    from .pipeline import frame_images
+    from .analysis import frame_images
 
     s = _settings(context)
     layout.prop(s, "input_path", text="")
@@ -78,7 +78,7 @@ def draw_select(layout, context) -> None:
 
 
 def draw_reconstruct(layout, context) -> None:
-    from .pipeline import torch_available
+    from .analysis import torch_available
 
     s = _settings(context)
     layout.prop(s, "recon_path", text="")
@@ -91,7 +91,7 @@ def draw_reconstruct(layout, context) -> None:
 
 
 def draw_compare(layout, context) -> None:
-    from .pipeline import distance_ramp, metric_rows, metrics
+    from .analysis import distance_ramp, metric_rows, metrics
 
     s = _settings(context)
     layout.prop(s, "compare_path", text="")

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from cipher.cipher_addon.blender import import_gaussians as imp
-from cipher.cipher_addon.core import ply
-from cipher.cipher_addon.core.conventions import blender_camera_from_intrinsics, blender_intrinsics
-from cipher.cipher_addon.core.errors import ConfigError, InputError
-from cipher.cipher_addon.core.gaussians import SH_C0, Gaussians
-from cipher.cipher_addon.core.gaussians_ply import write_gaussians
+from cipher.cipher_addon.core.io import ply
+from cipher.cipher_addon.core.base.conventions import blender_camera_from_intrinsics, blender_intrinsics
+from cipher.cipher_addon.core.base.errors import ConfigError, InputError
+from cipher.cipher_addon.core.io.gaussians import SH_C0, Gaussians
+from cipher.cipher_addon.core.io.gaussians_ply import write_gaussians
 
 from blender_helpers import attribute
 
@@ -85,7 +85,7 @@ def scene_counts():
 
 # ------------------------------------------------------------------------------------------ registration
 def test_the_package_imports_without_blender():
-    code = "import sys, cipher, cipher.synth.config, cipher.cipher_addon.core.gaussians; print('bpy' in sys.modules)"
+    code = "import sys, cipher, cipher.synth.config, cipher.cipher_addon.core.io.gaussians; print('bpy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 

@@ -8,10 +8,10 @@ from mathutils import Matrix, Vector
 
 from cipher.cipher_addon.blender import defects as dfx
 from cipher.cipher_addon.blender import import_gaussians as imp
-from cipher.cipher_addon.core.errors import ConfigError
-from cipher.cipher_addon.core.gaussians import Gaussians
-from cipher.cipher_addon.core.gaussians_ply import write_gaussians
-from cipher.cipher_addon.core.semantics import LABEL_COLOURS
+from cipher.cipher_addon.core.base.errors import ConfigError
+from cipher.cipher_addon.core.io.gaussians import Gaussians
+from cipher.cipher_addon.core.io.gaussians_ply import write_gaussians
+from cipher.cipher_addon.core.semantics.fusion import LABEL_COLOURS
 
 from blender_helpers import attribute
 

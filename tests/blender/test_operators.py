@@ -12,8 +12,8 @@ import pytest
 
 from cipher.cipher_addon.blender import generate as gen
 from cipher.cipher_addon.blender import import_gaussians as imp
-from cipher.cipher_addon.blender import jobs, pipeline, ui
-from cipher.cipher_addon.core.errors import Cancelled, ConfigError, InputError
+from cipher.cipher_addon.blender import analysis, jobs, ui
+from cipher.cipher_addon.core.base.errors import Cancelled, ConfigError, InputError
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate, plan
 
@@ -110,7 +110,7 @@ def test_default_settings_are_the_generators_defaults():
 
     assert gen.scene_config(bpy.context.scene.cipher).to_dict() == SceneConfig().to_dict()
     assert gen.DEGRADE_PRESETS == tuple(degrade.PRESETS)
-    from cipher.cipher_addon.core.reconstruct import ReconstructConfig
+    from cipher.cipher_addon.core.splats.reconstruct import ReconstructConfig
 
     assert bpy.context.scene.cipher.refine_steps == ReconstructConfig().refine_steps
     s = settings(diameter=1.2, corrosion_patches=0, poles=2, shape="circular")
@@ -142,15 +142,15 @@ class _Layout:
 def test_every_panel_section_draws():
     s = settings(metrics_json=json.dumps({"psnr": 21.5, "fscore": 0.8, "lpips": None, "frames": [0, 16]}),
                  selection_info="cipher, score 1.000")
-    pipeline.load_frame_image("A", 3, np.zeros((36, 64, 3), np.uint8))
-    pipeline.distance_material()
+    analysis.load_frame_image("A", 3, np.zeros((36, 64, 3), np.uint8))
+    analysis.distance_material()
     seen = []
     for shape in ("circular", "box"):
         s.shape = shape
         for _, draw in ui.SECTIONS:
             draw(_Layout(seen), bpy.context)
     assert "template_color_ramp" in seen and seen.count("operator") >= 2 * 6
-    assert pipeline.metric_rows(pipeline.metrics(bpy.context.scene)) == [("psnr", "21.5"), ("lpips", "n/a"),
+    assert analysis.metric_rows(analysis.metrics(bpy.context.scene)) == [("psnr", "21.5"), ("lpips", "n/a"),
                                                                          ("fscore", "0.8")]
 
 
@@ -269,7 +269,7 @@ def test_select_pair_stores_the_pair_and_loads_both_frames(tiny):
     s = settings(input_path=str(out), selection_method="first-last")
     assert bpy.ops.cipher.select_pair() == {"FINISHED"}
     assert (s.frame_a, s.frame_b) == (0, 2) and "first-last" in s.selection_info
-    images = pipeline.frame_images()
+    images = analysis.frame_images()
     assert images["A"].name == "CIPHER frame A (0)" and images["B"].name == "CIPHER frame B (2)"
     assert tuple(images["A"].size) == (64, 36) and images["A"].packed_file is not None
     import cv2
@@ -281,14 +281,14 @@ def test_select_pair_stores_the_pair_and_loads_both_frames(tiny):
     # The informative method refuses frames this small: one clean error, the earlier result stays.
     s.selection_method = "cipher"
     one_clean_error(bpy.ops.cipher.select_pair, "no pair of frames is informative")
-    assert (s.frame_a, s.frame_b) == (0, 2) and len(pipeline.frame_images()) == 2
+    assert (s.frame_a, s.frame_b) == (0, 2) and len(analysis.frame_images()) == 2
 
 
 def test_the_informative_pair_of_a_dataset(pair_dataset):
     s = settings(input_path=str(pair_dataset))
     assert bpy.ops.cipher.select_pair() == {"FINISHED"}
     assert 0 <= s.frame_a < s.frame_b <= 16 and s.selection_score > 0
-    assert sorted(pipeline.frame_images()) == ["A", "B"]
+    assert sorted(analysis.frame_images()) == ["A", "B"]
 
 
 def test_a_missing_input_is_one_clean_error(tmp_path):
@@ -307,19 +307,19 @@ def test_reconstruct_writes_the_folder_and_imports_the_gaussians(reconstructed):
     folder = reconstructed["folder"]
     a, b = reconstructed["pair"]
     for name in ("gaussians.ply", "cameras.json", "depth_a.npy", "confidence_b.npy", "reconstruction.json",
-                 pipeline.frame_name(a), pipeline.frame_name(b)):
+                 analysis.frame_name(a), analysis.frame_name(b)):
         assert (folder / name).is_file(), name
-    assert (folder / "preview.png").is_file() == pipeline.torch_available()  # the preview renders with torch
+    assert (folder / "preview.png").is_file() == analysis.torch_available()  # the preview renders with torch
     info = json.loads((folder / "reconstruction.json").read_text())
     assert info["source_frames"] == [a, b] and info["intrinsics_source"] == "given"
     assert reconstructed["object"] == "gaussians" and reconstructed["count"] > 1000
     assert {"colour", "opacity", "scale", "rotation"} <= reconstructed["attributes"]
-    assert reconstructed["cameras"] == [Path(pipeline.frame_name(i)).stem for i in (a, b)]
+    assert reconstructed["cameras"] == [Path(analysis.frame_name(i)).stem for i in (a, b)]
 
 
 def test_without_torch_the_reconstruction_skips_refinement_and_preview(pair_dataset, tmp_path, monkeypatch,
                                                                          capfd):
-    monkeypatch.setattr(pipeline, "torch_available", lambda: False)
+    monkeypatch.setattr(analysis, "torch_available", lambda: False)
     (tmp_path / "preview.png").write_bytes(b"stale")
     settings(input_path=str(pair_dataset), recon_path=str(tmp_path), frame_a=0, frame_b=16, refine_steps=10)
     assert bpy.ops.cipher.reconstruct() == {"FINISHED"}
@@ -333,9 +333,9 @@ def test_without_torch_the_reconstruction_skips_refinement_and_preview(pair_data
 # -------------------------------------------------------------------------------------------- compare
 @pytest.mark.slow
 def test_compare_aligns_colours_by_distance_and_shows_the_metrics(reconstructed, pair_dataset, monkeypatch):
-    from cipher.cipher_addon.core import evaluate as evaluate_module
-    from cipher.cipher_addon.core.metrics import nearest_distances
-    from cipher.cipher_addon.core.ply import read_points
+    from cipher.cipher_addon.core.evaluation import evaluate as evaluate_module
+    from cipher.cipher_addon.core.evaluation.metrics import nearest_distances
+    from cipher.cipher_addon.core.io.ply import read_points
 
     evaluations = []  # evaluate() once (its novel views take a while); the second compare reuses it
     real = evaluate_module.evaluate
@@ -368,15 +368,15 @@ def test_compare_aligns_colours_by_distance_and_shows_the_metrics(reconstructed,
     world = after.reshape(-1, 3).astype(float) @ matrix[:3, :3].T + matrix[:3, 3]
     expect = nearest_distances(world, np.column_stack([gt["x"], gt["y"], gt["z"]]).astype(float))
     np.testing.assert_allclose(distance, expect, atol=1e-4)  # matrix_world is float32
-    assert ob.modifiers[-1].name == pipeline.DISTANCE_MODIFIER
+    assert ob.modifiers[-1].name == analysis.DISTANCE_MODIFIER
     assert ob.modifiers[-1].node_group.nodes["Set Material"].inputs["Material"].default_value.name == \
-        pipeline.DISTANCE_MATERIAL
+        analysis.DISTANCE_MATERIAL
 
     metrics = json.loads(s.metrics_json)
     for key in ("rotation_error_deg", "translation_error_deg", "chamfer", "accuracy", "completeness", "fscore"):
         assert isinstance(metrics[key], float), key
-    names = [name for name, _ in pipeline.metric_rows(metrics)]
-    assert names[:2] == [k for k in pipeline.METRICS_SHOWN if k in metrics][:2]
+    names = [name for name, _ in analysis.metric_rows(metrics)]
+    assert names[:2] == [k for k in analysis.METRICS_SHOWN if k in metrics][:2]
 
     a, b = reconstructed["pair"]
     assert tuple(ev.frames) == (a, b)
@@ -385,7 +385,7 @@ def test_compare_aligns_colours_by_distance_and_shows_the_metrics(reconstructed,
     (true_b,) = [o for o in bpy.data.objects if o.name.startswith("true B")]
     np.testing.assert_allclose(np.array(true_a.matrix_world), truth[a]["transform_matrix"], atol=1e-5)
     np.testing.assert_allclose(np.array(true_b.matrix_world), truth[b]["transform_matrix"], atol=1e-5)
-    predicted_a = bpy.data.objects[Path(pipeline.frame_name(a)).stem]  # the alignment puts A onto the true A
+    predicted_a = bpy.data.objects[Path(analysis.frame_name(a)).stem]  # the alignment puts A onto the true A
     np.testing.assert_allclose(np.array(predicted_a.matrix_world), truth[a]["transform_matrix"], atol=1e-4)
 
     # Again: the same objects, nothing doubled; the colour range follows the setting.
@@ -393,7 +393,7 @@ def test_compare_aligns_colours_by_distance_and_shows_the_metrics(reconstructed,
     assert bpy.ops.cipher.compare_ground_truth() == {"FINISHED"}
     assert scene_counts() == counts and np.array_equal(attribute(ob, "distance"), distance)
     s.distance_max = 0.1
-    node = pipeline.distance_material().node_tree.nodes["Distance Range"]
+    node = analysis.distance_material().node_tree.nodes["Distance Range"]
     assert node.inputs["From Max"].default_value == pytest.approx(0.1)
 
 
@@ -401,16 +401,16 @@ def test_imported_indices_match_positions():
     rng = np.random.default_rng(0)
     means = rng.normal(size=(500, 3)).astype(np.float32)
     pick = np.sort(rng.choice(500, 120, replace=False))
-    np.testing.assert_array_equal(pipeline.imported_indices(means[pick], means), pick)
+    np.testing.assert_array_equal(analysis.imported_indices(means[pick], means), pick)
     with pytest.raises(InputError, match="not in gaussians.ply"):
-        pipeline.imported_indices(means[pick] + 1, means)
+        analysis.imported_indices(means[pick] + 1, means)
 
 
 # ------------------------------------------------------------------------------------------- job runner
 def _until_cancelled(started):
     def work(progress):
         started.set()
-        from cipher.cipher_addon.core.progress import report
+        from cipher.cipher_addon.core.base.progress import report
 
         for k in range(10_000):
             report(progress, "waiting", k, 10_000)

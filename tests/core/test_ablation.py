@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from cipher.cipher_addon.cli import main
-from cipher.cipher_addon.core.ablation import (BASELINES, STRATEGIES, AblationConfig, aggregate, check_claim, judge,
-                                               plot, run_ablation, scene_list, table_csv)
-from cipher.cipher_addon.core.colmap_peer import MAX_ATE_FRACTION, run_colmap
-from cipher.cipher_addon.core.errors import Cancelled, ConfigError, OutputExistsError
+from cipher.experiments.ablation import (BASELINES, STRATEGIES, AblationConfig, aggregate, check_claim, judge, plot,
+    run_ablation, scene_list, table_csv)
+from cipher.experiments.colmap_peer import MAX_ATE_FRACTION, run_colmap
+from cipher.cipher_addon.core.base.errors import Cancelled, ConfigError, OutputExistsError
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate
 

@@ -4,9 +4,9 @@ import cv2
 import numpy as np
 import pytest
 
-from cipher.cipher_addon.core.align import Sim3, align_cameras, align_two_cameras, ate_rmse, umeyama
-from cipher.cipher_addon.core.errors import InputError
-from cipher.cipher_addon.core.two_view import rotation_error_deg
+from cipher.cipher_addon.core.geometry.align import Sim3, align_cameras, align_two_cameras, ate_rmse, umeyama
+from cipher.cipher_addon.core.base.errors import InputError
+from cipher.cipher_addon.core.geometry.two_view import rotation_error_deg
 
 
 def rotation(rvec) -> np.ndarray:

@@ -7,10 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cipher.cipher_addon.core import atomic, ply
-from cipher.cipher_addon.core.errors import InputError
-from cipher.cipher_addon.core.gaussians import SH_C0, Gaussians
-from cipher.cipher_addon.core.gaussians_ply import read_gaussians, write_gaussians
+from cipher.cipher_addon.core.base import atomic
+from cipher.cipher_addon.core.io import ply
+from cipher.cipher_addon.core.base.errors import InputError
+from cipher.cipher_addon.core.io.gaussians import SH_C0, Gaussians
+from cipher.cipher_addon.core.io.gaussians_ply import read_gaussians, write_gaussians
 
 DONUT = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real" / "gaussians_sh0" / "donut_fused.ply"
 STANDARD_SH0 = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",

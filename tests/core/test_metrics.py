@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from cipher.cipher_addon.core import lpips as lp
-from cipher.cipher_addon.core.errors import InputError
-from cipher.cipher_addon.core.metrics import (depth_metrics, geometry_metrics, nearest_distances, psnr, ssim,
-                                              ssim_map)
+from cipher.cipher_addon.core.evaluation import lpips as lp
+from cipher.cipher_addon.core.base.errors import InputError
+from cipher.cipher_addon.core.evaluation.metrics import (depth_metrics, geometry_metrics, nearest_distances, psnr,
+    ssim, ssim_map)
 
 
 def test_depth_metrics_by_hand():

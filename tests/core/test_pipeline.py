@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from cipher.cipher_addon.cli import main
-from cipher.cipher_addon.core import atomic
-from cipher.cipher_addon.core.conventions import c2w_gl_to_w2c_cv, unproject
-from cipher.cipher_addon.core.evaluate import evaluate, held_out_frames
-from cipher.cipher_addon.core.gaussians import SH_C0, Gaussians
-from cipher.cipher_addon.core.gaussians_ply import write_gaussians
+from cipher.cipher_addon.core.base import atomic
+from cipher.cipher_addon.core.base.conventions import c2w_gl_to_w2c_cv, unproject
+from cipher.cipher_addon.core.evaluation.evaluate import evaluate, held_out_frames
+from cipher.cipher_addon.core.io.gaussians import SH_C0, Gaussians
+from cipher.cipher_addon.core.io.gaussians_ply import write_gaussians
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate
 

@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 from cipher.cipher_addon.cli import main
-from cipher.cipher_addon.core import dense
-from cipher.cipher_addon.core.align import align_two_cameras
-from cipher.cipher_addon.core.conventions import RECON_C2W_A_GL, c2w_gl_to_w2c_cv
-from cipher.cipher_addon.core.gaussians_ply import read_gaussians
-from cipher.cipher_addon.core.metrics import depth_metrics, geometry_metrics
-from cipher.cipher_addon.core.ply import read_points
-from cipher.cipher_addon.core.reconstruct import FOCAL_BASIN_MAX, ReconstructConfig, reconstruct
-from cipher.cipher_addon.core.two_view import (ReconstructionError, direction_error_deg, estimate_focal,
-                                               match_features, relative_from_poses, rotation_error_deg)
+from cipher.cipher_addon.core.geometry import dense
+from cipher.cipher_addon.core.geometry.align import align_two_cameras
+from cipher.cipher_addon.core.base.conventions import RECON_C2W_A_GL, c2w_gl_to_w2c_cv
+from cipher.cipher_addon.core.io.gaussians_ply import read_gaussians
+from cipher.cipher_addon.core.evaluation.metrics import depth_metrics, geometry_metrics
+from cipher.cipher_addon.core.io.ply import read_points
+from cipher.cipher_addon.core.splats.reconstruct import FOCAL_BASIN_MAX, ReconstructConfig, reconstruct
+from cipher.cipher_addon.core.geometry.two_view import (ReconstructionError, direction_error_deg, estimate_focal,
+    match_features, relative_from_poses, rotation_error_deg)
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate
 
@@ -117,7 +117,7 @@ def test_gaussians_are_thin_discs_on_the_surface_facing_the_camera(dolly_rec):
 
 def _duplicates(rec):
     """Pixels valid in both views whose point the other view keeps (counted independently of the code)."""
-    from cipher.cipher_addon.core.reconstruct import _finer_view
+    from cipher.cipher_addon.core.splats.reconstruct import _finer_view
     keep = _finer_view(list(rec.depth), list(rec.confidence > 0), rec.K,
                        [relative_from_poses(*rec.w2c), relative_from_poses(rec.w2c[1], rec.w2c[0])])
     return int(sum(((d > 0) & ~k).sum() for d, k in zip(rec.depth, keep)))
@@ -305,8 +305,8 @@ def test_box_fit_recovers_a_known_box_and_bounds_its_unseen_side():
 
 
 def test_features_are_carried_into_the_gaussians_and_cancel_stops_the_work(dolly, tmp_path):
-    from cipher.cipher_addon.core.errors import Cancelled
-    from cipher.cipher_addon.core.gaussians_ply import write_gaussians
+    from cipher.cipher_addon.core.base.errors import Cancelled
+    from cipher.cipher_addon.core.io.gaussians_ply import write_gaussians
     tf, frames, K, _ = _truth_pair(dolly, 0, 16)
     paths = [dolly / f["file_path"] for f in frames]
     h, w = 180, 320

@@ -7,9 +7,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from cipher.cipher_addon.core.conventions import c2w_gl_to_w2c_cv, intrinsics, project
-from cipher.cipher_addon.core.gaussians import SH_C0, Gaussians
-from cipher.cipher_addon.core.render import render, render_gaussians, sh_to_colour
+from cipher.cipher_addon.core.base.conventions import c2w_gl_to_w2c_cv, intrinsics, project
+from cipher.cipher_addon.core.io.gaussians import SH_C0, Gaussians
+from cipher.cipher_addon.core.splats.render import render, render_gaussians, sh_to_colour
 
 
 # ---------------------------------------------------------------------------------------------------------------

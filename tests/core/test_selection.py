@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from cipher.cipher_addon.core.conventions import project, unproject
-from cipher.cipher_addon.core.errors import InputError
-from cipher.cipher_addon.core.frames import open_source
-from cipher.cipher_addon.core.selection import SelectionConfig, SelectionRefused, select_pair
+from cipher.cipher_addon.core.base.conventions import project, unproject
+from cipher.cipher_addon.core.base.errors import InputError
+from cipher.cipher_addon.core.io.frames import open_source
+from cipher.cipher_addon.core.selection.pairs import SelectionConfig, SelectionRefused, select_pair
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate
 
@@ -115,7 +115,7 @@ def test_baselines_are_computed_exactly_as_defined(videos, tmp_path):
 
 
 def test_cancelling_stops_the_work(videos):
-    from cipher.cipher_addon.core.errors import Cancelled
+    from cipher.cipher_addon.core.base.errors import Cancelled
 
     seen = []
     with pytest.raises(Cancelled):
@@ -218,12 +218,12 @@ def test_bad_input_gives_one_clear_error(tmp_path, make, message):
 
 
 def test_importing_the_selection_cli_does_not_load_torch():
-    code = "import sys, cipher.cipher_addon.select_cli, cipher.cipher_addon.cli; print('torch' in sys.modules)"
+    code = "import sys, cipher.cipher_addon.cli.select, cipher.cipher_addon.cli; print('torch' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout.strip() == "False"
 
 
 def test_a_static_logo_is_masked_out_of_feature_detection():
-    from cipher.cipher_addon.core.selection import _static_mask
+    from cipher.cipher_addon.core.selection.pairs import _static_mask
 
     rng = np.random.default_rng(1)
     frames = []

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from cipher.cipher_addon.cli import main
-from cipher.cipher_addon.core import segmenter as seg
-from cipher.cipher_addon.core import semantics as S
-from cipher.cipher_addon.core import train_segmenter as T
-from cipher.cipher_addon.core.align import Sim3, align_two_cameras
-from cipher.cipher_addon.core.cameras import read_cameras
-from cipher.cipher_addon.core.gaussians import Gaussians
-from cipher.cipher_addon.core.ply import read_points
+from cipher.cipher_addon.core.semantics import segmenter as seg
+from cipher.cipher_addon.core.semantics import fusion as S
+from cipher.experiments import train_segmenter as T
+from cipher.cipher_addon.core.geometry.align import Sim3, align_two_cameras
+from cipher.cipher_addon.core.io.cameras import read_cameras
+from cipher.cipher_addon.core.io.gaussians import Gaussians
+from cipher.cipher_addon.core.io.ply import read_points
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate
 from cipher.synth.geometry import DEFECT_LABELS, LABELS
@@ -279,7 +279,7 @@ def test_defect_scores_on_exact_and_shifted_positions():
 def culvert_rec(tmp_path_factory):
     """The issue's scene: a 320x180 Workbench dolly culvert, reconstructed from frames 0 and 16 (true intrinsics;
     no colour refinement, which the labels do not depend on)."""
-    from cipher.cipher_addon.core.reconstruct import ReconstructConfig, reconstruct
+    from cipher.cipher_addon.core.splats.reconstruct import ReconstructConfig, reconstruct
 
     out = tmp_path_factory.mktemp("sem_culvert")
     generate(with_overrides(SceneConfig(), dict(engine="workbench", degrade="clean", resolution="320x180", frames=17,
@@ -362,8 +362,8 @@ def test_defects_from_true_labels(culvert_rec):
 # -------------------------------------------------------------------------------------------- the whole run
 @pytest.mark.slow
 def test_run_with_and_without_semantics(culvert_rec, tmp_path):
-    from cipher.cipher_addon.core.pipeline import RunConfig, run
-    from cipher.cipher_addon.core.reconstruct import ReconstructConfig
+    from cipher.cipher_addon.core.run.job import RunConfig, run
+    from cipher.cipher_addon.core.splats.reconstruct import ReconstructConfig
 
     out, *_ = culvert_rec
     on = run(out, tmp_path / "on", RunConfig(reconstruction=ReconstructConfig(refine_steps=0)))

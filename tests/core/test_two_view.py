@@ -3,11 +3,10 @@ import cv2
 import numpy as np
 import pytest
 
-from cipher.cipher_addon.core.conventions import c2w_gl_to_w2c_cv
-from cipher.cipher_addon.core.two_view import (ReconstructionError, direction_error_deg, match_features,
-                                               pose_uncertainty, refine_pose, relative_from_poses,
-                                               relative_pose, rotation_error_deg, triangulate)
-from cipher.cipher_addon.core.reconstruct import pose_warning
+from cipher.cipher_addon.core.base.conventions import c2w_gl_to_w2c_cv
+from cipher.cipher_addon.core.geometry.two_view import (ReconstructionError, direction_error_deg, match_features,
+    pose_uncertainty, refine_pose, relative_from_poses, relative_pose, rotation_error_deg, triangulate)
+from cipher.cipher_addon.core.splats.reconstruct import pose_warning
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate
 

@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from cipher.cipher_addon.core import conventions
-from cipher.cipher_addon.core.errors import ConfigError
+from cipher.cipher_addon.core.base import conventions
+from cipher.cipher_addon.core.base.errors import ConfigError
 from cipher.synth import degrade
 
 W, H = 160, 120

@@ -4,7 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cipher.cipher_addon.core import conventions
+from cipher.cipher_addon.core.base import conventions
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import plan
 from cipher.synth.geometry import BoxProfile, CircularProfile, quads_from_pairs

@@ -3,8 +3,8 @@ import cv2
 import numpy as np
 import pytest
 
-from cipher.cipher_addon.core import ply
-from cipher.cipher_addon.core.conventions import blender_intrinsics, project
+from cipher.cipher_addon.core.io import ply
+from cipher.cipher_addon.core.base.conventions import blender_intrinsics, project
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate, plan
 from cipher.synth.geometry import LABEL_ID

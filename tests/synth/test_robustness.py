@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cipher.cipher_addon.core.errors import Cancelled, ConfigError, OutputExistsError
+from cipher.cipher_addon.core.base.errors import Cancelled, ConfigError, OutputExistsError
 from cipher.synth.config import SceneConfig, resolve, with_overrides
 from cipher.synth.dataset import generate, plan
 

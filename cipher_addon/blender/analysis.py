@@ -1,0 +1,548 @@
+"""Pair selection, reconstruction and comparison with the ground truth, as operators on the CIPHER settings
+(``scene.cipher``). Each runs its core call in a background thread (``jobs.ThreadJob``; blocking in background
+mode and from Python) and applies the result to the scene on the main thread.
+
+- ``CIPHER_OT_select_pair`` (``cipher.select_pair``): ``selection.pairs.select_pair`` on the input (a video, an image
+  folder, or a dataset: a dataset's ``images/``, the exact pinhole frames of its ``transforms.json``, not its
+  lens-distorted, compressed ``video.mp4``). Stores the pair in ``frame_a``/``frame_b`` (which the user may
+  change) and the score, and loads both frames as images ``CIPHER frame A (i)`` / ``B (j)`` (packed into the
+  .blend file).
+- ``CIPHER_OT_reconstruct`` (``cipher.reconstruct``): ``splats.reconstruct.reconstruct`` on frames A and B, with the
+  intrinsics of a dataset's ``transforms.json``, into the reconstruction folder: the two frames as
+  ``frame_NNNNN.png`` (the dataset's names), and the folder of ``splats.folder`` with ``source_frames`` in
+  ``reconstruction.json``; earlier files of that folder are replaced. Then the Gaussians and cameras are
+  imported (``import_gaussians``). torch is not bundled with the extension: without it the refinement is
+  skipped (``refine_steps`` 0) and so is ``preview.png`` (the renderer needs torch); the report says so.
+- ``CIPHER_OT_compare_ground_truth`` (``cipher.compare_ground_truth``): ``evaluation.evaluate.evaluate`` of the folder
+  against the dataset. The Gaussians object (imported first when it is not in the file) gets the Sim(3) as its
+  ``matrix_world`` (its data stay in the reconstruction's units), a ``distance`` point attribute (metres from
+  each Gaussian, aligned, to the true surface; matched to the file's Gaussians by position, so any import
+  density or opacity threshold works) and a ``CIPHER Distance`` modifier that colours it by distance (0 to
+  ``distance_max``; toggle the modifier to see the colours again); its cameras move with the Sim(3); the true
+  cameras of frames A and B are added (collection ``CIPHER Compare``), and the metrics are stored in
+  ``metrics_json`` for the panel.
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from ..core.base import atomic
+from ..core.base.errors import ConfigError, InputError
+from . import import_gaussians as imp
+from .generate import abspath
+from .jobs import JobOperator, ThreadJob
+
+IMAGE_KIND = "cipher_frame"
+"""Custom property on the images ``select_pair`` loads: 'A' or 'B'."""
+COMPARE_COLLECTION = "CIPHER Compare"
+COMPARE_KEY = "cipher_compare"
+"""Custom property on what ``compare_ground_truth`` made (true cameras): the reconstruction folder."""
+DISTANCE_ATTRIBUTE = "distance"
+DISTANCE_MODIFIER = "CIPHER Distance"
+DISTANCE_MATERIAL = "CIPHER Distance"
+DISTANCE_GROUP = "CIPHER Distance"
+DISTANCE_TAG = "distance-colours/1"
+DISTANCE_COLOURS = ((0.0, (0.05, 0.05, 0.6)), (0.25, (0.0, 0.5, 1.0)), (0.5, (0.1, 0.9, 0.2)),
+                    (0.75, (1.0, 0.8, 0.0)), (1.0, (0.9, 0.05, 0.02)))
+"""The colour scale (linear RGB), blue (on the surface) to red (``distance_max`` and beyond)."""
+TORCH_INSTALL = "{python} -m pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu"
+METRICS_SHOWN = ("psnr", "ssim", "lpips", "depth_abs_rel", "rotation_error_deg", "translation_error_deg",
+                 "camera_b_position_error_m", "chamfer", "accuracy", "completeness", "fscore", "scale")
+"""Metrics the panel lists first (then any other number in the metrics)."""
+
+
+def torch_available() -> bool:
+    return importlib.util.find_spec("torch") is not None
+
+
+def torch_hint() -> str:
+    import sys
+
+    return TORCH_INSTALL.format(python=sys.executable)
+
+
+# ------------------------------------------------------------------------------------- frames (no bpy)
+def is_dataset(path: Path) -> bool:
+    return path.is_dir() and (path / "transforms.json").is_file()
+
+
+def frame_source(path: Path):
+    """The ``FrameSource`` the add-on reads: ``frames.open_source``, except that a dataset gives its
+    ``images/`` (pinhole, pixel-aligned with the truth) rather than its video."""
+    from ..core.io.frames import IMAGE_SUFFIXES, FrameSource, natural_key, open_source
+
+    if is_dataset(path) and (path / "images").is_dir():
+        images = sorted((p for p in (path / "images").iterdir() if p.suffix.lower() in IMAGE_SUFFIXES),
+                        key=lambda p: natural_key(p.name))
+        if not images:
+            raise InputError(f"{path / 'images'}: the dataset holds no images")
+        try:
+            fps = json.loads((path / "transforms.json").read_text()).get("fps")
+        except (OSError, ValueError):
+            fps = None
+        return FrameSource(path, images=images, fps=fps, count=len(images))
+    return open_source(path)
+
+
+def read_frames(source, indices) -> dict[int, np.ndarray]:
+    """{index: (H, W, 3) uint8 RGB} of the wanted frames of ``source``; ``InputError`` past the end."""
+    from ..core.splats.reconstruct import as_rgb
+
+    wanted = sorted({int(i) for i in indices})
+    if source.images is not None:
+        if wanted[-1] >= len(source.images):
+            raise InputError(f"{source.path}: frame {wanted[-1]} is past the last frame ({len(source.images) - 1})")
+        return {i: as_rgb(source.images[i]) for i in wanted}
+    out, frames = {}, source.frames()
+    try:
+        for index, rgb in frames:
+            if index in wanted:
+                out[index] = rgb
+            if index >= wanted[-1]:
+                break
+    finally:
+        frames.close()
+    missing = [i for i in wanted if i not in out]
+    if missing:
+        raise InputError(f"{source.path}: frame {missing[0]} is past the last frame")
+    return out
+
+
+def frame_name(index: int) -> str:
+    """A frame's file name in the reconstruction folder: the dataset's own name for it."""
+    return f"frame_{index:05d}.png"
+
+
+def write_folder(rec, out: Path, pair: tuple[int, int], rgb: list, extra: dict, preview: bool) -> list[str]:
+    """The reconstruction folder (``splats.folder``) with the two frames beside it; without ``preview`` (no
+    torch) every file but ``preview.png``, and an older ``preview.png`` is removed. -> file names written."""
+    from ..core.splats.folder import write_reconstruction
+
+    out.mkdir(parents=True, exist_ok=True)
+    names = tuple(frame_name(i) for i in pair)
+    for name, image in zip(names, rgb):
+        atomic.write_png(out / name, image)
+    return [*names, *write_reconstruction(rec, out, names, rgb, extra, with_preview=preview)]
+
+
+def imported_indices(positions: np.ndarray, means: np.ndarray) -> np.ndarray:
+    """(M,) index into the file's (N, 3) Gaussian ``means`` of each of the (M, 3) imported ``positions`` (the
+    import copies them exactly, float32); ``InputError`` when a point matches none (the mesh was edited)."""
+    a = np.ascontiguousarray(means, np.float32).reshape(-1, 3).view(np.uint32)
+    b = np.ascontiguousarray(positions, np.float32).reshape(-1, 3).view(np.uint32)
+    if len(b) == 0:
+        return np.zeros(0, np.int64)
+    _, inverse = np.unique(np.concatenate([a, b]), axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    first = np.full(inverse.max() + 1, -1, np.int64)
+    first[inverse[: len(a)][::-1]] = np.arange(len(a))[::-1]
+    index = first[inverse[len(a):]]
+    if (index < 0).any():
+        raise InputError(f"{int((index < 0).sum())} points of the Gaussians object are not in gaussians.ply "
+                         "(was the mesh edited?): import the reconstruction again")
+    return index
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+def _settings(context):
+    return context.scene.cipher
+
+
+def _input(s) -> Path:
+    path = abspath(s.input_path)
+    if path is None:
+        raise ConfigError("set the input (a video, an image folder or a dataset folder) first")
+    if not path.exists():
+        raise InputError(f"{path}: no such file or folder")
+    return path
+
+
+def _recon_folder(s) -> Path:
+    path = abspath(s.recon_path)
+    if path is None:
+        raise ConfigError("set the reconstruction folder first")
+    return path
+
+
+def _pair(s) -> tuple[int, int]:
+    a, b = int(s.frame_a), int(s.frame_b)
+    if a == b:
+        raise ConfigError(f"frames A and B are both {a}: select a pair first, or set two different frames")
+    return a, b
+
+
+def load_frame_image(slot: str, index: int, rgb: np.ndarray) -> bpy.types.Image:
+    """An image ``CIPHER frame {slot} ({index})`` holding ``rgb`` (H, W, 3) uint8 (packed), replacing the
+    earlier image of that slot."""
+    for old in [im for im in bpy.data.images if im.get(IMAGE_KIND) == slot]:
+        bpy.data.images.remove(old)
+    h, w = rgb.shape[:2]
+    image = bpy.data.images.new(f"CIPHER frame {slot} ({index})", w, h, alpha=False)
+    rgba = np.ones((h, w, 4), np.float32)
+    rgba[..., :3] = rgb[::-1] / 255.0  # Blender's rows run bottom to top; byte images hold display values
+    image.pixels.foreach_set(rgba.ravel())
+    image.update()
+    image.pack()
+    image[IMAGE_KIND] = slot
+    image["cipher_frame_index"] = index
+    return image
+
+
+def frame_images() -> dict:
+    """{'A': image, 'B': image} of the last selection (those still in the file)."""
+    return {im[IMAGE_KIND]: im for im in bpy.data.images if im.get(IMAGE_KIND) in ("A", "B")}
+
+
+# ---------------------------------------------------------------------------------------------- select
+@dataclass
+class SelectResult:
+    selection: object
+    frames: dict
+
+
+class CIPHER_OT_select_pair(JobOperator, bpy.types.Operator):
+    """Choose the informative pair of frames of the input (video, image folder or dataset)"""
+    bl_idname = "cipher.select_pair"
+    bl_label = "Select Pair"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def make_job(self, context):
+        from ..core.selection.pairs import SelectionConfig
+
+        s = _settings(context)
+        source = frame_source(_input(s))
+        cfg = SelectionConfig(method=s.selection_method)
+        cfg.validate()
+
+        def work(progress):
+            from ..core.selection.pairs import select_pair
+
+            selection = select_pair(source, cfg, progress)
+            return SelectResult(selection, read_frames(source, selection.pair))
+
+        return ThreadJob(work, label="Select pair")
+
+    def finish(self, context, result: SelectResult):
+        s, sel = _settings(context), result.selection
+        a, b = sel.pair
+        s.frame_a, s.frame_b = a, b
+        s.selection_score = sel.score if sel.score is not None else 0.0
+        score = f", score {sel.score:.3f}" if sel.score is not None else ""
+        s.selection_info = f"{sel.method}{score}, thresholds {sel.thresholds_mode}, {sel.frame_count} frames"
+        for slot, index in (("A", a), ("B", b)):
+            image = load_frame_image(slot, index, result.frames[index])
+            if not bpy.app.background:
+                image.preview_ensure()
+        self.report({"INFO"}, f"Pair: frames {a} and {b} ({s.selection_info})")
+        return {"FINISHED"}
+
+
+# ------------------------------------------------------------------------------------------ reconstruct
+@dataclass
+class ReconResult:
+    folder: Path
+    count: int
+    intrinsics_source: str
+    refined: bool
+    warnings: list[str]
+    """the reconstruction's (``Reconstruction.info``)"""
+
+
+class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
+    """Reconstruct frames A and B of the input into 3D Gaussians and cameras (in the reconstruction folder),
+    and import them"""
+    bl_idname = "cipher.reconstruct"
+    bl_label = "Reconstruct"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def make_job(self, context):
+        from ..core.splats.reconstruct import ReconstructConfig
+
+        s = _settings(context)
+        path, out, pair = _input(s), _recon_folder(s), _pair(s)
+        source = frame_source(path)
+        refine = torch_available()
+        base = dataclasses.replace(ReconstructConfig(), refine_steps=int(s.refine_steps) if refine else 0)
+        base.validate()
+
+        def work(progress):
+            from ..core.splats.folder import intrinsics_from_transforms
+            from ..core.splats.reconstruct import reconstruct
+
+            frames = read_frames(source, pair)
+            rgb = [frames[pair[0]], frames[pair[1]]]
+            h, w = rgb[0].shape[:2]
+            # A dataset's images share the pinhole camera of its transforms.json (its video does not).
+            exact = is_dataset(path) and source.images is not None
+            k = intrinsics_from_transforms(path / "transforms.json", w, h) if exact else None
+            cfg = dataclasses.replace(base, intrinsics=k)
+            rec = reconstruct(rgb[0], rgb[1], cfg, progress)
+            extra = {"config": dataclasses.asdict(cfg), "intrinsics_source": rec.intrinsics_source,
+                     "source": str(path), "source_frames": list(pair)}
+            if not refine:
+                extra["skipped"] = "refinement and preview.png: torch is not installed"
+            write_folder(rec, out, pair, rgb, extra, preview=refine)
+            return ReconResult(out, len(rec.gaussians), rec.intrinsics_source, refine, rec.info["warnings"])
+
+        self._wanted_steps = int(s.refine_steps)
+        return ThreadJob(work, label="Reconstruct")
+
+    def finish(self, context, result: ReconResult):
+        imp.import_gaussians(result.folder / "gaussians.ply", imp.ImportOptions())
+        note = "" if result.refined or not self._wanted_steps else (
+            f"; no refinement and no preview.png: torch is not installed (install it: {torch_hint()})")
+        self.report({"INFO"}, f"Reconstructed {result.count:,} Gaussians (intrinsics {result.intrinsics_source}) "
+                              f"into {result.folder}{note}")
+        for warning in result.warnings:
+            self.report({"WARNING"}, warning[0].upper() + warning[1:])
+        return {"FINISHED"}
+
+
+# -------------------------------------------------------------------------------------------- compare
+@dataclass
+class CompareResult:
+    evaluation: object
+    means: np.ndarray
+    recon_cameras: list
+    true_cameras: list
+    ply: Path
+
+
+def _ground_truth(s) -> Path:
+    path = abspath(s.compare_path)
+    if path is None:
+        candidate = abspath(s.input_path)
+        if candidate is None or not is_dataset(candidate):
+            raise ConfigError("set the ground-truth dataset folder first (the input is no dataset)")
+        path = candidate
+    if not is_dataset(path):
+        raise InputError(f"{path} is no dataset: it has no transforms.json")
+    return path
+
+
+def distance_material() -> bpy.types.Material:
+    """The material that colours Gaussians by their ``distance`` attribute (shared; made once per file)."""
+    for mat in bpy.data.materials:
+        if mat.get(imp.TAG_KEY) == DISTANCE_TAG:
+            return mat
+    mat = bpy.data.materials.new(DISTANCE_MATERIAL)
+    mat[imp.TAG_KEY] = DISTANCE_TAG
+    if mat.node_tree is None:  # Blender 4.x
+        mat.use_nodes = True
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    nodes.clear()
+    # Ellipsoids read the instancer's attribute, the point cloud its own: a missing one reads 0.
+    inst = nodes.new("ShaderNodeAttribute")
+    inst.attribute_type, inst.attribute_name = "INSTANCER", DISTANCE_ATTRIBUTE
+    geom = nodes.new("ShaderNodeAttribute")
+    geom.attribute_type, geom.attribute_name = "GEOMETRY", DISTANCE_ATTRIBUTE
+    both = nodes.new("ShaderNodeMath")
+    both.operation = "MAXIMUM"
+    scale = nodes.new("ShaderNodeMapRange")
+    scale.name = scale.label = "Distance Range"
+    scale.clamp = True
+    scale.inputs["From Min"].default_value = 0.0
+    scale.inputs["From Max"].default_value = 0.05
+    ramp = nodes.new("ShaderNodeValToRGB")
+    ramp.name = ramp.label = "Distance Colours"
+    elements = ramp.color_ramp.elements
+    for k, (pos, colour) in enumerate(DISTANCE_COLOURS):
+        e = elements[k] if k < len(elements) else elements.new(pos)
+        e.position, e.color = pos, (*colour, 1.0)
+    emit = nodes.new("ShaderNodeEmission")
+    out = nodes.new("ShaderNodeOutputMaterial")
+    links.new(inst.outputs["Fac"], both.inputs[0])
+    links.new(geom.outputs["Fac"], both.inputs[1])
+    links.new(both.outputs["Value"], scale.inputs["Value"])
+    links.new(scale.outputs["Result"], ramp.inputs["Fac"])
+    links.new(ramp.outputs["Color"], emit.inputs["Color"])
+    links.new(emit.outputs["Emission"], out.inputs["Surface"])
+    for x, node in enumerate((inst, both, scale, ramp, emit, out)):
+        node.location = (-900 + 250 * x, 0)
+    geom.location = (-900, -200)
+    return mat
+
+
+def distance_ramp():
+    """The colour ramp node of the distance material (for the panel's legend), or None."""
+    for mat in bpy.data.materials:
+        if mat.get(imp.TAG_KEY) == DISTANCE_TAG and mat.node_tree is not None:
+            return mat.node_tree.nodes.get("Distance Colours")
+    return None
+
+
+def update_distance_range(top: float) -> None:
+    """Set the top of the colour scale (metres) in the distance material."""
+    for mat in bpy.data.materials:
+        if mat.get(imp.TAG_KEY) == DISTANCE_TAG and mat.node_tree is not None:
+            node = mat.node_tree.nodes.get("Distance Range")
+            if node is not None:
+                node.inputs["From Max"].default_value = float(top)
+
+
+def distance_node_group() -> bpy.types.NodeTree:
+    """Geometry Nodes: the displayed Gaussians (instances or points) with the distance material."""
+    for ng in bpy.data.node_groups:
+        if ng.get(imp.TAG_KEY) == DISTANCE_TAG:
+            return ng
+    ng = bpy.data.node_groups.new(DISTANCE_GROUP, "GeometryNodeTree")
+    ng[imp.TAG_KEY] = DISTANCE_TAG
+    ng.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    ng.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    gin, gout = ng.nodes.new("NodeGroupInput"), ng.nodes.new("NodeGroupOutput")
+    setmat = ng.nodes.new("GeometryNodeSetMaterial")
+    setmat.inputs["Material"].default_value = distance_material()
+    ng.links.new(gin.outputs["Geometry"], setmat.inputs["Geometry"])
+    ng.links.new(setmat.outputs["Geometry"], gout.inputs["Geometry"])
+    gin.location, setmat.location, gout.location = (-300, 0), (0, 0), (300, 0)
+    return ng
+
+
+def _find_gaussians(ply: Path):
+    source = str(ply)
+    for ob in bpy.data.objects:
+        if ob.get(imp.SOURCE_KEY) == source and ob.get(imp.KIND_KEY) == "gaussians":
+            return ob
+    return None
+
+
+def _set_attribute(mesh, name: str, values: np.ndarray) -> None:
+    old = mesh.attributes.get(name)
+    if old is not None:
+        mesh.attributes.remove(old)
+    attr = mesh.attributes.new(name, "FLOAT", "POINT")
+    attr.data.foreach_set("value", np.ascontiguousarray(values, np.float32))
+
+
+def _camera_object(name: str, frame, collection, tag: str):
+    from mathutils import Matrix
+
+    from ..core.base.conventions import blender_camera_from_intrinsics
+
+    settings = blender_camera_from_intrinsics(frame.fl_x, frame.fl_y, frame.cx, frame.cy, frame.w, frame.h)
+    data = bpy.data.cameras.new(name)
+    for key in ("lens", "sensor_width", "sensor_fit", "shift_x", "shift_y"):
+        setattr(data, key, settings[key])
+    ob = bpy.data.objects.new(name, data)
+    ob.matrix_world = Matrix(frame.c2w.tolist())
+    ob[COMPARE_KEY] = data[COMPARE_KEY] = tag
+    collection.objects.link(ob)
+    return ob
+
+
+def _remove_compare(tag: str) -> None:
+    for ob in [ob for ob in bpy.data.objects if ob.get(COMPARE_KEY) == tag]:
+        data = ob.data
+        bpy.data.objects.remove(ob)
+        if data is not None and data.users == 0:
+            bpy.data.cameras.remove(data)
+
+
+def metric_rows(metrics: dict) -> list[tuple[str, str]]:
+    """(name, formatted value) of the scalar metrics, the main ones first."""
+    def fmt(v):
+        if v is None:
+            return "n/a"
+        if isinstance(v, bool):
+            return str(v)
+        if isinstance(v, int):
+            return f"{v:,}"
+        return f"{v:.4g}"
+
+    names = [k for k in METRICS_SHOWN if k in metrics]
+    names += [k for k, v in metrics.items() if k not in names and (v is None or isinstance(v, (int, float)))]
+    return [(k, fmt(metrics[k])) for k in names if metrics[k] is None or isinstance(metrics[k], (int, float))]
+
+
+class CIPHER_OT_compare_ground_truth(JobOperator, bpy.types.Operator):
+    """Measure the reconstruction against the dataset's ground truth: align it, colour the Gaussians by their
+    distance to the true surface, add the true cameras, show the metrics"""
+    bl_idname = "cipher.compare_ground_truth"
+    bl_label = "Compare with Ground Truth"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def make_job(self, context):
+        s = _settings(context)
+        dataset, recon = _ground_truth(s), _recon_folder(s)
+        ply = recon / "gaussians.ply"
+        for need in (ply, recon / "cameras.json"):
+            if not need.is_file():
+                raise InputError(f"{need}: missing (reconstruct first)")
+
+        def work(progress):
+            from ..core.io.cameras import read_cameras
+            from ..core.evaluation.evaluate import evaluate
+            from ..core.io.gaussians_ply import read_gaussians
+
+            evaluation = evaluate(dataset, recon, progress=progress)
+            if evaluation.point_errors is None:
+                raise InputError(f"{dataset} has no gt_points.ply: no distance to the true surface")
+            truth = read_cameras(dataset / "transforms.json")
+            a, b = evaluation.frames
+            return CompareResult(evaluation, read_gaussians(ply).means, read_cameras(recon / "cameras.json"),
+                                 [truth[a], truth[b]], ply)
+
+        return ThreadJob(work, label="Compare")
+
+    def finish(self, context, result: CompareResult):
+        from mathutils import Matrix
+
+        s, ev = _settings(context), result.evaluation
+        ply = result.ply.resolve()
+        errors = np.asarray(ev.point_errors, np.float64)
+        if len(errors) != len(result.means):
+            raise InputError(f"the evaluation has {len(errors)} distances for {len(result.means)} Gaussians")
+        ob = _find_gaussians(ply)
+        if ob is None:
+            ob = imp.import_gaussians(ply, imp.ImportOptions()).object
+        positions = np.empty(len(ob.data.vertices) * 3, np.float32)
+        ob.data.vertices.foreach_get("co", positions)
+        index = imported_indices(positions.reshape(-1, 3), result.means)  # checked before anything changes
+
+        ob.matrix_world = Matrix(ev.sim3.matrix().tolist())
+        _set_attribute(ob.data, DISTANCE_ATTRIBUTE, np.nan_to_num(errors[index], nan=1e9, posinf=1e9))
+        ob.data.update()
+        modifier = ob.modifiers.get(DISTANCE_MODIFIER) or ob.modifiers.new(DISTANCE_MODIFIER, "NODES")
+        modifier.node_group = distance_node_group()
+        modifier.show_viewport = modifier.show_render = True
+        update_distance_range(s.distance_max)
+
+        by_name = {c.name: c for c in result.recon_cameras}
+        for cam in [c for c in bpy.data.objects if c.get(imp.SOURCE_KEY) == str(ply)
+                    and c.get(imp.KIND_KEY) == "camera" and c.name.split(".")[0] in by_name]:
+            cam.matrix_world = Matrix(ev.sim3.apply_c2w(by_name[cam.name.split(".")[0]].c2w).tolist())
+        tag = str(result.ply.parent.resolve())
+        _remove_compare(tag)
+        collection = bpy.data.collections.get(COMPARE_COLLECTION) or bpy.data.collections.new(COMPARE_COLLECTION)
+        if collection not in context.scene.collection.children_recursive:
+            context.scene.collection.children.link(collection)
+        for slot, frame in zip("AB", result.true_cameras):
+            _camera_object(f"true {slot} {frame.name}", frame, collection, tag)
+
+        metrics = atomic.plain(ev.metrics)
+        s.metrics_json = json.dumps(metrics)
+        median = float(np.median(errors[index])) if len(index) else float("nan")
+        self.report({"INFO"}, f"Compared: median distance {median * 100:.2f} cm over {len(index):,} Gaussians; "
+                              f"frames {ev.frames[0]} and {ev.frames[1]}")
+        return {"FINISHED"}
+
+
+def metrics(scene) -> dict:
+    """The metrics of the last comparison in ``scene`` ({} when none)."""
+    try:
+        return json.loads(scene.cipher.metrics_json) if scene.cipher.metrics_json else {}
+    except ValueError:
+        return {}
+
+
+classes = (CIPHER_OT_select_pair, CIPHER_OT_reconstruct, CIPHER_OT_compare_ground_truth)
+
+register, unregister = bpy.utils.register_classes_factory(classes)
+

@@ -1,0 +1,74 @@
+"""`cipher run` (the whole job) and `cipher evaluate` (a reconstruction against a dataset's truth)."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+from ..core.base import atomic
+from ..core.base.progress import ProgressBar
+from ..core.splats.reconstruct import ReconstructConfig
+from ..core.selection.pairs import METHODS, SelectionConfig
+
+
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", type=Path, help="video file, image folder, or dataset folder from cipher synth")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--method", choices=METHODS, default="cipher", help="pair selection strategy")
+    parser.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels (default: a dataset's own, else estimated)")
+    parser.add_argument("--refine-steps", type=int, default=ReconstructConfig.refine_steps)
+    parser.add_argument("--segmenter", help='your own segmenter instead of the shipped one: "command {image} {out}" '
+                                            "writing an (H, W, 9) .npy of class probabilities")
+    parser.add_argument("--no-semantics", action="store_true", help="no segmentation and no defect list")
+    parser.add_argument("--overwrite", action="store_true")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..core.run.job import RunConfig, run as run_pipeline
+    from .reconstruct import parse_intrinsics
+
+    recon = dataclasses.replace(ReconstructConfig(), refine_steps=args.refine_steps,
+                                intrinsics=parse_intrinsics(args.intrinsics) if args.intrinsics else None)
+    cfg = RunConfig(selection=SelectionConfig(method=args.method), reconstruction=recon,
+                    semantics=not args.no_semantics, segmenter_command=args.segmenter)
+    result = run_pipeline(args.input, args.out, cfg, overwrite=args.overwrite,
+                          progress=None if args.quiet else ProgressBar())
+    m = result.metrics
+    print(f"pair {result.pair[0]} {result.pair[1]}; {m['gaussians']} Gaussians")
+    shown = [(k, m.get(k)) for k in ("psnr", "ssim", "depth_abs_rel", "rotation_error_deg",
+                                     "translation_error_deg", "chamfer") if m.get(k) is not None]
+    if shown:
+        print(", ".join(f"{k} {v:.4g}" for k, v in shown))
+    for warning in m["warnings"]:
+        print(f"warning: {warning}")
+    for what, why in m.get("unavailable", {}).items():
+        print(f"not measured: {what}: {why}")
+    print(f"report: {result.report}")
+    return 0
+
+
+def add_evaluate_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--dataset", type=Path, required=True, help="dataset folder from cipher synth")
+    parser.add_argument("--recon", type=Path, required=True, help="reconstruction folder (cipher reconstruct)")
+    parser.add_argument("--json", type=Path, help="where to write the metrics (default RECON/metrics.json)")
+    parser.add_argument("--threshold", type=float, default=0.02, help="F-score distance, metres")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    from ..core.evaluation.evaluate import error_image, evaluate as evaluate_recon
+
+    result = evaluate_recon(args.dataset, args.recon, threshold=args.threshold,
+                            progress=None if args.quiet else ProgressBar())
+    for index, render, truth in result.views:
+        atomic.write_png(args.recon / "evaluation" / f"view_{index:05d}.png", error_image(render, truth))
+    target = args.json or args.recon / "metrics.json"
+    atomic.write_json(target, result.metrics)
+    m = result.metrics
+    print(", ".join(f"{k} {m[k]:.4g}" for k in ("psnr", "ssim", "depth_abs_rel", "rotation_error_deg",
+                                                 "translation_error_deg", "chamfer") if m.get(k) is not None))
+    for what, why in m.get("unavailable", {}).items():
+        print(f"not measured: {what}: {why}")
+    print(f"metrics: {target}")
+    return 0

@@ -1,0 +1,1 @@
+"""What every layer uses: errors, progress, atomic files, input checks, coordinate conventions, external commands."""

@@ -1,0 +1,248 @@
+"""Evaluation metrics against the generator's ground truth: depth errors, PSNR, SSIM, and point-cloud geometry
+(accuracy, completeness, Chamfer distance, precision / recall / F-score) with an exact nearest-neighbour search
+(numpy + OpenCV; no bpy, no torch).
+
+Nearest neighbours: a balanced k-d tree over the reference points (median splits along each node's widest axis,
+tight bounding boxes, leaves of at most ``LEAF_SIZE`` points), searched for all queries at once, level by level:
+a query's first upper bound is its distance to the points of the leaf it descends to greedily, and a
+(query, node) pair is kept only while the node's box is nearer than the query's current bound. The squared box
+distance is computed with the same floating-point operations, in the same order, as the squared point distances,
+so it never exceeds the distance to any point inside the box: pruning is exact, and the result equals brute force
+bit for bit. Pairs are processed depth first in blocks of at most ``BLOCK`` so that memory stays bounded and
+bounds found in one block prune the next.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..base.checks import points3
+from ..base.errors import InputError
+
+LEAF_SIZE = 16
+BLOCK = 1 << 18
+"""Largest number of (query, node) pairs expanded at once."""
+
+
+def depth_metrics(pred: np.ndarray, true: np.ndarray, mask: np.ndarray | None = None) -> dict:
+    """z-depth maps (H, W), metres, 0 for "no surface" -> {abs_rel: mean |p - t| / t, rmse: metres,
+    delta_1_25: fraction with max(p / t, t / p) < 1.25, count: pixels used}. Pixels used: both finite and > 0,
+    and inside the (H, W) bool ``mask`` when given; with none, the three values are None and count 0."""
+    pred, true = np.asarray(pred, float), np.asarray(true, float)
+    if pred.ndim != 2 or pred.shape != true.shape:
+        raise InputError(f"depth maps must be (H, W) of one shape, got {pred.shape} and {true.shape}")
+    valid = np.isfinite(pred) & np.isfinite(true)
+    valid[valid] = (pred[valid] > 0) & (true[valid] > 0)
+    if mask is not None:
+        valid &= _mask(mask, pred.shape[:2])
+    p, t = pred[valid], true[valid]
+    if len(p) == 0:
+        return dict(abs_rel=None, rmse=None, delta_1_25=None, count=0)
+    return dict(abs_rel=float(np.mean(np.abs(p - t) / t)), rmse=float(np.sqrt(np.mean((p - t) ** 2))),
+                delta_1_25=float(np.mean(np.maximum(p / t, t / p) < 1.25)), count=int(len(p)))
+
+
+def psnr(img: np.ndarray, ref: np.ndarray, mask: np.ndarray | None = None, peak: float = 1.0) -> float:
+    """Peak signal-to-noise ratio, dB, of float images (H, W, 3) or (H, W) with values in [0, peak]; the mean
+    squared error is taken over the pixels of the (H, W) bool ``mask`` when given (all channels). inf when equal."""
+    img, ref = _images(img, ref)
+    diff2 = (img - ref) ** 2
+    if mask is not None:
+        m = _mask(mask, img.shape[:2])
+        if not m.any():
+            raise InputError("psnr: the mask selects no pixel")
+        diff2 = diff2[m]
+    mse = float(np.mean(diff2))
+    return float("inf") if mse == 0 else float(10.0 * np.log10(peak ** 2 / mse))
+
+
+def ssim_map(img: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Per-pixel SSIM (Wang et al. 2004), (H, W) float64, of float images (H, W, 3) or (H, W) in [0, 1]:
+    11 x 11 Gaussian window with sigma 1.5, K1 = 0.01, K2 = 0.03, data range 1, averaged over the channels.
+    The window statistics are computed for every pixel (no 'valid' crop): ``cv2.GaussianBlur`` with
+    ``BORDER_REFLECT`` mirrors the image about its edge, edge pixels repeated (...cba|abc...)."""
+    img, ref = _images(img, ref)
+    if img.ndim == 2:
+        img, ref = img[..., None], ref[..., None]
+    c1, c2 = 0.01 ** 2, 0.03 ** 2
+    out = np.zeros(img.shape[:2])
+    for x, y in zip(np.moveaxis(img, 2, 0), np.moveaxis(ref, 2, 0)):
+        x, y = np.ascontiguousarray(x), np.ascontiguousarray(y)
+        mx, my = _blur(x), _blur(y)
+        vx, vy, cxy = _blur(x * x) - mx * mx, _blur(y * y) - my * my, _blur(x * y) - mx * my
+        out += (2 * mx * my + c1) * (2 * cxy + c2) / ((mx * mx + my * my + c1) * (vx + vy + c2))
+    return out / img.shape[2]
+
+
+def ssim(img: np.ndarray, ref: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Mean of ``ssim_map`` over all pixels, or over the (H, W) bool ``mask`` when given; 1 for equal images."""
+    m = ssim_map(img, ref)
+    if mask is None:
+        return float(m.mean())
+    sel = _mask(mask, m.shape)
+    if not sel.any():
+        raise InputError("ssim: the mask selects no pixel")
+    return float(m[sel].mean())
+
+
+def nearest_distances(query: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Exact Euclidean distance from each (N, 3) query point to its nearest of the (M, 3) points, M >= 1 ->
+    (N,) float64, in the points' unit. See the module docstring for the method."""
+    q = points3(query, "query")
+    p = points3(points, "points")
+    if len(p) == 0:
+        raise InputError("nearest_distances: the point set is empty")
+    if len(q) == 0:
+        return np.zeros(0)
+    return np.sqrt(_KDTree(p).nearest_d2(q))
+
+
+def geometry_metrics(pred_points: np.ndarray, true_points: np.ndarray, threshold: float,
+                     pred_labels: np.ndarray | None = None, true_labels: np.ndarray | None = None,
+                     true_seen: np.ndarray | None = None) -> dict:
+    """Reconstructed (N, 3) vs true (M, 3) points, metres -> {accuracy: mean distance pred -> nearest true,
+    completeness: mean true -> nearest pred, chamfer: their mean, precision: fraction of pred within
+    ``threshold`` (distance < threshold) of a true point, recall: the same for true points, fscore: their harmonic
+    mean (0 when both are 0), threshold, count_pred, count_true}.
+
+    ``true_seen`` (M,) bool: when only part of the truth could have been reconstructed (the part the cameras
+    saw), completeness and recall are taken over those true points only, while accuracy and precision still
+    measure against all of them (``count_true`` counts the seen ones).
+
+    With (N,) and (M,) integer ``pred_labels`` and ``true_labels`` the result also holds ``per_label``:
+    {label: the same dict for the pred and true points of that label}, for every label on either side. A label
+    missing on one side gets None for the distances and the fraction that is undefined, 0 for the other fraction
+    and for fscore."""
+    pred, true = points3(pred_points, "pred_points"), points3(true_points, "true_points")
+    if len(pred) == 0 or len(true) == 0:
+        raise InputError(f"geometry_metrics needs points on both sides, got {len(pred)} predicted and "
+                         f"{len(true)} true")
+    if not (np.isfinite(threshold) and threshold > 0):
+        raise InputError(f"threshold must be a positive distance in metres, got {threshold}")
+    seen = np.ones(len(true), bool) if true_seen is None else _mask(true_seen, (len(true),))
+    out = _pair_metrics(pred, true, seen, threshold)
+    if (pred_labels is None) != (true_labels is None):
+        raise InputError("give both pred_labels and true_labels, or neither")
+    if pred_labels is not None:
+        lp, lt = _labels(pred_labels, len(pred), "pred_labels"), _labels(true_labels, len(true), "true_labels")
+        out["per_label"] = {int(k): _pair_metrics(pred[lp == k], true[lt == k], seen[lt == k], threshold)
+                            for k in np.union1d(lp, lt[seen])}
+    return out
+
+
+def _pair_metrics(pred: np.ndarray, true: np.ndarray, seen: np.ndarray, threshold: float) -> dict:
+    """``geometry_metrics``'s dict for (N, 3) and (M, 3) points, either of which may be empty, and the (M,)
+    ``seen`` mask of the true points that completeness and recall use."""
+    d_pred = nearest_distances(pred, true) if len(pred) and len(true) else None
+    d_true = nearest_distances(true[seen], pred) if len(pred) and seen.any() else None
+    acc = float(d_pred.mean()) if d_pred is not None else None
+    comp = float(d_true.mean()) if d_true is not None else None
+    precision = float(np.mean(d_pred < threshold)) if d_pred is not None else (0.0 if len(pred) else None)
+    recall = float(np.mean(d_true < threshold)) if d_true is not None else (0.0 if seen.any() else None)
+    p, r = precision or 0.0, recall or 0.0
+    return dict(accuracy=acc, completeness=comp, chamfer=None if acc is None or comp is None else (acc + comp) / 2,
+                precision=precision, recall=recall, fscore=0.0 if p + r == 0 else 2 * p * r / (p + r),
+                threshold=float(threshold), count_pred=len(pred), count_true=int(seen.sum()))
+
+
+class _KDTree:
+    """Balanced k-d tree over (M, 3) points, stored implicitly: node j of level l holds the sorted points
+    [b_l[j], b_l[j + 1]) with b_l[j] = j * M >> l, so every node of every level is non-empty."""
+
+    def __init__(self, points: np.ndarray):
+        m = len(points)
+        self.depth = int(np.ceil(np.log2(m / LEAF_SIZE))) if m > LEAF_SIZE else 0
+        order = np.arange(m)
+        self.lo, self.hi = [], []
+        for level in range(self.depth + 1):
+            bounds = (np.arange(2 ** level + 1) * m) >> level
+            p = points[order]
+            lo, hi = np.minimum.reduceat(p, bounds[:-1]), np.maximum.reduceat(p, bounds[:-1])
+            self.lo.append(np.ascontiguousarray(lo.T))
+            self.hi.append(np.ascontiguousarray(hi.T))
+            if level < self.depth:  # sort each node along its widest axis; halves become the children
+                node = np.repeat(np.arange(2 ** level), np.diff(bounds))
+                axis = np.argmax(hi - lo, axis=1)[node]
+                order = order[np.lexsort((p[np.arange(m), axis], node))]
+        self.start, self.end = bounds[:-1], bounds[1:]
+        self.leaf_max = int(np.max(self.end - self.start))
+        self.p = np.ascontiguousarray(points[order].T)
+
+    def nearest_d2(self, q: np.ndarray) -> np.ndarray:
+        """(N, 3) queries -> (N,) squared distance to the nearest point."""
+        node = np.zeros(len(q), int)
+        qt = q.T
+        for level in range(1, self.depth + 1):  # greedy descent to a leaf
+            left = 2 * node
+            right_nearer = self._box_d2(qt, level, left + 1) < self._box_d2(qt, level, left)
+            node = left + right_nearer
+        order = np.argsort(node, kind="stable")  # neighbours in space become neighbours in memory
+        qt = np.ascontiguousarray(qt[:, order])
+        best = self._leaf_d2(qt, node[order])
+        stack = [(0, np.arange(len(q)), np.zeros(len(q), int))]
+        while stack:
+            level, qi, node = stack.pop()
+            keep = self._box_d2(qt[:, qi], level, node) < best[qi]
+            qi, node = qi[keep], node[keep]
+            if len(qi) == 0:
+                continue
+            if level == self.depth:
+                first = np.flatnonzero(np.r_[True, qi[1:] != qi[:-1]])
+                d2 = np.minimum.reduceat(self._leaf_d2(qt[:, qi], node), first)
+                best[qi[first]] = np.minimum(best[qi[first]], d2)
+                continue
+            qi, node = np.repeat(qi, 2), np.repeat(2 * node, 2)
+            node[1::2] += 1
+            for s in reversed(range(0, len(qi), BLOCK)):  # the first block ends on top of the stack
+                stack.append((level + 1, qi[s:s + BLOCK], node[s:s + BLOCK]))
+        out = np.empty(len(q))
+        out[order] = best
+        return out
+
+    def _box_d2(self, qt: np.ndarray, level: int, node: np.ndarray) -> np.ndarray:
+        """Squared distance from (3, K) queries to the boxes of K nodes of one level (0 inside)."""
+        d2 = np.zeros(qt.shape[1])
+        for a in range(3):
+            g = np.maximum(self.lo[level][a, node] - qt[a], 0) + np.maximum(qt[a] - self.hi[level][a, node], 0)
+            d2 += g * g
+        return d2
+
+    def _leaf_d2(self, qt: np.ndarray, leaf: np.ndarray) -> np.ndarray:
+        """Squared distance from (3, K) queries to the nearest point of K leaves."""
+        idx = np.minimum(self.start[leaf, None] + np.arange(self.leaf_max), self.end[leaf, None] - 1)
+        d2 = np.zeros(idx.shape)
+        for a in range(3):
+            g = self.p[a][idx] - qt[a][:, None]
+            d2 += g * g
+        return d2.min(axis=1)
+
+
+def _blur(a: np.ndarray) -> np.ndarray:
+    """SSIM's window: (H, W) float64 -> 11 x 11 Gaussian (sigma 1.5) weighted mean, edges mirrored."""
+    return cv2.GaussianBlur(a, (11, 11), 1.5, borderType=cv2.BORDER_REFLECT)
+
+
+def _images(img, ref) -> tuple[np.ndarray, np.ndarray]:
+    a, b = np.asarray(img), np.asarray(ref)
+    if a.shape != b.shape or a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in (1, 3)):
+        raise InputError(f"images must be (H, W) or (H, W, 3) of one shape, got {a.shape} and {b.shape}")
+    if not (np.issubdtype(a.dtype, np.floating) and np.issubdtype(b.dtype, np.floating)):
+        raise InputError(f"images must be float with values in [0, 1], got {a.dtype} and {b.dtype}")
+    a, b = a.astype(float), b.astype(float)
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise InputError("images hold non-finite values")
+    return a, b
+
+
+def _mask(mask, shape) -> np.ndarray:
+    m = np.asarray(mask)
+    if m.shape != tuple(shape) or m.dtype != bool:
+        raise InputError(f"mask must be a bool array of shape {tuple(shape)}, got {m.dtype} {m.shape}")
+    return m
+
+
+def _labels(labels, n: int, name: str) -> np.ndarray:
+    lab = np.asarray(labels)
+    if lab.shape != (n,) or not np.issubdtype(lab.dtype, np.integer):
+        raise InputError(f"{name} must be ({n},) integers, got {lab.dtype} {lab.shape}")
+    return lab

@@ -1,0 +1,1 @@
+"""Multi-view geometry: feature matching, two-view pose, dense depth and pipe fits, Sim(3) alignment."""

@@ -1,0 +1,475 @@
+"""Dense two-view depth once the relative pose is known: a pipe-shaped prior and a coarse-to-fine sweep of
+surfaces along the rays (numpy + OpenCV; no bpy, no torch).
+
+Why a sweep and not optical flow: a culvert camera moves forward, so the walls grow up to twice their size
+between the two frames and dark, featureless wall lets a forward-backward flow check pass wrong flow. Here every
+pixel of the reference view tries depths ``prior(u) * exp(delta)`` along its own ray; each hypothesis warps the
+other view into the reference view, and the warp is scored by zero-mean normalised cross-correlation (ZNCC) over
+a window. Because the first hypotheses follow a pipe fitted to the sparse points, the warp already undoes the
+zoom and the slant of the wall; later levels only search a few pixels around the depth found one level coarser.
+Matches are thus epipolar by construction, validated photometrically (ZNCC, distinctiveness, texture) and by the
+two views agreeing on the same point; confidence falls with the parallax angle.
+
+Conventions (``two_view``): OpenCV camera axes, X_b = R X_a + t with |t| = 1, so depths are in units of the
+baseline; z-depth, 0 = no depth.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..base.conventions import scale_intrinsics
+
+
+@dataclass
+class DenseConfig:
+    window: int = 7
+    """side of the ZNCC window, pixels (odd)"""
+    levels: int = 3
+    """pyramid levels (the coarsest searches the whole depth range)"""
+    coarse_hypotheses: int = 128
+    """depth hypotheses per pixel at the coarsest level"""
+    fine_radius_px: float = 3.0
+    """finer levels search +-this many pixels of displacement around the coarser depth"""
+    fine_step_px: float = 0.5
+    """and step this many pixels along the epipolar line"""
+    min_ncc: float = 0.5
+    """reject pixels whose best ZNCC is below this"""
+    min_distinct: float = 0.03
+    """reject pixels whose best ZNCC beats the best hypothesis away from it by less than this"""
+    min_texture: float = 1.0
+    """reject pixels whose window has a standard deviation below this many grey levels (0-255)"""
+    min_parallax_deg: float = 0.5
+    """reject pixels whose rays meet at a smaller angle (no depth there)"""
+    good_parallax_deg: float = 5.0
+    """confidence rises linearly from min_parallax_deg to this angle"""
+    consistency_px: float = 1.5
+    """a point carried to the other view and back by the two depth maps must return within this many pixels"""
+    min_region_px: int = 200
+    """smaller connected regions of smooth depth are dropped as speckle (isolated wrong matches)"""
+
+
+@dataclass
+class Pipe:
+    """A cylinder in a camera's frame: axis through ``point`` (3,) along unit ``direction`` (3,), ``radius``
+    (baseline units); ``residual`` the median |distance to axis - radius| / radius of its inliers and
+    ``inliers`` the fraction of the points within 10 % of the radius."""
+    point: np.ndarray
+    direction: np.ndarray
+    radius: float
+    residual: float
+    inliers: float
+    shape = "cylinder"
+
+    def moved(self, R: np.ndarray, t: np.ndarray) -> "Pipe":
+        """The same cylinder in the frame X' = R X + t."""
+        return Pipe(R @ self.point + t, R @ self.direction, self.radius, self.residual, self.inliers)
+
+    def describe(self, to_world: np.ndarray) -> dict:
+        """The fit for a report, its vectors turned into the world by the rotation ``to_world`` (3, 3)."""
+        return {"shape": self.shape, "radius": self.radius, "residual": self.residual, "inliers": self.inliers,
+                "axis_point": to_world @ self.point, "axis_direction": to_world @ self.direction}
+
+    def depth(self, K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """(H, W) z-depth at which each pixel's ray meets the cylinder from inside (0 where it does not)."""
+        rays = pixel_rays(K, shape)
+        a = self.direction
+        w = -self.point - np.dot(-self.point, a) * a                      # camera centre, across the axis
+        v = rays - (rays @ a)[..., None] * a
+        qa = np.sum(v * v, axis=-1)
+        qb = 2 * (v @ w)
+        qc = float(w @ w) - self.radius ** 2
+        disc = qb * qb - 4 * qa * qc
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = (-qb + np.sqrt(disc)) / (2 * qa)
+        return np.where((disc > 0) & (qa > 1e-12) & (z > 0), z, 0.0)
+
+
+@dataclass
+class BoxPipe:
+    """A box culvert in a camera's frame: axis through ``point`` (3,) along unit ``direction`` (3,), and a
+    rectangular cross-section centred on it, ``half_width`` along the unit ``across`` (3,) (perpendicular to the
+    axis) and ``half_height`` along ``up`` = direction x across (baseline units). ``residual`` the median
+    distance of the inliers to the nearest side over sqrt(half_width * half_height); ``inliers`` the fraction of
+    the points within 10 % of that size. ``observed``: which sides (-across, +across, -up, +up) points were
+    found on; a side without points is only a bound (a dark floor, a ceiling out of view), and rays that leave
+    through it get no depth."""
+    point: np.ndarray
+    direction: np.ndarray
+    across: np.ndarray
+    half_width: float
+    half_height: float
+    residual: float
+    inliers: float
+    observed: tuple = (True, True, True, True)
+    shape = "box"
+
+    @property
+    def up(self) -> np.ndarray:
+        return np.cross(self.direction, self.across)
+
+    def moved(self, R: np.ndarray, t: np.ndarray) -> "BoxPipe":
+        """The same box in the frame X' = R X + t."""
+        return BoxPipe(R @ self.point + t, R @ self.direction, R @ self.across, self.half_width, self.half_height,
+                       self.residual, self.inliers, self.observed)
+
+    def depth(self, K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """(H, W) z-depth at which each pixel's ray leaves the box through a side (0 where it runs along the axis
+        and meets none, or leaves through an unobserved side)."""
+        rays = pixel_rays(K, shape)
+        exit_z, seen = np.full(shape, np.inf), np.zeros(shape, bool)
+        for k, (side, half) in enumerate(((self.across, self.half_width), (self.up, self.half_height))):
+            start, speed = float(-self.point @ side), rays @ side             # the camera centre is the origin
+            with np.errstate(divide="ignore", invalid="ignore"):
+                hit = np.where(speed > 1e-12, (half - start) / speed,
+                               np.where(speed < -1e-12, (-half - start) / speed, np.inf))
+            through_seen = np.where(speed > 0, self.observed[2 * k + 1], self.observed[2 * k])
+            seen = np.where(hit < exit_z, through_seen, seen)
+            exit_z = np.minimum(exit_z, hit)
+        return np.where(np.isfinite(exit_z) & (exit_z > 0) & seen, exit_z, 0.0)
+
+    def describe(self, to_world: np.ndarray) -> dict:
+        """The fit for a report, its vectors turned into the world by the rotation ``to_world`` (3, 3)."""
+        return {"shape": self.shape, "half_width": self.half_width, "half_height": self.half_height,
+                "observed_sides": [bool(o) for o in self.observed], "residual": self.residual,
+                "inliers": self.inliers, "axis_point": to_world @ self.point,
+                "axis_direction": to_world @ self.direction, "across": to_world @ self.across}
+
+
+def pixel_rays(K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W, 3) rays K^-1 (u, v, 1) (z = 1)."""
+    h, w = shape
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    return np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)], axis=-1)
+
+
+def _basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    e1 = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(a, e1)
+
+
+def _fit_circle(q: np.ndarray, iterations: int = 4) -> tuple[np.ndarray, float, float]:
+    """Robust circle through (M, 2) points (algebraic fit, reweighted) -> (centre (2,), radius, cost)."""
+    w = np.ones(len(q))
+    A = np.column_stack([q, np.ones(len(q))])
+    b = -(q ** 2).sum(1)
+    for _ in range(iterations):
+        sol, *_ = np.linalg.lstsq(A * w[:, None], b * w, rcond=None)
+        c = -sol[:2] / 2
+        r2 = c @ c - sol[2]
+        if r2 <= 0:
+            return c, 0.0, np.inf
+        r = np.sqrt(r2)
+        res = np.abs(np.linalg.norm(q - c, axis=1) - r) / r
+        w = 1.0 / np.maximum(res, 0.02)                                   # IRLS towards an L1 fit
+    return c, r, float(np.median(res))
+
+
+def fit_pipe(points: np.ndarray, hints: list[np.ndarray]) -> Pipe | None:
+    """Fit a cylinder to (M, 3) points in a camera's frame, searching axis directions within 24 degrees of each
+    hint (e.g. the direction of travel and the optical axis). None if no cylinder surrounds the camera."""
+    if len(points) < 20:
+        return None
+    best = None
+
+    def try_dir(a):
+        nonlocal best
+        e1, e2 = _basis(a)
+        q = np.column_stack([points @ e1, points @ e2])
+        c, r, cost = _fit_circle(q)
+        if r > 0 and np.linalg.norm(c) < r and (best is None or cost < best[0]):  # the camera is inside
+            best = (cost, a, c[0] * e1 + c[1] * e2, r)
+
+    def cone(axis, half_deg, steps):
+        e1, e2 = _basis(axis)
+        for x in np.linspace(-half_deg, half_deg, steps):
+            for y in np.linspace(-half_deg, half_deg, steps):
+                d = axis + np.tan(np.radians(x)) * e1 + np.tan(np.radians(y)) * e2
+                try_dir(d / np.linalg.norm(d))
+
+    for h in hints:
+        cone(np.asarray(h, float) / np.linalg.norm(h), 24.0, 9)
+    if best is None:
+        return None
+    cone(best[1], 4.0, 9)
+    _, a, p, r = best
+    e1, e2 = _basis(a)
+    rel = np.abs(np.linalg.norm(points - p - np.outer(points @ a - p @ a, a), axis=1) - r) / r
+    inl = rel < 0.1
+    return Pipe(p, a, float(r), float(np.median(rel[inl])) if inl.any() else 1.0, float(inl.mean()))
+
+
+def _side_distances(x: np.ndarray, y: np.ndarray, sides: np.ndarray) -> np.ndarray:
+    """(4, M) distances of the points (x, y) to the lines x = x_lo, x = x_hi, y = y_lo, y = y_hi."""
+    return np.abs(np.stack([x - sides[0], x - sides[1], y - sides[2], y - sides[3]]))
+
+
+def _fit_rectangle(x: np.ndarray, y: np.ndarray, iterations: int = 3, min_points: int = 10,
+                   min_span: float = 0.3):
+    """Axis-aligned rectangle around (M,) points (x, y) seen from the origin: each point is given to its nearest
+    side and each side moved to the median of its points. A side is observed when at least ``min_points`` and
+    2 % of the points lie on it spread over ``min_span`` of its length; the others are bounds: beyond every
+    point, and as far from the origin as the opposite side when that was observed (robots drive near the
+    middle). -> (sides (x_lo, x_hi, y_lo, y_hi), (M,) distances to the nearest observed side, size
+    sqrt(half_width * half_height) (0 when fewer than two sides were observed or the origin is outside), (4,)
+    observed flags, the worst observed side's median distance of its points: how straight the walls are)."""
+    sides = np.array([np.percentile(x, 2), np.percentile(x, 98), np.percentile(y, 2), np.percentile(y, 98)])
+    coord, other = (x, x, y, y), (y, y, x, x)
+    for _ in range(iterations):
+        nearest = np.argmin(_side_distances(x, y, sides), axis=0)
+        for k in range(4):
+            mine = nearest == k
+            if mine.sum() >= 5:
+                sides[k] = np.median(coord[k][mine])
+    dist = _side_distances(x, y, sides)
+    nearest = np.argmin(dist, axis=0)
+    observed, spread_out = np.zeros(4, bool), 0.0
+    for k in range(4):
+        mine = (nearest == k) & (dist[k] < 0.1 * np.abs(sides[k]) + 1e-9)
+        length = abs(sides[3] - sides[2]) if k < 2 else abs(sides[1] - sides[0])
+        if mine.sum() >= max(min_points, 0.02 * len(x)):
+            spread = np.percentile(other[k][mine], 95) - np.percentile(other[k][mine], 5)
+            observed[k] = spread >= min_span * length
+            if observed[k]:
+                spread_out = max(spread_out, float(np.median(dist[k][nearest == k])))
+    for k, sign in enumerate((-1, 1, -1, 1)):
+        if not observed[k]:
+            reach = np.max(sign * coord[k])
+            opposite = sides[k ^ 1] if observed[k ^ 1] else 0.0
+            sides[k] = sign * max(reach, abs(opposite), 0.0)
+    near = np.min(np.where(observed[:, None], _side_distances(x, y, sides), np.inf), axis=0)
+    inside = sides[0] < 0 < sides[1] and sides[2] < 0 < sides[3]
+    size = float(np.sqrt((sides[1] - sides[0]) * (sides[3] - sides[2])) / 2) if inside and observed.sum() >= 2 \
+        else 0.0
+    return sides, near, size, observed, spread_out
+
+
+def axis_from_normals(normals: np.ndarray, hint: np.ndarray) -> np.ndarray:
+    """The direction (3,) most nearly perpendicular to (M, 3) unit surface normals: every wall of a straight
+    culvert (cylinder or box) runs along its axis, so the axis is the eigenvector of sum(n n^T) with the least
+    eigenvalue. When the normals all point one way (a single wall seen), any direction in that wall fits, and
+    the one nearest ``hint`` is taken."""
+    values, vectors = np.linalg.eigh(normals.T @ normals)
+    if values[1] < 0.05 * values[2]:                                    # one wall: its plane holds the axis
+        n = vectors[:, 2]
+        a = hint - (hint @ n) * n
+    else:
+        a = vectors[:, 0]
+    a = a / np.linalg.norm(a)
+    return a if a @ hint >= 0 else -a
+
+
+def _roll_from_normals(normals: np.ndarray, a: np.ndarray, across0: np.ndarray, up0: np.ndarray) -> float:
+    """Turn (degrees) of a box's sides about the axis ``a`` from (across0, up0): its wall normals, seen along the
+    axis, point four ways 90 degrees apart, so the mean of 4 x their angle gives it."""
+    q = normals - np.outer(normals @ a, a)
+    theta = np.arctan2(q @ up0, q @ across0)
+    weight = np.linalg.norm(q, axis=1)
+    return float(np.degrees(np.arctan2((weight * np.sin(4 * theta)).sum(), (weight * np.cos(4 * theta)).sum()) / 4))
+
+
+def fit_box(points: np.ndarray, normals: np.ndarray, hint: np.ndarray, up_hint=(0.0, -1.0, 0.0),
+            max_points: int = 1500, seed: int = 0) -> BoxPipe | None:
+    """Fit a box culvert to (M, 3) points in a camera's frame and their (M, 3) unit surface ``normals`` (from
+    dense depth): the axis from the normals (``axis_from_normals``, ``hint`` for a single wall), the sides' turn
+    about it from the normals too (measured from ``up_hint``, the camera's image up), then a search within 2
+    degrees and 4 degrees of both for the rectangle that fits the points best (``_fit_rectangle``: observed
+    sides and bounds). None if no box surrounds the camera."""
+    pts, normals = np.asarray(points, float), np.asarray(normals, float)
+    if len(pts) < 50:
+        return None
+    if len(pts) > max_points:                                           # a sample fits as well, faster
+        keep = np.random.default_rng(seed).choice(len(pts), max_points, replace=False)
+        pts, normals = pts[keep], normals[keep]
+    hint, up_hint = np.asarray(hint, float) / np.linalg.norm(hint), np.asarray(up_hint, float)
+    axis = axis_from_normals(normals, hint)
+    if abs(up_hint @ axis) > 0.99:
+        return None
+    tolerance = 0.05 * float(np.median(np.linalg.norm(np.cross(pts, axis), axis=1)))
+
+    def frame(a, roll_deg):
+        up0 = up_hint - (up_hint @ a) * a
+        up0 /= np.linalg.norm(up0)
+        across0 = np.cross(up0, a)
+        c, s = np.cos(np.radians(roll_deg)), np.sin(np.radians(roll_deg))
+        return across0, up0, c * across0 + s * up0, -s * across0 + c * up0
+
+    best = None
+    across0, up0, *_ = frame(axis, 0.0)
+    roll0 = _roll_from_normals(normals, axis, across0, up0)
+    e1, e2 = _basis(axis)
+    for x in np.linspace(-2, 2, 5):
+        for y in np.linspace(-2, 2, 5):
+            a = axis + np.tan(np.radians(x)) * e1 + np.tan(np.radians(y)) * e2
+            a /= np.linalg.norm(a)
+            for roll in roll0 + np.linspace(-4, 4, 5):
+                *_, across, up = frame(a, roll)
+                # Every point counts, up to a tolerance, and so does the most crooked wall: a slightly wrong
+                # axis smears the walls that do not contain it.
+                sides, dist, size, _, crooked = _fit_rectangle(pts @ across, pts @ up)
+                if size <= 0:
+                    continue
+                cost = float(np.mean(np.minimum(dist, tolerance))) / tolerance + crooked / tolerance
+                if best is None or cost < best[0]:
+                    best = (cost, a, across, up)
+    if best is None:
+        return None
+    _, a, across, up = best
+    # The fit over every point; the axis runs through the rectangle's middle.
+    sides, dist, size, observed, _ = _fit_rectangle(points @ across, points @ up)
+    if size <= 0:
+        return None
+    point = (sides[0] + sides[1]) / 2 * across + (sides[2] + sides[3]) / 2 * up
+    rel = dist / size
+    inl = rel < 0.1
+    return BoxPipe(point, a, across, float((sides[1] - sides[0]) / 2), float((sides[3] - sides[2]) / 2),
+                   float(np.median(rel[inl])) if inl.any() else 1.0, float(inl.mean()), tuple(map(bool, observed)))
+
+
+def _box(img: np.ndarray, window: int) -> np.ndarray:
+    return cv2.boxFilter(img, -1, (window, window), borderType=cv2.BORDER_REFLECT)
+
+
+@dataclass
+class _Sweep:
+    depth: np.ndarray
+    ncc: np.ndarray
+    distinct: np.ndarray
+
+
+def sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, prior: np.ndarray,
+          offsets: np.ndarray, window: int) -> _Sweep:
+    """Depth of each reference pixel among the hypotheses ``prior * exp(offsets[k])``.
+
+    ``ref``, ``other`` (H, W) float32 grey images; the other camera sees X_o = R X_ref + t; ``prior`` (H, W) > 0;
+    ``offsets`` (S, H, W) or (S, 1, 1) log-depth offsets in increasing order. Returns the depth with a parabolic
+    sub-hypothesis fit, its ZNCC, and the margin over the best hypothesis more than two steps away."""
+    h, w = ref.shape
+    rays = pixel_rays(K, (h, w))
+    a = (rays @ (K @ R).T).astype(np.float32)                          # pixel of depth z: (z a + b) / (z a + b)_z
+    b = (K @ t).astype(np.float32)
+    mu_r = _box(ref, window)
+    var_r = np.maximum(_box(ref * ref, window) - mu_r ** 2, 0)
+    offsets = np.broadcast_to(offsets, (len(offsets), h, w))
+    scores = np.full((len(offsets), h, w), -1.0, np.float32)
+    for k, off in enumerate(offsets):
+        z = (prior * np.exp(off)).astype(np.float32)
+        p = z[..., None] * a + b
+        ok = p[..., 2] > 1e-6
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mx = np.where(ok, p[..., 0] / p[..., 2], -1e4).astype(np.float32)
+            my = np.where(ok, p[..., 1] / p[..., 2], -1e4).astype(np.float32)
+        ok &= (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1)
+        warped = cv2.remap(other, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        mu_w = _box(warped, window)
+        var_w = np.maximum(_box(warped * warped, window) - mu_w ** 2, 0)
+        cov = _box(ref * warped, window) - mu_r * mu_w
+        ncc = cov / np.sqrt(var_r * var_w + 1e-6)
+        scores[k] = np.where(ok, ncc, -1.0)
+    best = np.argmax(scores, axis=0)
+    s = len(offsets)
+    rows, cols = np.mgrid[0:h, 0:w]
+    top = scores[best, rows, cols]
+    lo, hi = np.clip(best - 1, 0, s - 1), np.clip(best + 1, 0, s - 1)
+    f_lo, f_hi = scores[lo, rows, cols], scores[hi, rows, cols]
+    denom = f_lo - 2 * top + f_hi
+    frac = np.where((best > 0) & (best < s - 1) & (denom < 0), 0.5 * (f_lo - f_hi) / np.where(denom < 0, denom, -1), 0)
+    o_lo, o_mid, o_hi = offsets[lo, rows, cols], offsets[best, rows, cols], offsets[hi, rows, cols]
+    off = np.where(frac >= 0, o_mid + frac * (o_hi - o_mid), o_mid + frac * (o_mid - o_lo))
+    k = np.arange(s)[:, None, None]
+    away = np.where(np.abs(k - best) > 2, scores, -1.0).max(axis=0)
+    edge = (best == 0) | (best == s - 1)                                # the true depth may lie outside the range
+    return _Sweep(np.where(edge, 0.0, prior * np.exp(off)).astype(np.float32), top, top - away)
+
+
+def _sensitivity(K, R, t, depth) -> np.ndarray:
+    """(H, W) pixels moved in the other view per unit of log depth, at ``depth``."""
+    rays = pixel_rays(K, depth.shape)
+    a, b = rays @ (K @ R).T, K @ t
+
+    def pix(z):
+        p = z[..., None] * a + b
+        return p[..., :2] / np.where(np.abs(p[..., 2:]) > 1e-9, p[..., 2:], 1e-9)
+
+    return np.linalg.norm(pix(depth * 1.01) - pix(depth / 1.01), axis=-1) / 0.0199
+
+
+def depth_by_sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
+                   prior: np.ndarray, log_range: tuple[float, float], cfg: DenseConfig):
+    """Coarse-to-fine sweep -> ((H, W) depth (0 = rejected by the sweep itself: ZNCC, distinctiveness,
+    texture), (H, W) ZNCC). ``ref``/``other`` uint8 or float grey (H, W); ``prior`` (H, W) > 0 the starting depth;
+    ``log_range`` the log-depth offsets around it that the coarsest level searches."""
+    refs, others, Ks = [np.float32(ref)], [np.float32(other)], [K]
+    for _ in range(cfg.levels - 1):
+        refs.append(cv2.pyrDown(refs[-1]))
+        others.append(cv2.pyrDown(others[-1]))
+        Ks.append(scale_intrinsics(Ks[-1], refs[-1].shape[1] / refs[-2].shape[1],
+                                   refs[-1].shape[0] / refs[-2].shape[0]))
+    depth = None
+    for level in reversed(range(cfg.levels)):
+        r, o, Kl = refs[level], cv2.GaussianBlur(others[level], (0, 0), 0.6), Ks[level]
+        hl, wl = r.shape
+        if depth is None:
+            base = cv2.resize(prior.astype(np.float32), (wl, hl), interpolation=cv2.INTER_AREA)
+            offsets = np.linspace(*log_range, cfg.coarse_hypotheses, dtype=np.float32)[:, None, None]
+        else:
+            base = cv2.resize(depth, (wl, hl), interpolation=cv2.INTER_LINEAR)
+            step = np.clip(cfg.fine_step_px / np.maximum(_sensitivity(Kl, R, t, base), 1e-6), 1e-4, 0.05)
+            n = int(round(cfg.fine_radius_px / cfg.fine_step_px))
+            offsets = (np.arange(-n, n + 1, dtype=np.float32)[:, None, None] * step[None]).astype(np.float32)
+        result = sweep(r, o, Kl, R, t, base, offsets, cfg.window)
+        fill = cv2.medianBlur(np.where(result.depth > 0, result.depth, base).astype(np.float32), 5)
+        depth = np.where(result.depth > 0, result.depth, fill).astype(np.float32) if level else result.depth
+    mu = _box(refs[0], cfg.window)
+    texture = np.sqrt(np.maximum(_box(refs[0] ** 2, cfg.window) - mu ** 2, 0)) >= cfg.min_texture
+    keep = (result.ncc >= cfg.min_ncc) & (result.distinct >= cfg.min_distinct) & texture
+    return np.where(keep, depth, 0.0).astype(np.float32), result.ncc
+
+
+def project_depth(depth: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray):
+    """Each pixel's point (z-depth (H, W)) seen by the camera X' = R X + t -> ((H, W) its z there, (H, W) u,
+    (H, W) v pixel coordinates; not finite where z = 0)."""
+    X = (pixel_rays(K, depth.shape) * depth[..., None]) @ R.T + t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return X[..., 2], K[0, 0] * X[..., 0] / X[..., 2] + K[0, 2], K[1, 1] * X[..., 1] / X[..., 2] + K[1, 2]
+
+
+def parallax_deg(depth: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(H, W) angle between the two cameras' rays to each pixel's point, degrees."""
+    X = pixel_rays(K, depth.shape) * depth[..., None]
+    centre = -R.T @ t
+    d = X - centre
+    c = np.sum(X * d, -1) / np.maximum(np.linalg.norm(X, axis=-1) * np.linalg.norm(d, axis=-1), 1e-12)
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+def cross_check(depth_a: np.ndarray, depth_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
+                max_px: float) -> np.ndarray:
+    """(H, W) bool: pixels of a whose point, carried into b, meets b's depth there and comes back to within
+    ``max_px`` pixels of where it started (the geometric forward-backward check)."""
+    h, w = depth_a.shape
+    z, u, v = project_depth(depth_a, K, R, t)
+    inside = (depth_a > 0) & (z > 0) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    u, v = np.where(inside, u, 0).astype(np.float32), np.where(inside, v, 0).astype(np.float32)
+    zb = cv2.remap(depth_b.astype(np.float32), u, v, cv2.INTER_LINEAR)  # bilinear, among valid pixels only:
+    covered = cv2.remap((depth_b > 0).astype(np.float32), u, v, cv2.INTER_LINEAR)
+    zb = np.where(inside & (covered > 0.999), zb, 0.0)
+    rays_b = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
+    back = (rays_b * zb[..., None] - t) @ R                       # b's point in a's frame
+    with np.errstate(divide="ignore", invalid="ignore"):
+        du = K[0, 0] * back[..., 0] / back[..., 2] + K[0, 2] - np.arange(w)
+        dv = K[1, 1] * back[..., 1] / back[..., 2] + K[1, 2] - np.arange(h)[:, None]
+    return inside & (zb > 0) & (back[..., 2] > 0) & (np.hypot(du, dv) <= max_px)
+
+
+def remove_speckles(depth: np.ndarray, min_region_px: int, max_step: float = 0.03) -> np.ndarray:
+    """(H, W) depth with connected regions (neighbours within ``max_step`` in log depth) smaller than
+    ``min_region_px`` pixels set to 0."""
+    logd = np.where(depth > 0, np.log(np.maximum(depth, 1e-9)), 0)
+    code = np.where(depth > 0, np.clip((logd - logd[depth > 0].min() if (depth > 0).any() else 0) * 1000 + 1, 1,
+                                       32000), 0).astype(np.int16)
+    cv2.filterSpeckles(code, 0, min_region_px, int(max_step * 1000))
+    return np.where(code > 0, depth, 0.0).astype(np.float32)

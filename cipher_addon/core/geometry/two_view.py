@@ -1,0 +1,192 @@
+"""Two-view geometry: matches, relative pose and triangulation (OpenCV + numpy; no bpy, no torch).
+
+Relative pose convention (OpenCV camera axes, see ``conventions``): a point X_a in camera a's coordinates is
+X_b = R @ X_a + t in camera b's, with |t| = 1 (two views fix the translation only up to scale).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..base.errors import CipherError
+from .matching import mutual_matches
+
+
+class ReconstructionError(CipherError):
+    """Two views that cannot be reconstructed (too few matches, degenerate motion); the message says why."""
+
+
+@dataclass
+class RelativePose:
+    """R (3, 3), unit t (3,), and the (M, 2) pixel matches in a and b that support it."""
+    R: np.ndarray
+    t: np.ndarray
+    points_a: np.ndarray
+    points_b: np.ndarray
+
+
+def match_features(grey_a: np.ndarray, grey_b: np.ndarray, max_features: int = 4000, ratio: float = 0.8):
+    """SIFT matches between two uint8 grey images (contrast normalised with CLAHE first), ratio test plus
+    cross-check -> ((M, 2), (M, 2)) float64 pixel coordinates."""
+    clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
+    sift = cv2.SIFT_create(nfeatures=max_features, contrastThreshold=0.01)
+    ka, da = sift.detectAndCompute(clahe.apply(grey_a), None)
+    kb, db = sift.detectAndCompute(clahe.apply(grey_b), None)
+    if len(ka) < 8 or len(kb) < 8:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    ia, ib = mutual_matches(da, db, cv2.NORM_L2, ratio)
+    return (np.array([ka[i].pt for i in ia], float).reshape(-1, 2),
+            np.array([kb[i].pt for i in ib], float).reshape(-1, 2))
+
+
+def relative_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, threshold_px: float = 1.0,
+                  min_inliers: int = 30) -> RelativePose:
+    """Essential matrix by MAGSAC++ on (M, 2) pixel matches, then the cheirality-checked decomposition.
+    Raises ``ReconstructionError`` naming the problem instead of OpenCV's exceptions."""
+    if len(points_a) < max(min_inliers, 5):
+        raise ReconstructionError(f"only {len(points_a)} matches between the two frames (need {min_inliers})")
+    try:
+        E, mask = cv2.findEssentialMat(points_a, points_b, K, cv2.USAC_MAGSAC, 0.9999, threshold_px)
+        if E is None or E.shape != (3, 3):
+            raise ReconstructionError("no essential matrix fits the matches (degenerate motion or scene)")
+        inliers, R, t, mask = cv2.recoverPose(E, points_a, points_b, K, mask=mask)
+    except cv2.error as e:
+        raise ReconstructionError(f"pose estimation failed: {e.err}") from None
+    mask = mask.ravel() > 0
+    if inliers < min_inliers:
+        raise ReconstructionError(f"only {inliers} matches agree with one camera motion (need {min_inliers})")
+    return RelativePose(R, t.ravel() / np.linalg.norm(t), points_a[mask], points_b[mask])
+
+
+def triangulate(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray):
+    """Linear triangulation of (M, 2) matches -> ((M, 3) points in camera a's coordinates, (M,) parallax
+    angle in degrees, (M,) largest reprojection error in pixels, (M,) bool in front of both cameras)."""
+    P_a = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
+    P_b = K @ np.hstack([R, t.reshape(3, 1)])
+    Xh = cv2.triangulatePoints(P_a, P_b, points_a.T.astype(float), points_b.T.astype(float))
+    X = (Xh[:3] / Xh[3]).T
+    X_b = X @ R.T + t
+    ray_a = X / np.linalg.norm(X, axis=1, keepdims=True)
+    ray_b = (X - (-R.T @ t)) / np.linalg.norm(X - (-R.T @ t), axis=1, keepdims=True)
+    parallax = np.degrees(np.arccos(np.clip(np.sum(ray_a * ray_b, axis=1), -1, 1)))
+    proj_a = X @ K.T
+    proj_b = X_b @ K.T
+    err_a = np.linalg.norm(proj_a[:, :2] / proj_a[:, 2:] - points_a, axis=1)
+    err_b = np.linalg.norm(proj_b[:, :2] / proj_b[:, 2:] - points_b, axis=1)
+    return X, parallax, np.maximum(err_a, err_b), (X[:, 2] > 0) & (X_b[:, 2] > 0)
+
+
+def relative_from_poses(w2c_a: np.ndarray, w2c_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(4, 4) OpenCV world-to-camera matrices -> (R, t) with X_b = R X_a + t (t not normalised)."""
+    R = w2c_b[:3, :3] @ w2c_a[:3, :3].T
+    return R, w2c_b[:3, 3] - R @ w2c_a[:3, 3]
+
+
+def rotation_error_deg(R_est: np.ndarray, R_true: np.ndarray) -> float:
+    """Angle of R_est^T R_true, degrees."""
+    c = (np.trace(R_est.T @ R_true) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
+
+
+def direction_error_deg(t_est: np.ndarray, t_true: np.ndarray) -> float:
+    """Angle between two translation directions, degrees."""
+    c = np.dot(t_est, t_true) / (np.linalg.norm(t_est) * np.linalg.norm(t_true))
+    return float(np.degrees(np.arccos(np.clip(c, -1, 1))))
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
+def sampson_px(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(M,) Sampson distance of each match to the epipolar geometry of (R, t), pixels."""
+    Ki = np.linalg.inv(K)
+    F = Ki.T @ _skew(t) @ R @ Ki
+    xa = np.column_stack([points_a, np.ones(len(points_a))])
+    xb = np.column_stack([points_b, np.ones(len(points_b))])
+    Fa, Fb = xa @ F.T, xb @ F
+    num = np.sum(xb * Fa, axis=1)
+    return np.abs(num) / np.sqrt(Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Fb[:, 0] ** 2 + Fb[:, 1] ** 2 + 1e-18)
+
+
+def refine_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
+                iterations: int = 10, huber_px: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton on the 5 degrees of freedom of (R, unit t), minimising the Huber-weighted Sampson distances
+    of the (M, 2) inlier matches -> refined (R, t)."""
+    def residual(p, R0, t0, basis):
+        Rn = cv2.Rodrigues(p[:3])[0] @ R0
+        tn = t0 + basis @ p[3:]
+        return sampson_px(points_a, points_b, K, Rn, tn / np.linalg.norm(tn)), Rn, tn / np.linalg.norm(tn)
+
+    for _ in range(iterations):
+        basis = np.linalg.svd(t.reshape(1, 3))[2][1:].T                  # (3, 2) tangent of the unit sphere at t
+        r0, _, _ = residual(np.zeros(5), R, t, basis)
+        J = np.empty((len(r0), 5))
+        for k in range(5):
+            step = np.zeros(5)
+            step[k] = 1e-6
+            J[:, k] = (residual(step, R, t, basis)[0] - r0) / 1e-6
+        w = np.sqrt(np.minimum(1.0, huber_px / np.maximum(r0, 1e-12)))
+        delta = np.linalg.lstsq(J * w[:, None], -r0 * w, rcond=None)[0]
+        r1, R1, t1 = residual(delta, R, t, basis)
+        cost = lambda r: np.sum(np.where(r < huber_px, r * r, 2 * huber_px * r - huber_px ** 2))
+        if cost(r1) >= cost(r0):
+            break
+        R, t = R1, t1
+    return R, t
+
+
+def pose_uncertainty(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
+                     resamples: int = 24, seed: int = 0) -> tuple[float, float]:
+    """How well (M, 2) inlier matches fix the pose (R, unit t) they were fitted to -> RMS change, degrees, of the
+    rotation and of the translation direction when ``refine_pose`` refits it (from (R, t)) to ``resamples``
+    bootstrap resamples of the matches (deterministic for a ``seed``).
+
+    It sees the matches' noise and how flat the cost is (a near pure rotation), not a wrong camera model or a
+    wrong basin. Measured on 520 pairs of generated culverts (realistic camera), the true direction error was
+    1.26 times this value (median); under 2 degrees, 2 % of the pairs were more than 10 degrees off; 2 to 5
+    degrees, 22 %; 5 and more, 76 %."""
+    rng = np.random.default_rng(seed)
+    rotation, direction = [], []
+    for _ in range(resamples):
+        pick = rng.integers(0, len(points_a), len(points_a))
+        Rb, tb = refine_pose(points_a[pick], points_b[pick], K, R, t)
+        rotation.append(rotation_error_deg(Rb, R))
+        direction.append(direction_error_deg(tb, t))
+    return float(np.sqrt(np.mean(np.square(rotation)))), float(np.sqrt(np.mean(np.square(direction))))
+
+
+def estimate_focal(points_a: np.ndarray, points_b: np.ndarray, width: int, height: int,
+                   fov_range_deg: tuple[float, float] = (30.0, 130.0)) -> tuple[float, float]:
+    """Focal length (pixels, square pixels, principal point at the image centre) from two views' (M, 2) matches.
+
+    The fundamental matrix is fitted once (MAGSAC++); for each focal length f, E = K^T F K is an essential
+    matrix only if its two non-zero singular values are equal, so f minimises (s1 - s2) / (s1 + s2) (Mendonca and
+    Cipolla). Returns (f, basin): basin = max / min of the focal lengths whose cost is within twice the best,
+    near 1 for a sharp minimum, large when the motion leaves f undetermined (forward translation)."""
+    try:
+        F, mask = cv2.findFundamentalMat(points_a, points_b, cv2.USAC_MAGSAC, 1.0, 0.9999)
+    except cv2.error as e:
+        raise ReconstructionError(f"no fundamental matrix fits the matches: {e.err}") from None
+    if F is None or F.shape != (3, 3):
+        raise ReconstructionError("no fundamental matrix fits the matches (degenerate motion or scene)")
+    cx, cy = width / 2 - 0.5, height / 2 - 0.5
+
+    def cost(f):
+        Kf = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]])
+        s = np.linalg.svd(Kf.T @ F @ Kf, compute_uv=False)
+        return (s[0] - s[1]) / (s[0] + s[1])
+
+    lo, hi = (width / 2 / np.tan(np.radians(d) / 2) for d in fov_range_deg[::-1])
+    grid = np.geomspace(lo, hi, 200)
+    costs = np.array([cost(f) for f in grid])
+    k = int(np.argmin(costs))
+    a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    for _ in range(40):                                                  # golden-section refinement
+        m1, m2 = b - 0.618 * (b - a), a + 0.618 * (b - a)
+        a, b = (a, m2) if cost(m1) < cost(m2) else (m1, b)
+    f = (a + b) / 2
+    within = grid[costs <= 2 * cost(f) + 1e-9]
+    return float(f), float(within.max() / within.min())

@@ -1,0 +1,118 @@
+"""Reading inspection footage: a video file, a folder of images, or a dataset made by ``cipher synth``.
+
+Frames are decoded once, in order, and handed out as uint8 RGB (H, W, 3) arrays with their 0-based index.
+"""
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from ..base.errors import InputError
+
+VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv"}
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
+
+
+def natural_key(name: str):
+    """Sort key that orders ``frame2`` before ``frame10``."""
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", name)]
+
+
+@dataclass
+class FrameSource:
+    """Where frames come from: a video (``video``) or an ordered list of image files (``images``)."""
+    path: Path
+    video: Path | None = None
+    images: list[Path] | None = None
+    fps: float | None = None
+    count: int | None = None
+    """Number of frames, as the container states it (a video's header may be off by a few)."""
+
+    @property
+    def kind(self) -> str:
+        return "video" if self.video is not None else "images"
+
+    def frames(self, grey: bool = False) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield (index, uint8 RGB (H, W, 3), or (H, W) grey with ``grey``) for every frame, decoding each
+        once."""
+        import cv2
+
+        convert = (lambda bgr: cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)) if grey else (lambda bgr: bgr[..., ::-1])
+        if self.video is not None:
+            cap = cv2.VideoCapture(str(self.video))
+            if not cap.isOpened():
+                raise InputError(f"{self.video}: cannot open the video (unknown format or corrupt file)")
+            try:
+                index = 0
+                while True:
+                    ok, bgr = cap.read()
+                    if not ok:
+                        break
+                    yield index, convert(bgr)
+                    index += 1
+            finally:
+                cap.release()
+            if index == 0:
+                raise InputError(f"{self.video}: the video holds no readable frame")
+            return
+        shape = None
+        for index, path in enumerate(self.images):
+            bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise InputError(f"{path}: cannot read the image (missing, corrupt or not an image)")
+            if shape is not None and bgr.shape != shape:
+                raise InputError(f"{path}: size {bgr.shape[1]}x{bgr.shape[0]} differs from the first frame's "
+                                 f"{shape[1]}x{shape[0]}")
+            shape = bgr.shape
+            yield index, convert(bgr)
+
+    def frame_time(self, index: int) -> float | None:
+        """Seconds from the start of the video, when the frame rate is known."""
+        return index / self.fps if self.fps else None
+
+
+def open_source(path: str | Path) -> FrameSource:
+    """A video file, an image folder (natural sort by name) or a ``cipher synth`` dataset folder (its
+    ``video.mp4``, else its ``images/``) -> ``FrameSource``. Raises ``InputError`` naming the problem."""
+    import cv2
+
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file or folder")
+    if path.is_file():
+        if path.suffix.lower() not in VIDEO_SUFFIXES:
+            raise InputError(f"{path}: not a video file (expected one of {', '.join(sorted(VIDEO_SUFFIXES))})")
+        cap = cv2.VideoCapture(str(path))
+        if not cap.isOpened():
+            raise InputError(f"{path}: cannot open the video (unknown format or corrupt file)")
+        fps = cap.get(cv2.CAP_PROP_FPS) or None
+        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) or None
+        cap.release()
+        return FrameSource(path, video=path, fps=fps if fps and fps < 1000 else None, count=count)
+    if (path / "transforms.json").exists():
+        fps = None
+        try:
+            fps = json.loads((path / "transforms.json").read_text()).get("fps")
+        except (OSError, json.JSONDecodeError):
+            pass
+        if (path / "video.mp4").exists():
+            video = open_source(path / "video.mp4")
+            return FrameSource(path, video=video.video, fps=fps or video.fps, count=video.count)
+        if (path / "images").is_dir():
+            images = _images_in(path / "images")
+            return FrameSource(path, images=images, fps=fps, count=len(images))
+    images = _images_in(path)
+    return FrameSource(path, images=images, count=len(images))
+
+
+def _images_in(folder: Path) -> list[Path]:
+    images = sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()),
+                    key=lambda p: natural_key(p.name))
+    if not images:
+        raise InputError(f"{folder}: no images ({', '.join(sorted(IMAGE_SUFFIXES))}) in the folder")
+    return images

@@ -1,0 +1,470 @@
+"""Informative pair selection (paper section 2.1): pick two frames of an unposed video with the most viewpoint
+diversity that still match reliably. Pure OpenCV + numpy; never imports bpy or torch.
+
+Definitions (all measured on the analysis images: frames scaled to ``analysis_width`` and contrast-normalised
+with CLAHE; lengths as fractions of the analysis image diagonal, so thresholds do not depend on resolution):
+- matches: descriptor matches (Hamming for ORB, L2 for SIFT) passing Lowe's ratio test and a mutual
+  cross-check, without static-overlay matches (those that stay put while the scene moves);
+- F: mean optical-flow magnitude of the matched keypoints of frame a tracked into frame b by pyramidal
+  Lucas-Kanade (started at their matched positions, forward-backward checked), or the mean dense DIS flow;
+- inliers: matches consistent with one rigid motion (fundamental matrix, MAGSAC); forward motion in a pipe
+  moves near and far points very differently, so no single 2D transform can judge reliability;
+- beta (the baseline): median displacement of the inliers;
+- theta: rotation angle of the partial affine transform (``estimateAffinePartial2D``, RANSAC) between the
+  inliers, degrees;
+- parallax: how far the inliers' motion departs from a homography, relative to their noise. A pure rotation
+  moves every point by one homography whatever its depth, so a pair without parallax cannot be triangulated
+  and loses.
+- score = beta' + (1 - theta / T_angle), over the pairs with F >= T_flow, T_baseline <= beta <=
+  alpha * T_baseline, theta <= T_angle, parallax >= T_parallax and enough inliers. beta' = beta / (alpha *
+  T_baseline) is the baseline relative to the largest allowed one, so that both terms run over [0, 1] and
+  neither swamps the other (the paper leaves beta's scale open).
+Choices the paper leaves open are documented at each field of ``SelectionConfig``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import random
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..base.errors import CipherError, ConfigError, InputError
+from ..io.frames import FrameSource
+from ..geometry.matching import mutual_matches
+from ..base.progress import Progress, report
+
+METHODS = ("cipher", "random", "first-last", "q1-q3")
+
+
+@dataclass
+class SelectionConfig:
+    """Parameters of pair selection; every field has a default and is written to the result."""
+    method: str = "cipher"
+    """cipher (the informative pair), or a baseline: random (seeded), first-last, q1-q3 (the usable frames
+    at the first and third quartile)."""
+    features: str = "orb"
+    """orb (binary, Hamming) or sift (float, L2)."""
+    flow: str = "lk"
+    """lk: pyramidal Lucas-Kanade on the matched keypoints; dis: dense DIS flow over the image."""
+    analysis_width: int = 320
+    """Frames are analysed at this width (aspect kept); features at full HD add cost, not information."""
+    clahe_clip: float = 2.0
+    """CLAHE clip limit for contrast normalisation (0 = off): culvert frames are dark and low-contrast."""
+    max_features: int = 600
+    """Features kept per frame (the strongest); matching cost grows with its square."""
+    min_features: int = 300
+    """Detector thresholds are lowered, frame by frame, until this many features are found (or a floor)."""
+    ratio: float = 0.8
+    """Lowe's ratio test on the two nearest descriptors."""
+    min_inliers: int = 25
+    """Pairs with fewer RANSAC inliers do not match reliably and are rejected."""
+    t_flow: float = 0.01
+    """T_flow: smallest mean flow, fraction of the diagonal (below, the camera barely moved)."""
+    t_baseline: float = 0.02
+    """T_baseline: smallest baseline beta, fraction of the diagonal."""
+    alpha: float = 6.0
+    """alpha: the largest baseline is alpha * T_baseline = 0.12. Measured on rendered 1.5 m culverts (80 deg
+    field of view, 256x144): beta is about 0.03 for a 15 cm forward move and 0.055 for 30 cm, and features stop
+    matching beyond about 40 cm; 0.12 lets pans (larger image motion for the same overlap) through while a
+    forward move never gets near the 1 m at which the near walls zoom 2x."""
+    t_angle: float = 20.0
+    """T_angle: largest in-plane rotation theta, degrees."""
+    t_parallax: float = 0.0035
+    """Smallest parallax (median homography transfer error, fraction of the diagonal), and ..."""
+    t_parallax_ratio: float = 2.0
+    """... smallest parallax relative to the keypoint noise (``_parallax``): below either the pair is (close
+    to) a pure rotation, which cannot be triangulated. Measured on rendered 1.5 m culverts at 256x144: pure
+    rotations reach at most 0.0033 and 3.7, forward moves of 10-35 cm have medians of 0.0033 and 2.3 and reach
+    0.007 and 10. Auto thresholds never lower them."""
+    thresholds: str = "auto"
+    """fixed: use the thresholds above; auto: use them, and when no pair passes derive them from the video's
+    own statistics (reported in the result) instead of failing."""
+    window: int = 40
+    """Candidate pairs join frames at most this many candidate frames apart, at offsets growing by
+    ``offset_growth`` (1, 2, 3, 4, 5, 6, 8, 11, 14, ...): cost linear in video length, fine steps where
+    baselines are small."""
+    offset_growth: float = 1.3
+    """Second frames are tried at offsets growing by this factor (1 = every offset)."""
+    patience: int = 2
+    """From each frame, pairs with later frames are tried until this many in a row fail to match."""
+    max_candidates: int = 100
+    """Longer videos are strided: every ceil(usable frames / max_candidates)-th usable frame is a candidate."""
+    overlay_std: float = 2.0
+    """Pixels whose grey level varies less than this over the video (std, 0-255) are a static overlay."""
+    seed: int = 0
+    """Seed of the random baseline."""
+
+    def validate(self) -> None:
+        choices = {"method": METHODS, "features": ("orb", "sift"), "flow": ("lk", "dis"),
+                   "thresholds": ("fixed", "auto")}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ConfigError(f"select.{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        positive = ("analysis_width", "max_features", "min_features", "min_inliers", "window", "patience", "max_candidates",
+                    "t_angle", "alpha", "ratio")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"select.{name} must be positive, got {getattr(self, name)!r}")
+        if not 0 < self.ratio <= 1:
+            raise ConfigError(f"select.ratio must be in (0, 1], got {self.ratio}")
+        if self.alpha < 1:
+            raise ConfigError(f"select.alpha must be at least 1, got {self.alpha}")
+
+
+@dataclass
+class Candidate:
+    """Measurements of one candidate pair (a < b); ``rejected`` names the first failed condition."""
+    a: int
+    b: int
+    static: int = 0
+    """Matches dropped because they stayed put while the scene moved (burnt-in overlays)."""
+    matches: int = 0
+    inliers: int = 0
+    beta: float | None = None
+    theta: float | None = None
+    flow: float | None = None
+    """Measured only for pairs within the baseline and rotation bounds (None: not needed)."""
+    parallax: float | None = None
+    parallax_ratio: float | None = None
+    score: float | None = None
+    rejected: str | None = None
+    _pending: tuple | None = field(default=None, repr=False, compare=False)
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if not f.name.startswith("_")}
+
+
+@dataclass
+class Selection:
+    """The chosen pair (0-based frame indices) and everything that led to it."""
+    pair: tuple[int, int]
+    method: str
+    score: float | None
+    times: tuple[float | None, float | None]
+    frame_count: int
+    thresholds: dict
+    thresholds_mode: str
+    config: dict
+    candidates: list[Candidate] = field(default_factory=list)
+    skipped: dict[int, str] = field(default_factory=dict)
+    stride: int = 1
+
+    def to_dict(self) -> dict:
+        return {"pair": list(self.pair), "method": self.method, "score": self.score, "times_s": list(self.times),
+                "frame_count": self.frame_count, "thresholds": self.thresholds,
+                "thresholds_mode": self.thresholds_mode, "parameters": self.config,
+                "skipped_frames": {str(k): v for k, v in self.skipped.items()}, "candidate_stride": self.stride,
+                "candidates": [c.to_dict() for c in self.candidates]}
+
+
+# ------------------------------------------------------------------------------------------------ frames
+@dataclass
+class _Frame:
+    index: int
+    grey: np.ndarray          # CLAHE analysis image, uint8
+    points: np.ndarray        # (N, 2) float32 keypoint positions
+    descriptors: np.ndarray   # (N, D)
+
+
+def _quality(grey_raw: np.ndarray) -> tuple[str | None, float]:
+    """(reason to skip or None, sharpness = variance of the Laplacian) of an analysis-size raw grey frame."""
+    size = grey_raw.size
+    if np.count_nonzero(grey_raw >= 12) < 0.01 * size:
+        return "black", 0.0
+    if np.count_nonzero(grey_raw >= 250) > 0.6 * size:
+        return "over-exposed", 0.0
+    if cv2.meanStdDev(grey_raw)[1][0, 0] < 2.0:
+        return "textureless", 0.0
+    return None, float(cv2.meanStdDev(cv2.Laplacian(grey_raw, cv2.CV_16S))[1][0, 0] ** 2)
+
+
+class _Detector:
+    """ORB or SIFT whose threshold is lowered until enough features are found."""
+
+    def __init__(self, cfg: SelectionConfig):
+        self.cfg = cfg
+
+    def __call__(self, grey: np.ndarray, mask: np.ndarray | None):
+        cfg = self.cfg
+        if cfg.features == "orb":
+            levels = (20, 12, 7, 4, 2)
+            make = lambda t: cv2.ORB_create(nfeatures=cfg.max_features, fastThreshold=t, edgeThreshold=15,
+                                            patchSize=15)
+        else:
+            levels = (0.04, 0.02, 0.01, 0.005, 0.0025)
+            make = lambda t: cv2.SIFT_create(nfeatures=cfg.max_features, contrastThreshold=t)
+        for t in levels:
+            kps, desc = make(t).detectAndCompute(grey, mask)
+            if len(kps) >= cfg.min_features:
+                break
+        if desc is None:
+            return np.zeros((0, 2), np.float32), None
+        return np.array([k.pt for k in kps], np.float32), desc
+
+
+def _static_mask(raw_greys: list[np.ndarray], cfg: SelectionConfig) -> np.ndarray | None:
+    """uint8 detection mask (0 where a static overlay sits), or None when there is none."""
+    if len(raw_greys) < 3:
+        return None
+    stack = np.stack(raw_greys).astype(np.float32)
+    still = stack.std(axis=0) < cfg.overlay_std
+    edges = cv2.Canny(stack.mean(axis=0).astype(np.uint8), 40, 120) > 0
+    overlay = still & cv2.dilate(edges.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    if overlay.mean() < 1e-3:
+        return None
+    overlay = cv2.dilate(overlay.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    return np.where(overlay, 0, 255).astype(np.uint8)
+
+
+# ------------------------------------------------------------------------------------------------ pairs
+def _match(fa: _Frame, fb: _Frame, cfg: SelectionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Ratio-tested, mutually best matches -> ((M, 2) points in a, (M, 2) points in b)."""
+    ia, ib = mutual_matches(fa.descriptors, fb.descriptors,
+                            cv2.NORM_HAMMING if cfg.features == "orb" else cv2.NORM_L2, cfg.ratio)
+    return fa.points[ia], fb.points[ib]
+
+
+def _measure(fa: _Frame, fb: _Frame, cfg: SelectionConfig, diag: float) -> Candidate:
+    """Matches, inliers, beta and theta of a pair; flow and parallax wait for ``_complete`` (only pairs
+    that pass the cheap tests need them)."""
+    c = Candidate(fa.index, fb.index)
+    pa, pb = _match(fa, fb, cfg)
+    if len(pa):
+        # Static-overlay matches: still while the scene moves.
+        moved = np.linalg.norm(pb - pa, axis=1)
+        if np.median(moved) > 0.01 * diag:
+            still = moved < 0.002 * diag
+            pa, pb = pa[~still], pb[~still]
+            c.static = int(still.sum())
+    c.matches = len(pa)
+    if c.matches < max(cfg.min_inliers, 8):
+        c.rejected = "too few matches"
+        return c
+    # Reliability: matches consistent with one rigid motion (epipolar geometry), whatever the depths.
+    F, inl = cv2.findFundamentalMat(pa, pb, cv2.FM_RANSAC, 0.004 * diag, 0.99, 200)
+    c.inliers = 0 if inl is None else int(inl.sum())
+    if c.inliers < cfg.min_inliers or F is None or F.shape != (3, 3):
+        c.inliers = min(c.inliers, cfg.min_inliers - 1)
+        c.rejected = "too few inliers"
+        return c
+    pa, pb = pa[inl.ravel() > 0], pb[inl.ravel() > 0]
+    A, _ = cv2.estimateAffinePartial2D(pa, pb, method=cv2.RANSAC, ransacReprojThreshold=0.01 * diag)
+    c.theta = 0.0 if A is None else float(abs(np.degrees(np.arctan2(A[1, 0], A[0, 0]))))
+    c.beta = float(np.median(np.linalg.norm(pb - pa, axis=1)) / diag)
+    c._pending = (fa, fb, pa, pb, F, cfg, diag)
+    return c
+
+
+def _complete(c: Candidate) -> None:
+    """Measure the flow and parallax of a candidate that ``_measure`` left pending."""
+    if c._pending is not None:
+        fa, fb, pa, pb, F, cfg, diag = c._pending
+        c.flow = _flow(fa, fb, pa, pb, cfg) / diag
+        c.parallax, c.parallax_ratio = _parallax(pa, pb, F, diag)
+        c._pending = None
+
+
+def _parallax(pa: np.ndarray, pb: np.ndarray, F: np.ndarray, diag: float) -> tuple[float, float]:
+    """How much the inliers' motion departs from a homography -> (median homography transfer error as a
+    fraction of the diagonal, that error relative to the median distance to the epipolar lines). A pure
+    rotation (or a plane) moves every point by one homography whatever its depth, so both stay at the noise
+    level; depth-dependent motion from a real baseline raises them."""
+    H, _ = cv2.findHomography(pa, pb, cv2.LMEDS)
+    if H is None:
+        return float("inf"), float("inf")
+    transfer = np.linalg.norm(cv2.perspectiveTransform(pa.reshape(-1, 1, 2).astype(np.float64), H)[:, 0] - pb, axis=1)
+    lines = cv2.computeCorrespondEpilines(pa.reshape(-1, 1, 2), 1, F).reshape(-1, 3)
+    epipolar = np.abs(np.sum(lines[:, :2] * pb, axis=1) + lines[:, 2]) / np.linalg.norm(lines[:, :2], axis=1)
+    return float(np.median(transfer) / diag), float(np.median(transfer) / max(np.median(epipolar), 1e-3))
+
+
+def _flow(fa: _Frame, fb: _Frame, pa: np.ndarray, pb: np.ndarray, cfg: SelectionConfig) -> float:
+    """Mean optical-flow magnitude, pixels of the analysis image: the inlier keypoints of ``fa`` tracked into
+    ``fb`` by pyramidal Lucas-Kanade from their matched positions (forward-backward checked), or dense DIS."""
+    if cfg.flow == "dis":
+        dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+        return float(np.linalg.norm(dis.calc(fa.grey, fb.grey, None), axis=2).mean())
+    pts = pa.reshape(-1, 1, 2).astype(np.float32)
+    lk = dict(winSize=(21, 21), maxLevel=3, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03),
+              flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
+    fwd, st, _ = cv2.calcOpticalFlowPyrLK(fa.grey, fb.grey, pts, pb.reshape(-1, 1, 2).astype(np.float32), **lk)
+    bwd, st2, _ = cv2.calcOpticalFlowPyrLK(fb.grey, fa.grey, fwd, pts.copy(), **lk)
+    ok = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(bwd - pts, axis=2).ravel() < 1.0)
+    if not ok.any():
+        return 0.0
+    return float(np.linalg.norm((fwd - pts)[ok], axis=2).mean())
+
+
+def _judge(c: Candidate, t: dict) -> None:
+    """Apply the thresholds ``t`` to a measured candidate: set ``rejected`` or ``score``."""
+    c.score = None
+    if c.rejected in ("too few matches", "too few inliers"):
+        return
+    checks = [(lambda: c.beta >= t["t_baseline"], "baseline below T_baseline"),
+              (lambda: c.beta <= t["alpha"] * t["t_baseline"], "baseline above alpha * T_baseline"),
+              (lambda: c.theta <= t["t_angle"], "rotation above T_angle"),
+              (lambda: _complete(c) or c.flow >= t["t_flow"], "flow below T_flow"),
+              (lambda: c.parallax >= t["t_parallax"] and c.parallax_ratio >= t["t_parallax_ratio"],
+               "no parallax (close to a pure rotation)")]
+    c.rejected = next((why for ok, why in checks if not ok()), None)
+    if c.rejected is None:
+        c.score = c.beta / (t["alpha"] * t["t_baseline"]) + (1 - c.theta / t["t_angle"])
+
+
+def _auto_thresholds(cands: list[Candidate], fixed: dict) -> dict | None:
+    """Thresholds from the video's own statistics, over the pairs that match reliably and have parallax."""
+    reliable = [c for c in cands if c.beta is not None]
+    for c in reliable:
+        _complete(c)
+    ok = [c for c in reliable if c.parallax >= fixed["t_parallax"] and c.parallax_ratio >= fixed["t_parallax_ratio"]]
+    if not ok:
+        return None
+    beta = np.array([c.beta for c in ok])
+    flow = np.array([c.flow for c in ok])
+    theta = np.array([c.theta for c in ok])
+    t_b = float(np.percentile(beta, 25))
+    return {"t_flow": float(np.percentile(flow, 10)), "t_baseline": t_b,
+            "alpha": float(max(np.percentile(beta, 95) / max(t_b, 1e-9), 1.0)),
+            "t_angle": float(max(fixed["t_angle"], np.percentile(theta, 95) + 1e-6)),
+            "t_parallax": fixed["t_parallax"], "t_parallax_ratio": fixed["t_parallax_ratio"]}
+
+
+# --------------------------------------------------------------------------------------------- selection
+def select_pair(source: FrameSource, config: SelectionConfig | None = None,
+                progress: Progress | None = None) -> Selection:
+    """Choose a pair of frames from ``source`` by ``config.method``. Raises ``InputError`` when fewer than two
+    frames are usable or no pair can be matched, ``Cancelled`` when ``progress`` returns False."""
+    cfg = config or SelectionConfig()
+    cfg.validate()
+    raw, skipped, count, shape = _decode(source, cfg, progress)
+    usable = sorted(raw)
+    if len(usable) < 2:
+        reasons = ", ".join(f"{k}: {v}" for k, v in list(skipped.items())[:5])
+        raise InputError(f"{source.path}: fewer than two usable frames ({count} read"
+                         f"{'; skipped ' + reasons if reasons else ''})")
+    if all(np.array_equal(raw[usable[0]], raw[k]) for k in usable[1:]):
+        raise InputError(f"{source.path}: all frames are identical: nothing moved")
+    fixed = {k: getattr(cfg, k) for k in ("t_flow", "t_baseline", "alpha", "t_angle", "t_parallax",
+                                          "t_parallax_ratio")}
+    base = dict(frame_count=count, config=dataclasses.asdict(cfg), skipped=skipped, thresholds=fixed,
+                thresholds_mode="fixed")
+    if cfg.method != "cipher":
+        a, b = _baseline(cfg, usable)
+        return Selection((a, b), cfg.method, None, (source.frame_time(a), source.frame_time(b)), **base)
+    mask = _static_mask([raw[k] for k in usable[:: max(1, len(usable) // 30)]], cfg)
+    stride = max(1, int(np.ceil(len(usable) / cfg.max_candidates)))
+    usable = usable[::stride]
+    clahe = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(8, 8)) if cfg.clahe_clip > 0 else None
+    detect = _Detector(cfg)
+    frames = []
+    for k, idx in enumerate(usable):
+        grey = clahe.apply(raw[idx]) if clahe else raw[idx]
+        points, desc = detect(grey, mask)
+        frames.append(_Frame(idx, grey, points, desc))
+        report(progress, "features", k + 1, len(usable))
+    diag = float(np.hypot(*shape))
+    if cfg.offset_growth > 1:
+        offsets = sorted({int(round(cfg.offset_growth ** k)) for k in range(256)
+                          if cfg.offset_growth ** k <= cfg.window + 0.5})
+    else:
+        offsets = list(range(1, cfg.window + 1))
+
+    def pairs_from(i: int) -> list[Candidate]:
+        """Candidates (i, j) for growing offsets; further apart, matching only gets harder: stop after a few
+        failures in a row. Judged with the fixed thresholds here, so the costly measurements run in parallel."""
+        out, failures = [], 0
+        for j in (i + d for d in offsets if i + d < len(frames)):
+            c = _measure(frames[i], frames[j], cfg, diag)
+            _judge(c, fixed)
+            out.append(c)
+            failures = failures + 1 if c.inliers < cfg.min_inliers else 0
+            if failures >= cfg.patience:
+                break
+        return out
+
+    # OpenCV releases the GIL: one thread per core measures pairs from different first frames.
+    cands = []
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        futures = [pool.submit(pairs_from, i) for i in range(len(frames))]
+        try:
+            for i, future in enumerate(futures):
+                cands.extend(future.result())
+                report(progress, "pairs", i + 1, len(frames))
+        except BaseException:
+            for future in futures:
+                future.cancel()  # a cancel stops after the pairs in progress
+            raise
+    thresholds, mode = fixed, "fixed"
+    if not any(c.score is not None for c in cands) and cfg.thresholds == "auto":
+        auto = _auto_thresholds(cands, fixed)
+        if auto is not None:
+            thresholds, mode = auto, "auto"
+            for c in cands:
+                _judge(c, thresholds)
+    scored = [c for c in cands if c.score is not None]
+    if not scored:
+        reasons = {}
+        for c in cands:
+            reasons[c.rejected] = reasons.get(c.rejected, 0) + 1
+        summary = ", ".join(f"{n} {why}" for why, n in sorted(reasons.items(), key=lambda r: -r[1]))
+        raise SelectionRefused(f"{source.path}: no pair of frames is informative and matches reliably "
+                               f"({len(cands)} pairs: {summary})")
+    for c in cands:
+        c._pending = None  # let the frames go
+    best = max(scored, key=lambda c: (c.score, c.inliers))
+    base.update(thresholds=thresholds, thresholds_mode=mode)
+    return Selection((best.a, best.b), "cipher", best.score, (source.frame_time(best.a), source.frame_time(best.b)),
+                     candidates=cands, stride=stride, **base)
+
+
+class SelectionRefused(CipherError):
+    """No pair meets the conditions; the message says how the pairs failed."""
+
+
+def _baseline(cfg: SelectionConfig, usable: list[int]) -> tuple[int, int]:
+    if cfg.method == "random":
+        a, b = sorted(random.Random(cfg.seed).sample(usable, 2))
+    elif cfg.method == "first-last":
+        a, b = usable[0], usable[-1]
+    else:  # q1-q3: the usable frames at the first and third quartile of the list
+        n = len(usable)
+        a, b = usable[round(0.25 * (n - 1))], usable[round(0.75 * (n - 1))]
+        if a == b:
+            a, b = usable[0], usable[-1]
+    return a, b
+
+
+def _decode(source: FrameSource, cfg: SelectionConfig, progress: Progress | None):
+    """Decode once, keep analysis-size raw grey images of the usable frames.
+    -> ({index: grey}, {index: why skipped}, frames read, (h, w) of the analysis images)."""
+    raw, skipped, sharpness = {}, {}, {}
+    count, shape = 0, None
+    for index, full in source.frames(grey=True):
+        count += 1
+        if shape is None:
+            h, w = full.shape
+            width = min(cfg.analysis_width, w)
+            shape = (max(1, round(h * width / w)), width)
+        grey = cv2.resize(full, shape[::-1], interpolation=cv2.INTER_AREA)
+        why, sharp = _quality(grey)
+        if why:
+            skipped[index] = why
+            continue
+        raw[index], sharpness[index] = grey, sharp
+        if count % 10 == 0:
+            report(progress, "decoding", count, max(source.count or 0, count + 1))
+    if count == 0:
+        raise InputError(f"{source.path}: no frames")
+    report(progress, "decoding", count, count)
+    # Motion blur: much less sharp than the video's typical frame.
+    if sharpness:
+        typical = float(np.median(list(sharpness.values())))
+        for index, sharp in sharpness.items():
+            if sharp < 0.2 * typical:
+                skipped[index] = "motion-blurred"
+                del raw[index]
+    return raw, dict(sorted(skipped.items())), count, shape

@@ -1,0 +1,1 @@
+"""Two-view reconstruction into 3D Gaussians: the method, the renderer, the reconstruction folder on disk."""

@@ -1,0 +1,446 @@
+"""Two unposed frames -> explicit 3D Gaussians and two cameras (CIPHER's built-in two-view method).
+
+Steps (``reconstruct``):
+1. Intrinsics: given, or estimated from the matches (``two_view.estimate_focal``); forward motion leaves the
+   focal length undetermined, and then a default field of view is used and the result says so.
+2. Relative pose: SIFT matches, essential matrix by MAGSAC++, Gauss-Newton on the Sampson distances.
+3. Dense depth for both frames: a cylinder fitted to the sparse points (or, when the scene is no pipe, a
+   fronto-parallel plane) starts a coarse-to-fine sweep along the rays (``dense``); pixels must pass ZNCC,
+   distinctiveness, texture, parallax and the two-view geometric check.
+4. The pipe is fitted again to the verified pixels of both views (many more points than the sparse matches, on
+   more of the walls, and with normals): a cylinder or a box culvert, whichever fits closer. In a pipe, pixels
+   without a verified depth take its depth corrected by the verified pixels nearby (confidence 0); a box side
+   without verified pixels on it is only a bound, and gets none. One Gaussian per pixel with a depth, in both
+   views; where both views hold a point, a verified pixel beats an unverified one, then the view that sees it
+   closer (the finer footprint) keeps it. Colour from the pixel, opacity from the confidence, scales from the
+   pixel's footprint on the local surface (thin along its normal), rotation from the normal.
+5. Optional refinement of colours, opacities and positions against the two frames with the renderer.
+
+The world is the reconstruction frame of ``conventions`` (camera A at the origin, baseline 1).
+"""
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..geometry import dense, two_view
+from ..base.conventions import intrinsics as make_K
+from ..base.conventions import recon_w2c_cv, scale_intrinsics, w2c_cv_to_c2w_gl
+from ..base.errors import ConfigError, InputError
+from ..io.gaussians import SH_C0, Gaussians, quaternions_from_matrices
+from ..base.progress import Progress, report
+from ..geometry.two_view import ReconstructionError
+
+DEFAULT_FOV_DEG = 80.0
+"""Horizontal field of view assumed when the focal length can be neither given nor estimated."""
+OPACITY_BASE = 0.6
+"""Opacity of a Gaussian of confidence 0; confidence 1 gives 0.95."""
+POSE_WARNING_DEG = 5.0
+"""``two_view.pose_uncertainty``'s direction RMS from which a reconstruction is flagged: on generated culverts
+(520 pairs, realistic camera) three in four such pairs were more than 10 degrees off, against 2 % under 2."""
+FOCAL_BASIN_MAX = 1.5
+"""``estimate_focal``'s basin above which the estimate is not trusted (measured on generated culverts: tilts
+1.27-1.35 with errors of 0.1-2 %, a pan 1.01 with 15 %; forward motion 1.58-8 with errors of 27 % and more)."""
+
+
+@dataclass
+class ReconstructConfig:
+    intrinsics: tuple[float, float, float, float] | None = None
+    """fx, fy, cx, cy in pixels (pixel-centre convention); None: estimate"""
+    max_features: int = 4000
+    """SIFT features per frame"""
+    pose_threshold_px: float = 1.0
+    """MAGSAC++ inlier threshold"""
+    min_inliers: int = 30
+    """fewer matches agreeing with one motion is a failure"""
+    min_median_parallax_deg: float = 0.2
+    """the sparse points' median parallax below this means the camera only turned: no depth"""
+    refine_steps: int = 5
+    """optimisation steps of colours, opacities and positions against the two frames (0: none)"""
+    refine_scale: float = 0.5
+    """refinement renders the frames at this fraction of their size (the colours and opacities it fits vary
+    slowly; a quarter of the pixels makes a step about four times cheaper)"""
+    refine_lr: float = 0.003
+    """Adam learning rate of the colours (opacities x5, positions x0.05 in baseline units)"""
+    splat_sigma: float = 0.6
+    """Gaussian standard deviation across the surface, in pixel footprints"""
+    thickness: float = 0.1
+    """standard deviation along the normal, as a fraction of the one across"""
+    complete: bool = True
+    """in a pipe, give pixels without a verified depth the pipe's depth (fitted to the verified pixels),
+    corrected by the verified pixels nearby (their confidence stays 0); no completion when the scene is no pipe"""
+    complete_sigma: float = 0.06
+    """reach of that correction, as a fraction of the image size"""
+    dense: dense.DenseConfig = field(default_factory=dense.DenseConfig)
+
+    def validate(self) -> None:
+        if self.intrinsics is not None and (len(self.intrinsics) != 4 or min(self.intrinsics[:2]) <= 0):
+            raise ConfigError(f"intrinsics must be fx,fy,cx,cy with positive focal lengths, got {self.intrinsics}")
+        if self.refine_steps < 0:
+            raise ConfigError(f"refine_steps must be >= 0, got {self.refine_steps}")
+        if not 0.1 <= self.refine_scale <= 1:
+            raise ConfigError(f"refine_scale must be in [0.1, 1], got {self.refine_scale}")
+        if self.max_features < 100:
+            raise ConfigError(f"max_features must be at least 100, got {self.max_features}")
+
+
+def pose_warning(info: dict) -> str | None:
+    """The warning for a reconstruction whose direction of travel the matches leave uncertain, or None."""
+    rms = info.get("pose_rms_deg", {}).get("translation_direction")
+    if rms is None or rms < POSE_WARNING_DEG:
+        return None
+    return (f"the two frames leave the direction of travel uncertain (+-{rms:.1f} degrees from the matches; three "
+            "in four such pairs of generated culverts were more than 10 degrees off): the depth may be wrong; "
+            "frames with more travel between them are safer")
+
+
+@dataclass
+class Reconstruction:
+    """The result. ``K`` (3, 3); ``w2c`` (2, 4, 4) OpenCV world-to-camera of A and B; ``depth``, ``confidence``
+    (2, H, W) z-depth (baseline units, 0 = none) and [0, 1], confidence 0 where the depth was not verified
+    (completed from the pipe, see ``ReconstructConfig.complete``); ``intrinsics_source`` 'given' or 'estimated' or
+    'default'; ``info`` numbers worth reporting (inliers, the pose's RMS uncertainty in degrees and the
+    ``warnings`` it calls for, the pipe fit: radius and axis in world coordinates, refinement losses, timings
+    in s)."""
+    gaussians: Gaussians
+    K: np.ndarray
+    w2c: np.ndarray
+    depth: np.ndarray
+    confidence: np.ndarray
+    intrinsics_source: str
+    info: dict
+
+    @property
+    def c2w_gl(self) -> np.ndarray:
+        """(2, 4, 4) camera-to-world, Blender/OpenGL axes."""
+        return np.stack([w2c_cv_to_c2w_gl(m) for m in self.w2c])
+
+    def cameras_json(self, names: tuple[str, str]) -> dict:
+        """``cameras.json``: the dataset's ``transforms.json`` convention (nerfstudio), frame A then B."""
+        h, w = self.depth.shape[1:]
+        return {"camera_model": "PINHOLE", "fl_x": float(self.K[0, 0]), "fl_y": float(self.K[1, 1]),
+                "cx": float(self.K[0, 2]), "cy": float(self.K[1, 2]), "w": int(w), "h": int(h),
+                "intrinsics_source": self.intrinsics_source,
+                "scale_note": "two-view reconstruction: defined up to scale; the unit of length is the distance "
+                              "between the two cameras",
+                "frames": [{"file_path": n, "transform_matrix": m.tolist()} for n, m in zip(names, self.c2w_gl)]}
+
+
+def as_rgb(image) -> np.ndarray:
+    """A path or an (H, W, 3) uint8 RGB array -> (H, W, 3) uint8 RGB, checked."""
+    if not isinstance(image, np.ndarray):
+        data = cv2.imread(str(image), cv2.IMREAD_COLOR)
+        if data is None:
+            raise InputError(f"cannot read image {image} (missing, or not an image)")
+        image = data[..., ::-1]
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise InputError(f"an image must be (H, W, 3) uint8, got {image.shape} {image.dtype}")
+    if min(image.shape[:2]) < 32:
+        raise InputError(f"image of {image.shape[1]}x{image.shape[0]} pixels is too small to reconstruct")
+    return np.ascontiguousarray(image)
+
+
+def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progress: Progress | None = None,
+                features: tuple[np.ndarray, np.ndarray] | None = None) -> Reconstruction:
+    """Reconstruct two frames (paths or (H, W, 3) uint8 RGB arrays of one size) into Gaussians.
+
+    ``features``: optional per-pixel (H, W, F) feature maps of both frames, carried into the Gaussians.
+    Raises ``ReconstructionError`` when the frames cannot be reconstructed (the message says why), ``Cancelled``
+    when ``progress`` returns False."""
+    cfg = config or ReconstructConfig()
+    cfg.validate()
+    rgb = [as_rgb(image_a), as_rgb(image_b)]
+    if rgb[0].shape != rgb[1].shape:
+        raise InputError(f"the two frames differ in size: {rgb[0].shape[:2]} and {rgb[1].shape[:2]}")
+    h, w = rgb[0].shape[:2]
+    grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in rgb]
+    timings, info = {}, {}
+    clock = time.perf_counter()
+
+    report(progress, "match", 0, 1)
+    pa, pb = two_view.match_features(*grey, max_features=cfg.max_features)
+    if len(pa) < cfg.min_inliers:
+        raise ReconstructionError(f"only {len(pa)} feature matches between the frames (need {cfg.min_inliers}); "
+                                  "are they too dark, too far apart, or of different places?")
+    if np.median(np.linalg.norm(pa - pb, axis=1)) < 0.5:
+        raise ReconstructionError("the two frames are (nearly) the same picture: the camera did not move")
+    if cfg.intrinsics is not None:
+        K, source = make_K(*cfg.intrinsics), "given"
+    else:
+        f, basin = two_view.estimate_focal(pa, pb, w, h)
+        info["focal_estimate"], info["focal_basin"] = f, basin
+        if basin > FOCAL_BASIN_MAX:
+            f, source = w / 2 / np.tan(np.radians(DEFAULT_FOV_DEG) / 2), "default"
+        else:
+            source = "estimated"
+        K = make_K(f, f, w / 2 - 0.5, h / 2 - 0.5)
+    timings["match"] = time.perf_counter() - clock
+    report(progress, "match", 1, 1)
+
+    clock = time.perf_counter()
+    pose = two_view.relative_pose(pa, pb, K, cfg.pose_threshold_px, cfg.min_inliers)
+    R, t = two_view.refine_pose(pose.points_a, pose.points_b, K, pose.R, pose.t)
+    X, par, reproj, front = two_view.triangulate(pose.points_a, pose.points_b, K, R, t)
+    good = front & (reproj < 2 * cfg.pose_threshold_px)
+    if good.sum() < cfg.min_inliers or np.median(par[good]) < cfg.min_median_parallax_deg:
+        raise ReconstructionError(
+            f"the camera barely moved between the frames (median parallax {np.median(par):.2f} deg): a turn "
+            "without travel gives no depth; choose frames further apart")
+    placed = good & (par > cfg.dense.min_parallax_deg)                   # sparse points with a usable depth
+    sparse = X[placed]
+    rms = two_view.pose_uncertainty(pose.points_a, pose.points_b, K, R, t)
+    info.update(matches=len(pa), inliers=len(pose.points_a), sparse_points=len(sparse),
+                sampson_median_px=float(np.median(two_view.sampson_px(pose.points_a, pose.points_b, K, R, t))),
+                pose_rms_deg={"rotation": rms[0], "translation_direction": rms[1]})
+    warning = pose_warning(info)
+    info["warnings"] = [warning] if warning else []
+    timings["pose"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    rel = [(R, t), (R.T, -R.T @ t)]
+    priors, pipe = _priors(sparse, K, R, t, (h, w))
+    info["prior"] = pipe.shape if pipe else "plane"
+    log_range = _log_range(sparse, pose.points_a[placed], priors[0])
+    report(progress, "dense", 0, 1)
+    with ThreadPoolExecutor(2) as pool:                                  # OpenCV and numpy release the GIL
+        swept = list(pool.map(lambda i: dense.depth_by_sweep(grey[i], grey[1 - i], K, *rel[i], priors[i],
+                                                               log_range, cfg.dense), (0, 1)))
+    depth, ncc = [list(s) for s in zip(*swept)]
+    report(progress, "dense", 1, 1)
+    conf = []
+    consistent = [dense.cross_check(depth[i], depth[1 - i], K, *rel[i], cfg.dense.consistency_px) for i in (0, 1)]
+    for i in (0, 1):
+        p = dense.parallax_deg(depth[i], K, *rel[i])
+        c = np.clip((p - cfg.dense.min_parallax_deg) / (cfg.dense.good_parallax_deg - cfg.dense.min_parallax_deg), 0, 1)
+        c *= np.clip((ncc[i] - cfg.dense.min_ncc) / (1 - cfg.dense.min_ncc), 0, 1)
+        valid = consistent[i] & (p >= cfg.dense.min_parallax_deg)
+        valid &= dense.remove_speckles(np.where(valid, depth[i], 0), cfg.dense.min_region_px) > 0
+        conf.append(np.where(valid, np.maximum(c, 0.05), 0.0).astype(np.float32))
+        depth[i] = np.where(valid, depth[i], 0.0).astype(np.float32)
+    timings["dense"] = time.perf_counter() - clock
+    if not any((d > 0).sum() >= 100 for d in depth):
+        raise ReconstructionError("no pixel's depth could be verified in both frames (too dark, textureless, or "
+                                  "too little parallax)")
+
+    clock = time.perf_counter()
+    report(progress, "gaussians", 0, 1)
+    w2c = np.stack(recon_w2c_cv(R, t))
+    verified = [d > 0 for d in depth]
+    refit = _pipe_from_depth(depth, K, R, t, [pipe.direction] if pipe else [])
+    if refit is not None:
+        pipe, priors = refit, _pipe_priors(refit, K, R, t, (h, w))
+    if pipe:
+        info["pipe"] = pipe.describe(np.linalg.inv(w2c[0])[:3, :3])     # camera A's axes -> world
+        info["pipe"]["fitted_to"] = "verified pixels" if refit is not None else "sparse matches"
+    if cfg.complete and pipe is not None:
+        depth = [complete_with_prior(d, p, cfg.complete_sigma * max(h, w)) for d, p in zip(depth, priors)]
+    info["verified_fraction"] = [float(v.mean()) for v in verified]
+    keep = _finer_view(depth, verified, K, rel)
+    g = gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg, features)
+    timings["gaussians"] = time.perf_counter() - clock
+    report(progress, "gaussians", 1, 1)
+    info["gaussians"] = len(g)
+    if cfg.refine_steps:
+        clock = time.perf_counter()
+        info["refine_loss"] = refine(g, rgb, K, w2c, cfg, progress)
+        timings["refine"] = time.perf_counter() - clock
+    info["timings_s"] = timings
+    return Reconstruction(g, K, w2c, np.stack(depth), np.stack(conf), source, info)
+
+
+def _priors(points, K, R, t, shape):
+    """Starting depth maps of both views: a cylinder fitted to the sparse points where one fits, else a plane at
+    the median depth (box culverts start from the cylinder too: the sweep searches around its start)."""
+    pipe = _fit_culvert(points, [-R.T @ t, np.array([0.0, 0.0, 1.0])])
+    if pipe is not None:
+        return _pipe_priors(pipe, K, R, t, shape, np.median(points[:, 2])), pipe
+    z = float(np.median(points[:, 2]))
+    z_b = float(np.median((points @ R.T + t)[:, 2]))
+    return [np.full(shape, z, np.float32), np.full(shape, z_b, np.float32)], None
+
+
+def _fit_culvert(points, hints, normals=None):
+    """The cylinder (``dense.fit_pipe``) or, given the points' normals, the box (``dense.fit_box``) that fits
+    (M, 3) points closer, if either fits (half of them within 10 % of its size, median residual at most 10 %);
+    else None."""
+    fits = [dense.fit_pipe(points, hints)]
+    if normals is not None:
+        fits.append(dense.fit_box(points, normals, hints[0]))
+    fits = [f for f in fits if f is not None and f.inliers >= 0.5 and f.residual <= 0.1]
+    return min(fits, key=lambda f: f.residual) if fits else None
+
+
+def _pipe_priors(pipe, K, R, t, shape, fallback: float = 1.0) -> list[np.ndarray]:
+    """The pipe's depth in both views, capped at 4x its 99th percentile (where rays run along the axis)."""
+    priors = [pipe.depth(K, shape), pipe.moved(R, t).depth(K, shape)]
+    far = [np.percentile(p[p > 0], 99) if (p > 0).any() else fallback for p in priors]
+    return [np.where(p > 0, np.minimum(p, 4 * f), 4 * f).astype(np.float32) for p, f in zip(priors, far)]
+
+
+def _pipe_from_depth(depth, K, R, t, hints, max_points: int = 3000, normal_step: int = 3):
+    """The pipe fitted to the verified pixels of both views (depth maps > 0; view B's points carried into camera
+    A's frame) with normals from differences ``normal_step`` pixels apart (where they exist), a seeded sample of
+    at most ``max_points``; None when too few or none fits."""
+    pts, nrm = [], []
+    for i, d in enumerate(depth):
+        X = dense.pixel_rays(K, d.shape) * d[..., None]
+        n, sel = _surface_normals(X, d > 0, normal_step)
+        X, n = X[sel], n[sel]
+        pts.append(X if i == 0 else (X - t) @ R)                          # X_a = R^T (X_b - t)
+        nrm.append(n if i == 0 else n @ R)
+    pts, nrm = np.concatenate(pts), np.concatenate(nrm)
+    if len(pts) < 200:
+        return None
+    keep = np.random.default_rng(0).choice(len(pts), min(max_points, len(pts)), replace=False)
+    return _fit_culvert(pts[keep], [-R.T @ t, *hints, np.array([0.0, 0.0, 1.0])], nrm[keep])
+
+
+def _log_range(points, pixels, prior) -> tuple[float, float]:
+    """Log-depth offsets around the prior that the sparse points need, widened."""
+    uv = np.clip(np.rint(pixels).astype(int), 0, [prior.shape[1] - 1, prior.shape[0] - 1])
+    ratio = np.log(points[:, 2] / prior[uv[:, 1], uv[:, 0]])
+    return float(min(np.percentile(ratio, 1) - 0.3, -0.3)), float(max(np.percentile(ratio, 99) + 0.3, 0.3))
+
+
+def _finer_view(depth, verified, K, rel) -> list[np.ndarray]:
+    """Per view, (H, W) bool: keep this pixel's Gaussian. A pixel (depth > 0) whose point the other view also
+    holds (its depth there agrees within 5 %) is dropped when the other view's pixel is verified and this one is
+    not, or both are alike and the other view sees the point closer (finer footprint; ties go to A)."""
+    keep = []
+    for i in (0, 1):
+        h, w = depth[i].shape
+        z, u, v = dense.project_depth(depth[i], K, *rel[i])
+        u, v = np.rint(u), np.rint(v)
+        inside = (depth[i] > 0) & (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        ui, vi = np.where(inside, u, 0).astype(int), np.where(inside, v, 0).astype(int)
+        other = np.where(inside, depth[1 - i][vi, ui], 0.0)
+        same = inside & (other > 0) & (np.abs(other - z) < 0.05 * z)
+        other_verified = verified[1 - i][vi, ui]
+        closer = (z < depth[i]) if i == 0 else (z <= depth[i])
+        better = (other_verified & ~verified[i]) | ((other_verified == verified[i]) & closer)
+        keep.append((depth[i] > 0) & ~(same & better))
+    return keep
+
+
+def complete_with_prior(depth: np.ndarray, prior: np.ndarray, sigma_px: float,
+                        max_depth_ratio: float = 1.5) -> np.ndarray:
+    """(H, W) depth: verified depths (> 0) kept, the others the prior corrected by the verified pixels' log ratio
+    to it, smoothly interpolated (normalised Gaussian convolution of ``sigma_px``; the median ratio far from any
+    verified pixel), up to ``max_depth_ratio`` times the farthest verified depth (0 beyond: the far end of a
+    culvert, where two views say nothing)."""
+    valid = depth > 0
+    ratio = np.where(valid, np.log(np.maximum(depth, 1e-12) / prior), 0.0).astype(np.float32)
+    weight = cv2.GaussianBlur(valid.astype(np.float32), (0, 0), sigma_px)
+    spread = cv2.GaussianBlur(ratio, (0, 0), sigma_px)
+    median = float(np.median(ratio[valid])) if valid.any() else 0.0
+    blend = np.clip(weight / 0.05, 0, 1)                               # trust the interpolation where data is near
+    fill = blend * spread / np.maximum(weight, 1e-6) + (1 - blend) * median
+    completed = prior * np.exp(fill)
+    reach = max_depth_ratio * np.percentile(depth[valid], 99) if valid.any() else 0.0
+    return np.where(valid, depth, np.where(completed <= reach, completed, 0.0)).astype(np.float32)
+
+
+def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig, features=None) -> Gaussians:
+    """One Gaussian per kept pixel of both views. ``rgb`` 2 x (H, W, 3) uint8; ``depth``, ``conf``, ``keep``
+    2 x (H, W); ``w2c`` (2, 4, 4) OpenCV; ``features`` None or 2 x (H, W, F)."""
+    def view(i):
+        d = depth[i]
+        rays = dense.pixel_rays(K, d.shape)
+        pts = rays * d[..., None]                                        # camera frame
+        normal = _normals(pts, d > 0)
+        sel = keep[i]
+        ray = rays[sel] / np.linalg.norm(rays[sel], axis=1, keepdims=True)
+        n = normal[sel]
+        n = np.where(np.sum(n * ray, 1, keepdims=True) > 0, -n, n)       # facing the camera
+        cos = np.clip(-np.sum(n * ray, 1), 0.2, 1.0)
+        slope = -ray - np.sum(-ray * n, 1, keepdims=True) * n            # across the surface, towards the camera
+        fallback = np.cross(n, [1.0, 0, 0])
+        slope = np.where(np.linalg.norm(slope, axis=1, keepdims=True) > 1e-6, slope, fallback)
+        slope /= np.linalg.norm(slope, axis=1, keepdims=True)
+        side = np.cross(n, slope)
+        footprint = d[sel] / K[0, 0] * cfg.splat_sigma
+        c2w = np.linalg.inv(w2c[i])
+        basis = np.einsum("ij,njk->nik", c2w[:3, :3], np.stack([slope, side, n], axis=2))
+        return dict(
+            means=pts[sel] @ c2w[:3, :3].T + c2w[:3, 3],
+            scales=np.column_stack([footprint / cos, footprint, footprint * cfg.thickness]),
+            rotations=quaternions_from_matrices(basis),
+            opacities=OPACITY_BASE + (0.95 - OPACITY_BASE) * conf[i][sel],
+            colour=rgb[i][sel] / 255.0,
+            features=None if features is None else features[i][sel])
+
+    with ThreadPoolExecutor(2) as pool:
+        parts = list(pool.map(view, (0, 1)))
+    cat = lambda k: np.concatenate([p[k] for p in parts]).astype(np.float32)  # noqa: E731
+    return Gaussians(means=cat("means"), scales=cat("scales"), rotations=cat("rotations"),
+                     opacities=cat("opacities"), sh=((cat("colour") - 0.5) / SH_C0)[:, None, :],
+                     features=None if features is None else cat("features"))
+
+
+def _normals(points: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(H, W, 3) unit normals from central differences of (H, W, 3) points; the viewing ray where a neighbour
+    is missing or lies across a depth edge."""
+    n, ok = _surface_normals(points, valid)
+    ray = points / np.maximum(np.linalg.norm(points, axis=-1, keepdims=True), 1e-12)
+    return np.where(ok[..., None], n, -ray)
+
+
+def _surface_normals(points: np.ndarray, valid: np.ndarray, step: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W, 3) points -> ((H, W, 3) unit normals from central differences of neighbours ``step`` pixels away,
+    (H, W) bool where they exist: both neighbours valid each way, no depth edge in between)."""
+    k = step
+    du = np.zeros_like(points)
+    dv = np.zeros_like(points)
+    du[:, k:-k] = points[:, 2 * k:] - points[:, :-2 * k]
+    dv[k:-k] = points[2 * k:] - points[:-2 * k]
+    ok = np.zeros_like(valid)
+    ok[k:-k, k:-k] = valid[k:-k, 2 * k:] & valid[k:-k, :-2 * k] & valid[2 * k:, k:-k] & valid[:-2 * k, k:-k]
+    z = points[..., 2]
+    span = np.maximum(np.linalg.norm(du, axis=-1), np.linalg.norm(dv, axis=-1))
+    ok &= span < 0.2 * k * np.maximum(z, 1e-9)                           # no depth edge in between
+    n = np.cross(du, dv)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    ok &= norm[..., 0] > 1e-12
+    return n / np.maximum(norm, 1e-12), ok
+
+
+def refine(g: Gaussians, rgb, K, w2c, cfg: ReconstructConfig, progress: Progress | None = None) -> list[float]:
+    """Adam on colours, opacities and positions against both frames (rendered at ``cfg.refine_scale`` of their
+    size), in place -> loss per step (mean L1 on RGB over the pixels the Gaussians cover)."""
+    import torch
+
+    from .render import render
+
+    f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
+    means = f(g.means).requires_grad_()
+    colour = f(g.colours).requires_grad_()
+    logit = torch.logit(f(g.opacities).clamp(1e-4, 1 - 1e-4)).requires_grad_()
+    scales, rots = f(g.scales), f(g.rotations)
+    h, w = (int(round(n * cfg.refine_scale)) for n in rgb[0].shape[:2])
+    targets = [f(cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) / 255.0) for im in rgb]
+    K = scale_intrinsics(K, w / rgb[0].shape[1], h / rgb[0].shape[0])
+    opt = torch.optim.Adam([{"params": [colour], "lr": cfg.refine_lr},
+                            {"params": [logit], "lr": 5 * cfg.refine_lr},
+                            {"params": [means], "lr": 0.05 * cfg.refine_lr}])
+    losses = []
+    for step in range(cfg.refine_steps):
+        report(progress, "refine", step, cfg.refine_steps)
+        opt.zero_grad()
+        loss = 0.0
+        for view in (0, 1):
+            out = render(means, scales, rots, torch.sigmoid(logit), colour.clamp(0, 1), K, w2c[view], w, h)
+            covered = (out["alpha"].detach() > 0.5).float()[..., None]   # holes cannot be fixed by colour
+            loss = loss + ((out["rgb"] - targets[view]).abs() * covered).sum() / (2 * 3 * covered.sum().clamp_min(1))
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    report(progress, "refine", cfg.refine_steps, cfg.refine_steps)
+    with torch.no_grad():
+        g.means = means.numpy().astype(np.float32)
+        g.sh = ((colour.clamp(0, 1).numpy() - 0.5) / SH_C0)[:, None, :].astype(np.float32)
+        g.opacities = torch.sigmoid(logit).numpy().astype(np.float32)
+    return losses
