@@ -37,7 +37,7 @@ from ..cipher_addon.core.base import atomic
 from .colmap_peer import SUCCESS_DEFINITION as COLMAP_SUCCESS_DEFINITION
 from .colmap_peer import ColmapConfig, run_colmap
 from ..cipher_addon.core.base.errors import ConfigError, InputError, OutputExistsError
-from ..cipher_addon.core.base.progress import Progress, report
+from ..cipher_addon.core.base.progress import Progress, notify
 from ..cipher_addon.core.splats.reconstruct import ReconstructConfig
 from ..cipher_addon.core.selection.pairs import METHODS, SelectionConfig
 from ..cipher_addon.core.geometry.two_view import ReconstructionError
@@ -285,7 +285,7 @@ def run_ablation(out: str | Path, config: AblationConfig | None = None,
 
     def step():
         state["done"] += 1
-        report(progress, "ablation", state["done"], total)
+        notify(progress, "ablation", state["done"], total)
 
     def dataset_for(scene, preset):
         path = out / "scenes" / (scene["id"] if preset == cfg.degrade else f"{scene['id']}-{preset}")
@@ -311,7 +311,7 @@ def run_ablation(out: str | Path, config: AblationConfig | None = None,
         step()
         return record
 
-    report(progress, "ablation", 0, total)
+    notify(progress, "ablation", 0, total)
     records = []
     for scene in scenes:
         dataset = dataset_for(scene, cfg.degrade)

@@ -45,7 +45,7 @@ from ..cipher_addon.core.io.cameras import read_cameras, undistort, video_lens
 from ..cipher_addon.core.base.conventions import c2w_gl_to_w2c_cv, w2c_cv_to_c2w_gl
 from ..cipher_addon.core.base.errors import Cancelled, ConfigError, InputError
 from ..cipher_addon.core.io.frames import open_source
-from ..cipher_addon.core.base.progress import Progress, report
+from ..cipher_addon.core.base.progress import Progress, notify
 from ..cipher_addon.core.geometry.two_view import direction_error_deg, relative_from_poses, rotation_error_deg
 
 MIN_REGISTERED_FRACTION = 0.5
@@ -143,12 +143,12 @@ def _frames_for_colmap(dataset: Path, images: Path, progress: Progress | None) -
     total = source.count or len(transforms["frames"])
     names = []
     for index, rgb in source.frames():
-        report(progress, "colmap frames", index, total)
+        notify(progress, "colmap frames", index, total)
         if source.kind == "video" and lens is not None:
             rgb = undistort(rgb, lens[0], lens[1], K)
         names.append(f"frame_{index:05d}.png")
         atomic.write_png(images / names[-1], rgb)
-    report(progress, "colmap frames", total, total)
+    notify(progress, "colmap frames", total, total)
     return names, K
 
 
@@ -191,7 +191,7 @@ def _call(fn, progress: Progress | None, stage: str, *args, **kwargs):
         raise
     if "error" in box:
         raise box["error"]
-    report(progress, stage, 1, 1)
+    notify(progress, stage, 1, 1)
     return box.get("value")
 
 

@@ -53,9 +53,9 @@ import numpy as np
 
 from ..cipher_addon.core.base import atomic
 from ..cipher_addon.core.base.errors import ConfigError, OutputExistsError
-from ..cipher_addon.core.base.progress import Progress, report
-from ..cipher_addon.core.semantics.segmenter import (CLASS_NAMES, DEFECT_CLASSES, NUM_CLASSES, SegmenterNet,
-    parameter_count, save_weights)
+from ..cipher_addon.core.base.progress import Progress, notify
+from ..cipher_addon.core.base.labels import CLASS_NAMES, DEFECT_CLASSES, NUM_CLASSES
+from ..cipher_addon.core.semantics.segmenter import SegmenterNet, parameter_count, save_weights
 
 SEED_BASE = {"train": 10000, "heldout": 20000, "cycles": 30000, "defects3d": 40000, "val": 50000}
 PATHS = ("dolly", "pan", "tilt")
@@ -172,7 +172,7 @@ def generate_scenes(root: str | Path, split: str, count: int, resolution: str, f
 
     paths = []
     for k in range(count):
-        report(progress, f"scenes {split}", k, count)
+        notify(progress, f"scenes {split}", k, count)
         cfg = with_overrides(SceneConfig(), scene_overrides(split, k, resolution, frames))
         model = _camera_model(split)
         if model:
@@ -184,7 +184,7 @@ def generate_scenes(root: str | Path, split: str, count: int, resolution: str, f
             made.append(out)
         generate(cfg, out)
         paths.append(out)
-    report(progress, f"scenes {split}", count, count)
+    notify(progress, f"scenes {split}", count, count)
     return paths
 
 
@@ -394,7 +394,7 @@ def evaluate_3d(model, paths: list[Path], progress: Progress | None = None) -> d
     totals = {k: {"found": 0, "true": 0, "matched": 0, "matched_visible": 0} for k in DEFECT_CLASSES}
     rows, accs, errors = [], [], []
     for n, path in enumerate(paths):
-        report(progress, "3D defects", n, len(paths))
+        notify(progress, "3D defects", n, len(paths))
         path = Path(path)
         tf = json.loads((path / "transforms.json").read_text())
         scene = json.loads((path / "scene.json").read_text())
@@ -439,7 +439,7 @@ def evaluate_3d(model, paths: list[Path], progress: Progress | None = None) -> d
             errors.append(m)
         rows.append({"scene": path.name, "pair": [a, b], "label_accuracy_3d": acc, "defects_found": len(found),
                      "per_type": sc["per_type"], "seconds": time.perf_counter() - clock})
-    report(progress, "3D defects", len(paths), len(paths))
+    notify(progress, "3D defects", len(paths), len(paths))
     per_type = {k: {"found": v["found"], "true_visible": v["true"],
                     "precision": v["matched"] / v["found"] if v["found"] else None,
                     "recall": v["matched_visible"] / v["true"] if v["true"] else None} for k, v in totals.items()}
@@ -529,13 +529,13 @@ def train(out: str | Path, cfg: TrainConfig | None = None, progress: Progress | 
         order = rng.permutation(len(images))
         losses = []
         for s in range(steps_per_epoch):
-            report(progress, f"epoch {epoch + 1}/{cfg.epochs}", s, steps_per_epoch)
+            notify(progress, f"epoch {epoch + 1}/{cfg.epochs}", s, steps_per_epoch)
             idx = order[s * cfg.batch:(s + 1) * cfg.batch]
             samples = [augment(images[i], labels[i], rng, cfg.crop_width) for i in idx]
             x, y = batch_tensors([a for a, _ in samples], [b for _, b in samples])
             losses.append(train_step(model, optimiser, x, y, w, cfg.jaccard))
             scheduler.step()
-        report(progress, f"epoch {epoch + 1}/{cfg.epochs}", steps_per_epoch, steps_per_epoch)
+        notify(progress, f"epoch {epoch + 1}/{cfg.epochs}", steps_per_epoch, steps_per_epoch)
         log.append({"epoch": epoch + 1, "loss": float(np.mean(losses)), "seconds": time.perf_counter() - clock})
         _save_checkpoint(ckpt_path, model, optimiser, scheduler, epoch + 1, log, fingerprint)
         if cfg.minutes is not None and time.perf_counter() - clock > 60 * cfg.minutes and epoch + 1 < cfg.epochs:

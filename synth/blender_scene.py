@@ -19,7 +19,8 @@ import bpy
 import numpy as np
 
 from .config import SceneConfig
-from .geometry import LABEL_ID, Culvert, quads_from_pairs
+from ..cipher_addon.core.base.labels import LABEL_ID
+from .geometry import Culvert, quads_from_pairs
 from .lighting import lamps, world_light
 
 COLLECTION = "CIPHER Culvert"

@@ -24,7 +24,7 @@ if __package__ in (None, ""):  # run as a script (by a Blender executable): impo
               f"av==18.1.1", file=sys.stderr)
         sys.exit(2)
 
-from ..cipher_addon.core.base.errors import ConfigError, run_command  # noqa: E402
+from ..cipher_addon.core.base.errors import ConfigError, run_cli_command  # noqa: E402
 from ..cipher_addon.core.base.progress import ProgressBar  # noqa: E402
 from .config import SceneConfig, flat_fields, with_overrides  # noqa: E402
 
@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cipher synth", description=__doc__.splitlines()[0])
     add_arguments(parser)
     args = parser.parse_args(argv)
-    return run_command("cipher synth", lambda: run(args))
+    return run_cli_command("cipher synth", lambda: run(args))
 
 if __name__ == "__main__":
     sys.exit(main())

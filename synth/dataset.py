@@ -21,10 +21,11 @@ from ..cipher_addon.core.base import atomic
 from ..cipher_addon.core.io import ply
 from ..cipher_addon.core.base.conventions import blender_intrinsics
 from ..cipher_addon.core.base.errors import InputError, OutputExistsError
-from ..cipher_addon.core.base.progress import Progress, report
+from ..cipher_addon.core.base.progress import Progress, notify
 from . import degrade
 from .config import SceneConfig, resolve
-from .geometry import LABELS, Culvert
+from ..cipher_addon.core.base.labels import CLASS_NAMES
+from .geometry import Culvert
 from .lighting import shade
 from .trajectory import camera_poses
 
@@ -96,11 +97,11 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     if todo:
         from .blender_scene import CulvertScene
 
-        report(progress, "building", 0, 1)
+        notify(progress, "building", 0, 1)
         tmp = out / ".render_tmp"
         tmp.mkdir(exist_ok=True)
         scene = CulvertScene(resolved, culvert, K, tmp)
-        report(progress, "building", 1, 1)
+        notify(progress, "building", 1, 1)
 
         def finish(i: int, frame, pose: np.ndarray) -> None:
             """Everything after the renders of frame ``i`` (no Blender): fast-mode shading, camera model, files."""
@@ -117,16 +118,16 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
         with ThreadPoolExecutor(max_workers=1) as finisher:
             pending = None
             for k, i in enumerate(todo):
-                report(progress, "rendering", k, len(todo))
+                notify(progress, "rendering", k, len(todo))
                 pose = scene.set_pose(poses[i])
                 frame = scene.render_frame(i)
                 if pending is not None:
                     pending.result()
                 pending = finisher.submit(finish, i, frame, pose)
             pending.result()
-        report(progress, "rendering", len(todo), len(todo))
+        notify(progress, "rendering", len(todo), len(todo))
         shutil.rmtree(tmp, ignore_errors=True)
-    report(progress, "video", 0, 1)
+    notify(progress, "video", 0, 1)
     from .video import write_video
     # The delivered video carries the lens distortion (applied to the finished frames); images/ stay pinhole.
     w, h = resolved.resolution_wh
@@ -134,14 +135,14 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     maps = degrade.distortion_maps(K, realism, w, h, K_video)
     write_video(out / "video.mp4", (_distort(_read_rgb(out / "images" / f"{nm}.png"), maps) for nm in names),
                 resolved.camera.fps, realism.video_bitrate_kbps)
-    report(progress, "video", 1, 1)
-    report(progress, "ground truth", 0, 1)
+    notify(progress, "video", 1, 1)
+    notify(progress, "ground truth", 0, 1)
     pts, nrm, lab, inst = culvert.sample_surface(spacing=resolved.culvert.gt_spacing)
     ply.write_points(out / "gt_points.ply", pts, nrm, label=lab.astype(np.uint8), instance=inst.astype(np.uint16))
     atomic.write_json(out / "scene.json", _scene_record(resolved, culvert, realism))
     atomic.write_bytes(out / "README.md", DATASET_README.encode())
     atomic.write_json(out / "transforms.json", _transforms(dataset, realism, K_video, names))
-    report(progress, "ground truth", 1, 1)
+    notify(progress, "ground truth", 1, 1)
     return dataset
 
 
@@ -204,7 +205,7 @@ def software_versions() -> dict:
 
 def _scene_record(config: SceneConfig, culvert: Culvert, realism: degrade.DegradeConfig) -> dict:
     return {"format_version": FORMAT_VERSION, "seed": config.seed, "config": config.to_dict(),
-            "camera_realism": realism.to_dict(), "labels": {str(k): v for k, v in LABELS.items()},
+            "camera_realism": realism.to_dict(), "labels": {str(k): v for k, v in enumerate(CLASS_NAMES)},
             "defects": culvert.defect_records(),
             "culvert": {"rise_m": culvert.profile.rise, "span_m": culvert.profile.span,
                         "perimeter_m": culvert.profile.perimeter, "joints_y_m": culvert.joints.tolist(),

@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 
 from ..cipher_addon.core.base import atomic
+from ..cipher_addon.core.base.labels import CLASS_NAMES
 from ..cipher_addon.core.base.progress import ProgressBar
 from ..cipher_addon.core.semantics.fusion import LABEL_COLOURS
 from .config import SceneConfig, with_overrides
-from .geometry import LABELS
 
 
 DEMO = dict(frames=24, resolution="256x144", seed=7)
@@ -39,7 +39,7 @@ def contact_sheet(dataset: Path, out: Path, columns: int = 4) -> Path:
     sheet = np.concatenate([np.concatenate(r, axis=1) for r in rows], axis=0)
     legend = np.zeros((22, sheet.shape[1], 3), np.uint8)
     x = 4
-    for i, name in LABELS.items():
+    for i, name in enumerate(CLASS_NAMES):
         cv2.rectangle(legend, (x, 5), (x + 12, 17), LABEL_COLOURS[i].tolist(), -1)
         cv2.putText(legend, name, (x + 15, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1)
         x += 15 + 7 * len(name) + 10

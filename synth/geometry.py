@@ -17,12 +17,9 @@ import numpy as np
 
 from ..cipher_addon.core.base.conventions import clock_deg_from_xz, clock_hours
 from ..cipher_addon.core.base.errors import ConfigError
+from ..cipher_addon.core.base.labels import DEFECT_CLASSES, LABEL_ID
 from .config import SceneConfig, _rng, forward_speed
 
-LABELS = {0: "background", 1: "wall", 2: "joint", 3: "corrosion", 4: "pole", 5: "sediment", 6: "water",
-          7: "deformation", 8: "debris"}
-LABEL_ID = {name: i for i, name in LABELS.items()}
-DEFECT_LABELS = ("corrosion", "pole", "deformation", "debris")
 
 
 # ----------------------------------------------------------------------------------------------- profiles
@@ -157,8 +154,8 @@ class Defect:
     @classmethod
     def from_dict(cls, d: dict) -> "Defect":
         d = dict(d)
-        if d.get("kind") not in DEFECT_LABELS:
-            raise ConfigError(f"defects.items: kind must be one of {', '.join(DEFECT_LABELS)}, got {d.get('kind')!r}")
+        if d.get("kind") not in DEFECT_CLASSES:
+            raise ConfigError(f"defects.items: kind must be one of {', '.join(DEFECT_CLASSES)}, got {d.get('kind')!r}")
         d["axes"] = tuple(d.get("axes", (0, 0, 0)))
         d["shape"] = tuple(tuple(v) for v in d.get("shape", ()))
         d["pits"] = tuple(tuple(v) for v in d.get("pits", ()))

@@ -11,8 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cipher_addon.core.base.conventions import unproject
+from ..cipher_addon.core.base.labels import LABEL_ID
 from .config import SceneConfig, _rng, parse_vector
-from .geometry import LABEL_ID, Culvert
+from .geometry import Culvert
 
 LAMP_COLOUR = (1.0, 0.96, 0.9)
 HANGING_COLOUR = (1.0, 0.85, 0.6)

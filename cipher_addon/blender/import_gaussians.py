@@ -9,7 +9,7 @@ Blender 4.2 on; a point-cloud datablock cannot be resized from Python), with the
   *Standard* a render then shows the splat's own colour; AgX/Filmic tone-map it as any emitter.
   ``ImportOptions.colour_by`` picks what ``colour`` shows: ``RGB`` (that base colour), ``LABEL`` (the colour
   of each Gaussian's most likely class, ``semantics.fusion.LABEL_COLOURS``, from the argmax of its first 9 features,
-  the class probabilities in ``segmenter.CLASS_NAMES`` order) or ``FEATURES`` (the features after those 9, or
+  the class probabilities in ``base.labels.CLASS_NAMES`` order) or ``FEATURES`` (the features after those 9, or
   all of them when there are fewer than 10, projected on their first 3 principal components, each channel
   min-max normalised to [0, 1] over the imported Gaussians). Both are display colours, converted to linear
   as the base colour is; the base colour is then kept as ``colour_rgb`` (FLOAT_COLOR, linear).
@@ -68,7 +68,7 @@ CAMERAS_JSON = "cameras.json"
 DISPLAYS = ("ELLIPSOIDS", "POINTS")
 COLOUR_MODES = ("RGB", "LABEL", "FEATURES")
 LABEL_FEATURES = 9
-"""The first features of a semantic PLY: the class probabilities (``segmenter.CLASS_NAMES`` order)."""
+"""The first features of a semantic PLY: the class probabilities (``base.labels.CLASS_NAMES`` order)."""
 SUBSAMPLE_SEED = 0
 
 NODE_GROUP = "CIPHER Gaussians"

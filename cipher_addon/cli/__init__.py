@@ -5,7 +5,7 @@ import argparse
 import importlib
 import sys
 
-from ..core.base.errors import run_command
+from ..core.base.errors import run_cli_command
 
 
 COMMANDS = (
@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return run_command(f"cipher {args.command}", lambda: args.func(args))
+    return run_cli_command(f"cipher {args.command}", lambda: args.func(args))
 
 if __name__ == "__main__":
     sys.exit(main())

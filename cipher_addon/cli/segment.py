@@ -111,8 +111,9 @@ def run_segment(args: argparse.Namespace) -> int:
 
     from ..core.base import atomic
     from ..core.base.errors import InputError
-    from ..core.base.progress import report
-    from ..core.semantics.segmenter import (CLASS_NAMES, PALETTE, WEIGHTS_PATH, labels_from_probs, load_segmenter,
+    from ..core.base.progress import notify
+    from ..core.base.labels import CLASS_NAMES
+    from ..core.semantics.segmenter import (PALETTE, WEIGHTS_PATH, labels_from_probs, load_segmenter,
         overlay, segment, segment_with_command)
 
     folder = args.images
@@ -127,7 +128,7 @@ def run_segment(args: argparse.Namespace) -> int:
     progress = None if args.quiet else ProgressBar()
     rows = []
     for k, path in enumerate(paths):
-        report(progress, "segment", k, len(paths))
+        notify(progress, "segment", k, len(paths))
         bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if bgr is None:
             raise InputError(f"cannot read image {path}")
@@ -139,7 +140,7 @@ def run_segment(args: argparse.Namespace) -> int:
         atomic.write_png(args.out / "overlays" / f"{path.stem}.png", picture)
         share = np.bincount(labels.ravel(), minlength=len(CLASS_NAMES)) / labels.size
         rows.append((path.name, picture, share, float(probs.max(-1).mean())))
-    report(progress, "segment", len(paths), len(paths))
+    notify(progress, "segment", len(paths), len(paths))
 
     legend = " ".join(f'<span style="background:rgb{tuple(int(v) for v in PALETTE[i])};padding:0 .6em">&nbsp;</span> '
                       f"{html.escape(n)}" for i, n in enumerate(CLASS_NAMES) if n != "wall") + \

@@ -410,10 +410,10 @@ def test_imported_indices_match_positions():
 def _until_cancelled(started):
     def work(progress):
         started.set()
-        from cipher.cipher_addon.core.base.progress import report
+        from cipher.cipher_addon.core.base.progress import notify
 
         for k in range(10_000):
-            report(progress, "waiting", k, 10_000)
+            notify(progress, "waiting", k, 10_000)
             time.sleep(0.002)
         return "finished"
     return work

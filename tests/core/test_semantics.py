@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from cipher.cipher_addon.cli import main
+from cipher.cipher_addon.core.base.labels import NUM_CLASSES
 from cipher.cipher_addon.core.semantics import segmenter as seg
 from cipher.cipher_addon.core.semantics import fusion as S
 from cipher.experiments import train_segmenter as T
@@ -20,7 +21,6 @@ from cipher.cipher_addon.core.io.gaussians import Gaussians
 from cipher.cipher_addon.core.io.ply import read_points
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate
-from cipher.synth.geometry import DEFECT_LABELS, LABELS
 
 torch = pytest.importorskip("torch")
 ROOT = Path(__file__).resolve().parents[2]
@@ -29,18 +29,13 @@ PY = shlex.quote(sys.executable)
 
 
 # ---------------------------------------------------------------------------------------------- the network
-def test_classes_are_the_generators():
-    assert seg.CLASS_NAMES == tuple(LABELS[i] for i in range(len(LABELS)))
-    assert set(seg.DEFECT_CLASSES) == set(DEFECT_LABELS)
-
-
 def test_network_shapes_and_size():
     torch.manual_seed(0)
     model = seg.SegmenterNet()
     assert 300_000 <= seg.parameter_count(model) <= 1_500_000
     rgb = np.random.default_rng(0).integers(0, 256, (37, 53, 3), dtype=np.uint8)   # not a multiple of 16
     probs, feat = seg.segment(model, rgb)
-    assert probs.shape == (37, 53, seg.NUM_CLASSES) and probs.dtype == np.float32
+    assert probs.shape == (37, 53, NUM_CLASSES) and probs.dtype == np.float32
     assert feat.shape == (37, 53, seg.FEATURE_DIM) and feat.dtype == np.float32
     np.testing.assert_allclose(probs.sum(-1), 1, atol=1e-5)
     # The features are what the head reads: the head applied to them gives the same probabilities.
@@ -295,7 +290,7 @@ def culvert_rec(tmp_path_factory):
 
 
 def _one_hot(masks):
-    return [np.eye(seg.NUM_CLASSES, dtype=np.float32)[m] for m in masks]
+    return [np.eye(NUM_CLASSES, dtype=np.float32)[m] for m in masks]
 
 
 def _gt(out):
@@ -308,7 +303,7 @@ def test_fuse_true_labels_label_accuracy(culvert_rec):
     origins = S.gaussian_origins(rec)
     assert origins is not None and len(origins[0]) == len(rec.gaussians)
     fused = S.fuse_views(rec, *_one_hot(masks))
-    assert fused.shape == (len(rec.gaussians), seg.NUM_CLASSES)
+    assert fused.shape == (len(rec.gaussians), NUM_CLASSES)
     np.testing.assert_allclose(fused.sum(1), 1, atol=1e-5)
     acc = S.label_accuracy_3d(fused.argmax(1), sim.apply(rec.gaussians.means), *_gt(out))
     assert acc > 0.9

@@ -7,7 +7,7 @@ from cipher.cipher_addon.core.io import ply
 from cipher.cipher_addon.core.base.conventions import blender_intrinsics, project
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate, plan
-from cipher.synth.geometry import LABEL_ID
+from cipher.cipher_addon.core.base.labels import LABEL_ID
 
 from dataset_helpers import frame_truth, load, surface_points
 

@@ -25,7 +25,7 @@ class Cancelled(CipherError):
     """The user cancelled a long run (Ctrl-C, Esc, or a progress callback returning False)."""
 
 
-def run_command(prog: str, command: Callable[[], int]) -> int:
+def run_cli_command(prog: str, command: Callable[[], int]) -> int:
     """Run a CLI command -> its exit status: a ``CipherError`` is one line on stderr and 2, an ``OSError`` (a
     folder that cannot be written, a full disk; what is written so far stays whole) one line and 1, Ctrl-C 130."""
     try:

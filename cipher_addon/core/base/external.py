@@ -5,7 +5,7 @@ import shlex
 import subprocess
 
 
-def run_command(command: str, placeholders: dict[str, str], what: str, error: type[Exception]) -> None:
+def run_external(command: str, placeholders: dict[str, str], what: str, error: type[Exception]) -> None:
     """Run ``command`` with its ``{name}`` placeholders replaced (after splitting it like a shell, so paths with
     spaces stay one argument). Failures raise ``error`` naming ``what`` (e.g. "the backend"): a malformed command,
     one that cannot start, or a non-zero exit (with the last lines of its output)."""

@@ -11,7 +11,9 @@ Progress = Callable[[str, int, int], Optional[bool]]
 """``progress(stage, done, total)``; returning False asks the work to stop (it raises ``Cancelled``)."""
 
 
-def report(progress: Progress | None, stage: str, done: int, total: int) -> None:
+def notify(progress: Progress | None, stage: str, done: int, total: int) -> None:
+    """Tell ``progress`` (if any) that ``done`` of ``total`` steps of ``stage`` are done; ``Cancelled`` when it
+    answers False."""
     if progress is not None and progress(stage, done, total) is False:
         raise Cancelled(f"cancelled during {stage} ({done}/{total})")
 

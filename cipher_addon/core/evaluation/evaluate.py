@@ -35,7 +35,7 @@ from ..base.errors import InputError
 from ..io.gaussians_ply import read_gaussians
 from .metrics import depth_metrics, geometry_metrics, nearest_distances, psnr, ssim
 from ..io.ply import read_points
-from ..base.progress import Progress, report
+from ..base.progress import Progress, notify
 from ..geometry.two_view import direction_error_deg, relative_from_poses, rotation_error_deg
 
 FSCORE_THRESHOLD_M = 0.02
@@ -95,14 +95,14 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
     sim = align_two_cameras(est[0].c2w, est[1].c2w, true[0].c2w, true[1].c2w)
     m: dict = {"frames": [a, b], "scale": sim.scale, "unavailable": {}}
 
-    report(progress, "evaluate", 0, 4)
+    notify(progress, "evaluate", 0, 4)
     R_est, t_est = relative_from_poses(*[c2w_gl_to_w2c_cv(c.c2w) for c in est])
     R_true, t_true = relative_from_poses(*[c2w_gl_to_w2c_cv(c.c2w) for c in true])
     m["rotation_error_deg"] = rotation_error_deg(R_est, R_true)
     m["translation_error_deg"] = direction_error_deg(t_est, t_true)
     m["camera_b_position_error_m"] = float(np.linalg.norm(sim.apply_c2w(est[1].c2w)[:3, 3] - true[1].c2w[:3, 3]))
 
-    report(progress, "evaluate", 1, 4)
+    notify(progress, "evaluate", 1, 4)
     truth_depth = []
     for tag, frame in zip("ab", (raw_frames[a], raw_frames[b])):
         path = dataset / frame.get("depth_file_path", "")
@@ -123,7 +123,7 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
         m["unavailable"]["depth"] = "the dataset has no depth maps" if any(d is None for d in truth_depth) \
             else "the reconstruction has no depth_a.npy / depth_b.npy"
 
-    report(progress, "evaluate", 2, 4)
+    notify(progress, "evaluate", 2, 4)
     errors = None
     gt_path = dataset / "gt_points.ply"
     if gt_path.is_file() and len(g):
@@ -147,9 +147,9 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
         m["unavailable"]["geometry"] = "the dataset has no gt_points.ply" if not gt_path.is_file() \
             else "the reconstruction holds no Gaussians"
 
-    report(progress, "evaluate", 3, 4)
+    notify(progress, "evaluate", 3, 4)
     views = _novel_views(g, sim, cams, raw_frames, dataset, a, b, max_views, m, progress)
-    report(progress, "evaluate", 4, 4)
+    notify(progress, "evaluate", 4, 4)
     return Evaluation(m, sim, (a, b), errors, views)
 
 
@@ -211,7 +211,7 @@ def _novel_views(g, sim, cams, raw_frames, dataset, a, b, max_views, m, progress
     views, rows = [], []
     inverse = sim.inverse()
     for k, i in enumerate(frames):
-        report(progress, "novel views", k, len(frames))
+        notify(progress, "novel views", k, len(frames))
         path = dataset / raw_frames[i]["file_path"]
         truth = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if truth is None:
@@ -229,7 +229,7 @@ def _novel_views(g, sim, cams, raw_frames, dataset, a, b, max_views, m, progress
                "lpips": lpips_module.lpips(rgb, truth) if ok_lpips else None}
         rows.append(row)
         views.append((i, rgb, truth))
-    report(progress, "novel views", len(frames), len(frames))
+    notify(progress, "novel views", len(frames), len(frames))
     between = [r for r in rows if r["between"]] or rows
     for key in ("psnr", "ssim", "lpips", "coverage", "psnr_covered"):
         vals = [r[key] for r in between if r[key] is not None and np.isfinite(r[key])]

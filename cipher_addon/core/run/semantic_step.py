@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from ..base import atomic
-from ..semantics.segmenter import CLASS_NAMES, NUM_CLASSES, SegmentationError
+from ..base.labels import CLASS_NAMES, NUM_CLASSES
+from ..semantics.segmenter import SegmentationError
 
 MIN_VISIBLE_PX = 20
 """A true defect counts as visible in the pair when it covers at least this many pixels of either frame."""

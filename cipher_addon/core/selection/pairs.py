@@ -35,7 +35,7 @@ import numpy as np
 from ..base.errors import CipherError, ConfigError, InputError
 from ..io.frames import FrameSource
 from ..geometry.matching import mutual_matches
-from ..base.progress import Progress, report
+from ..base.progress import Progress, notify
 
 METHODS = ("cipher", "random", "first-last", "q1-q3")
 
@@ -365,7 +365,7 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
         grey = clahe.apply(raw[idx]) if clahe else raw[idx]
         points, desc = detect(grey, mask)
         frames.append(_Frame(idx, grey, points, desc))
-        report(progress, "features", k + 1, len(usable))
+        notify(progress, "features", k + 1, len(usable))
     diag = float(np.hypot(*shape))
     if cfg.offset_growth > 1:
         offsets = sorted({int(round(cfg.offset_growth ** k)) for k in range(256)
@@ -393,7 +393,7 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
         try:
             for i, future in enumerate(futures):
                 cands.extend(future.result())
-                report(progress, "pairs", i + 1, len(frames))
+                notify(progress, "pairs", i + 1, len(frames))
         except BaseException:
             for future in futures:
                 future.cancel()  # a cancel stops after the pairs in progress
@@ -456,10 +456,10 @@ def _decode(source: FrameSource, cfg: SelectionConfig, progress: Progress | None
             continue
         raw[index], sharpness[index] = grey, sharp
         if count % 10 == 0:
-            report(progress, "decoding", count, max(source.count or 0, count + 1))
+            notify(progress, "decoding", count, max(source.count or 0, count + 1))
     if count == 0:
         raise InputError(f"{source.path}: no frames")
-    report(progress, "decoding", count, count)
+    notify(progress, "decoding", count, count)
     # Motion blur: much less sharp than the video's typical frame.
     if sharpness:
         typical = float(np.median(list(sharpness.values())))

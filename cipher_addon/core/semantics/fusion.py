@@ -1,7 +1,7 @@
 """Semantic Gaussians: per-pixel class probabilities fused into the Gaussians of a two-view reconstruction, the
 defects found among them, and their scores against a generated dataset's truth (numpy only; no torch, no bpy).
 
-Classes are those of ``segmenter.CLASS_NAMES``; the defect classes are corrosion, pole, debris and deformation.
+Classes are those of ``base.labels.CLASS_NAMES``; the defect classes are corrosion, pole, debris and deformation.
 
 Fusion (``fuse_views``): each Gaussian takes the probabilities of the pixel it came from (``reconstruct`` makes one
 Gaussian per kept pixel of frame A, then of frame B), averaged with those of the other frame's pixel where the
@@ -44,7 +44,7 @@ from ..base import atomic
 from ..base.conventions import clock_deg_from_xz, clock_hours
 from ..base.errors import InputError
 from ..evaluation.metrics import nearest_distances
-from .segmenter import CLASS_NAMES, DEFECT_CLASSES, NUM_CLASSES
+from ..base.labels import CLASS_NAMES, DEFECT_CLASSES, NUM_CLASSES
 
 DEPTH_AGREEMENT = 0.05
 """Relative depth difference under which the other frame sees the same point."""

@@ -1,9 +1,8 @@
 """Per-pixel semantics of a culvert frame: a compact U-Net in plain torch, its shipped weights, and the contract
 for a user's own segmentation command.
 
-Labels are those of the generator (``synth/geometry.py`` ``LABELS``, repeated here as ``CLASS_NAMES`` so the core
-does not import the generator): 0 background (no surface), 1 wall, 2 joint, 3 corrosion, 4 pole, 5 sediment,
-6 water, 7 deformation, 8 debris.
+Labels are ``base.labels.CLASS_NAMES``, those of the generator's masks: 0 background (no surface), 1 wall,
+2 joint, 3 corrosion, 4 pole, 5 sediment, 6 water, 7 deformation, 8 debris.
 
 The network (``SegmenterNet``): five encoder levels (two 3x3 conv + batch norm + ReLU each, max-pooling between
 them, widths ``WIDTHS``), a decoder that upsamples bilinearly and concatenates the skip connection, and a linear
@@ -30,11 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from ..base.errors import CipherError, InputError
-from ..base.external import run_command
+from ..base.external import run_external
+from ..base.labels import CLASS_NAMES, NUM_CLASSES
 
-CLASS_NAMES = ("background", "wall", "joint", "corrosion", "pole", "sediment", "water", "deformation", "debris")
-NUM_CLASSES = len(CLASS_NAMES)
-DEFECT_CLASSES = ("corrosion", "pole", "debris", "deformation")
 WIDTHS = (16, 32, 48, 64, 96)
 FEATURE_DIM = 8
 FORMAT = "cipher-segmenter-1"
@@ -230,7 +227,7 @@ def segment_with_command(command: str, image_path: str | Path) -> np.ndarray:
         raise InputError(f"cannot read image {image_path}")
     with tempfile.TemporaryDirectory(prefix="cipher-segment-") as tmp:
         out = Path(tmp) / "probs.npy"
-        run_command(command, {"image": str(image_path), "out": str(out)}, "the segmenter", SegmentationError)
+        run_external(command, {"image": str(image_path), "out": str(out)}, "the segmenter", SegmentationError)
         if not out.is_file():
             raise SegmentationError(f"the segmenter wrote nothing at {out} (the contract: an .npy (H, W, 9) float32 "
                                     "probability map)")

@@ -27,7 +27,7 @@ from ..base import atomic
 from ..io.cameras import read_cameras
 from ..base.conventions import c2w_gl_to_w2c_cv, scale_intrinsics
 from ..base.errors import InputError
-from ..base.external import run_command
+from ..base.external import run_external
 from ..io.gaussians_ply import read_gaussians, write_gaussians
 from ..geometry.two_view import ReconstructionError
 
@@ -91,7 +91,7 @@ def run_backend(command: str, image_a: str | Path, image_b: str | Path, out: str
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out, prefix=".backend-") as tmp:
-        run_command(command, {"image_a": str(image_a), "image_b": str(image_b), "out": tmp}, "the backend",
+        run_external(command, {"image_a": str(image_a), "image_b": str(image_b), "out": tmp}, "the backend",
                     ReconstructionError)
         tmp = Path(tmp)
         for name in ("gaussians.ply", "cameras.json"):

@@ -32,7 +32,7 @@ from ..base.conventions import intrinsics as make_K
 from ..base.conventions import recon_w2c_cv, scale_intrinsics, w2c_cv_to_c2w_gl
 from ..base.errors import ConfigError, InputError
 from ..io.gaussians import SH_C0, Gaussians, quaternions_from_matrices
-from ..base.progress import Progress, report
+from ..base.progress import Progress, notify
 from ..geometry.two_view import ReconstructionError
 
 DEFAULT_FOV_DEG = 80.0
@@ -161,7 +161,7 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     timings, info = {}, {}
     clock = time.perf_counter()
 
-    report(progress, "match", 0, 1)
+    notify(progress, "match", 0, 1)
     pa, pb = two_view.match_features(*grey, max_features=cfg.max_features)
     if len(pa) < cfg.min_inliers:
         raise ReconstructionError(f"only {len(pa)} feature matches between the frames (need {cfg.min_inliers}); "
@@ -179,7 +179,7 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
             source = "estimated"
         K = make_K(f, f, w / 2 - 0.5, h / 2 - 0.5)
     timings["match"] = time.perf_counter() - clock
-    report(progress, "match", 1, 1)
+    notify(progress, "match", 1, 1)
 
     clock = time.perf_counter()
     pose = two_view.relative_pose(pa, pb, K, cfg.pose_threshold_px, cfg.min_inliers)
@@ -205,12 +205,12 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     priors, pipe = _priors(sparse, K, R, t, (h, w))
     info["prior"] = pipe.shape if pipe else "plane"
     log_range = _log_range(sparse, pose.points_a[placed], priors[0])
-    report(progress, "dense", 0, 1)
+    notify(progress, "dense", 0, 1)
     with ThreadPoolExecutor(2) as pool:                                  # OpenCV and numpy release the GIL
         swept = list(pool.map(lambda i: dense.depth_by_sweep(grey[i], grey[1 - i], K, *rel[i], priors[i],
                                                                log_range, cfg.dense), (0, 1)))
     depth, ncc = [list(s) for s in zip(*swept)]
-    report(progress, "dense", 1, 1)
+    notify(progress, "dense", 1, 1)
     conf = []
     consistent = [dense.cross_check(depth[i], depth[1 - i], K, *rel[i], cfg.dense.consistency_px) for i in (0, 1)]
     for i in (0, 1):
@@ -227,7 +227,7 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
                                   "too little parallax)")
 
     clock = time.perf_counter()
-    report(progress, "gaussians", 0, 1)
+    notify(progress, "gaussians", 0, 1)
     w2c = np.stack(recon_w2c_cv(R, t))
     verified = [d > 0 for d in depth]
     refit = _pipe_from_depth(depth, K, R, t, [pipe.direction] if pipe else [])
@@ -242,7 +242,7 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     keep = _finer_view(depth, verified, K, rel)
     g = gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg, features)
     timings["gaussians"] = time.perf_counter() - clock
-    report(progress, "gaussians", 1, 1)
+    notify(progress, "gaussians", 1, 1)
     info["gaussians"] = len(g)
     if cfg.refine_steps:
         clock = time.perf_counter()
@@ -428,7 +428,7 @@ def refine(g: Gaussians, rgb, K, w2c, cfg: ReconstructConfig, progress: Progress
                             {"params": [means], "lr": 0.05 * cfg.refine_lr}])
     losses = []
     for step in range(cfg.refine_steps):
-        report(progress, "refine", step, cfg.refine_steps)
+        notify(progress, "refine", step, cfg.refine_steps)
         opt.zero_grad()
         loss = 0.0
         for view in (0, 1):
@@ -438,7 +438,7 @@ def refine(g: Gaussians, rgb, K, w2c, cfg: ReconstructConfig, progress: Progress
         loss.backward()
         opt.step()
         losses.append(float(loss.detach()))
-    report(progress, "refine", cfg.refine_steps, cfg.refine_steps)
+    notify(progress, "refine", cfg.refine_steps, cfg.refine_steps)
     with torch.no_grad():
         g.means = means.numpy().astype(np.float32)
         g.sh = ((colour.clamp(0, 1).numpy() - 0.5) / SH_C0)[:, None, :].astype(np.float32)
