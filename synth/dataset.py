@@ -8,7 +8,6 @@ which marks the dataset complete.
 """
 from __future__ import annotations
 
-import json
 import platform
 import shutil
 from concurrent.futures import ThreadPoolExecutor
@@ -20,7 +19,8 @@ import numpy as np
 from ..cipher_addon.core.base import atomic
 from ..cipher_addon.core.io import ply
 from ..cipher_addon.core.base.conventions import blender_intrinsics
-from ..cipher_addon.core.base.errors import InputError, OutputExistsError
+from ..cipher_addon.core.base.claim import claim_folder
+from ..cipher_addon.core.base.errors import InputError
 from ..cipher_addon.core.base.progress import Progress, notify
 from . import degrade
 from .config import SceneConfig, resolve
@@ -58,26 +58,13 @@ def plan(config: SceneConfig) -> tuple[SceneConfig, Culvert, np.ndarray, np.ndar
 
 def _claim(out: Path, fingerprint: dict, overwrite: bool) -> str:
     """Prepare ``out``; -> 'fresh', 'resume' or 'complete'."""
-    marker = out / MARKER
-    if out.exists() and not out.is_dir():
-        raise OutputExistsError(f"{out} exists and is not a folder")
-    if overwrite:
+    if overwrite and out.is_dir():
         for name in OUTPUTS:
             p = out / name
             shutil.rmtree(p) if p.is_dir() else p.unlink(missing_ok=True)
-    elif marker.exists():
-        try:
-            previous = json.loads(marker.read_text())
-        except (OSError, json.JSONDecodeError):
-            previous = None
-        if previous != fingerprint:
-            raise OutputExistsError(f"{out} holds a dataset made with other settings; pass --overwrite to "
-                                    f"replace it, or choose another folder")
+    if claim_folder(out, MARKER, fingerprint, what="a dataset", overwrite=overwrite,
+                    remedy="pass --overwrite to write this dataset there instead, or choose another folder"):
         return "complete" if (out / "transforms.json").exists() else "resume"
-    elif out.exists() and any(out.iterdir()):
-        raise OutputExistsError(f"{out} is not empty; pass --overwrite to write the dataset there anyway")
-    out.mkdir(parents=True, exist_ok=True)
-    atomic.write_json(marker, fingerprint)
     return "fresh"
 
 
