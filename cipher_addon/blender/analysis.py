@@ -284,7 +284,7 @@ class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
             k = intrinsics_from_transforms(path / "transforms.json", w, h) if exact else None
             cfg = dataclasses.replace(base, intrinsics=k)
             rec = reconstruct(rgb[0], rgb[1], cfg, progress)
-            extra = {"config": dataclasses.asdict(cfg), "intrinsics_source": rec.intrinsics_source,
+            extra = {"reconstruction": dataclasses.asdict(cfg), "intrinsics_source": rec.intrinsics_source,
                      "source": str(path), "source_frames": list(pair)}
             if not refine:
                 extra["skipped"] = "refinement and preview.png: torch is not installed"

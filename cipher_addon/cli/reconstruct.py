@@ -8,33 +8,21 @@ from pathlib import Path
 from ..core.base.errors import ConfigError, OutputExistsError
 from ..core.base.progress import ProgressBar
 from ..core.splats.folder import OUTPUTS, intrinsics_from_transforms, run_backend, write_reconstruction
-from ..core.splats.reconstruct import ReconstructConfig, as_rgb, reconstruct
+from ..core.splats.reconstruct import as_rgb, reconstruct
+from .options import add_config_arguments, config_from_args
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("image_a", type=Path, help="first frame (PNG, JPEG ...)")
     parser.add_argument("image_b", type=Path, help="second frame, same size")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
-    cam = parser.add_mutually_exclusive_group()
-    cam.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels (pixel-centre convention)")
-    cam.add_argument("--transforms", type=Path, help="transforms.json or cameras.json to take the intrinsics from")
-    parser.add_argument("--refine-steps", type=int, default=ReconstructConfig.refine_steps,
-                        help=f"refinement steps against the two frames, 0 for none (default "
-                             f"{ReconstructConfig.refine_steps})")
+    parser.add_argument("--transforms", type=Path, help="transforms.json or cameras.json to take the intrinsics "
+                                                        "from (instead of --intrinsics)")
+    add_config_arguments(parser, ("reconstruction", "dense"))
     parser.add_argument("--backend", help='an external command instead of the built-in method, e.g. "python '
                                           'my_lsm.py {image_a} {image_b} {out}" (see the README for the contract)')
     parser.add_argument("--overwrite", action="store_true", help="replace an existing reconstruction in --out")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-
-
-def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        values = ()
-    if len(values) != 4:
-        raise ConfigError(f"--intrinsics must be four numbers fx,fy,cx,cy, got {text!r}")
-    return values
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,18 +32,16 @@ def run(args: argparse.Namespace) -> int:
         produced = run_backend(args.backend, args.image_a, args.image_b, args.out)
         print(f"backend wrote {', '.join(produced)} into {args.out}")
         return 0
+    cfg = config_from_args(args).reconstruction
     rgb = [as_rgb(args.image_a), as_rgb(args.image_b)]
-    h, w = rgb[0].shape[:2]
-    if args.intrinsics:
-        k = parse_intrinsics(args.intrinsics)
-    elif args.transforms:
-        k = intrinsics_from_transforms(args.transforms, w, h)
-    else:
-        k = None
-    cfg = dataclasses.replace(ReconstructConfig(), intrinsics=k, refine_steps=args.refine_steps)
+    if args.transforms:
+        if getattr(args, "reconstruction.intrinsics") is not None:
+            raise ConfigError("give the intrinsics once: --intrinsics or --transforms")
+        h, w = rgb[0].shape[:2]
+        cfg.intrinsics = intrinsics_from_transforms(args.transforms, w, h)
     rec = reconstruct(rgb[0], rgb[1], cfg, progress=None if args.quiet else ProgressBar())
     write_reconstruction(rec, args.out, (str(args.image_a), str(args.image_b)), rgb,
-                         {"config": dataclasses.asdict(cfg), "intrinsics_source": rec.intrinsics_source})
+                         {"reconstruction": dataclasses.asdict(cfg), "intrinsics_source": rec.intrinsics_source})
     info = rec.info
     print(f"{len(rec.gaussians)} Gaussians from {info['inliers']} inlier matches; prior {info['prior']}; "
           f"intrinsics {rec.intrinsics_source} (f = {rec.K[0, 0]:.1f} px)")

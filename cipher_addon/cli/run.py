@@ -2,36 +2,25 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 from ..core.base import atomic
 from ..core.base.progress import ProgressBar
-from ..core.splats.reconstruct import ReconstructConfig
-from ..core.selection.pairs import METHODS, SelectionConfig
+from .options import add_config_arguments, config_from_args
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", type=Path, help="video file, image folder, or dataset folder from cipher synth")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--method", choices=METHODS, default="cipher", help="pair selection strategy")
-    parser.add_argument("--intrinsics", help="fx,fy,cx,cy in pixels (default: a dataset's own, else estimated)")
-    parser.add_argument("--refine-steps", type=int, default=ReconstructConfig.refine_steps)
-    parser.add_argument("--segmenter", help='your own segmenter instead of the shipped one: "command {image} {out}" '
-                                            "writing an (H, W, 9) .npy of class probabilities")
-    parser.add_argument("--no-semantics", action="store_true", help="no segmentation and no defect list")
+    add_config_arguments(parser, ("selection", "reconstruction", "dense", "run"))
     parser.add_argument("--overwrite", action="store_true")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..core.run.job import RunConfig, run as run_pipeline
-    from .reconstruct import parse_intrinsics
+    from ..core.run.job import run as run_pipeline
 
-    recon = dataclasses.replace(ReconstructConfig(), refine_steps=args.refine_steps,
-                                intrinsics=parse_intrinsics(args.intrinsics) if args.intrinsics else None)
-    cfg = RunConfig(selection=SelectionConfig(method=args.method), reconstruction=recon,
-                    semantics=not args.no_semantics, segmenter_command=args.segmenter)
+    cfg = config_from_args(args)
     result = run_pipeline(args.input, args.out, cfg, overwrite=args.overwrite,
                           progress=None if args.quiet else ProgressBar())
     m = result.metrics

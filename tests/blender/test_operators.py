@@ -324,7 +324,7 @@ def test_without_torch_the_reconstruction_skips_refinement_and_preview(pair_data
     settings(input_path=str(pair_dataset), recon_path=str(tmp_path), frame_a=0, frame_b=16, refine_steps=10)
     assert bpy.ops.cipher.reconstruct() == {"FINISHED"}
     info = json.loads((tmp_path / "reconstruction.json").read_text())
-    assert info["config"]["refine_steps"] == 0 and "torch" in info["skipped"] and "refine_loss" not in info
+    assert info["reconstruction"]["refine_steps"] == 0 and "torch" in info["skipped"] and "refine_loss" not in info
     assert not (tmp_path / "preview.png").exists() and (tmp_path / "gaussians.ply").is_file()
     assert "pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu" in capfd.readouterr().out
     assert [o.name for o in bpy.data.objects if o.get(imp.KIND_KEY) == "gaussians"] == ["gaussians"]

@@ -171,7 +171,7 @@ def test_cli_writes_json_plot_and_frames(videos, tmp_path):
     data = json.loads((tmp_path / "s.json").read_text())
     a, b = data["pair"]
     assert f"pair: {a} {b}" in result.stdout and " s and " in result.stdout
-    assert data["parameters"]["features"] == "orb" and data["thresholds"]["alpha"] > 1
+    assert data["selection"]["features"] == "orb" and data["thresholds"]["alpha"] > 1
     keys = {"a", "b", "flow", "beta", "theta", "matches", "inliers", "rejected", "score"}
     assert data["candidates"] and all(keys <= set(c) for c in data["candidates"])
     assert any(c["rejected"] for c in data["candidates"])

@@ -1,6 +1,7 @@
 """The whole job (``cipher run``): choose the pair, reconstruct it, measure it when ground truth exists, report.
 
 Output folder:
+- ``config.json``: the settings of the run (``run.config``: give it back with ``--config`` to repeat them);
 - ``selection.json`` (the choice, parameters, every candidate) and ``score_plot.png``;
 - ``frames/``: the two chosen frames as PNG. From a generated dataset's video the lens distortion is removed
   first, onto the dataset's pinhole camera (so the frames line up with the truth);
@@ -15,7 +16,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,22 +28,10 @@ from ..io.frames import open_source
 from ..base.progress import Progress
 from ..splats.folder import write_reconstruction
 from ..splats.reconstruct import ReconstructConfig, reconstruct
-from ..selection.pairs import SelectionConfig, select_pair
+from ..selection.pairs import select_pair
+from .config import RunConfig
 
-OUTPUTS = ("metrics.json", "report.html", "selection.json", "reconstruction")
-
-
-@dataclass
-class RunConfig:
-    selection: SelectionConfig = field(default_factory=SelectionConfig)
-    reconstruction: ReconstructConfig = field(default_factory=ReconstructConfig)
-    evaluate: bool = True
-    """measure against the ground truth when the input is a generated dataset"""
-    semantics: bool = True
-    """segment the two frames (the shipped segmenter, or ``segmenter_command``), carry class probabilities and
-    features into the Gaussians, list the defects (``defects.json``; ``run.semantic_step``)"""
-    segmenter_command: str | None = None
-    """your own segmenter, ``"command {image} {out}"`` (the contract in ``segmenter``); None: the shipped one"""
+OUTPUTS = ("config.json", "metrics.json", "report.html", "selection.json", "reconstruction")
 
 
 @dataclass
@@ -69,13 +58,13 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
         progress: Progress | None = None) -> RunResult:
     """Select, reconstruct, evaluate and report ``input_path`` (video, image folder or dataset) into ``out``."""
     cfg = config or RunConfig()
-    cfg.selection.validate()
-    cfg.reconstruction.validate()
+    cfg.validate()
     out = Path(out)
     if not overwrite and any((out / name).exists() for name in OUTPUTS):
         raise OutputExistsError(f"{out} already holds a run (use --overwrite to replace it)")
     timings = {}
     source = open_source(input_path)
+    atomic.write_json(out / "config.json", cfg.to_json())
     dataset = Path(input_path) if (Path(input_path) / "transforms.json").is_file() else None
     clock = time.perf_counter()
     selection = select_pair(source, cfg.selection, progress)
@@ -102,13 +91,13 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     sem = None
     if cfg.semantics:
         from .semantic_step import segment_frames
-        sem = segment_frames(rgb, cfg.segmenter_command, [out / n for n in names])
+        sem = segment_frames(rgb, cfg.segmenter, [out / n for n in names])
     clock = time.perf_counter()
     rec = reconstruct(rgb[0], rgb[1], recon_cfg, progress,
                       **({"features": sem.gaussian_features()} if sem is not None else {}))
     timings["reconstruction"] = time.perf_counter() - clock
     write_reconstruction(rec, out / "reconstruction", tuple(names), rgb,
-                         {"config": asdict(recon_cfg), "intrinsics_source": rec.intrinsics_source,
+                         {"reconstruction": asdict(recon_cfg), "intrinsics_source": rec.intrinsics_source,
                           "source": str(input_path), "source_frames": [a, b]})
 
     metrics = {"input": str(input_path), "pair": [a, b], "selection_score": selection.score,

@@ -28,6 +28,7 @@ import os
 import random
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -98,10 +99,12 @@ class SelectionConfig:
     seed: int = 0
     """Seed of the random baseline."""
 
+    CHOICES: ClassVar[dict[str, tuple[str, ...]]] = {"method": METHODS, "features": ("orb", "sift"),
+                                                     "flow": ("lk", "dis"), "thresholds": ("fixed", "auto")}
+    """The allowed values of the fields that take a name."""
+
     def validate(self) -> None:
-        choices = {"method": METHODS, "features": ("orb", "sift"), "flow": ("lk", "dis"),
-                   "thresholds": ("fixed", "auto")}
-        for name, allowed in choices.items():
+        for name, allowed in self.CHOICES.items():
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"select.{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         positive = ("analysis_width", "max_features", "min_features", "min_inliers", "window", "patience", "max_candidates",
@@ -156,7 +159,7 @@ class Selection:
     def to_dict(self) -> dict:
         return {"pair": list(self.pair), "method": self.method, "score": self.score, "times_s": list(self.times),
                 "frame_count": self.frame_count, "thresholds": self.thresholds,
-                "thresholds_mode": self.thresholds_mode, "parameters": self.config,
+                "thresholds_mode": self.thresholds_mode, "selection": self.config,
                 "skipped_frames": {str(k): v for k, v in self.skipped.items()}, "candidate_stride": self.stride,
                 "candidates": [c.to_dict() for c in self.candidates]}
 

@@ -50,7 +50,8 @@ FOCAL_BASIN_MAX = 1.5
 @dataclass
 class ReconstructConfig:
     intrinsics: tuple[float, float, float, float] | None = None
-    """fx, fy, cx, cy in pixels (pixel-centre convention); None: estimate"""
+    """fx, fy, cx, cy in pixels (pixel-centre convention); None: estimated from the matches (by cipher run on a
+    dataset: the dataset's own)"""
     max_features: int = 4000
     """SIFT features per frame"""
     pose_threshold_px: float = 1.0
