@@ -1,30 +1,27 @@
-"""Two-view reconstruction against the generator's truth and the real TUM pair; the CLI, its outputs, the
-external-backend contract and bad input."""
+"""Two-view reconstruction against the generator's truth: pose, depth and surface, the Gaussians, refinement
+and the focal length; the CLI, its outputs, the external-backend contract and bad input on a generated pair."""
 import json
 import shlex
 import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
 from cipher.cipher_addon.cli import main
-from cipher.cipher_addon.core.geometry import dense
 from cipher.cipher_addon.core.geometry.align import align_two_cameras
 from cipher.cipher_addon.core.base.conventions import RECON_C2W_A_GL, c2w_gl_to_w2c_cv
 from cipher.cipher_addon.core.io.gaussians_ply import read_gaussians
 from cipher.cipher_addon.core.evaluation.metrics import depth_metrics, geometry_metrics
 from cipher.cipher_addon.core.io.ply import read_points
 from cipher.cipher_addon.core.splats.reconstruct import FOCAL_BASIN_MAX, ReconstructConfig, reconstruct
-from cipher.cipher_addon.core.geometry.two_view import (ReconstructionError, direction_error_deg, estimate_focal,
-    match_features, relative_from_poses, rotation_error_deg)
+from cipher.cipher_addon.core.geometry.two_view import (direction_error_deg, estimate_focal, match_features,
+    relative_from_poses, rotation_error_deg)
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate
 
+from core_helpers import given
 from dataset_helpers import frame_truth, load
-
-TUM = Path(__file__).resolve().parents[3] / "shared" / "data" / "real" / "tum_fr1_xyz_pair"
 
 
 def _scene(tmp_path_factory, name, **overrides):
@@ -51,10 +48,6 @@ def box(tmp_path_factory):
     return _scene(tmp_path_factory, "box", frames=17, shape="box", seed=3)
 
 
-def _given(K):
-    return (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
-
-
 def _truth_pair(path, a, b):
     tf, _, _, K = load(path)
     frames = [tf["frames"][i] for i in (a, b)]
@@ -65,7 +58,7 @@ def _truth_pair(path, a, b):
 def dolly_rec(dolly):
     tf, frames, K, _ = _truth_pair(dolly, 0, 16)
     return reconstruct(dolly / frames[0]["file_path"], dolly / frames[1]["file_path"],
-                       ReconstructConfig(intrinsics=_given(K), refine_steps=0))
+                       ReconstructConfig(intrinsics=given(K), refine_steps=0))
 
 
 @pytest.mark.parametrize("scene, a, b", [("dolly", 0, 16), ("tilt", 0, 15), ("box", 0, 16)])
@@ -73,7 +66,8 @@ def test_pose_depth_and_surface_match_the_truth(scene, a, b, request):
     path = request.getfixturevalue(scene)
     tf, frames, K, c2w_true = _truth_pair(path, a, b)
     rec = request.getfixturevalue("dolly_rec") if scene == "dolly" else reconstruct(
-        path / frames[0]["file_path"], path / frames[1]["file_path"], ReconstructConfig(intrinsics=_given(K), refine_steps=0))
+        path / frames[0]["file_path"], path / frames[1]["file_path"],
+        ReconstructConfig(intrinsics=given(K), refine_steps=0))
     assert rec.info["pipe"]["shape"] == ("box" if scene == "box" else "cylinder")
     R_true, t_true = relative_from_poses(*[c2w_gl_to_w2c_cv(m) for m in c2w_true])
     R, t = relative_from_poses(*rec.w2c)
@@ -126,7 +120,7 @@ def _duplicates(rec):
 def test_refinement_lowers_the_photometric_loss(dolly):
     tf, frames, K, _ = _truth_pair(dolly, 0, 16)
     rec = reconstruct(dolly / frames[0]["file_path"], dolly / frames[1]["file_path"],
-                      ReconstructConfig(intrinsics=_given(K), refine_steps=4))
+                      ReconstructConfig(intrinsics=given(K), refine_steps=4))
     losses = rec.info["refine_loss"]
     assert len(losses) == 4 and losses[-1] < losses[0]
 
@@ -144,29 +138,9 @@ def test_focal_length_estimate(tilt, dolly):
         assert abs(rec.K[0, 0] / K[0, 0] - 1) < 0.1
 
 
-def _tum_pose(name):
-    tx, ty, tz, qx, qy, qz, qw = np.loadtxt(TUM / f"pose_{name}.txt")
-    q = np.array([qw, qx, qy, qz]) / np.linalg.norm([qw, qx, qy, qz])   # the file rounds to 4 decimals
-    w, x, y, z = q
-    c2w_cv = np.eye(4)
-    c2w_cv[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
-    c2w_cv[:3, 3] = [tx, ty, tz]
-    return np.linalg.inv(c2w_cv)
-
-
-def test_real_tum_pair_rotation_under_one_degree():
-    K = np.loadtxt(TUM / "kinect_params.txt")
-    rec = reconstruct(TUM / "img_prev.png", TUM / "img_curr.png", ReconstructConfig(intrinsics=_given(K), refine_steps=0))
-    R_true, _ = relative_from_poses(_tum_pose("prev"), _tum_pose("curr"))
-    R, _ = relative_from_poses(*rec.w2c)
-    assert rotation_error_deg(R, R_true) < 1.0
-
-
 def _pair_files(dolly):
     tf, frames, K, _ = _truth_pair(dolly, 0, 16)
-    return [str(dolly / f["file_path"]) for f in frames], ",".join(f"{v:.6f}" for v in _given(K))
+    return [str(dolly / f["file_path"]) for f in frames], ",".join(f"{v:.6f}" for v in given(K))
 
 
 def test_cli_writes_every_output(dolly, tmp_path, capsys):
@@ -243,67 +217,6 @@ def test_bad_input_is_a_clear_error(dolly, tmp_path, capsys):
         assert not out.exists() or not any(out.iterdir())
 
 
-def test_pipe_fit_recovers_a_known_cylinder():
-    rng = np.random.default_rng(0)
-    axis = np.array([0.1, -0.05, 1.0]) / np.linalg.norm([0.1, -0.05, 1.0])
-    e1 = np.cross(axis, [1.0, 0, 0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(axis, e1)
-    ang, along = rng.uniform(0, 2 * np.pi, 800), rng.uniform(0.5, 8, 800)
-    centre = np.array([0.2, -0.3, 0.0])
-    pts = centre + np.outer(along, axis) + 1.3 * (np.outer(np.cos(ang), e1) + np.outer(np.sin(ang), e2))
-    pts[:100] = rng.uniform(-1, 1, (100, 3)) + [0, 0, 3]                # outliers (a pole, debris)
-    pipe = dense.fit_pipe(pts, [np.array([0, 0, 1.0])])
-    assert abs(pipe.radius - 1.3) < 0.01 and abs(abs(pipe.direction @ axis) - 1) < 1e-4
-    # Its depth map: every pixel's point lies on the cylinder.
-    K = np.array([[200.0, 0, 79.5], [0, 200, 59.5], [0, 0, 1]])
-    depth = pipe.depth(K, (120, 160))
-    assert np.all(depth > 0)
-    X = dense.pixel_rays(K, (120, 160)) * depth[..., None]
-    rel = X - pipe.point
-    dist = np.linalg.norm(rel - (rel @ pipe.direction)[..., None] * pipe.direction, axis=-1)
-    np.testing.assert_allclose(dist, pipe.radius, rtol=1e-9)
-
-
-def test_box_fit_recovers_a_known_box_and_bounds_its_unseen_side():
-    rng = np.random.default_rng(1)
-    axis = np.array([0.05, 0.08, 1.0]) / np.linalg.norm([0.05, 0.08, 1.0])
-    roll = np.radians(6.0)                                             # the box's up, turned from the image's up
-    up0 = np.array([0.0, -1.0, 0.0]) - (np.array([0.0, -1.0, 0.0]) @ axis) * axis
-    up0 /= np.linalg.norm(up0)
-    across0 = np.cross(up0, axis)
-    across = np.cos(roll) * across0 + np.sin(roll) * up0
-    up = np.cross(axis, across)
-    centre, hw, hh = 0.3 * across - 0.2 * up, 1.4, 0.9                   # the camera is off the middle
-    along = rng.uniform(0.5, 9.0, 1500)
-    # Points on the wall at -across, the floor and the ceiling; none on the one at +across (too dark).
-    side = rng.integers(0, 3, 1500)
-    u = rng.uniform(-1, 1, 1500)
-    x = np.select([side == 0, side == 1, side == 2], [np.full(1500, -hw), u * hw, u * hw])
-    y = np.select([side == 0, side == 1, side == 2], [u * hh, np.full(1500, -hh), np.full(1500, hh)])
-    pts = centre + np.outer(along, axis) + np.outer(x, across) + np.outer(y, up)
-    pts[:60] = rng.uniform(-0.5, 0.5, (60, 3)) + [0, 0, 4]              # outliers (a pole, debris)
-    normals = np.select([(side == k)[:, None] for k in range(3)], [across, up, -up])
-    normals = normals + rng.normal(0, 0.05, normals.shape)             # as noisy as depth differences give
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    assert abs(abs(dense.axis_from_normals(normals, np.array([0, 0, 1.0])) @ axis) - 1) < 1e-3
-    box = dense.fit_box(pts, normals, np.array([0, 0, 1.0]))
-    assert abs(abs(box.direction @ axis) - 1) < 1e-4
-    assert abs(box.half_height - hh) < 0.01 and box.observed == (True, False, True, True)
-    assert np.linalg.norm(np.cross(box.direction, box.point - centre)) < 0.01 + abs(box.half_width - hw)
-    assert box.residual < 0.01 and box.inliers > 0.9
-    # Its depth map: a pixel with a depth lies on an observed side; pixels towards the unseen side get none.
-    K = np.array([[200.0, 0, 79.5], [0, 200, 59.5], [0, 0, 1]])
-    depth = box.depth(K, (120, 160))
-    X = dense.pixel_rays(K, (120, 160)) * depth[..., None]
-    rel = X - centre
-    on = np.minimum.reduce([np.abs(rel @ across + hw), np.abs(np.abs(rel @ up) - hh)])
-    seen = (depth > 0) & (depth < 9.0)                                    # as far along as the points reach
-    assert np.all(on[seen] < 0.02), np.sort(on[seen])[-5:]
-    unseen, seen_col = (-1, 0) if across[0] > 0 else (0, -1)           # image columns towards +across, -across
-    assert (depth[:, unseen] == 0).mean() > 0.5 and (depth[:, seen_col] > 0).all()
-
-
 def test_features_are_carried_into_the_gaussians_and_cancel_stops_the_work(dolly, tmp_path):
     from cipher.cipher_addon.core.base.errors import Cancelled
     from cipher.cipher_addon.core.io.gaussians_ply import write_gaussians
@@ -313,7 +226,7 @@ def test_features_are_carried_into_the_gaussians_and_cancel_stops_the_work(dolly
     # Feature of each pixel: its own coordinates and which frame it came from, so every Gaussian says where.
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float32)
     feats = [np.stack([uu, vv, np.full_like(uu, i)], -1) for i in (0, 1)]
-    rec = reconstruct(*paths, ReconstructConfig(intrinsics=_given(K), refine_steps=0), features=tuple(feats))
+    rec = reconstruct(*paths, ReconstructConfig(intrinsics=given(K), refine_steps=0), features=tuple(feats))
     g = rec.gaussians
     assert g.features.shape == (len(g), 3)
     from_a = g.features[:, 2] == 0
@@ -330,5 +243,5 @@ def test_features_are_carried_into_the_gaussians_and_cancel_stops_the_work(dolly
         return stage != "dense"
 
     with pytest.raises(Cancelled):
-        reconstruct(*paths, ReconstructConfig(intrinsics=_given(K)), progress=stop_at_dense)
+        reconstruct(*paths, ReconstructConfig(intrinsics=given(K)), progress=stop_at_dense)
     assert stages[-1] == "dense" and "gaussians" not in stages

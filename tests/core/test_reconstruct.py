@@ -1,0 +1,95 @@
+"""Two-view reconstruction without the generator: the real TUM pair against its recorded poses, and the pipe and
+box fits on shapes known exactly."""
+from pathlib import Path
+
+import numpy as np
+
+from cipher.cipher_addon.core.geometry import dense
+from cipher.cipher_addon.core.geometry.two_view import relative_from_poses, rotation_error_deg
+from cipher.cipher_addon.core.splats.reconstruct import ReconstructConfig, reconstruct
+
+from core_helpers import given
+
+TUM = Path(__file__).resolve().parents[3] / "shared" / "data" / "real" / "tum_fr1_xyz_pair"
+
+
+def _tum_pose(name):
+    tx, ty, tz, qx, qy, qz, qw = np.loadtxt(TUM / f"pose_{name}.txt")
+    q = np.array([qw, qx, qy, qz]) / np.linalg.norm([qw, qx, qy, qz])   # the file rounds to 4 decimals
+    w, x, y, z = q
+    c2w_cv = np.eye(4)
+    c2w_cv[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    c2w_cv[:3, 3] = [tx, ty, tz]
+    return np.linalg.inv(c2w_cv)
+
+
+def test_real_tum_pair_rotation_under_one_degree():
+    K = np.loadtxt(TUM / "kinect_params.txt")
+    rec = reconstruct(TUM / "img_prev.png", TUM / "img_curr.png",
+                      ReconstructConfig(intrinsics=given(K), refine_steps=0))
+    R_true, _ = relative_from_poses(_tum_pose("prev"), _tum_pose("curr"))
+    R, _ = relative_from_poses(*rec.w2c)
+    assert rotation_error_deg(R, R_true) < 1.0
+
+
+def test_pipe_fit_recovers_a_known_cylinder():
+    rng = np.random.default_rng(0)
+    axis = np.array([0.1, -0.05, 1.0]) / np.linalg.norm([0.1, -0.05, 1.0])
+    e1 = np.cross(axis, [1.0, 0, 0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    ang, along = rng.uniform(0, 2 * np.pi, 800), rng.uniform(0.5, 8, 800)
+    centre = np.array([0.2, -0.3, 0.0])
+    pts = centre + np.outer(along, axis) + 1.3 * (np.outer(np.cos(ang), e1) + np.outer(np.sin(ang), e2))
+    pts[:100] = rng.uniform(-1, 1, (100, 3)) + [0, 0, 3]                # outliers (a pole, debris)
+    pipe = dense.fit_pipe(pts, [np.array([0, 0, 1.0])])
+    assert abs(pipe.radius - 1.3) < 0.01 and abs(abs(pipe.direction @ axis) - 1) < 1e-4
+    # Its depth map: every pixel's point lies on the cylinder.
+    K = np.array([[200.0, 0, 79.5], [0, 200, 59.5], [0, 0, 1]])
+    depth = pipe.depth(K, (120, 160))
+    assert np.all(depth > 0)
+    X = dense.pixel_rays(K, (120, 160)) * depth[..., None]
+    rel = X - pipe.point
+    dist = np.linalg.norm(rel - (rel @ pipe.direction)[..., None] * pipe.direction, axis=-1)
+    np.testing.assert_allclose(dist, pipe.radius, rtol=1e-9)
+
+
+def test_box_fit_recovers_a_known_box_and_bounds_its_unseen_side():
+    rng = np.random.default_rng(1)
+    axis = np.array([0.05, 0.08, 1.0]) / np.linalg.norm([0.05, 0.08, 1.0])
+    roll = np.radians(6.0)                                             # the box's up, turned from the image's up
+    up0 = np.array([0.0, -1.0, 0.0]) - (np.array([0.0, -1.0, 0.0]) @ axis) * axis
+    up0 /= np.linalg.norm(up0)
+    across0 = np.cross(up0, axis)
+    across = np.cos(roll) * across0 + np.sin(roll) * up0
+    up = np.cross(axis, across)
+    centre, hw, hh = 0.3 * across - 0.2 * up, 1.4, 0.9                   # the camera is off the middle
+    along = rng.uniform(0.5, 9.0, 1500)
+    # Points on the wall at -across, the floor and the ceiling; none on the one at +across (too dark).
+    side = rng.integers(0, 3, 1500)
+    u = rng.uniform(-1, 1, 1500)
+    x = np.select([side == 0, side == 1, side == 2], [np.full(1500, -hw), u * hw, u * hw])
+    y = np.select([side == 0, side == 1, side == 2], [u * hh, np.full(1500, -hh), np.full(1500, hh)])
+    pts = centre + np.outer(along, axis) + np.outer(x, across) + np.outer(y, up)
+    pts[:60] = rng.uniform(-0.5, 0.5, (60, 3)) + [0, 0, 4]              # outliers (a pole, debris)
+    normals = np.select([(side == k)[:, None] for k in range(3)], [across, up, -up])
+    normals = normals + rng.normal(0, 0.05, normals.shape)             # as noisy as depth differences give
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    assert abs(abs(dense.axis_from_normals(normals, np.array([0, 0, 1.0])) @ axis) - 1) < 1e-3
+    box = dense.fit_box(pts, normals, np.array([0, 0, 1.0]))
+    assert abs(abs(box.direction @ axis) - 1) < 1e-4
+    assert abs(box.half_height - hh) < 0.01 and box.observed == (True, False, True, True)
+    assert np.linalg.norm(np.cross(box.direction, box.point - centre)) < 0.01 + abs(box.half_width - hw)
+    assert box.residual < 0.01 and box.inliers > 0.9
+    # Its depth map: a pixel with a depth lies on an observed side; pixels towards the unseen side get none.
+    K = np.array([[200.0, 0, 79.5], [0, 200, 59.5], [0, 0, 1]])
+    depth = box.depth(K, (120, 160))
+    X = dense.pixel_rays(K, (120, 160)) * depth[..., None]
+    rel = X - centre
+    on = np.minimum.reduce([np.abs(rel @ across + hw), np.abs(np.abs(rel @ up) - hh)])
+    seen = (depth > 0) & (depth < 9.0)                                    # as far along as the points reach
+    assert np.all(on[seen] < 0.02), np.sort(on[seen])[-5:]
+    unseen, seen_col = (-1, 0) if across[0] > 0 else (0, -1)           # image columns towards +across, -across
+    assert (depth[:, unseen] == 0).mean() > 0.5 and (depth[:, seen_col] > 0).all()
