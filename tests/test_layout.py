@@ -78,3 +78,56 @@ def test_every_core_module_sits_in_a_layer():
     stray = [p.name for p in core.glob("*.py") if p.name != "__init__.py"]
     layers = sorted(p.name for p in core.iterdir() if p.is_dir() and (p / "__init__.py").is_file())
     assert not stray and layers == sorted(CORE_LAYERS)
+
+
+TESTS = ROOT / "tests"
+NEEDS_BLENDER = ("cipher.synth", "cipher.experiments", "cipher.cipher_addon.blender", *sorted(BLENDER_ONLY))
+"""Modules that load Blender: the generator, the experiments (they use it), the add-on and Blender's own."""
+BLENDER_HELPERS = {"dataset_helpers", "blender_helpers"}
+"""Test helpers that need Blender (blender_helpers reads Blender's data, though it imports no bpy itself); any
+other helper in tests/ that imports one of NEEDS_BLENDER, or one of these, is found from its source."""
+
+
+def _absolute_imports(path: Path):
+    """(line, dotted name) of every absolute import in ``path`` (``from cipher import synth`` -> cipher.synth), and
+    of every ``importorskip`` or ``import_module`` of a constant name."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield node.lineno, a.name
+        elif isinstance(node, ast.ImportFrom) and not node.level:
+            for a in node.names:
+                yield node.lineno, f"{node.module}.{a.name}"
+        elif isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant):
+            name = node.func.attr if isinstance(node.func, ast.Attribute) else getattr(node.func, "id", "")
+            if name in ("importorskip", "import_module") and isinstance(node.args[0].value, str):
+                yield node.lineno, node.args[0].value
+
+
+def _loads_blender(name: str, helpers: set[str]) -> bool:
+    """Whether importing the dotted ``name`` loads Blender: one of NEEDS_BLENDER or inside one, or a helper."""
+    return name.split(".")[0] in helpers or any(name == m or name.startswith(m + ".") for m in NEEDS_BLENDER)
+
+
+def _blender_helpers() -> set[str]:
+    """BLENDER_HELPERS and every helper module in tests/ that imports Blender, directly or through another."""
+    sources = {p.stem: p for p in TESTS.glob("*.py") if not p.stem.startswith("test_") and p.stem != "conftest"}
+    found = set(BLENDER_HELPERS)
+    while True:
+        more = {stem for stem, p in sources.items() if stem not in found
+                and any(_loads_blender(name, found) for _, name in _absolute_imports(p))}
+        if not more:
+            return found
+        found |= more
+
+
+def test_core_tests_need_neither_blender_nor_the_generator():
+    """tests/core/ (and the conftest.py above it) imports no generator, no Blender module and no test helper that
+    does: the core's tests run without bpy; what needs the generator's truth lives in tests/generated/."""
+    helpers = _blender_helpers()
+    wrong = []
+    for path in [TESTS / "conftest.py", *sorted((TESTS / "core").rglob("*.py"))]:
+        for line, name in _absolute_imports(path):
+            if _loads_blender(name, helpers):
+                wrong.append(f"{path.relative_to(ROOT)}:{line} imports {name}")
+    assert not wrong, "\n".join(wrong)
