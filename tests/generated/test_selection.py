@@ -63,14 +63,45 @@ def test_the_chosen_pair_has_a_real_baseline_and_shared_view(videos, path):
     assert selection.score is not None and selection.thresholds_mode == "fixed"
 
 
-@pytest.mark.parametrize("options", [dict(features="sift"), dict(flow="dis")])
-def test_sift_and_dense_flow_options_choose_a_real_baseline_too(videos, options):
+@pytest.fixture(scope="module")
+def dolly_orb_lk(videos):
+    """The default selection (ORB features, Lucas-Kanade flow) on the dolly culvert, to compare the options with."""
+    return select_pair(open_source(videos["dolly"]))
+
+
+def _rank_correlation(x, y) -> float:
+    """Spearman's rank correlation of two samples without ties."""
+    return float(np.corrcoef(np.argsort(np.argsort(x)), np.argsort(np.argsort(y)))[0, 1])
+
+
+@pytest.mark.parametrize("options, measure", [(dict(features="sift"), "beta"), (dict(flow="dis"), "flow")])
+def test_sift_and_dense_flow_options_choose_a_real_baseline_too(videos, dolly_orb_lk, options, measure):
+    """Each option changes what it should and still measures the true motion: SIFT finds other matches than ORB
+    whose baseline beta agrees with ORB's; DIS changes the flow and nothing else. What each one measures (beta from
+    SIFT's inliers, the dense flow) ranks the candidate pairs as their true camera baselines do, and the pair it
+    picks passes the fixed thresholds."""
     selection = select_pair(open_source(videos["dolly"]), SelectionConfig(**options))
     a, b = selection.pair
     tf, _, _, _ = load(videos["dolly"])
     centres = np.array([f["transform_matrix"] for f in tf["frames"]])[:, :3, 3]
     assert np.linalg.norm(centres[b] - centres[a]) > 0.1
-    assert selection.config["features"] == options.get("features", "orb")
+    assert selection.thresholds_mode == "fixed"
+    orb_lk = {(c.a, c.b): c for c in dolly_orb_lk.candidates}
+    common = [(c, orb_lk[c.a, c.b]) for c in selection.candidates if (c.a, c.b) in orb_lk]
+    if "features" in options:
+        assert np.mean([c.matches != d.matches for c, d in common]) > 0.9       # other features, other matches
+        ratio = [c.beta / d.beta for c, d in common if c.beta is not None and d.beta is not None]
+        assert len(ratio) > 50 and abs(np.median(ratio) - 1) < 0.1, np.median(ratio)  # the same image motion
+    else:
+        assert len(common) == len(orb_lk) == len(selection.candidates)
+        fields = ("matches", "inliers", "beta", "theta", "parallax", "parallax_ratio")
+        assert all(getattr(c, f) == getattr(d, f) for c, d in common for f in fields)
+        flows = [(c.flow, d.flow) for c, d in common if c.flow is not None]
+        assert len(flows) > 50 and all(f != g for f, g in flows)
+    measured = [c for c in selection.candidates if getattr(c, measure) is not None]
+    truth = [np.linalg.norm(centres[c.b] - centres[c.a]) for c in measured]
+    # Measured on this culvert: SIFT's beta 0.98 (ORB's 0.94), the dense flow 0.96 (Lucas-Kanade's 0.84).
+    assert _rank_correlation([getattr(c, measure) for c in measured], truth) > 0.9
 
 
 def test_a_pure_rotation_is_refused(videos):
