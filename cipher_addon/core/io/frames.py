@@ -1,6 +1,7 @@
 """Reading inspection footage: a video file, a folder of images, or a dataset made by ``cipher synth``.
 
-Frames are decoded once, in order, and handed out as uint8 RGB (H, W, 3) arrays with their 0-based index.
+Frames are decoded once, in order, and handed out as uint8 RGB (H, W, 3) arrays with their 0-based index;
+``FrameSource.read`` picks a few of them.
 """
 from __future__ import annotations
 
@@ -16,6 +17,17 @@ from ..base.errors import InputError
 
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv"}
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
+
+
+def is_dataset(path: str | Path) -> bool:
+    """Whether ``path`` is a dataset folder (it holds a ``transforms.json``)."""
+    path = Path(path)
+    return path.is_dir() and (path / "transforms.json").is_file()
+
+
+def frame_name(index: int) -> str:
+    """A dataset's file name of frame ``index`` (0-based) in its ``images/``: ``frame_00012.png``."""
+    return f"frame_{index:05d}.png"
 
 
 def natural_key(name: str):
@@ -62,23 +74,47 @@ class FrameSource:
             return
         shape = None
         for index, path in enumerate(self.images):
-            bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-            if bgr is None:
-                raise InputError(f"{path}: cannot read the image (missing, corrupt or not an image)")
+            bgr = _read_bgr(path)
             if shape is not None and bgr.shape != shape:
                 raise InputError(f"{path}: size {bgr.shape[1]}x{bgr.shape[0]} differs from the first frame's "
                                  f"{shape[1]}x{shape[0]}")
             shape = bgr.shape
             yield index, convert(bgr)
 
+    def read(self, indices) -> dict[int, np.ndarray]:
+        """{index: (H, W, 3) uint8 RGB} of the frames ``indices`` (0-based): only those images of an image list
+        are read, a video is decoded up to the last one. ``InputError`` for a frame past the end."""
+        wanted = sorted({int(i) for i in indices})
+        if not wanted:
+            return {}
+        if self.images is not None:
+            if wanted[-1] >= len(self.images):
+                raise InputError(f"{self.path}: frame {wanted[-1]} is past the last frame ({len(self.images) - 1})")
+            return {i: np.ascontiguousarray(_read_bgr(self.images[i])[..., ::-1]) for i in wanted}
+        out, frames = {}, self.frames()
+        try:
+            for index, rgb in frames:
+                if index in wanted:
+                    out[index] = rgb
+                if index >= wanted[-1]:
+                    break
+        finally:
+            frames.close()
+        missing = [i for i in wanted if i not in out]
+        if missing:
+            raise InputError(f"{self.path}: frame {missing[0]} is past the last frame")
+        return out
+
     def frame_time(self, index: int) -> float | None:
         """Seconds from the start of the video, when the frame rate is known."""
         return index / self.fps if self.fps else None
 
 
-def open_source(path: str | Path) -> FrameSource:
+def open_source(path: str | Path, prefer_images: bool = False) -> FrameSource:
     """A video file, an image folder (natural sort by name) or a ``cipher synth`` dataset folder (its
-    ``video.mp4``, else its ``images/``) -> ``FrameSource``. Raises ``InputError`` naming the problem."""
+    ``video.mp4``, else its ``images/``) -> ``FrameSource``. With ``prefer_images`` a dataset gives its
+    ``images/`` when it has them: the exact pinhole frames of its ``transforms.json``, pixel-aligned with its
+    truth, rather than its lens-distorted, compressed video. Raises ``InputError`` naming the problem."""
     import cv2
 
     path = Path(path)
@@ -94,16 +130,17 @@ def open_source(path: str | Path) -> FrameSource:
         count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) or None
         cap.release()
         return FrameSource(path, video=path, fps=fps if fps and fps < 1000 else None, count=count)
-    if (path / "transforms.json").exists():
+    if is_dataset(path):
         fps = None
         try:
             fps = json.loads((path / "transforms.json").read_text()).get("fps")
-        except (OSError, json.JSONDecodeError):
+        except (OSError, ValueError):
             pass
-        if (path / "video.mp4").exists():
+        has_images = (path / "images").is_dir()
+        if (path / "video.mp4").exists() and not (prefer_images and has_images):
             video = open_source(path / "video.mp4")
             return FrameSource(path, video=video.video, fps=fps or video.fps, count=video.count)
-        if (path / "images").is_dir():
+        if has_images:
             images = _images_in(path / "images")
             return FrameSource(path, images=images, fps=fps, count=len(images))
     images = _images_in(path)
@@ -116,3 +153,13 @@ def _images_in(folder: Path) -> list[Path]:
     if not images:
         raise InputError(f"{folder}: no images ({', '.join(sorted(IMAGE_SUFFIXES))}) in the folder")
     return images
+
+
+def _read_bgr(path: Path) -> np.ndarray:
+    """(H, W, 3) uint8 BGR of an image file; ``InputError`` when it cannot be read."""
+    import cv2
+
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise InputError(f"{path}: cannot read the image (missing, corrupt or not an image)")
+    return bgr
