@@ -58,13 +58,15 @@ def describe(error: BaseException) -> str:
 
 # ------------------------------------------------------------------------------------------------ jobs
 class Job:
-    """Common interface: ``start()``, ``finished``, ``progress`` (stage, done, total) or None, ``cancel()``,
-    ``outcome`` (once finished) and ``run()`` (the blocking variant: start, wait, outcome)."""
+    """Common interface: ``start()``, ``finished``, ``progress`` (stage, done, total) or None, ``reported``,
+    ``cancel()``, ``outcome`` (once finished) and ``run()`` (the blocking variant: start, wait, outcome)."""
     label = "CIPHER"
 
     def __init__(self, label: str | None = None):
         self.label = label or self.label
         self.progress: tuple[str, int, int] | None = None
+        self.reported = threading.Event()
+        """Set at the first progress report, or when the work ended without one (a wait on it always returns)."""
         self.cancel_requested = False
         self.outcome: Outcome | None = None
         self.echo: Callable | None = None
@@ -88,6 +90,7 @@ class Job:
 
     def _report(self, stage: str, done: int, total: int) -> None:
         self.progress = (str(stage), int(done), int(total))
+        self.reported.set()
         if self.echo is not None:
             self.echo(stage, done, total)
 
@@ -115,6 +118,8 @@ class ThreadJob(Job):
             self.outcome = Outcome(FAILED, message=describe(e))
         else:  # asked to stop but finished all the same: still nothing is applied
             self.outcome = Outcome(CANCELLED, message="Cancelled") if self._cancel.is_set() else Outcome(DONE, value)
+        finally:
+            self.reported.set()
 
     def start(self) -> "ThreadJob":
         self._thread = threading.Thread(target=self._target, name=f"cipher-{self.label}", daemon=True)
@@ -188,6 +193,7 @@ class ProcessJob(Job):
         except OSError as e:
             self.outcome = Outcome(FAILED, message=f"cannot start {self.argv[0]}: {e.strerror or e}")
             self._exited(-1)
+            self.reported.set()
             return self
         self._reader = threading.Thread(target=self._read, name=f"cipher-{self.label}-stderr", daemon=True)
         self._reader.start()
@@ -207,6 +213,7 @@ class ProcessJob(Job):
         if pending:
             self._line(pending.decode("utf-8", "replace"))
         stream.close()
+        self.reported.set()  # the child closed its stderr: it ended, or will report nothing more
 
     def _line(self, line: str) -> None:
         state = parse_progress(line)

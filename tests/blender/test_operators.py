@@ -1,5 +1,7 @@
 """The add-on's generator and pipeline operators, and the job runner behind them (headless bpy)."""
 import json
+import os
+import signal
 import subprocess
 import sys
 import threading
@@ -421,14 +423,11 @@ def _until_cancelled(started):
 
 def test_a_thread_job_cancelled_through_its_progress_callback_changes_nothing():
     before = scene_counts()
-    started = threading.Event()
-    job = jobs.ThreadJob(_until_cancelled(started), label="Test").start()
-    assert started.wait(5)
-    while job.progress is None:
-        time.sleep(0.01)
+    job = jobs.ThreadJob(_until_cancelled(threading.Event()), label="Test").start()
+    job.reported.wait()
     assert job.progress[0] == "waiting" and not job.finished
     job.cancel()
-    outcome = job.wait(10)
+    outcome = job.wait()
     assert outcome.status == jobs.CANCELLED and outcome.message == "Cancelled" and job.finished
     assert job.progress_callback("waiting", 1, 2) is False
     assert scene_counts() == before
@@ -468,12 +467,20 @@ def test_a_process_job_parses_progress_and_reports_the_error_line():
 
 
 def test_a_cancelled_process_job_is_terminated():
-    cleaned = []
-    job = jobs.ProcessJob([sys.executable, "-c", "import time; time.sleep(60)"], on_exit=cleaned.append).start()
-    time.sleep(0.2)
+    exits = []
+    script = ("import os, sys, time\n"
+              "sys.stderr.write(f'pid {os.getpid()}\\n')\n"
+              "sys.stderr.write('waiting [#   ] 1/4\\n'); sys.stderr.flush()\n"
+              "time.sleep(3600)\n")
+    job = jobs.ProcessJob([sys.executable, "-c", script], on_exit=exits.append).start()
+    job.reported.wait()  # the child runs: it has reported progress (or ended, which the next line catches)
+    assert job.progress == ("waiting", 1, 4) and not job.finished
     job.cancel()
-    start = time.monotonic()
-    assert job.wait(10).status == jobs.CANCELLED and time.monotonic() - start < 5 and len(cleaned) == 1
+    assert job.wait() == jobs.Outcome(jobs.CANCELLED, message="Cancelled")
+    assert exits == [-signal.SIGTERM]  # the cancel's signal ended it, and its exit was collected once
+    pid = int(job.lines[0].split()[1])
+    with pytest.raises(ProcessLookupError):  # no such process any more
+        os.kill(pid, 0)
 
 
 # The modal path (a UI session), driven with stand-ins for Blender's window manager, workspace and events.
