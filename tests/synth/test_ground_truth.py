@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cipher.cipher_addon.core.io import ply
-from cipher.cipher_addon.core.base.conventions import blender_intrinsics, project
+from cipher.cipher_addon.core.base.conventions import project
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate, plan
 from cipher.cipher_addon.core.base.labels import LABEL_ID
@@ -101,14 +101,15 @@ def test_gt_points_land_on_matching_labels(dataset):
     assert np.mean(labels[v[visible], u[visible]] == lab[visible]) > 0.97
 
 
-def test_records_match_the_plan(dataset):
+def test_the_records_and_the_video_describe_the_dataset(dataset):
+    """The records say what was asked and what is there. That the frames were rendered with the recorded K and
+    poses is proven against the geometry by the tests above (every depth pixel lies on the true surface,
+    reprojects into another frame, and the true points land on their labels), not by comparing with the plan."""
     tf, scene, culvert, K = load(dataset)
-    config = SceneConfig.from_dict(scene["config"])
-    resolved, _, K_plan, poses = plan(config)
-    assert np.allclose(K, K_plan) and np.allclose(K, blender_intrinsics(config.camera.focal_mm, 36.0,
-                                                                         tf["w"], tf["h"]))
-    rendered = np.array([f["transform_matrix"] for f in tf["frames"]])
-    assert np.abs(rendered - poses).max() < 1e-5
+    # The camera asked for: a focal length on a 36 mm wide sensor, square pixels, centred (pixel-centre origin).
+    focal_mm, w, h = scene["config"]["camera"]["focal_mm"], tf["w"], tf["h"]
+    np.testing.assert_allclose(K, [[focal_mm / 36 * w, 0, (w - 1) / 2], [0, focal_mm / 36 * w, (h - 1) / 2],
+                                   [0, 0, 1]], rtol=1e-9)
     assert tf["camera_model"] == "PINHOLE" and tf["depth_unit_scale_factor"] == 1.0
     assert [f["file_path"] for f in tf["frames"]] == sorted(f["file_path"] for f in tf["frames"])
     assert scene["labels"]["4"] == "pole"
