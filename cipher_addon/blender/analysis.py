@@ -20,7 +20,7 @@ mode and from Python) and applies the result to the scene on the main thread.
   density or opacity threshold works) and a ``CIPHER Distance`` modifier that colours it by distance (0 to
   ``distance_max``; toggle the modifier to see the colours again); its cameras move with the Sim(3); the true
   cameras of frames A and B are added (collection ``CIPHER Compare``), and the metrics are stored in
-  ``metrics_json`` for the panel.
+  ``metrics_json`` for the panel. The colours: ``distance_colours``.
 """
 from __future__ import annotations
 
@@ -36,22 +36,15 @@ import numpy as np
 from ..core.base import atomic
 from ..core.base.errors import ConfigError, InputError
 from . import import_gaussians as imp
-from .generate import abspath
+from .distance_colours import colour_by_distance
 from .jobs import JobOperator, ThreadJob
+from .settings import abspath
 
 IMAGE_KIND = "cipher_frame"
 """Custom property on the images ``select_pair`` loads: 'A' or 'B'."""
 COMPARE_COLLECTION = "CIPHER Compare"
 COMPARE_KEY = "cipher_compare"
 """Custom property on what ``compare_ground_truth`` made (true cameras): the reconstruction folder."""
-DISTANCE_ATTRIBUTE = "distance"
-DISTANCE_MODIFIER = "CIPHER Distance"
-DISTANCE_MATERIAL = "CIPHER Distance"
-DISTANCE_GROUP = "CIPHER Distance"
-DISTANCE_TAG = "distance-colours/1"
-DISTANCE_COLOURS = ((0.0, (0.05, 0.05, 0.6)), (0.25, (0.0, 0.5, 1.0)), (0.5, (0.1, 0.9, 0.2)),
-                    (0.75, (1.0, 0.8, 0.0)), (1.0, (0.9, 0.05, 0.02)))
-"""The colour scale (linear RGB), blue (on the surface) to red (``distance_max`` and beyond)."""
 TORCH_INSTALL = "{python} -m pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu"
 METRICS_SHOWN = ("psnr", "ssim", "lpips", "depth_abs_rel", "rotation_error_deg", "translation_error_deg",
                  "camera_b_position_error_m", "chamfer", "accuracy", "completeness", "fscore", "scale")
@@ -327,98 +320,12 @@ def _ground_truth(s) -> Path:
     return path
 
 
-def distance_material() -> bpy.types.Material:
-    """The material that colours Gaussians by their ``distance`` attribute (shared; made once per file)."""
-    for mat in bpy.data.materials:
-        if mat.get(imp.TAG_KEY) == DISTANCE_TAG:
-            return mat
-    mat = bpy.data.materials.new(DISTANCE_MATERIAL)
-    mat[imp.TAG_KEY] = DISTANCE_TAG
-    if mat.node_tree is None:  # Blender 4.x
-        mat.use_nodes = True
-    nodes, links = mat.node_tree.nodes, mat.node_tree.links
-    nodes.clear()
-    # Ellipsoids read the instancer's attribute, the point cloud its own: a missing one reads 0.
-    inst = nodes.new("ShaderNodeAttribute")
-    inst.attribute_type, inst.attribute_name = "INSTANCER", DISTANCE_ATTRIBUTE
-    geom = nodes.new("ShaderNodeAttribute")
-    geom.attribute_type, geom.attribute_name = "GEOMETRY", DISTANCE_ATTRIBUTE
-    both = nodes.new("ShaderNodeMath")
-    both.operation = "MAXIMUM"
-    scale = nodes.new("ShaderNodeMapRange")
-    scale.name = scale.label = "Distance Range"
-    scale.clamp = True
-    scale.inputs["From Min"].default_value = 0.0
-    scale.inputs["From Max"].default_value = 0.05
-    ramp = nodes.new("ShaderNodeValToRGB")
-    ramp.name = ramp.label = "Distance Colours"
-    elements = ramp.color_ramp.elements
-    for k, (pos, colour) in enumerate(DISTANCE_COLOURS):
-        e = elements[k] if k < len(elements) else elements.new(pos)
-        e.position, e.color = pos, (*colour, 1.0)
-    emit = nodes.new("ShaderNodeEmission")
-    out = nodes.new("ShaderNodeOutputMaterial")
-    links.new(inst.outputs["Fac"], both.inputs[0])
-    links.new(geom.outputs["Fac"], both.inputs[1])
-    links.new(both.outputs["Value"], scale.inputs["Value"])
-    links.new(scale.outputs["Result"], ramp.inputs["Fac"])
-    links.new(ramp.outputs["Color"], emit.inputs["Color"])
-    links.new(emit.outputs["Emission"], out.inputs["Surface"])
-    for x, node in enumerate((inst, both, scale, ramp, emit, out)):
-        node.location = (-900 + 250 * x, 0)
-    geom.location = (-900, -200)
-    return mat
-
-
-def distance_ramp():
-    """The colour ramp node of the distance material (for the panel's legend), or None."""
-    for mat in bpy.data.materials:
-        if mat.get(imp.TAG_KEY) == DISTANCE_TAG and mat.node_tree is not None:
-            return mat.node_tree.nodes.get("Distance Colours")
-    return None
-
-
-def update_distance_range(top: float) -> None:
-    """Set the top of the colour scale (metres) in the distance material."""
-    for mat in bpy.data.materials:
-        if mat.get(imp.TAG_KEY) == DISTANCE_TAG and mat.node_tree is not None:
-            node = mat.node_tree.nodes.get("Distance Range")
-            if node is not None:
-                node.inputs["From Max"].default_value = float(top)
-
-
-def distance_node_group() -> bpy.types.NodeTree:
-    """Geometry Nodes: the displayed Gaussians (instances or points) with the distance material."""
-    for ng in bpy.data.node_groups:
-        if ng.get(imp.TAG_KEY) == DISTANCE_TAG:
-            return ng
-    ng = bpy.data.node_groups.new(DISTANCE_GROUP, "GeometryNodeTree")
-    ng[imp.TAG_KEY] = DISTANCE_TAG
-    ng.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-    ng.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
-    gin, gout = ng.nodes.new("NodeGroupInput"), ng.nodes.new("NodeGroupOutput")
-    setmat = ng.nodes.new("GeometryNodeSetMaterial")
-    setmat.inputs["Material"].default_value = distance_material()
-    ng.links.new(gin.outputs["Geometry"], setmat.inputs["Geometry"])
-    ng.links.new(setmat.outputs["Geometry"], gout.inputs["Geometry"])
-    gin.location, setmat.location, gout.location = (-300, 0), (0, 0), (300, 0)
-    return ng
-
-
 def _find_gaussians(ply: Path):
     source = str(ply)
     for ob in bpy.data.objects:
         if ob.get(imp.SOURCE_KEY) == source and ob.get(imp.KIND_KEY) == "gaussians":
             return ob
     return None
-
-
-def _set_attribute(mesh, name: str, values: np.ndarray) -> None:
-    old = mesh.attributes.get(name)
-    if old is not None:
-        mesh.attributes.remove(old)
-    attr = mesh.attributes.new(name, "FLOAT", "POINT")
-    attr.data.foreach_set("value", np.ascontiguousarray(values, np.float32))
 
 
 def _camera_object(name: str, frame, collection, tag: str):
@@ -507,12 +414,7 @@ class CIPHER_OT_compare_ground_truth(JobOperator, bpy.types.Operator):
         index = imported_indices(positions.reshape(-1, 3), result.means)  # checked before anything changes
 
         ob.matrix_world = Matrix(ev.sim3.matrix().tolist())
-        _set_attribute(ob.data, DISTANCE_ATTRIBUTE, np.nan_to_num(errors[index], nan=1e9, posinf=1e9))
-        ob.data.update()
-        modifier = ob.modifiers.get(DISTANCE_MODIFIER) or ob.modifiers.new(DISTANCE_MODIFIER, "NODES")
-        modifier.node_group = distance_node_group()
-        modifier.show_viewport = modifier.show_render = True
-        update_distance_range(s.distance_max)
+        colour_by_distance(ob, errors[index], s.distance_max)
 
         by_name = {c.name: c for c in result.recon_cameras}
         for cam in [c for c in bpy.data.objects if c.get(imp.SOURCE_KEY) == str(ply)

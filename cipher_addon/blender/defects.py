@@ -32,6 +32,7 @@ from bpy.props import (CollectionProperty, FloatProperty, FloatVectorProperty, I
 from ..core.base.errors import InputError
 from . import import_gaussians as imp
 from .registration import with_scene_property
+from .settings import abspath
 
 DEFECTS_JSON = "defects.json"
 GAUSSIANS_PLY = "gaussians.ply"
@@ -223,8 +224,6 @@ class CIPHER_OT_load_defects(bpy.types.Operator):
                                        "defects.json is looked for there and in its parent")
 
     def execute(self, context):
-        from .generate import abspath
-
         text = self.folder or getattr(getattr(context.scene, "cipher", None), "recon_path", "")
         folder = abspath(text)
         if folder is None:

@@ -1,9 +1,7 @@
-"""The generator in Blender: the add-on's settings (``scene.cipher``), a culvert built into the current scene, and
-a dataset rendered exactly as ``cipher synth`` renders it.
+"""The generator in Blender: a culvert built into the current scene from the settings (``scene.cipher``), and a
+dataset rendered exactly as ``cipher synth`` renders it.
 
-- ``CIPHER_PG_settings`` (``scene.cipher``): the generator's main parameters, the paths of the pipeline and the
-  results the pipeline's operators store (chosen pair, metrics). Defaults are ``SceneConfig``'s; a size of 0
-  and a count of -1 mean "drawn from the seed", as ``None`` does in the config.
+- ``scene_config``: the settings' generator parameters as a ``SceneConfig``.
 - ``CIPHER_OT_generate_culvert`` (``cipher.generate_culvert``): the culvert's meshes, lights and camera in a
   collection of their own (``CIPHER Culvert``) in the current scene, built by ``synth.blender_scene`` (the same
   builders as the dataset's renders); the camera is keyframed along the trajectory, one key a frame: dataset
@@ -37,12 +35,10 @@ from pathlib import Path
 
 import bpy
 import numpy as np
-from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
-                       StringProperty)
 
 from ..core.base.errors import ConfigError
 from .jobs import JobOperator, ProcessJob
-from .registration import with_scene_property
+from .settings import CIPHER_PG_settings, abspath
 
 COLLECTION = "CIPHER Culvert"
 GENERATED_KEY = "cipher_generated"
@@ -55,94 +51,6 @@ DEGRADE_PRESETS = ("clean", "realistic", "harsh")
 """``synth.degrade.PRESETS`` (not imported here: it pulls in OpenCV, which registration must not)."""
 _ID_COLLECTIONS = ("objects", "meshes", "materials", "cameras", "lights", "actions", "node_groups", "images",
                    "textures", "worlds", "curves", "collections")
-
-
-def _distance_range_changed(self, context):
-    from .analysis import update_distance_range
-
-    update_distance_range(self.distance_max)
-
-
-# ------------------------------------------------------------------------------------------------ settings
-class CIPHER_PG_settings(bpy.types.PropertyGroup):
-    """CIPHER's settings and results, per scene (``scene.cipher``)."""
-
-    # -- generator (defaults: synth.config.SceneConfig)
-    shape: EnumProperty(name="Shape", default="circular", description="Cross-section of the culvert",
-                        items=(("circular", "Circular", "A round pipe"), ("box", "Box", "A box culvert")))
-    diameter: FloatProperty(name="Diameter", default=0.0, min=0.0, max=5.0, unit="LENGTH",
-                            description="Inner diameter of a circular culvert, m (0: drawn from the seed, 0.9-2.4)")
-    width: FloatProperty(name="Width", default=0.0, min=0.0, max=6.0, unit="LENGTH",
-                         description="Inner width of a box culvert, m (0: drawn from the seed, 1.2-3.0)")
-    height: FloatProperty(name="Height", default=0.0, min=0.0, max=5.0, unit="LENGTH",
-                          description="Inner height of a box culvert, m (0: drawn from the seed, 0.9-2.4)")
-    length: FloatProperty(name="Length", default=24.0, min=2.0, max=200.0, unit="LENGTH",
-                          description="Length along the axis, m")
-    corrosion_patches: IntProperty(name="Corrosion Patches", default=-1, min=-1, max=50,
-                                   description="Number of corrosion patches (-1: drawn from the seed, 1-3)")
-    poles: IntProperty(name="Poles", default=-1, min=-1, max=50,
-                       description="Number of poles through the wall (-1: drawn from the seed, 1-2)")
-    lamp_power: FloatProperty(name="Lamp Power", default=40.0, min=0.0, max=1e5, unit="POWER",
-                              description="Headlamp power, W")
-    uneven: FloatProperty(name="Uneven Lighting", default=0.0, min=0.0, max=1.0, subtype="FACTOR",
-                          description="Lamp aimed off-axis plus a weaker second lamp")
-    extra_lights: IntProperty(name="Extra Lights", default=0, min=0, max=100,
-                              description="Dim point lights hung along the culvert")
-    trajectory: EnumProperty(name="Trajectory", default="dolly", description="Camera path",
-                             items=(("dolly", "Dolly", "Straight ahead along the axis"),
-                                    ("pan", "Pan", "A horizontal sweep while creeping forward"),
-                                    ("tilt", "Tilt", "Turns toward the first defect ahead")))
-    frames: IntProperty(name="Frames", default=60, min=1, max=100000, description="Number of frames")
-    fps: FloatProperty(name="FPS", default=10.0, min=0.1, max=240.0, description="Frames per second")
-    resolution_x: IntProperty(name="Resolution X", default=256, min=16, max=8192, subtype="PIXEL",
-                              description="Image width (landscape)")
-    resolution_y: IntProperty(name="Resolution Y", default=144, min=16, max=8192, subtype="PIXEL",
-                              description="Image height")
-    seed: IntProperty(name="Seed", default=0, min=0, max=2**31 - 1,
-                      description="The same seed and settings give the same scene, poses and pixels")
-    engine: EnumProperty(name="Engine", default="cycles", description="Renderer of the dataset",
-                         items=(("cycles", "Cycles", "Path traced on the CPU"),
-                                ("workbench", "Workbench", "Fast: only the truth is rendered and the picture "
-                                                           "is shaded from it")))
-    degrade: EnumProperty(name="Camera", default="realistic", description="Camera realism preset",
-                          items=(("clean", "Clean", "A perfect camera (auto exposure only)"),
-                                 ("realistic", "Realistic", "A consumer inspection camera"),
-                                 ("harsh", "Harsh", "An old CCTV sewer crawler")))
-
-    # -- paths
-    dataset_path: StringProperty(name="Dataset Folder", subtype="DIR_PATH", default="",
-                                 description="Folder the rendered dataset is written to")
-    overwrite: BoolProperty(name="Overwrite", default=False,
-                            description="Replace a dataset of other settings in the folder (same settings resume)")
-    input_path: StringProperty(name="Input", subtype="FILE_PATH", default="",
-                               description="Video file, image folder or CIPHER dataset folder to select frames from")
-    recon_path: StringProperty(name="Reconstruction Folder", subtype="DIR_PATH", default="",
-                               description="Folder the reconstruction is written to (its files are replaced)")
-    compare_path: StringProperty(name="Ground Truth", subtype="DIR_PATH", default="",
-                                 description="Dataset to compare the reconstruction with (empty: the input, "
-                                             "when it is a dataset)")
-
-    # -- selection and reconstruction
-    selection_method: EnumProperty(name="Method", default="cipher", description="How the pair is chosen",
-                                   items=(("cipher", "Informative", "The informative pair (CIPHER)"),
-                                          ("random", "Random", "A seeded random pair"),
-                                          ("first-last", "First and Last", "The first and the last usable frame"),
-                                          ("q1-q3", "Quartiles", "The usable frames at the first and third quartile")))
-    frame_a: IntProperty(name="Frame A", default=0, min=0, description="First frame of the pair (0-based)")
-    frame_b: IntProperty(name="Frame B", default=0, min=0, description="Second frame of the pair (0-based)")
-    selection_score: FloatProperty(name="Score", default=0.0)
-    selection_info: StringProperty(name="Selection", default="", description="What the last selection found")
-    refine_steps: IntProperty(name="Refine Steps", default=5, min=0, max=10000,
-                              description="Refinement steps against the two frames (needs torch; 0: none)")
-
-    # -- comparison
-    distance_max: FloatProperty(name="Range", default=0.05, min=1e-4, soft_max=0.5, unit="LENGTH",
-                                update=_distance_range_changed,
-                                description="Distance shown at the top of the colour scale, m")
-    metrics_json: StringProperty(name="Metrics", default="", description="The last comparison's metrics (JSON)")
-
-    # -- what the generator made
-    culvert_collection: PointerProperty(name="Culvert", type=bpy.types.Collection)
 
 
 def _number(value: float) -> float:
@@ -167,12 +75,6 @@ def scene_config(s: CIPHER_PG_settings):
         "resolution": f"{s.resolution_x}x{s.resolution_y}", "engine": s.engine, "degrade": s.degrade})
     validate(config)
     return config
-
-
-def abspath(text: str) -> Path | None:
-    """A path property (``//`` relative to the .blend file) as an absolute path; None when empty."""
-    text = text.strip()
-    return Path(bpy.path.abspath(text)).expanduser().resolve() if text else None
 
 
 # ------------------------------------------------------------------------------------------------ culvert
@@ -384,7 +286,6 @@ class CIPHER_OT_render_dataset(JobOperator, bpy.types.Operator):
                 "settings resumes it")
 
 
-classes = (CIPHER_PG_settings, CIPHER_OT_generate_culvert, CIPHER_OT_render_dataset)
+classes = (CIPHER_OT_generate_culvert, CIPHER_OT_render_dataset)
 
-
-register, unregister = with_scene_property(classes, "cipher", CIPHER_PG_settings)
+register, unregister = bpy.utils.register_classes_factory(classes)

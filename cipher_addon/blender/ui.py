@@ -91,7 +91,8 @@ def draw_reconstruct(layout, context) -> None:
 
 
 def draw_compare(layout, context) -> None:
-    from .analysis import distance_ramp, metric_rows, metrics
+    from .analysis import metric_rows, metrics
+    from .distance_colours import distance_ramp
 
     s = _settings(context)
     layout.prop(s, "compare_path", text="")

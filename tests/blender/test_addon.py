@@ -90,6 +90,39 @@ def test_the_package_imports_without_blender():
     assert out.stdout.strip() == "False"
 
 
+def test_the_blender_modules_import_in_one_direction():
+    """No import cycle among cipher_addon/blender's modules (lazy imports inside functions count), and the
+    registered ones register after what they import."""
+    import ast
+
+    from cipher.cipher_addon import blender
+
+    folder = ROOT / "cipher_addon" / "blender"
+    names = {p.stem for p in folder.glob("*.py")} - {"__init__"}
+    imports = {}
+    for name in names:
+        found = set()
+        for node in ast.walk(ast.parse((folder / f"{name}.py").read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level == 1:
+                found |= {node.module} if node.module else {a.name for a in node.names}
+        imports[name] = found & names
+    below = {}
+
+    def under(name, path=()):
+        assert name not in path, f"import cycle: {' -> '.join((*path, name))}"
+        if name not in below:
+            below[name] = set().union(*({m} | under(m, (*path, name)) for m in imports[name]))
+        return below[name]
+
+    for name in sorted(names):
+        under(name)
+    order = [m.__name__.rsplit(".", 1)[1] for m in blender.modules]
+    assert order[0] == "settings" and {"generate", "analysis", "defects", "ui"} <= set(order)
+    for k, name in enumerate(order):
+        assert not below[name] & set(order[k + 1:]), f"{name} imports a module registered after it"
+    assert "settings" in below["generate"] & below["analysis"] & below["defects"]
+
+
 def test_operator_menu_and_panel_are_registered():
     assert bpy.ops.cipher.import_gaussians.get_rna_type().identifier == "CIPHER_OT_import_gaussians"
     assert hasattr(bpy.types, "CIPHER_PT_main") and bpy.types.CIPHER_PT_main.bl_category == "CIPHER"

@@ -14,7 +14,7 @@ import pytest
 
 from cipher.cipher_addon.blender import generate as gen
 from cipher.cipher_addon.blender import import_gaussians as imp
-from cipher.cipher_addon.blender import analysis, jobs, ui
+from cipher.cipher_addon.blender import analysis, distance_colours, jobs, settings as addon_settings, ui
 from cipher.cipher_addon.core.base.errors import Cancelled, ConfigError, InputError
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate, plan
@@ -103,7 +103,7 @@ def test_operators_settings_and_sections_are_registered():
     for name in ("generate_culvert", "render_dataset", "select_pair", "reconstruct", "compare_ground_truth",
                  "import_gaussians"):
         assert getattr(bpy.ops.cipher, name).get_rna_type().identifier.startswith("CIPHER_OT_")
-    assert isinstance(bpy.context.scene.cipher, gen.CIPHER_PG_settings)
+    assert isinstance(bpy.context.scene.cipher, addon_settings.CIPHER_PG_settings)
     assert [title for title, _ in ui.SECTIONS] == ["Generate", "Select", "Reconstruct", "Compare", "Gaussians", "Defects"]
 
 
@@ -145,7 +145,7 @@ def test_every_panel_section_draws():
     s = settings(metrics_json=json.dumps({"psnr": 21.5, "fscore": 0.8, "lpips": None, "frames": [0, 16]}),
                  selection_info="cipher, score 1.000")
     analysis.load_frame_image("A", 3, np.zeros((36, 64, 3), np.uint8))
-    analysis.distance_material()
+    distance_colours.distance_material()
     seen = []
     for shape in ("circular", "box"):
         s.shape = shape
@@ -370,9 +370,9 @@ def test_compare_aligns_colours_by_distance_and_shows_the_metrics(reconstructed,
     world = after.reshape(-1, 3).astype(float) @ matrix[:3, :3].T + matrix[:3, 3]
     expect = nearest_distances(world, np.column_stack([gt["x"], gt["y"], gt["z"]]).astype(float))
     np.testing.assert_allclose(distance, expect, atol=1e-4)  # matrix_world is float32
-    assert ob.modifiers[-1].name == analysis.DISTANCE_MODIFIER
+    assert ob.modifiers[-1].name == distance_colours.DISTANCE_MODIFIER
     assert ob.modifiers[-1].node_group.nodes["Set Material"].inputs["Material"].default_value.name == \
-        analysis.DISTANCE_MATERIAL
+        distance_colours.DISTANCE_MATERIAL
 
     metrics = json.loads(s.metrics_json)
     for key in ("rotation_error_deg", "translation_error_deg", "chamfer", "accuracy", "completeness", "fscore"):
@@ -395,7 +395,7 @@ def test_compare_aligns_colours_by_distance_and_shows_the_metrics(reconstructed,
     assert bpy.ops.cipher.compare_ground_truth() == {"FINISHED"}
     assert scene_counts() == counts and np.array_equal(attribute(ob, "distance"), distance)
     s.distance_max = 0.1
-    node = analysis.distance_material().node_tree.nodes["Distance Range"]
+    node = distance_colours.distance_material().node_tree.nodes["Distance Range"]
     assert node.inputs["From Max"].default_value == pytest.approx(0.1)
 
 

@@ -1,0 +1,114 @@
+"""The add-on's settings and results, per scene: ``CIPHER_PG_settings`` (``scene.cipher``), and ``abspath`` for
+its path properties.
+
+The settings hold the generator's main parameters (defaults: ``synth.config.SceneConfig``'s; a size of 0 and a
+count of -1 mean "drawn from the seed", as ``None`` does in the config), the paths of the pipeline and the
+results its operators store (chosen pair, metrics). Registered first: the operators and the panel of the other
+modules read it. Changing ``distance_max`` updates the distance colours (``distance_colours``).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import bpy
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
+                       StringProperty)
+
+from .distance_colours import update_distance_range
+from .registration import with_scene_property
+
+
+def _distance_range_changed(self, context):
+    update_distance_range(self.distance_max)
+
+
+class CIPHER_PG_settings(bpy.types.PropertyGroup):
+    """CIPHER's settings and results, per scene (``scene.cipher``)."""
+
+    # -- generator (defaults: synth.config.SceneConfig)
+    shape: EnumProperty(name="Shape", default="circular", description="Cross-section of the culvert",
+                        items=(("circular", "Circular", "A round pipe"), ("box", "Box", "A box culvert")))
+    diameter: FloatProperty(name="Diameter", default=0.0, min=0.0, max=5.0, unit="LENGTH",
+                            description="Inner diameter of a circular culvert, m (0: drawn from the seed, 0.9-2.4)")
+    width: FloatProperty(name="Width", default=0.0, min=0.0, max=6.0, unit="LENGTH",
+                         description="Inner width of a box culvert, m (0: drawn from the seed, 1.2-3.0)")
+    height: FloatProperty(name="Height", default=0.0, min=0.0, max=5.0, unit="LENGTH",
+                          description="Inner height of a box culvert, m (0: drawn from the seed, 0.9-2.4)")
+    length: FloatProperty(name="Length", default=24.0, min=2.0, max=200.0, unit="LENGTH",
+                          description="Length along the axis, m")
+    corrosion_patches: IntProperty(name="Corrosion Patches", default=-1, min=-1, max=50,
+                                   description="Number of corrosion patches (-1: drawn from the seed, 1-3)")
+    poles: IntProperty(name="Poles", default=-1, min=-1, max=50,
+                       description="Number of poles through the wall (-1: drawn from the seed, 1-2)")
+    lamp_power: FloatProperty(name="Lamp Power", default=40.0, min=0.0, max=1e5, unit="POWER",
+                              description="Headlamp power, W")
+    uneven: FloatProperty(name="Uneven Lighting", default=0.0, min=0.0, max=1.0, subtype="FACTOR",
+                          description="Lamp aimed off-axis plus a weaker second lamp")
+    extra_lights: IntProperty(name="Extra Lights", default=0, min=0, max=100,
+                              description="Dim point lights hung along the culvert")
+    trajectory: EnumProperty(name="Trajectory", default="dolly", description="Camera path",
+                             items=(("dolly", "Dolly", "Straight ahead along the axis"),
+                                    ("pan", "Pan", "A horizontal sweep while creeping forward"),
+                                    ("tilt", "Tilt", "Turns toward the first defect ahead")))
+    frames: IntProperty(name="Frames", default=60, min=1, max=100000, description="Number of frames")
+    fps: FloatProperty(name="FPS", default=10.0, min=0.1, max=240.0, description="Frames per second")
+    resolution_x: IntProperty(name="Resolution X", default=256, min=16, max=8192, subtype="PIXEL",
+                              description="Image width (landscape)")
+    resolution_y: IntProperty(name="Resolution Y", default=144, min=16, max=8192, subtype="PIXEL",
+                              description="Image height")
+    seed: IntProperty(name="Seed", default=0, min=0, max=2**31 - 1,
+                      description="The same seed and settings give the same scene, poses and pixels")
+    engine: EnumProperty(name="Engine", default="cycles", description="Renderer of the dataset",
+                         items=(("cycles", "Cycles", "Path traced on the CPU"),
+                                ("workbench", "Workbench", "Fast: only the truth is rendered and the picture "
+                                                           "is shaded from it")))
+    degrade: EnumProperty(name="Camera", default="realistic", description="Camera realism preset",
+                          items=(("clean", "Clean", "A perfect camera (auto exposure only)"),
+                                 ("realistic", "Realistic", "A consumer inspection camera"),
+                                 ("harsh", "Harsh", "An old CCTV sewer crawler")))
+
+    # -- paths
+    dataset_path: StringProperty(name="Dataset Folder", subtype="DIR_PATH", default="",
+                                 description="Folder the rendered dataset is written to")
+    overwrite: BoolProperty(name="Overwrite", default=False,
+                            description="Replace a dataset of other settings in the folder (same settings resume)")
+    input_path: StringProperty(name="Input", subtype="FILE_PATH", default="",
+                               description="Video file, image folder or CIPHER dataset folder to select frames from")
+    recon_path: StringProperty(name="Reconstruction Folder", subtype="DIR_PATH", default="",
+                               description="Folder the reconstruction is written to (its files are replaced)")
+    compare_path: StringProperty(name="Ground Truth", subtype="DIR_PATH", default="",
+                                 description="Dataset to compare the reconstruction with (empty: the input, "
+                                             "when it is a dataset)")
+
+    # -- selection and reconstruction
+    selection_method: EnumProperty(name="Method", default="cipher", description="How the pair is chosen",
+                                   items=(("cipher", "Informative", "The informative pair (CIPHER)"),
+                                          ("random", "Random", "A seeded random pair"),
+                                          ("first-last", "First and Last", "The first and the last usable frame"),
+                                          ("q1-q3", "Quartiles", "The usable frames at the first and third quartile")))
+    frame_a: IntProperty(name="Frame A", default=0, min=0, description="First frame of the pair (0-based)")
+    frame_b: IntProperty(name="Frame B", default=0, min=0, description="Second frame of the pair (0-based)")
+    selection_score: FloatProperty(name="Score", default=0.0)
+    selection_info: StringProperty(name="Selection", default="", description="What the last selection found")
+    refine_steps: IntProperty(name="Refine Steps", default=5, min=0, max=10000,
+                              description="Refinement steps against the two frames (needs torch; 0: none)")
+
+    # -- comparison
+    distance_max: FloatProperty(name="Range", default=0.05, min=1e-4, soft_max=0.5, unit="LENGTH",
+                                update=_distance_range_changed,
+                                description="Distance shown at the top of the colour scale, m")
+    metrics_json: StringProperty(name="Metrics", default="", description="The last comparison's metrics (JSON)")
+
+    # -- what the generator made
+    culvert_collection: PointerProperty(name="Culvert", type=bpy.types.Collection)
+
+
+def abspath(text: str) -> Path | None:
+    """A path property (``//`` relative to the .blend file) as an absolute path; None when empty."""
+    text = text.strip()
+    return Path(bpy.path.abspath(text)).expanduser().resolve() if text else None
+
+
+classes = (CIPHER_PG_settings,)
+
+register, unregister = with_scene_property(classes, "cipher", CIPHER_PG_settings)
