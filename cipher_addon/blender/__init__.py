@@ -7,8 +7,8 @@ Modules, registered in this order by the extension's ``register()`` (and unregis
 - ``operators``: ``CIPHER_OT_import_gaussians`` (``cipher.import_gaussians``) and its File > Import entry;
 - ``defects``: ``scene.cipher_defects``, ``cipher.load_defects``, ``cipher.frame_defect`` and the defect list;
 - ``ui``: the ``CIPHER_PT_main`` sidebar panel.
-Not registered (no classes): ``import_gaussians``, the Gaussian/camera import behind the operator;
-``distance_colours``, Compare's colouring of the Gaussians by their distance to
+Not registered (no classes): ``import_gaussians``, the Gaussian/camera import behind the operator (and the
+lookup of what an import made); ``distance_colours``, Compare's colouring of the Gaussians by their distance to
 the true surface; ``jobs``, the threaded / child-process job runner of the long operators; ``registration``.
 Imports point one way: ``import_gaussians`` < ``distance_colours`` < ``settings`` < the registered modules after
 it (``jobs`` and ``registration`` import no other module of this layer).

@@ -20,7 +20,8 @@ mode and from Python) and applies the result to the scene on the main thread.
   density or opacity threshold works) and a ``CIPHER Distance`` modifier that colours it by distance (0 to
   ``distance_max``; toggle the modifier to see the colours again); its cameras move with the Sim(3); the true
   cameras of frames A and B are added (collection ``CIPHER Compare``), and the metrics are stored in
-  ``metrics_json`` for the panel. The colours: ``distance_colours``.
+  ``metrics_json`` for the panel (``evaluation.summary.metric_rows`` lists them). The colours:
+  ``distance_colours``.
 """
 from __future__ import annotations
 
@@ -35,6 +36,8 @@ import numpy as np
 
 from ..core.base import atomic
 from ..core.base.errors import ConfigError, InputError
+from ..core.io.frames import frame_name, is_dataset, open_source
+from ..core.splats.display import imported_indices
 from . import import_gaussians as imp
 from .distance_colours import colour_by_distance
 from .jobs import JobOperator, ThreadJob
@@ -46,9 +49,6 @@ COMPARE_COLLECTION = "CIPHER Compare"
 COMPARE_KEY = "cipher_compare"
 """Custom property on what ``compare_ground_truth`` made (true cameras): the reconstruction folder."""
 TORCH_INSTALL = "{python} -m pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu"
-METRICS_SHOWN = ("psnr", "ssim", "lpips", "depth_abs_rel", "rotation_error_deg", "translation_error_deg",
-                 "camera_b_position_error_m", "chamfer", "accuracy", "completeness", "fscore", "scale")
-"""Metrics the panel lists first (then any other number in the metrics)."""
 
 
 def torch_available() -> bool:
@@ -61,58 +61,7 @@ def torch_hint() -> str:
     return TORCH_INSTALL.format(python=sys.executable)
 
 
-# ------------------------------------------------------------------------------------- frames (no bpy)
-def is_dataset(path: Path) -> bool:
-    return path.is_dir() and (path / "transforms.json").is_file()
-
-
-def frame_source(path: Path):
-    """The ``FrameSource`` the add-on reads: ``frames.open_source``, except that a dataset gives its
-    ``images/`` (pinhole, pixel-aligned with the truth) rather than its video."""
-    from ..core.io.frames import IMAGE_SUFFIXES, FrameSource, natural_key, open_source
-
-    if is_dataset(path) and (path / "images").is_dir():
-        images = sorted((p for p in (path / "images").iterdir() if p.suffix.lower() in IMAGE_SUFFIXES),
-                        key=lambda p: natural_key(p.name))
-        if not images:
-            raise InputError(f"{path / 'images'}: the dataset holds no images")
-        try:
-            fps = json.loads((path / "transforms.json").read_text()).get("fps")
-        except (OSError, ValueError):
-            fps = None
-        return FrameSource(path, images=images, fps=fps, count=len(images))
-    return open_source(path)
-
-
-def read_frames(source, indices) -> dict[int, np.ndarray]:
-    """{index: (H, W, 3) uint8 RGB} of the wanted frames of ``source``; ``InputError`` past the end."""
-    from ..core.splats.reconstruct import as_rgb
-
-    wanted = sorted({int(i) for i in indices})
-    if source.images is not None:
-        if wanted[-1] >= len(source.images):
-            raise InputError(f"{source.path}: frame {wanted[-1]} is past the last frame ({len(source.images) - 1})")
-        return {i: as_rgb(source.images[i]) for i in wanted}
-    out, frames = {}, source.frames()
-    try:
-        for index, rgb in frames:
-            if index in wanted:
-                out[index] = rgb
-            if index >= wanted[-1]:
-                break
-    finally:
-        frames.close()
-    missing = [i for i in wanted if i not in out]
-    if missing:
-        raise InputError(f"{source.path}: frame {missing[0]} is past the last frame")
-    return out
-
-
-def frame_name(index: int) -> str:
-    """A frame's file name in the reconstruction folder: the dataset's own name for it."""
-    return f"frame_{index:05d}.png"
-
-
+# ------------------------------------------------------------------------------------------------ files
 def write_folder(rec, out: Path, pair: tuple[int, int], rgb: list, extra: dict, preview: bool) -> list[str]:
     """The reconstruction folder (``splats.folder``) with the two frames beside it; without ``preview`` (no
     torch) every file but ``preview.png``, and an older ``preview.png`` is removed. -> file names written."""
@@ -125,27 +74,14 @@ def write_folder(rec, out: Path, pair: tuple[int, int], rgb: list, extra: dict, 
     return [*names, *write_reconstruction(rec, out, names, rgb, extra, with_preview=preview)]
 
 
-def imported_indices(positions: np.ndarray, means: np.ndarray) -> np.ndarray:
-    """(M,) index into the file's (N, 3) Gaussian ``means`` of each of the (M, 3) imported ``positions`` (the
-    import copies them exactly, float32); ``InputError`` when a point matches none (the mesh was edited)."""
-    a = np.ascontiguousarray(means, np.float32).reshape(-1, 3).view(np.uint32)
-    b = np.ascontiguousarray(positions, np.float32).reshape(-1, 3).view(np.uint32)
-    if len(b) == 0:
-        return np.zeros(0, np.int64)
-    _, inverse = np.unique(np.concatenate([a, b]), axis=0, return_inverse=True)
-    inverse = inverse.ravel()
-    first = np.full(inverse.max() + 1, -1, np.int64)
-    first[inverse[: len(a)][::-1]] = np.arange(len(a))[::-1]
-    index = first[inverse[len(a):]]
-    if (index < 0).any():
-        raise InputError(f"{int((index < 0).sum())} points of the Gaussians object are not in gaussians.ply "
-                         "(was the mesh edited?): import the reconstruction again")
-    return index
-
-
 # ---------------------------------------------------------------------------------------------- helpers
 def _settings(context):
     return context.scene.cipher
+
+
+def _frames(path: Path):
+    """The ``FrameSource`` of the input: a dataset gives its ``images/`` (pinhole, pixel-aligned with the truth)."""
+    return open_source(path, prefer_images=True)
 
 
 def _input(s) -> Path:
@@ -210,7 +146,7 @@ class CIPHER_OT_select_pair(JobOperator, bpy.types.Operator):
         from ..core.selection.pairs import SelectionConfig
 
         s = _settings(context)
-        source = frame_source(_input(s))
+        source = _frames(_input(s))
         cfg = SelectionConfig(method=s.selection_method)
         cfg.validate()
 
@@ -218,7 +154,7 @@ class CIPHER_OT_select_pair(JobOperator, bpy.types.Operator):
             from ..core.selection.pairs import select_pair
 
             selection = select_pair(source, cfg, progress)
-            return SelectResult(selection, read_frames(source, selection.pair))
+            return SelectResult(selection, source.read(selection.pair))
 
         return ThreadJob(work, label="Select pair")
 
@@ -260,7 +196,7 @@ class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
 
         s = _settings(context)
         path, out, pair = _input(s), _recon_folder(s), _pair(s)
-        source = frame_source(path)
+        source = _frames(path)
         refine = torch_available()
         base = dataclasses.replace(ReconstructConfig(), refine_steps=int(s.refine_steps) if refine else 0)
         base.validate()
@@ -269,7 +205,7 @@ class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
             from ..core.splats.folder import intrinsics_from_transforms
             from ..core.splats.reconstruct import reconstruct
 
-            frames = read_frames(source, pair)
+            frames = source.read(pair)
             rgb = [frames[pair[0]], frames[pair[1]]]
             h, w = rgb[0].shape[:2]
             # A dataset's images share the pinhole camera of its transforms.json (its video does not).
@@ -320,27 +256,9 @@ def _ground_truth(s) -> Path:
     return path
 
 
-def _find_gaussians(ply: Path):
-    source = str(ply)
-    for ob in bpy.data.objects:
-        if ob.get(imp.SOURCE_KEY) == source and ob.get(imp.KIND_KEY) == "gaussians":
-            return ob
-    return None
-
-
 def _camera_object(name: str, frame, collection, tag: str):
-    from mathutils import Matrix
-
-    from ..core.base.conventions import blender_camera_from_intrinsics
-
-    settings = blender_camera_from_intrinsics(frame.fl_x, frame.fl_y, frame.cx, frame.cy, frame.w, frame.h)
-    data = bpy.data.cameras.new(name)
-    for key in ("lens", "sensor_width", "sensor_fit", "shift_x", "shift_y"):
-        setattr(data, key, settings[key])
-    ob = bpy.data.objects.new(name, data)
-    ob.matrix_world = Matrix(frame.c2w.tolist())
-    ob[COMPARE_KEY] = data[COMPARE_KEY] = tag
-    collection.objects.link(ob)
+    ob = imp.camera_object(name, frame, collection)
+    ob[COMPARE_KEY] = ob.data[COMPARE_KEY] = tag
     return ob
 
 
@@ -350,22 +268,6 @@ def _remove_compare(tag: str) -> None:
         bpy.data.objects.remove(ob)
         if data is not None and data.users == 0:
             bpy.data.cameras.remove(data)
-
-
-def metric_rows(metrics: dict) -> list[tuple[str, str]]:
-    """(name, formatted value) of the scalar metrics, the main ones first."""
-    def fmt(v):
-        if v is None:
-            return "n/a"
-        if isinstance(v, bool):
-            return str(v)
-        if isinstance(v, int):
-            return f"{v:,}"
-        return f"{v:.4g}"
-
-    names = [k for k in METRICS_SHOWN if k in metrics]
-    names += [k for k, v in metrics.items() if k not in names and (v is None or isinstance(v, (int, float)))]
-    return [(k, fmt(metrics[k])) for k in names if metrics[k] is None or isinstance(metrics[k], (int, float))]
 
 
 class CIPHER_OT_compare_ground_truth(JobOperator, bpy.types.Operator):
@@ -406,7 +308,7 @@ class CIPHER_OT_compare_ground_truth(JobOperator, bpy.types.Operator):
         errors = np.asarray(ev.point_errors, np.float64)
         if len(errors) != len(result.means):
             raise InputError(f"the evaluation has {len(errors)} distances for {len(result.means)} Gaussians")
-        ob = _find_gaussians(ply)
+        ob = next(iter(imp.imported_objects(ply, "gaussians")), None)
         if ob is None:
             ob = imp.import_gaussians(ply, imp.ImportOptions()).object
         positions = np.empty(len(ob.data.vertices) * 3, np.float32)
@@ -417,14 +319,11 @@ class CIPHER_OT_compare_ground_truth(JobOperator, bpy.types.Operator):
         colour_by_distance(ob, errors[index], s.distance_max)
 
         by_name = {c.name: c for c in result.recon_cameras}
-        for cam in [c for c in bpy.data.objects if c.get(imp.SOURCE_KEY) == str(ply)
-                    and c.get(imp.KIND_KEY) == "camera" and c.name.split(".")[0] in by_name]:
+        for cam in [c for c in imp.imported_objects(ply, "camera") if c.name.split(".")[0] in by_name]:
             cam.matrix_world = Matrix(ev.sim3.apply_c2w(by_name[cam.name.split(".")[0]].c2w).tolist())
         tag = str(result.ply.parent.resolve())
         _remove_compare(tag)
-        collection = bpy.data.collections.get(COMPARE_COLLECTION) or bpy.data.collections.new(COMPARE_COLLECTION)
-        if collection not in context.scene.collection.children_recursive:
-            context.scene.collection.children.link(collection)
+        collection = imp.scene_collection(COMPARE_COLLECTION, context.scene)
         for slot, frame in zip("AB", result.true_cameras):
             _camera_object(f"true {slot} {frame.name}", frame, collection, tag)
 

@@ -139,28 +139,11 @@ class CIPHER_PG_defects(bpy.types.PropertyGroup):
     source: StringProperty(name="Defects File", default="", description="The defects.json last loaded")
 
 
-def find_gaussians_object(folders) -> bpy.types.Object | None:
-    """The imported Gaussians of ``gaussians.ply`` in the first of ``folders`` that has an import, or None."""
-    for folder in folders:
-        source = str((Path(folder) / GAUSSIANS_PLY).resolve())
-        for ob in bpy.data.objects:
-            if ob.get(imp.SOURCE_KEY) == source and ob.get(imp.KIND_KEY) == "gaussians":
-                return ob
-    return None
-
-
 def remove_defect_empties() -> int:
     obs = [ob for ob in bpy.data.objects if ob.get(DEFECT_KEY) is not None]
     for ob in obs:
         bpy.data.objects.remove(ob)
     return len(obs)
-
-
-def _collection(scene) -> bpy.types.Collection:
-    collection = bpy.data.collections.get(COLLECTION) or bpy.data.collections.new(COLLECTION)
-    if collection not in scene.collection.children_recursive:
-        scene.collection.children.link(collection)
-    return collection
 
 
 def load_defects(folder: Path, scene=None) -> tuple[list, bpy.types.Object | None, Path]:
@@ -173,10 +156,11 @@ def load_defects(folder: Path, scene=None) -> tuple[list, bpy.types.Object | Non
     folder = Path(folder).resolve()
     path = find_defects_json(folder).resolve()
     rows, meta = read_defects(path)
-    parent = find_gaussians_object([folder, path.parent])
+    parent = next((ob for where in (folder, path.parent)
+                   for ob in imp.imported_objects(where / GAUSSIANS_PLY, "gaussians")), None)
 
     remove_defect_empties()
-    collection = _collection(scene)
+    collection = imp.scene_collection(COLLECTION, scene)
     state = scene.cipher_defects
     state.items.clear()
     state.active_index, state.source = 0, str(path)

@@ -1,17 +1,18 @@
 """Import a 3D Gaussian splat PLY (and the cameras beside it) into Blender.
 
 One mesh object holds the Gaussians as vertices (a vertex-only mesh is filled from numpy in bulk and works from
-Blender 4.2 on; a point-cloud datablock cannot be resized from Python), with these point attributes:
+Blender 4.2 on; a point-cloud datablock cannot be resized from Python), with these point attributes (computed by
+the core: ``splats.display.point_attributes``, the Label and Features colours by ``semantics.colours``):
 
 - ``colour`` FLOAT_COLOR: the 3DGS base colour ``clip(0.5 + SH_C0 * f_dc, 0, 1)`` is a display (sRGB-encoded)
   value, since 3DGS is trained against sRGB images and draws its colours straight to the screen; it is stored
   converted to linear (Blender colour attributes are scene-linear), alpha 1. With the view transform
   *Standard* a render then shows the splat's own colour; AgX/Filmic tone-map it as any emitter.
   ``ImportOptions.colour_by`` picks what ``colour`` shows: ``RGB`` (that base colour), ``LABEL`` (the colour
-  of each Gaussian's most likely class, ``semantics.fusion.LABEL_COLOURS``, from the argmax of its first 9 features,
-  the class probabilities in ``base.labels.CLASS_NAMES`` order) or ``FEATURES`` (the features after those 9, or
-  all of them when there are fewer than 10, projected on their first 3 principal components, each channel
-  min-max normalised to [0, 1] over the imported Gaussians). Both are display colours, converted to linear
+  of each Gaussian's most likely class, ``semantics.fusion.LABEL_COLOURS``, from the argmax of its first 9
+  features, the class probabilities in ``base.labels.CLASS_NAMES`` order) or ``FEATURES`` (the features after
+  those 9, or all of them when there are fewer than 10, projected on their first 3 principal components, each
+  channel min-max normalised to [0, 1] over the imported Gaussians). Both are display colours, converted to linear
   as the base colour is; the base colour is then kept as ``colour_rgb`` (FLOAT_COLOR, linear).
 - ``opacity`` FLOAT in [0, 1] (the sigmoid of the file's logit). Not wired to alpha: a million overlapping
   ellipsoids drawn with alpha blending cost EEVEE sorting and Cycles transparent bounces, and a splat's opacity
@@ -54,11 +55,11 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..core.io.cameras import CameraFrame, read_cameras
 from ..core.base.conventions import blender_camera_from_intrinsics
 from ..core.base.errors import ConfigError
-from ..core.io.gaussians import Gaussians
+from ..core.io.cameras import CameraFrame, read_cameras
 from ..core.io.gaussians_ply import read_gaussians
+from ..core.splats.display import point_attributes, select_gaussians
 
 COLLECTION = "CIPHER Gaussians"
 SOURCE_KEY = "cipher_source"
@@ -67,9 +68,6 @@ KIND_KEY = "cipher_kind"
 CAMERAS_JSON = "cameras.json"
 DISPLAYS = ("ELLIPSOIDS", "POINTS")
 COLOUR_MODES = ("RGB", "LABEL", "FEATURES")
-LABEL_FEATURES = 9
-"""The first features of a semantic PLY: the class probabilities (``base.labels.CLASS_NAMES`` order)."""
-SUBSAMPLE_SEED = 0
 
 NODE_GROUP = "CIPHER Gaussians"
 NODE_GROUP_VERSION = 1
@@ -77,8 +75,6 @@ NODE_GROUP_VERSION = 1
 TAG_KEY = "cipher_tag"
 INPUT_POINTS = "Points"
 INPUT_SCALE = "Scale Factor"
-
-RESERVED_ATTRIBUTES = {"position", "colour", "colour_rgb", "opacity", "scale", "rotation", "radius", "id"}
 
 
 # ------------------------------------------------------------------------------------------------- options
@@ -127,111 +123,7 @@ class ImportResult:
     """Gaussians of the file left out (opacity threshold, density)."""
 
 
-# -------------------------------------------------------------------------- pure helpers (no bpy below here)
-def select_gaussians(opacities: np.ndarray, options: ImportOptions) -> np.ndarray:
-    """(N,) opacities -> sorted indices of the Gaussians to import: opacity >= threshold, then a fraction
-    ``density`` of those (``round(density * M)``, at least 1 when M > 0), drawn with a fixed seed."""
-    keep = np.flatnonzero(opacities >= options.opacity_threshold)
-    if options.density < 1.0 and len(keep):
-        k = max(1, int(round(options.density * len(keep))))
-        pick = np.random.default_rng(SUBSAMPLE_SEED).permutation(len(keep))[:k]
-        keep = keep[np.sort(pick)]
-    return keep
-
-
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    """sRGB-encoded values in [0, 1] -> linear (the IEC 61966-2-1 curve)."""
-    c = np.asarray(c, np.float32)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
-
-
-def feature_colours(features: np.ndarray | None, mode: str) -> np.ndarray:
-    """(M, F) per-Gaussian features -> (M, 3) display (sRGB-encoded) colours in [0, 1] for ``colour_by`` mode
-    LABEL (``semantics.fusion.LABEL_COLOURS`` of the argmax of the first 9 features) or FEATURES (the features after
-    the first 9, all of them when F < 10, centred and projected on their first 3 principal components (SVD;
-    each component's sign set so its largest loading is positive), each channel min-max normalised to [0, 1];
-    a constant channel is 0.5, a missing one (fewer than 3 components) 0). ``ConfigError`` when the features
-    cannot give that mode."""
-    f = np.zeros((0, 0), np.float64) if features is None else np.asarray(features, np.float64)
-    if f.ndim != 2:
-        f = f.reshape(len(f), -1)
-    m, n = f.shape
-    if mode == "LABEL":
-        if n < LABEL_FEATURES:
-            raise ConfigError(f"Colour by label needs the {LABEL_FEATURES} class probabilities as the first "
-                              f"features (semantic_0..{LABEL_FEATURES - 1}); this file has {n} feature"
-                              f"{'' if n == 1 else 's'}")
-        from ..core.semantics.fusion import LABEL_COLOURS
-
-        labels = np.argmax(f[:, :LABEL_FEATURES], axis=1)
-        return LABEL_COLOURS[labels].astype(np.float32) / np.float32(255.0)
-    if mode != "FEATURES":
-        raise ConfigError(f"feature colours: mode must be LABEL or FEATURES, got {mode!r}")
-    if n == 0:
-        raise ConfigError("Colour by features needs per-Gaussian features (semantic_* fields); this file has none")
-    x = f[:, LABEL_FEATURES:] if n > LABEL_FEATURES else f
-    out = np.zeros((m, 3), np.float32)
-    if m == 0:
-        return out
-    x = x - x.mean(axis=0)
-    _, _, vt = np.linalg.svd(x, full_matrices=False)
-    k = min(3, vt.shape[0])
-    vt = vt[:k]
-    vt *= np.where(vt[np.arange(k), np.abs(vt).argmax(axis=1)] < 0, -1.0, 1.0)[:, None]
-    proj = x @ vt.T
-    lo, hi = proj.min(axis=0), proj.max(axis=0)
-    span = hi - lo
-    flat = span <= 1e-12 * np.maximum(1.0, np.abs(hi))
-    out[:, :k] = np.where(flat, 0.5, (proj - lo) / np.where(flat, 1.0, span))
-    return np.clip(out, 0.0, 1.0)
-
-
-def quaternion_to_euler_xyz(q: np.ndarray) -> np.ndarray:
-    """(N, 4) unit quaternions (w, x, y, z) -> (N, 3) Blender XYZ Euler angles (R = Rz @ Ry @ Rx), radians."""
-    w, x, y, z = (q[:, i].astype(np.float64) for i in range(4))
-    r20 = 2 * (x * z - w * y)
-    r21 = 2 * (y * z + w * x)
-    r22 = 1 - 2 * (x * x + y * y)
-    r10 = 2 * (x * y + w * z)
-    r00 = 1 - 2 * (y * y + z * z)
-    return np.stack([np.arctan2(r21, r22), np.arcsin(np.clip(-r20, -1, 1)), np.arctan2(r10, r00)],
-                    axis=1).astype(np.float32)
-
-
-def point_attributes(g: Gaussians, index: np.ndarray, quaternions: bool = True, keep_sh: bool = False,
-                     colour_by: str = "RGB") -> list:
-    """The attributes written on the mesh: [(name, Blender data type, (M,) or (M, C) float32 array)] for the
-    Gaussians ``g[index]`` (see the module docstring; ``keep_sh`` and ``colour_by`` as in ``ImportOptions``)."""
-    m = len(index)
-    colour = np.ones((m, 4), np.float32)
-    colour[:, :3] = srgb_to_linear(g.colours[index])
-    extra_colour = []
-    if colour_by != "RGB":
-        shown = np.ones((m, 4), np.float32)
-        features = None if g.features is None else g.features[index]
-        shown[:, :3] = srgb_to_linear(feature_colours(features, colour_by))
-        extra_colour = [("colour_rgb", "FLOAT_COLOR", colour)]
-        colour = shown
-    rotations = g.rotations[index]
-    attrs = [("colour", "FLOAT_COLOR", colour), *extra_colour,
-             ("opacity", "FLOAT", g.opacities[index]),
-             ("scale", "FLOAT_VECTOR", g.scales[index]),
-             ("rotation", "QUATERNION", rotations) if quaternions else
-             ("rotation", "FLOAT_VECTOR", quaternion_to_euler_xyz(rotations))]
-    if keep_sh:
-        k = g.sh.shape[1]
-        attrs += [(f"f_dc_{c}", "FLOAT", g.sh[index, 0, c]) for c in range(3)]
-        attrs += [(f"f_rest_{c * (k - 1) + j - 1}", "FLOAT", g.sh[index, j, c]) for c in range(3) for j in range(1, k)]
-    if g.features is not None:
-        attrs += [(f"feature_{j}", "FLOAT", g.features[index, j]) for j in range(g.features.shape[1])]
-    for name, values in g.extra.items():
-        if name in RESERVED_ATTRIBUTES or name.startswith((".", "feature_", "ply_")):
-            name = f"ply_{name}"
-        attrs.append((name, "FLOAT", np.asarray(values)[index]))
-    return [(name, kind, np.ascontiguousarray(a, np.float32)) for name, kind, a in attrs]
-
-
-# ------------------------------------------------------------------------------------------------ Blender
+# ------------------------------------------------------------------------------------------------- import
 _VALUE_KEY = {"FLOAT": "value", "FLOAT_VECTOR": "vector", "FLOAT_COLOR": "color", "QUATERNION": "value"}
 
 
@@ -252,12 +144,17 @@ def import_gaussians(path: str | os.PathLike, options: ImportOptions | None = No
     g = read_gaussians(path)
     cameras_json = path.parent / CAMERAS_JSON
     frames = read_cameras(cameras_json) if options.import_cameras and cameras_json.is_file() else []
-    index = select_gaussians(g.opacities, options)
-    attrs = point_attributes(g, index, supports_quaternion_attributes(), options.keep_sh, options.colour_by)
+    index = select_gaussians(g.opacities, options.opacity_threshold, options.density)
+    shown = None
+    if options.colour_by != "RGB":
+        from ..core.semantics.colours import feature_colours  # imports OpenCV: not at registration
+
+        shown = feature_colours(None if g.features is None else g.features[index], options.colour_by)
+    attrs = point_attributes(g, index, supports_quaternion_attributes(), options.keep_sh, shown)
 
     source = str(path)
     remove_imported(source)
-    collection = collection or _default_collection()
+    collection = collection or scene_collection(COLLECTION, bpy.context.scene)
 
     mesh = bpy.data.meshes.new(path.stem)
     mesh.vertices.add(len(index))
@@ -297,25 +194,39 @@ def remove_imported(source: str) -> int:
     return len(obs)
 
 
-def _default_collection() -> bpy.types.Collection:
-    scene = bpy.context.scene
-    collection = bpy.data.collections.get(COLLECTION) or bpy.data.collections.new(COLLECTION)
+def imported_objects(ply: str | os.PathLike, kind: str) -> list[bpy.types.Object]:
+    """The objects of ``kind`` ('gaussians' or 'camera') that an import of the PLY at ``ply`` made."""
+    source = str(Path(ply).resolve())
+    return [ob for ob in bpy.data.objects if ob.get(SOURCE_KEY) == source and ob.get(KIND_KEY) == kind]
+
+
+def scene_collection(name: str, scene: bpy.types.Scene) -> bpy.types.Collection:
+    """The collection ``name`` (made when missing), linked to ``scene``'s top collection unless it is in the
+    scene already."""
+    collection = bpy.data.collections.get(name) or bpy.data.collections.new(name)
     if collection not in scene.collection.children_recursive:
         scene.collection.children.link(collection)
     return collection
 
 
-def _camera(frame: CameraFrame, source: str, collection) -> bpy.types.Object:
+def camera_object(name: str, frame: CameraFrame, collection: bpy.types.Collection) -> bpy.types.Object:
+    """A camera object ``name`` in ``collection``: ``matrix_world`` the frame's c2w (Blender/OpenGL axes), lens,
+    sensor and shift from its intrinsics (``conventions.blender_camera_from_intrinsics``)."""
     from mathutils import Matrix
 
     settings = blender_camera_from_intrinsics(frame.fl_x, frame.fl_y, frame.cx, frame.cy, frame.w, frame.h)
-    data = bpy.data.cameras.new(frame.name)
+    data = bpy.data.cameras.new(name)
     for key in ("lens", "sensor_width", "sensor_fit", "shift_x", "shift_y"):
         setattr(data, key, settings[key])
-    ob = bpy.data.objects.new(frame.name, data)
+    ob = bpy.data.objects.new(name, data)
     ob.matrix_world = Matrix(frame.c2w.tolist())
-    ob[SOURCE_KEY], ob[KIND_KEY] = source, "camera"
     collection.objects.link(ob)
+    return ob
+
+
+def _camera(frame: CameraFrame, source: str, collection) -> bpy.types.Object:
+    ob = camera_object(frame.name, frame, collection)
+    ob[SOURCE_KEY], ob[KIND_KEY] = source, "camera"
     return ob
 
 

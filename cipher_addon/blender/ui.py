@@ -91,7 +91,8 @@ def draw_reconstruct(layout, context) -> None:
 
 
 def draw_compare(layout, context) -> None:
-    from .analysis import metric_rows, metrics
+    from ..core.evaluation.summary import metric_rows
+    from .analysis import metrics
     from .distance_colours import distance_ramp
 
     s = _settings(context)

@@ -15,6 +15,7 @@ from cipher.cipher_addon.core.base.conventions import blender_camera_from_intrin
 from cipher.cipher_addon.core.base.errors import ConfigError, InputError
 from cipher.cipher_addon.core.io.gaussians import SH_C0, Gaussians
 from cipher.cipher_addon.core.io.gaussians_ply import write_gaussians
+from cipher.cipher_addon.core.splats.display import point_attributes, select_gaussians
 
 from blender_helpers import attribute
 
@@ -262,7 +263,7 @@ def test_features_and_extra_fields_become_float_attributes(tmp_path):
     assert ob["cipher_sh_degree"] == 1 and not any(a.name.startswith(("f_rest", "sh")) for a in ob.data.attributes)
     # A file field whose name CIPHER's attributes use (files in the wild) is kept under ply_<name>.
     g.extra = {"scale": np.ones(50, np.float32), "position": np.zeros(50, np.float32)}
-    names = [name for name, _, _ in imp.point_attributes(g, np.arange(50))]
+    names = [name for name, _, _ in point_attributes(g, np.arange(50))]
     assert names[-2:] == ["ply_scale", "ply_position"] and len(set(names)) == len(names)
 
 
@@ -278,7 +279,7 @@ def test_without_quaternion_attributes_rotation_is_an_euler_vector(monkeypatch):
     v = raw()
     q = np.stack([v[f"rot_{i}"] for i in range(4)], 1).astype(float)
     q /= np.linalg.norm(q, axis=1, keepdims=True)
-    keep = imp.select_gaussians(np.zeros(DONUT_COUNT), imp.ImportOptions(density=0.05))
+    keep = select_gaussians(np.zeros(DONUT_COUNT), density=0.05)
     np.testing.assert_allclose(got, rotation_matrices(q[keep][pick]) * (2.0 * scale[:, None, :]), atol=1e-5)
 
 

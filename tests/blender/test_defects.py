@@ -11,7 +11,9 @@ from cipher.cipher_addon.blender import import_gaussians as imp
 from cipher.cipher_addon.core.base.errors import ConfigError
 from cipher.cipher_addon.core.io.gaussians import Gaussians
 from cipher.cipher_addon.core.io.gaussians_ply import write_gaussians
+from cipher.cipher_addon.core.semantics.colours import feature_colours
 from cipher.cipher_addon.core.semantics.fusion import LABEL_COLOURS
+from cipher.cipher_addon.core.splats.display import srgb_to_linear
 
 from blender_helpers import attribute
 
@@ -73,11 +75,11 @@ def test_label_mode_colours_each_gaussian_by_its_label(run_folder):
     folder, g, labels = run_folder
     ob = imp.import_gaussians(folder / "gaussians.ply", imp.ImportOptions(colour_by="LABEL")).object
     colour = attribute(ob, "colour", 4)
-    expected = imp.srgb_to_linear(LABEL_COLOURS[labels] / 255.0)  # sRGB table -> linear, as the RGB path converts
+    expected = srgb_to_linear(LABEL_COLOURS[labels] / 255.0)  # sRGB table -> linear, as the RGB path converts
     np.testing.assert_allclose(colour[:, :3], expected, atol=1e-6)
     np.testing.assert_allclose(colour[:, 3], 1.0)
     # the base colour is kept, and is what an RGB import stores as colour
-    np.testing.assert_allclose(attribute(ob, "colour_rgb", 4)[:, :3], imp.srgb_to_linear(g.colours), atol=1e-6)
+    np.testing.assert_allclose(attribute(ob, "colour_rgb", 4)[:, :3], srgb_to_linear(g.colours), atol=1e-6)
     assert ob.data.color_attributes.active_color.name == "colour"
     assert attribute(ob, "feature_16").shape == (len(labels),)
 
@@ -85,7 +87,7 @@ def test_label_mode_colours_each_gaussian_by_its_label(run_folder):
 def test_rgb_mode_is_unchanged_and_has_no_extra_colour(run_folder):
     folder, g, _ = run_folder
     ob = imp.import_gaussians(folder / "gaussians.ply", imp.ImportOptions()).object
-    np.testing.assert_allclose(attribute(ob, "colour", 4)[:, :3], imp.srgb_to_linear(g.colours), atol=1e-6)
+    np.testing.assert_allclose(attribute(ob, "colour", 4)[:, :3], srgb_to_linear(g.colours), atol=1e-6)
     assert "colour_rgb" not in ob.data.attributes
 
 
@@ -100,17 +102,10 @@ def test_features_mode_is_a_normalised_pca_of_the_features_after_the_labels(run_
     x = g.features[:, N_LABELS:].astype(np.float64)
     x -= x.mean(0)
     pc1 = x @ np.linalg.svd(x, full_matrices=False)[2][0]
-    display = imp.feature_colours(g.features, "FEATURES")
+    display = feature_colours(g.features, "FEATURES")
     assert abs(np.corrcoef(display[:, 0], pc1)[0, 1]) > 0.9999
-    np.testing.assert_allclose(colour, imp.srgb_to_linear(display), atol=1e-6)
+    np.testing.assert_allclose(colour, srgb_to_linear(display), atol=1e-6)
     assert "colour_rgb" in ob.data.attributes
-
-
-def test_feature_colours_use_all_features_when_fewer_than_ten():
-    f = np.random.default_rng(0).normal(size=(40, 4)) * [5, 2, 1, 0.1]
-    c = imp.feature_colours(f, "FEATURES")
-    assert c.shape == (40, 3) and c.min() >= 0 and c.max() <= 1
-    assert abs(np.corrcoef(c[:, 0], f[:, 0])[0, 1]) > 0.99
 
 
 def test_label_mode_on_a_file_without_features_is_a_clean_config_error(tmp_path):
@@ -129,7 +124,7 @@ def test_the_import_operator_takes_the_colour_mode(run_folder):
     bpy.ops.cipher.import_gaussians(filepath=str(folder / "gaussians.ply"), colour_by="LABEL")
     ob = next(ob for ob in bpy.data.objects if ob.get(imp.KIND_KEY) == "gaussians")
     np.testing.assert_allclose(attribute(ob, "colour", 4)[:, :3],
-                               imp.srgb_to_linear(LABEL_COLOURS[labels] / 255.0), atol=1e-6)
+                               srgb_to_linear(LABEL_COLOURS[labels] / 255.0), atol=1e-6)
 
 
 # ---------------------------------------------------------------------------------------------------- defects

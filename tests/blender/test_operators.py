@@ -16,6 +16,8 @@ from cipher.cipher_addon.blender import generate as gen
 from cipher.cipher_addon.blender import import_gaussians as imp
 from cipher.cipher_addon.blender import analysis, distance_colours, jobs, settings as addon_settings, ui
 from cipher.cipher_addon.core.base.errors import Cancelled, ConfigError, InputError
+from cipher.cipher_addon.core.evaluation.summary import MAIN_METRICS, metric_rows
+from cipher.cipher_addon.core.io.frames import frame_name
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate, plan
 
@@ -152,8 +154,7 @@ def test_every_panel_section_draws():
         for _, draw in ui.SECTIONS:
             draw(_Layout(seen), bpy.context)
     assert "template_color_ramp" in seen and seen.count("operator") >= 2 * 6
-    assert analysis.metric_rows(analysis.metrics(bpy.context.scene)) == [("psnr", "21.5"), ("lpips", "n/a"),
-                                                                         ("fscore", "0.8")]
+    assert metric_rows(analysis.metrics(bpy.context.scene)) == [("psnr", "21.5"), ("lpips", "n/a"), ("fscore", "0.8")]
 
 
 # ------------------------------------------------------------------------------------------------ culvert
@@ -309,14 +310,14 @@ def test_reconstruct_writes_the_folder_and_imports_the_gaussians(reconstructed):
     folder = reconstructed["folder"]
     a, b = reconstructed["pair"]
     for name in ("gaussians.ply", "cameras.json", "depth_a.npy", "confidence_b.npy", "reconstruction.json",
-                 analysis.frame_name(a), analysis.frame_name(b)):
+                 frame_name(a), frame_name(b)):
         assert (folder / name).is_file(), name
     assert (folder / "preview.png").is_file() == analysis.torch_available()  # the preview renders with torch
     info = json.loads((folder / "reconstruction.json").read_text())
     assert info["source_frames"] == [a, b] and info["intrinsics_source"] == "given"
     assert reconstructed["object"] == "gaussians" and reconstructed["count"] > 1000
     assert {"colour", "opacity", "scale", "rotation"} <= reconstructed["attributes"]
-    assert reconstructed["cameras"] == [Path(analysis.frame_name(i)).stem for i in (a, b)]
+    assert reconstructed["cameras"] == [Path(frame_name(i)).stem for i in (a, b)]
 
 
 def test_without_torch_the_reconstruction_skips_refinement_and_preview(pair_dataset, tmp_path, monkeypatch,
@@ -377,8 +378,8 @@ def test_compare_aligns_colours_by_distance_and_shows_the_metrics(reconstructed,
     metrics = json.loads(s.metrics_json)
     for key in ("rotation_error_deg", "translation_error_deg", "chamfer", "accuracy", "completeness", "fscore"):
         assert isinstance(metrics[key], float), key
-    names = [name for name, _ in analysis.metric_rows(metrics)]
-    assert names[:2] == [k for k in analysis.METRICS_SHOWN if k in metrics][:2]
+    names = [name for name, _ in metric_rows(metrics)]
+    assert names[:2] == [k for k in MAIN_METRICS if k in metrics][:2]
 
     a, b = reconstructed["pair"]
     assert tuple(ev.frames) == (a, b)
@@ -387,7 +388,7 @@ def test_compare_aligns_colours_by_distance_and_shows_the_metrics(reconstructed,
     (true_b,) = [o for o in bpy.data.objects if o.name.startswith("true B")]
     np.testing.assert_allclose(np.array(true_a.matrix_world), truth[a]["transform_matrix"], atol=1e-5)
     np.testing.assert_allclose(np.array(true_b.matrix_world), truth[b]["transform_matrix"], atol=1e-5)
-    predicted_a = bpy.data.objects[Path(analysis.frame_name(a)).stem]  # the alignment puts A onto the true A
+    predicted_a = bpy.data.objects[Path(frame_name(a)).stem]  # the alignment puts A onto the true A
     np.testing.assert_allclose(np.array(predicted_a.matrix_world), truth[a]["transform_matrix"], atol=1e-4)
 
     # Again: the same objects, nothing doubled; the colour range follows the setting.
@@ -397,15 +398,6 @@ def test_compare_aligns_colours_by_distance_and_shows_the_metrics(reconstructed,
     s.distance_max = 0.1
     node = distance_colours.distance_material().node_tree.nodes["Distance Range"]
     assert node.inputs["From Max"].default_value == pytest.approx(0.1)
-
-
-def test_imported_indices_match_positions():
-    rng = np.random.default_rng(0)
-    means = rng.normal(size=(500, 3)).astype(np.float32)
-    pick = np.sort(rng.choice(500, 120, replace=False))
-    np.testing.assert_array_equal(analysis.imported_indices(means[pick], means), pick)
-    with pytest.raises(InputError, match="not in gaussians.ply"):
-        analysis.imported_indices(means[pick] + 1, means)
 
 
 # ------------------------------------------------------------------------------------------- job runner

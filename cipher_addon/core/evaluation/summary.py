@@ -1,0 +1,29 @@
+"""The metrics of an evaluation as short rows for a display (the add-on's Compare section)."""
+from __future__ import annotations
+
+MAIN_METRICS = ("psnr", "ssim", "lpips", "depth_abs_rel", "rotation_error_deg", "translation_error_deg",
+                "camera_b_position_error_m", "chamfer", "accuracy", "completeness", "fscore", "scale")
+"""Metrics listed first, in this order (then any other number of the metrics)."""
+
+
+def _format(value) -> str:
+    """A metric's value as shown: 'n/a' for None, an int with thousands separators, a float to 4 significant
+    digits."""
+    if value is None:
+        return "n/a"
+    if isinstance(value, bool):
+        return str(value)
+    if isinstance(value, int):
+        return f"{value:,}"
+    return f"{value:.4g}"
+
+
+def metric_rows(metrics: dict) -> list[tuple[str, str]]:
+    """(name, formatted value) of the scalar metrics (numbers and None; lists and dicts left out), the
+    ``MAIN_METRICS`` first."""
+    def scalar(v) -> bool:
+        return v is None or isinstance(v, (int, float))
+
+    names = [k for k in MAIN_METRICS if k in metrics]
+    names += [k for k, v in metrics.items() if k not in names and scalar(v)]
+    return [(k, _format(metrics[k])) for k in names if scalar(metrics[k])]
