@@ -5,7 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -72,19 +71,43 @@ def test_existing_datasets_are_not_overwritten(tmp_path):
     assert json.loads((out / "scene.json").read_text())["seed"] == 4
 
 
+KILLED_RUN = """
+import sys
+from cipher.synth.config import SceneConfig, with_overrides
+from cipher.synth.dataset import generate
+
+def report(stage, done, total):
+    print(stage, done, flush=True)
+    if (stage, done) == ("rendering", {frame}):
+        sys.stdin.read()  # wait here for the SIGKILL, so that it lands at this frame however fast the machine is
+
+generate(with_overrides(SceneConfig(), {config}), sys.argv[1], progress=report)
+"""
+"""A run of ``generate`` that prints each progress report and, at one frame, waits to be killed."""
+
+
 def test_a_killed_run_resumes_to_the_same_dataset(tmp_path):
+    """A run killed (SIGKILL) when it reports frame 4 of 8 resumes from its finished frames to the very dataset of
+    an uninterrupted run. The kill waits for the run's own progress report, never for a time; it may cut the
+    writes of frame 3, which the second thread is finishing then, and the resume must cope with that too."""
     reference = tmp_path / "reference"
     assert run_cli("--out", str(reference), *TINY_FLAGS, "--frames", "8").returncode == 0
-    out = tmp_path / "killed"
-    proc = subprocess.Popen([*CIPHER, "--out", str(out), *TINY_FLAGS, "--frames", "8"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.monotonic() + 120
-    while len(list((out / "images").glob("*.png"))) < 2 and time.monotonic() < deadline:
-        time.sleep(0.02)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
+    out, frame, log = tmp_path / "killed", 4, tmp_path / "killed.log"
+    code = KILLED_RUN.format(frame=frame, config={**TINY, "frames": 8})
+    with log.open("w") as err, subprocess.Popen([sys.executable, "-c", code, str(out)], stdin=subprocess.PIPE,
+                                                stdout=subprocess.PIPE, stderr=err, text=True,
+                                                start_new_session=True) as proc:
+        reports = []
+        for line in proc.stdout:
+            reports.append(line.split())
+            if reports[-1] == ["rendering", str(frame)]:
+                break
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert reports and reports[-1] == ["rendering", str(frame)], (reports, log.read_text()[-2000:])
+    # When frame 4 is reported, frames 0-2 are written and frame 3 is being finished (its image comes last).
     done = len(list((out / "images").glob("*.png")))
-    assert 2 <= done < 8 and not (out / "transforms.json").exists()
+    assert frame - 1 <= done <= frame and not (out / "transforms.json").exists()
     assert run_cli("--out", str(out), *TINY_FLAGS, "--frames", "8").returncode == 0
     assert digest(out) == digest(reference)
     # A finished dataset asked for again is left as it is.
