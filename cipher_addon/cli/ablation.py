@@ -6,7 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ...experiments.ablation import FULL, QUICK, SUCCESS_DEFINITION, AblationConfig
+from ...experiments.ablation.config import FULL, QUICK, AblationConfig
+from ...experiments.ablation.definitions import SUCCESS_DEFINITION
 from ...experiments.colmap_peer import SUCCESS_DEFINITION as COLMAP_SUCCESS_DEFINITION
 from ..core.base.progress import ProgressBar
 
@@ -33,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ...experiments.ablation import main_table, run_ablation
+    from ...experiments.ablation.runs import run_ablation
+    from ...experiments.ablation.tables import main_table, verdict
 
     cfg = AblationConfig(scenes=args.scenes, quick=args.quick, seed=args.seed, resolution=args.resolution,
                          frames=args.frames, engine=args.engine, degrade=args.degrade,
@@ -47,8 +49,7 @@ def run(args: argparse.Namespace) -> int:
     print(main_table(result.rows, result.lpips_note).strip())
     print("\nThe paper's claim:")
     for line in result.claim:
-        verdict = "not testable" if line["holds"] is None else "holds" if line["holds"] else "does not hold"
-        print(f"- {line['part']}: {verdict} — {line['text']}")
+        print(f"- {line['part']}: {verdict(line['holds'])} — {line['text']}")
     t = result.timings
     print(f"\n{result.ran} runs done now, {result.reused} reused; {result.time_s:.1f} s in this call "
           f"(generation {t['generation_s_total']:.1f} s, runs {t['runs_s_total']:.1f} s in all)")

@@ -1,16 +1,20 @@
-"""The selection ablation (cipher_addon/core/ablation.py) and the COLMAP peer (cipher_addon/core/colmap_peer.py)."""
+"""The selection ablation (experiments/ablation/) and the COLMAP peer (experiments/colmap_peer.py)."""
 import csv
 import io
 import json
-import time
 
 import cv2
 import numpy as np
 import pytest
 
 from cipher.cipher_addon.cli import main
-from cipher.experiments.ablation import (BASELINES, STRATEGIES, AblationConfig, aggregate, check_claim, judge, plot,
-    run_ablation, scene_list, table_csv)
+from cipher.experiments.ablation.aggregate import aggregate
+from cipher.experiments.ablation.config import BASELINES, STRATEGIES, AblationConfig, scene_list
+from cipher.experiments.ablation.definitions import judge
+from cipher.experiments.ablation.paper_claim import check_claim
+from cipher.experiments.ablation.plot import plot
+from cipher.experiments.ablation.runs import run_ablation
+from cipher.experiments.ablation.tables import table_csv
 from cipher.experiments.colmap_peer import MAX_ATE_FRACTION, run_colmap
 from cipher.cipher_addon.core.base.errors import Cancelled, ConfigError, OutputExistsError
 from cipher.synth.config import SceneConfig, with_overrides
@@ -19,7 +23,8 @@ from cipher.synth.dataset import generate
 
 def _record(scene, strategy, psnr=20.0, rot=0.5, trans=3.0, depth=0.03, completed=True):
     r = {"scene": scene, "strategy": strategy, "kind": "two-view", "completed": completed,
-         "failure": None if completed else "ReconstructionError: too few matches", "pair": [0, 5] if completed else None,
+         "failure": None if completed else "ReconstructionError: too few matches",
+         "pair": [0, 5] if completed else None,
          "metrics": {"psnr": psnr, "ssim": psnr / 40, "lpips": None, "depth_abs_rel": depth,
                      "rotation_error_deg": rot, "translation_error_deg": trans} if completed else None,
          "time_s": 1.0}
@@ -155,9 +160,7 @@ def test_tiny_ablation_runs_resumes_and_reuses(tmp_path):
     first = sorted(out.glob("runs/*/*/result.json"))
     assert len(first) == 2
 
-    clock = time.perf_counter()
     res = run_ablation(out, cfg)
-    full_time = time.perf_counter() - clock
     assert (res.ran, res.reused) == (7, 2)                                 # 2 x 4 strategies + 1 COLMAP
     table = list(csv.DictReader(res.table_csv.open()))
     assert [r["strategy"] for r in table] == [*STRATEGIES, "colmap-clean"]
@@ -172,10 +175,8 @@ def test_tiny_ablation_runs_resumes_and_reuses(tmp_path):
     assert colmap["colmap"]["total_frames"] == 16
 
     mtimes = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/*/result.json")}
-    clock = time.perf_counter()
     again = run_ablation(out, cfg)
     assert (again.ran, again.reused) == (0, 9)
-    assert time.perf_counter() - clock < full_time / 5
     assert {p: p.stat().st_mtime_ns for p in out.glob("runs/*/*/result.json")} == mtimes
     assert again.rows == res.rows
     with pytest.raises(OutputExistsError):

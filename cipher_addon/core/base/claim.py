@@ -10,8 +10,9 @@ from . import atomic
 from .errors import OutputExistsError
 
 
-def read_json(path: Path) -> dict | None:
-    """The fingerprint in the JSON file ``path``; None when it is unreadable (torn, not JSON)."""
+def read_json(path: Path):
+    """The data in the JSON file ``path`` (a fingerprint, a record); None when it is missing or unreadable
+    (torn by a crash, not JSON)."""
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError):

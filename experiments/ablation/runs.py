@@ -1,0 +1,218 @@
+"""Running the ablation (``run_ablation``): claim the output folder, generate the scenes, run every strategy and
+COLMAP once (a run with a ``result.json`` is reused), then write the tables (the package docstring)."""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+from ..colmap_peer import SUCCESS_DEFINITION as COLMAP_SUCCESS_DEFINITION
+from ..colmap_peer import run_colmap
+from ...cipher_addon.core.base import atomic
+from ...cipher_addon.core.base.claim import claim_folder, read_json
+from ...cipher_addon.core.base.errors import InputError
+from ...cipher_addon.core.base.progress import Progress, notify
+from ...cipher_addon.core.geometry.two_view import ReconstructionError
+from ...cipher_addon.core.selection.pairs import SelectionConfig
+from ...cipher_addon.core.splats.reconstruct import ReconstructConfig
+from .aggregate import aggregate, lpips_note, mean
+from .config import STRATEGIES, AblationConfig, scene_config, scene_list
+from .definitions import FAILURE_COUNTING, SUCCESS_DEFINITION, judge
+from .paper_claim import check_claim
+from .plot import plot
+from .tables import table_csv, table_markdown
+
+FORMAT_VERSION = 1
+MARKER = "ablation.json"
+
+
+@dataclass
+class AblationResult:
+    """``rows``: one aggregate per strategy and COLMAP preset (``table.csv``'s rows as dicts); ``claim``: lines
+    (part, holds True/False/None = not testable, text); ``records``: every run's result.json; ``ran`` and
+    ``reused``: runs done now and runs found complete; ``time_s``: this call's wall time."""
+    out: Path
+    config: AblationConfig
+    scenes: list[dict]
+    rows: list[dict]
+    claim: list[dict]
+    records: list[dict]
+    table_md: Path
+    table_csv: Path
+    plot: Path
+    ran: int
+    reused: int
+    time_s: float
+    timings: dict
+    lpips_note: str | None = None
+    """why LPIPS is missing (None when measured)"""
+
+
+def run_ablation(out: str | Path, config: AblationConfig | None = None,
+                 progress: Progress | None = None) -> AblationResult:
+    """Run (or resume) the ablation of ``config`` into ``out`` and write its tables (the package docstring)."""
+    started = time.perf_counter()
+    cfg = (config or AblationConfig()).resolved()
+    scenes = scene_list(cfg)
+    _check_scenes(cfg, scenes)
+    out = Path(out)
+    claim_folder(out, MARKER, _fingerprint(cfg, scenes), what="an ablation",
+                 remedy="choose a new or empty --out folder (or delete this one) to run these settings")
+    runs = _Runs(out, cfg, scenes, progress)
+    records = runs.records()
+    for r in records:  # the definition lives here: judge again, whatever an older result.json said
+        if r["kind"] == "two-view":
+            r["success"], r["why_not"] = judge(r)
+    return _write_results(out, cfg, scenes, records, runs, started)
+
+
+def _check_scenes(cfg: AblationConfig, scenes: list[dict]) -> None:
+    """Every scene's settings, at every camera preset it is rendered with, are checked before anything is."""
+    from ...synth.config import resolve
+
+    for scene in scenes:
+        for preset in {cfg.degrade, *(cfg.colmap_presets if cfg.colmap else ())}:
+            resolve(scene_config(cfg, scene, preset))
+
+
+def _fingerprint(cfg: AblationConfig, scenes: list[dict]) -> dict:
+    return json.loads(json.dumps(atomic.plain({"format_version": FORMAT_VERSION, "config": asdict(cfg),
+                                               "scenes": scenes})))
+
+
+class _Runs:
+    """The ablation's datasets and runs in order, under one progress bar; what is found complete is reused."""
+
+    def __init__(self, out: Path, cfg: AblationConfig, scenes: list[dict], progress: Progress | None):
+        self.out, self.cfg, self.scenes, self.progress = out, cfg, scenes, progress
+        self.colmap_scenes = scenes[:cfg.colmap_scenes] if cfg.colmap else []
+        self.total = len(scenes) * (1 + len(STRATEGIES)) + len(self.colmap_scenes) * len(cfg.colmap_presets) * 2
+        self.done = self.ran = self.reused = 0
+
+    def records(self) -> list[dict]:
+        """Every run's ``result.json``: the strategies on each scene, then COLMAP on its scenes and presets."""
+        cfg, out = self.cfg, self.out
+        notify(self.progress, "ablation", 0, self.total)
+        records = []
+        for scene in self.scenes:
+            dataset = self.dataset(scene, cfg.degrade)
+            for strategy in STRATEGIES:
+                folder = out / "runs" / scene["id"] / strategy
+                records.append(self.task(folder, lambda: _two_view_run(dataset, folder, scene, strategy, cfg,
+                                                                       self.inner)))
+        for scene in self.colmap_scenes:
+            for preset in cfg.colmap_presets:
+                dataset = self.dataset(scene, preset)
+                folder = out / "runs" / scene["id"] / f"colmap-{preset}"
+                records.append(self.task(folder, lambda: _colmap_run(dataset, folder, scene, preset, cfg,
+                                                                     self.inner)))
+        return records
+
+    def inner(self, stage, done, count):
+        """The runs' progress callback: one bar for the whole ablation that keeps the callback's power to cancel."""
+        return self.progress("ablation", self.done, self.total) if self.progress is not None else None
+
+    def _step(self) -> None:
+        self.done += 1
+        notify(self.progress, "ablation", self.done, self.total)
+
+    def dataset(self, scene: dict, preset: str) -> Path:
+        """The scene's dataset at camera preset ``preset``, generated (and its time recorded) unless complete."""
+        from ...synth.dataset import generate
+
+        out, cfg = self.out, self.cfg
+        path = out / "scenes" / (scene["id"] if preset == cfg.degrade else f"{scene['id']}-{preset}")
+        if not (path / "transforms.json").is_file():
+            clock = time.perf_counter()
+            generate(scene_config(cfg, scene, preset), path, progress=self.inner)
+            atomic.write_json(out / "runs" / scene["id"] / f"generate-{preset}.json",
+                              {"dataset": str(path), "time_s": time.perf_counter() - clock})
+        else:
+            generate(scene_config(cfg, scene, preset), path)  # only checks it is the same, complete dataset
+        self._step()
+        return path
+
+    def task(self, folder: Path, make) -> dict:
+        """``folder / result.json``: read when complete (missing or torn by a crash: ``make()`` it again)."""
+        path = folder / "result.json"
+        record = read_json(path)
+        if record is None:
+            record = make()
+            atomic.write_json(path, record)
+            self.ran += 1
+        else:
+            self.reused += 1
+        self._step()
+        return record
+
+
+def _two_view_run(dataset: Path, folder: Path, scene: dict, strategy: str, cfg: AblationConfig,
+                  progress: Progress | None) -> dict:
+    from ...cipher_addon.core.run.job import RunConfig, run as run_pipeline
+
+    run_cfg = RunConfig(selection=SelectionConfig(method=strategy, seed=scene["seed"]),
+                        reconstruction=replace(ReconstructConfig(), refine_steps=cfg.refine_steps),
+                        semantics=False)                              # the ablation measures pair selection
+    record = {"scene": scene["id"], "strategy": strategy, "kind": "two-view", "completed": False,
+              "failure": None, "pair": None, "metrics": None}
+    (folder / "selection.json").unlink(missing_ok=True)  # left by an interrupted attempt: not this run's pair
+    clock = time.perf_counter()
+    try:
+        result = run_pipeline(dataset, folder, run_cfg, overwrite=True, progress=progress)
+        record.update(completed=True, pair=list(result.pair), metrics=result.metrics)
+    except (ReconstructionError, InputError) as e:
+        record["failure"] = f"{type(e).__name__}: {e}"
+        selection = read_json(folder / "selection.json")  # the pair, when the selection got that far
+        if selection and selection.get("pair"):
+            record["pair"] = list(selection["pair"])
+    record["time_s"] = time.perf_counter() - clock
+    record["success"], record["why_not"] = judge(record)
+    return record
+
+
+def _colmap_run(dataset: Path, folder: Path, scene: dict, preset: str, cfg: AblationConfig,
+                progress: Progress | None) -> dict:
+    clock = time.perf_counter()
+    r = run_colmap(dataset, folder, cfg.colmap_config, progress)
+    return {"scene": scene["id"], "strategy": f"colmap-{preset}", "kind": "colmap", "preset": preset,
+            "completed": r.model, "failure": None if r.success else r.reason, "colmap": r.to_dict(),
+            "success": r.success, "time_s": time.perf_counter() - clock, "colmap_time_s": r.time_s}
+
+
+def _write_results(out: Path, cfg: AblationConfig, scenes: list[dict], records: list[dict], runs: _Runs,
+                   started: float) -> AblationResult:
+    """Aggregate the records, test the claim, write ``table.md``, ``table.csv``, ``plot.png`` and
+    ``summary.json``."""
+    rows, common = aggregate(records, scenes)
+    claim = check_claim(rows, len(scenes), common)
+    timings = _timings(records, out, scenes, time.perf_counter() - started)
+    note = lpips_note(records)
+    md = table_markdown(rows, claim, records, scenes, cfg, common, timings, note)
+    paths = (atomic.write_bytes(out / "table.md", md.encode()),
+             atomic.write_bytes(out / "table.csv", table_csv(rows).encode()),
+             atomic.write_png(out / "plot.png", plot(rows)))
+    atomic.write_json(out / "summary.json", {
+        "config": asdict(cfg), "scenes": scenes, "success_definition": SUCCESS_DEFINITION,
+        "colmap_success_definition": COLMAP_SUCCESS_DEFINITION, "failure_counting": FAILURE_COUNTING,
+        "rows": rows, "common_scenes": common, "claim": claim, "timings": timings, "lpips": note})
+    return AblationResult(out, cfg, scenes, rows, claim, records, *paths, ran=runs.ran, reused=runs.reused,
+                          time_s=time.perf_counter() - started, timings=timings, lpips_note=note)
+
+
+def _timings(records: list[dict], out: Path, scenes: list[dict], wall: float) -> dict:
+    """Seconds: this call, the scenes' generation (as recorded when they were made), the runs per strategy."""
+    per = {}
+    for r in records:
+        per.setdefault(r["strategy"], []).append(r.get("time_s") or 0.0)
+    gen = []
+    for scene in scenes:
+        for f in sorted((out / "runs" / scene["id"]).glob("generate-*.json")):
+            rec = read_json(f)
+            if rec:
+                gen.append(rec["time_s"])
+    colmap = {f"{r['scene']}/{r['preset']}": r["colmap"]["time_s"] for r in records if r["kind"] == "colmap"}
+    return {"this_call_s": wall, "generation_s_total": float(sum(gen)), "generation_s_mean": mean(gen),
+            "runs_s_total": float(sum(sum(v) for v in per.values())),
+            "per_strategy_s": {k: {"mean": mean(v), "max": max(v), "total": float(sum(v))} for k, v in per.items()},
+            "colmap_s": colmap}
