@@ -201,18 +201,12 @@ def run_colmap(dataset: str | Path, out: str | Path, config: ColmapConfig | None
     ``database.db``, ``sparse/``) go to ``out`` (earlier ones there are replaced), and ``colmap.json`` holds the
     configuration and the result. Raises ``InputError`` when ``dataset`` is no complete dataset; COLMAP's own
     failures are reported in the result."""
-    import pycolmap
-
     cfg = config or ColmapConfig()
     cfg.validate()
     dataset, out = Path(dataset), Path(out)
     if not (dataset / "transforms.json").is_file():
         raise InputError(f"{dataset} is no complete dataset: it has no transforms.json")
-    for name in ("images", "sparse"):
-        shutil.rmtree(out / name, ignore_errors=True)
-    for name in ("database.db", "database.db-shm", "database.db-wal", "colmap.json"):
-        (out / name).unlink(missing_ok=True)
-    (out / "sparse").mkdir(parents=True)
+    _clear(out)
 
     clock = time.perf_counter()
     names, K = _frames_for_colmap(dataset, out / "images", progress)
@@ -222,30 +216,70 @@ def run_colmap(dataset: str | Path, out: str | Path, config: ColmapConfig | None
     if len(truth) != len(names):
         raise InputError(f"{dataset}: the video has {len(names)} frames but transforms.json {len(truth)}")
 
+    models, steps, result.reason = _sfm(out, names, K, cfg, progress)
+    result.timings_s = {**timings, **steps}
+    result.time_s = steps["extraction"] + steps["matching"] + steps["mapping"]
+    result.models = len(models)
+    if models:
+        _measure(result, max(models.values(), key=lambda r: r.num_reg_images()), names, truth)
+    elif result.reason is None:
+        result.reason = "COLMAP produced no model (no initial pair passed its checks)"
+    result.success, why = judge(result)
+    if not result.success and result.reason is None:
+        result.reason = why
+    atomic.write_json(out / "colmap.json", {"config": asdict(cfg), "dataset": str(dataset),
+                                            "success_definition": SUCCESS_DEFINITION, "result": result.to_dict()})
+    return result
+
+
+def _clear(out: Path) -> None:
+    """Remove an earlier run's work files from ``out``; leave an empty ``sparse/``."""
+    for name in ("images", "sparse"):
+        shutil.rmtree(out / name, ignore_errors=True)
+    for name in ("database.db", "database.db-shm", "database.db-wal", "colmap.json"):
+        (out / name).unlink(missing_ok=True)
+    (out / "sparse").mkdir(parents=True)
+
+
+def _options(cfg: ColmapConfig, K: np.ndarray) -> tuple:
+    """pycolmap's options for ``cfg`` and the true pinhole K (3, 3), fixed in every adjustment (module docstring)
+    -> (reader, extraction, matching, verification, mapping)."""
+    import pycolmap
+
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "PINHOLE"
+    reader.camera_params = ",".join(f"{v:.10g}" for v in (K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5))
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = cfg.threads
+    extraction.sift.max_num_features = cfg.max_features
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = cfg.threads
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.ransac.random_seed = cfg.seed
+    mapping = pycolmap.IncrementalPipelineOptions()
+    mapping.num_threads = cfg.threads
+    mapping.random_seed = cfg.seed
+    mapping.max_runtime_seconds = int(np.ceil(cfg.max_runtime_s))
+    mapping.ba_refine_focal_length = False
+    mapping.ba_refine_principal_point = False
+    mapping.ba_refine_extra_params = False
+    mapping.mapper.abs_pose_refine_focal_length = False
+    mapping.mapper.abs_pose_refine_extra_params = False
+    return reader, extraction, matching, verification, mapping
+
+
+def _sfm(out: Path, names: list[str], K: np.ndarray, cfg: ColmapConfig,
+         progress: Progress | None) -> tuple[dict, dict, str | None]:
+    """COLMAP's feature extraction, matching and incremental mapping of ``out/images`` -> (models by index,
+    seconds per step, why the mapping failed or None)."""
+    import pycolmap
+
+    reader, extraction, matching, verification, mapping = _options(cfg, K)
+    timings, reason = {}, None
     previous_log = pycolmap.logging.minloglevel
     pycolmap.logging.minloglevel = 3  # fatal only: COLMAP's log would tear the progress bar (the result says why)
     db = out / "database.db"
     try:
-        reader = pycolmap.ImageReaderOptions()
-        reader.camera_model = "PINHOLE"
-        reader.camera_params = ",".join(f"{v:.10g}" for v in (K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5))
-        extraction = pycolmap.FeatureExtractionOptions()
-        extraction.num_threads = cfg.threads
-        extraction.sift.max_num_features = cfg.max_features
-        matching = pycolmap.FeatureMatchingOptions()
-        matching.num_threads = cfg.threads
-        verification = pycolmap.TwoViewGeometryOptions()
-        verification.ransac.random_seed = cfg.seed
-        mapping = pycolmap.IncrementalPipelineOptions()
-        mapping.num_threads = cfg.threads
-        mapping.random_seed = cfg.seed
-        mapping.max_runtime_seconds = int(np.ceil(cfg.max_runtime_s))
-        mapping.ba_refine_focal_length = False
-        mapping.ba_refine_principal_point = False
-        mapping.ba_refine_extra_params = False
-        mapping.mapper.abs_pose_refine_focal_length = False
-        mapping.mapper.abs_pose_refine_extra_params = False
-
         clock = time.perf_counter()
         _call(pycolmap.extract_features, progress, "colmap sift", db, out / "images", image_names=names,
               camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader, extraction_options=extraction,
@@ -267,23 +301,11 @@ def run_colmap(dataset: str | Path, out: str | Path, config: ColmapConfig | None
             models = _call(pycolmap.incremental_mapping, progress, "colmap map", db, out / "images",
                            out / "sparse", mapping) or {}
         except RuntimeError as e:  # COLMAP gives up (e.g. no usable image pair) by raising
-            models, result.reason = {}, f"COLMAP mapping failed: {e}"
+            models, reason = {}, f"COLMAP mapping failed: {e}"
         timings["mapping"] = time.perf_counter() - clock
     finally:
         pycolmap.logging.minloglevel = previous_log
-    result.timings_s = timings
-    result.time_s = timings["extraction"] + timings["matching"] + timings["mapping"]
-    result.models = len(models)
-    if models:
-        _measure(result, max(models.values(), key=lambda r: r.num_reg_images()), names, truth)
-    elif result.reason is None:
-        result.reason = "COLMAP produced no model (no initial pair passed its checks)"
-    result.success, why = judge(result)
-    if not result.success and result.reason is None:
-        result.reason = why
-    atomic.write_json(out / "colmap.json", {"config": asdict(cfg), "dataset": str(dataset),
-                                            "success_definition": SUCCESS_DEFINITION, "result": result.to_dict()})
-    return result
+    return models, timings, reason
 
 
 def _measure(result: ColmapResult, model, names: list[str], truth) -> None:
