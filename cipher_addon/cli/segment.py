@@ -16,7 +16,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """`cipher train-segmenter`."""
-    from ...experiments.train_segmenter import QUICK, TrainConfig
+    from ...experiments.segmenter_training.config import QUICK, TrainConfig
 
     d = TrainConfig()
     parser.add_argument("--out", type=Path, required=True,
@@ -44,7 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ...experiments.train_segmenter import TrainConfig, quick_config, train
+    from ...experiments.segmenter_training.config import TrainConfig, quick_config
+    from ...experiments.segmenter_training.training import train
 
     given = {"scenes": args.scenes, "frames": args.frames, "epochs": args.epochs, "minutes": args.minutes,
              "seed": args.seed, "resolution": args.resolution, "heldout_scenes": args.heldout,

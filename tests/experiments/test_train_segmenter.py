@@ -1,4 +1,4 @@
-"""Training the segmenter (experiments.train_segmenter): its steps, loss, calibration, scene recipe, and the
+"""Training the segmenter (experiments/segmenter_training/): its steps, loss, calibration, scene recipe, and the
 shipped weights against their model card."""
 import re
 from pathlib import Path
@@ -9,7 +9,11 @@ import torch
 
 from cipher.cipher_addon.cli import main
 from cipher.cipher_addon.core.semantics import segmenter as seg
-from cipher.experiments import train_segmenter as T
+from cipher.cipher_addon.core.base.errors import ConfigError
+from cipher.experiments.segmenter_training.scenes import PATHS, SEED_BASE, generate_scenes, load_frames, scene_overrides
+from cipher.experiments.segmenter_training.scoring import calibrate_offsets, predict, scores_2d
+from cipher.experiments.segmenter_training.step import (augment, batch_tensors, class_weights, soft_jaccard_loss,
+                                                        train_step)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -25,25 +29,25 @@ def one_thread():
 
 def test_training_step_runs_and_learns(tmp_path, one_thread):
     """The code path of ``cipher train-segmenter`` on a 2-scene 64x36 set: data, weights, augmentation, steps."""
-    paths = T.generate_scenes(tmp_path, "train", 2, "64x36", 2)
-    images, labels, scene = T.load_frames(paths)
+    paths = generate_scenes(tmp_path, "train", 2, "64x36", 2)
+    images, labels, scene = load_frames(paths)
     assert images.shape == (4, 36, 64, 3) and labels.shape == (4, 36, 64) and list(scene) == [0, 0, 1, 1]
-    weights = T.class_weights(labels)
+    weights = class_weights(labels)
     assert np.isfinite(weights).all() and (weights > 0).all()
     rng = np.random.default_rng(0)
-    samples = [T.augment(images[i], labels[i], rng, crop_width=48) for i in range(4)]
+    samples = [augment(images[i], labels[i], rng, crop_width=48) for i in range(4)]
     assert samples[0][0].shape == (36, 48, 3) and samples[0][1].shape == (36, 48)
     torch.manual_seed(0)
     model = seg.SegmenterNet()
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
     w = torch.from_numpy(weights)
-    x, y = T.batch_tensors([a for a, _ in samples], [b for _, b in samples])
+    x, y = batch_tensors([a for a, _ in samples], [b for _, b in samples])
     assert x.shape == (4, 3, 48, 48) and (y[:, 36:] == -100).all()                 # padding ignored
     for _ in range(2):                                                               # two iterations, augmented
-        fresh = [T.augment(images[i], labels[i], rng) for i in range(4)]
-        assert np.isfinite(T.train_step(model, opt, *T.batch_tensors(*zip(*fresh)), w))
-    fixed = T.batch_tensors([im.astype(np.float32) / 255 for im in images], [lb.astype(np.int64) for lb in labels])
-    losses = [T.train_step(model, opt, *fixed, w, jaccard=1.0) for _ in range(6)]
+        fresh = [augment(images[i], labels[i], rng) for i in range(4)]
+        assert np.isfinite(train_step(model, opt, *batch_tensors(*zip(*fresh)), w))
+    fixed = batch_tensors([im.astype(np.float32) / 255 for im in images], [lb.astype(np.int64) for lb in labels])
+    losses = [train_step(model, opt, *fixed, w, jaccard=1.0) for _ in range(6)]
     assert np.isfinite(losses).all()
     assert losses[-1] < losses[0]
 
@@ -67,9 +71,9 @@ def test_soft_jaccard_loss_against_a_per_pixel_reference():
     y[0, 0, :3] = -100
     probs = torch.softmax(logits, 1).numpy()
     expected = 1 - np.mean([soft_iou_reference(probs, y.numpy(), c) for c in range(3)])
-    assert float(T.soft_jaccard_loss(logits, y)) == pytest.approx(expected, abs=1e-6)
+    assert float(soft_jaccard_loss(logits, y)) == pytest.approx(expected, abs=1e-6)
     sure = torch.nn.functional.one_hot(y.clamp(min=0), 4).permute(0, 3, 1, 2).float() * 40
-    assert float(T.soft_jaccard_loss(sure, y)) < 1e-6                               # certain and right: no loss
+    assert float(soft_jaccard_loss(sure, y)) < 1e-6                                 # certain and right: no loss
 
 
 def test_calibrated_offsets_undo_a_biased_class():
@@ -79,30 +83,30 @@ def test_calibrated_offsets_undo_a_biased_class():
     logits = 2.0 * np.eye(4, dtype=np.float32)[labels].transpose(0, 3, 1, 2)
     logits += rng.normal(0, 0.8, logits.shape).astype(np.float32)
     logits[:, 2] -= 2.5                                                              # class 2 under-predicted
-    offsets, before, after = T.calibrate_offsets(logits, labels)
-    assert before == pytest.approx(T.scores_2d(logits.argmax(1).astype(np.uint8), labels)["miou"])
+    offsets, before, after = calibrate_offsets(logits, labels)
+    assert before == pytest.approx(scores_2d(logits.argmax(1).astype(np.uint8), labels)["miou"])
     assert after > before + 0.1
     assert offsets[2] - np.median(np.delete(offsets, 2)) >= 1.5                      # it found the class's bias
     shifted = (logits + offsets[None, :, None, None]).argmax(1).astype(np.uint8)
-    assert T.scores_2d(shifted, labels)["miou"] == pytest.approx(after)
+    assert scores_2d(shifted, labels)["miou"] == pytest.approx(after)
 
 
 def test_scene_recipe_is_documented_and_seeded():
-    a = T.scene_overrides("train", 3, "256x144", 8)
-    assert a == T.scene_overrides("train", 3, "256x144", 8)
+    a = scene_overrides("train", 3, "256x144", 8)
+    assert a == scene_overrides("train", 3, "256x144", 8)
     assert a["seed"] == 10003 and a["corrosion_patches"] == 0                       # one scene in eight: none
-    held = [T.scene_overrides("heldout", k, "256x144", 5)["seed"] for k in range(6)]
-    train = [T.scene_overrides("train", k, "256x144", 8)["seed"] for k in range(100)]
+    held = [scene_overrides("heldout", k, "256x144", 5)["seed"] for k in range(6)]
+    train = [scene_overrides("train", k, "256x144", 8)["seed"] for k in range(100)]
     assert not set(held) & set(train)
-    assert T.scene_overrides("cycles", 0, "256x144", 3)["engine"] == "cycles"
-    engines = [T.scene_overrides("train", k, "256x144", 8)["engine"] for k in range(64)]
+    assert scene_overrides("cycles", 0, "256x144", 3)["engine"] == "cycles"
+    engines = [scene_overrides("train", k, "256x144", 8)["engine"] for k in range(64)]
     assert engines.count("cycles") == 16                                             # one training scene in four
-    cyc = [T.scene_overrides("train", k, "256x144", 8) for k in range(24) if engines[k] == "cycles"]
-    assert {o["shape"] for o in cyc} == {"circular", "box"} and {o["trajectory"] for o in cyc} == set(T.PATHS)
-    val = [T.scene_overrides("val", k, "256x144", 4)["seed"] for k in range(16)]
+    cyc = [scene_overrides("train", k, "256x144", 8) for k in range(24) if engines[k] == "cycles"]
+    assert {o["shape"] for o in cyc} == {"circular", "box"} and {o["trajectory"] for o in cyc} == set(PATHS)
+    val = [scene_overrides("val", k, "256x144", 4)["seed"] for k in range(16)]
     assert not set(val) & set(train) and not set(val) & set(held)
-    with pytest.raises(T.ConfigError):
-        T.scene_overrides("test", 0, "256x144", 3)
+    with pytest.raises(ConfigError):
+        scene_overrides("test", 0, "256x144", 3)
 
 
 # ------------------------------------------------------------------------------------------ shipped weights
@@ -115,11 +119,11 @@ def _card_figure():
 
 def test_shipped_weights_reach_the_card_figure(tmp_path):
     seed, frames, resolution, figure = _card_figure()
-    assert seed == T.SEED_BASE["heldout"] and seed >= T.SEED_BASE["heldout"] > T.SEED_BASE["train"] + 9999
+    assert seed == SEED_BASE["heldout"] and seed >= SEED_BASE["heldout"] > SEED_BASE["train"] + 9999
     model = seg.load_segmenter()
-    paths = T.generate_scenes(tmp_path, "heldout", 1, resolution, frames)
-    images, labels, instances, _ = T.load_frames(paths, with_instances=True)
-    scores = T.scores_2d(T.predict(model, images), labels, instances)
+    paths = generate_scenes(tmp_path, "heldout", 1, resolution, frames)
+    images, labels, instances, _ = load_frames(paths, with_instances=True)
+    scores = scores_2d(predict(model, images), labels, instances)
     assert scores["miou"] >= figure - 0.03, scores["per_class_iou"]
 
 
@@ -128,3 +132,9 @@ def test_train_segmenter_quick(tmp_path, capsys):
     assert main(["train-segmenter", "--out", str(tmp_path), "--quick", "--quiet"]) == 0
     assert (tmp_path / "segmenter.pt").is_file() and "Held-out scores" in (tmp_path / "model_card.md").read_text()
     seg.load_segmenter(tmp_path / "segmenter.pt")
+    files = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*")}
+    capsys.readouterr()
+    assert main(["train-segmenter", "--out", str(tmp_path), "--quick", "--epochs", "3", "--quiet"]) == 2
+    err = capsys.readouterr().err                     # the checkpoint's settings differ: refused, nothing touched
+    assert "other settings (different: epochs)" in err and "--overwrite" in err
+    assert {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*")} == files

@@ -1,0 +1,69 @@
+"""What a training runs: ``TrainConfig`` and the ``--quick`` smoke test's settings."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ...cipher_addon.core.base.errors import ConfigError
+
+
+@dataclass
+class TrainConfig:
+    scenes: int = 64
+    """training scenes (seeds 10000 ...; one in four rendered by Cycles)"""
+    frames: int = 8
+    """frames per training scene"""
+    epochs: int = 48
+    """passes over the training frames"""
+    minutes: float | None = None
+    """stop training after this many minutes (the schedule is not shortened: the card says it stopped early)"""
+    seed: int = 0
+    """seed of the weights' initialisation, the data order and the augmentations"""
+    resolution: str = "256x144"
+    """WxH of the generated frames"""
+    batch: int = 8
+    lr: float = 3e-3
+    weight_decay: float = 1e-4
+    crop_width: int = 128
+    """training crops: this many columns (full height); 0 = whole frames"""
+    weight_power: float = 0.5
+    """cross-entropy class weights: pixel frequency to the power -weight_power (0 = unweighted)"""
+    jaccard: float = 0.5
+    """weight of the soft-Jaccard (IoU) term added to the cross-entropy (0 = cross-entropy only)"""
+    val_scenes: int = 16
+    """validation scenes of the training recipe (seeds 50000+) on which the per-class logit offsets are
+    calibrated (0 = no calibration)"""
+    val_frames: int = 4
+    heldout_scenes: int = 6
+    heldout_frames: int = 5
+    cycles_scenes: int = 4
+    cycles_frames: int = 4
+    defect_scenes: int = 16
+    """reconstructed held-out scenes for the 3D defect scores (0 = none)"""
+    threads: int = 1
+    """torch threads (on a shared machine one thread is several times faster than two fighting for cores)"""
+    quick: bool = False
+    """tiny everything (a smoke test of the whole command)"""
+
+    def validate(self) -> None:
+        for name in ("scenes", "frames", "epochs", "batch"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.scenes > 10000:
+            raise ConfigError("at most 10000 training scenes (the seed range 10000-19999)")
+        if self.threads < 1:
+            raise ConfigError(f"threads must be at least 1, got {self.threads}")
+        if self.minutes is not None and self.minutes <= 0:
+            raise ConfigError(f"minutes must be positive, got {self.minutes}")
+        for name in ("weight_power", "jaccard", "val_scenes"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must not be negative, got {getattr(self, name)}")
+        if not self.lr > 0:
+            raise ConfigError(f"lr must be positive, got {self.lr}")
+
+
+QUICK = dict(scenes=2, frames=3, epochs=2, resolution="128x72", crop_width=0, heldout_scenes=1, heldout_frames=2,
+             cycles_scenes=0, defect_scenes=0, val_scenes=1, val_frames=2, batch=4)
+
+
+def quick_config(**overrides) -> TrainConfig:
+    return TrainConfig(**{**QUICK, "quick": True, **overrides})
