@@ -79,7 +79,7 @@ def main() -> int:
     t_rec, rec = best(lambda: reconstruct(*rgb, rc), args.repeat)
     t_base, (_, n_base) = best(lambda: baseline(*grey, K), args.repeat)
     print(f"512x288 pair, no refinement: reconstruct {t_rec:.3f} s ({len(rec.gaussians)} Gaussians; steps "
-          + ", ".join(f"{k} {v:.3f}" for k, v in rec.info["timings_s"].items()) + ")")
+          + ", ".join(f"{k} {v:.3f}" for k, v in rec.info.timings_s.items()) + ")")
     print(f"plain sparse + DIS flow baseline: {t_base:.3f} s ({n_base} consistent pixels); "
           f"ratio {t_rec / t_base:.2f}x")
 

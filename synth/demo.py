@@ -62,8 +62,7 @@ def run(args) -> int:
     print(f"dataset: {ds.path}\ncontact sheet: {sheet}")
     from ..cipher_addon.core.run.job import run as run_pipeline
     result = run_pipeline(ds.path, out / "run", overwrite=True, progress=ProgressBar())
-    m = result.metrics
-    print(f"pair {result.pair[0]} {result.pair[1]}: PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.3f}, depth AbsRel "
-          f"{m['depth_abs_rel']:.3f}, rotation error {m['rotation_error_deg']:.2f} deg")
+    print(f"pair {result.pair[0]} {result.pair[1]}: "
+          + ", ".join(f"{k} {v:.4g}" for k, v in result.metrics.headline()))
     print(f"report: {result.report}")
     return 0

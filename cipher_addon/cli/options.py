@@ -42,16 +42,15 @@ def _flags() -> dict[tuple[str, str], str]:
     return flags
 
 
-def _numbers(count: int, flag: str):
-    def parse(text: str) -> tuple[float, ...]:
-        try:
-            values = tuple(float(v) for v in text.split(","))
-        except ValueError:
-            values = ()
-        if len(values) != count:
-            raise argparse.ArgumentTypeError(f"{flag} takes {count} comma-separated numbers, got {text!r}")
-        return values
-    return parse
+def _numbers(text: str, count: int, flag: str) -> tuple[float, ...]:
+    """``count`` comma-separated numbers; ``ConfigError`` naming ``flag`` otherwise."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != count:
+        raise ConfigError(f"{flag} takes {count} comma-separated numbers, got {text!r}")
+    return values
 
 
 def add_config_arguments(parser: argparse.ArgumentParser, sections: tuple[str, ...]) -> None:
@@ -72,8 +71,8 @@ def add_config_arguments(parser: argparse.ArgumentParser, sections: tuple[str, .
                 group.add_argument(flag, dest=dest, action=argparse.BooleanOptionalAction, default=None,
                                    help=help_text)
             elif getattr(kind, "__origin__", None) is tuple:
-                group.add_argument(flag, dest=dest, type=_numbers(len(kind.__args__), flag), default=None,
-                                   metavar=",".join(["N"] * len(kind.__args__)), help=help_text)
+                group.add_argument(flag, dest=dest, default=None, metavar=",".join(["X"] * len(kind.__args__)),
+                                   help=help_text)
             else:
                 group.add_argument(flag, dest=dest, type=kind, default=None, choices=choices.get(f.name),
                                    metavar=None if f.name in choices else METAVARS[kind], help=help_text)
@@ -84,9 +83,13 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     cfg = read_config(args.config) if args.config else RunConfig()
     parts = {"selection": cfg.selection, "reconstruction": cfg.reconstruction,
              "dense": cfg.reconstruction.dense, "run": cfg}
+    classes = {section: cls for section, cls, _, _ in SECTIONS}
     for dest, value in vars(args).items():
         section, _, name = dest.partition(".")
         if name and value is not None and section in parts:
+            kind = field_types(classes[section])[name]
+            if getattr(kind, "__origin__", None) is tuple:
+                value = _numbers(value, len(kind.__args__), _flags()[section, name])
             setattr(parts[section], name, value)
     try:
         cfg.validate()
@@ -94,7 +97,3 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
         raise ConfigError(f"{e} (from {args.config})" if args.config else str(e)) from None
     return cfg
 
-
-def flag(section: str, name: str) -> str:
-    """The command-line flag of a setting (for messages)."""
-    return _flags()[section, name]

@@ -43,17 +43,16 @@ def run(args: argparse.Namespace) -> int:
     write_reconstruction(rec, args.out, (str(args.image_a), str(args.image_b)), rgb,
                          {"reconstruction": dataclasses.asdict(cfg), "intrinsics_source": rec.intrinsics_source})
     info = rec.info
-    print(f"{len(rec.gaussians)} Gaussians from {info['inliers']} inlier matches; prior {info['prior']}; "
+    print(f"{len(rec.gaussians)} Gaussians from {info.inliers} inlier matches; prior {info.prior}; "
           f"intrinsics {rec.intrinsics_source} (f = {rec.K[0, 0]:.1f} px)")
-    rms = info["pose_rms_deg"]
-    print(f"pose uncertainty from the matches: rotation +-{rms['rotation']:.2f}, direction of travel "
-          f"+-{rms['translation_direction']:.2f} degrees (RMS over resampled matches)")
-    for warning in info["warnings"]:
+    print(f"pose uncertainty from the matches: rotation +-{info.pose_rms_rotation_deg:.2f}, direction of travel "
+          f"+-{info.pose_rms_direction_deg:.2f} degrees (RMS over resampled matches)")
+    for warning in info.warnings:
         print(f"warning: {warning}")
     if rec.intrinsics_source == "default":
         print("the focal length could not be estimated from these frames (forward motion leaves it undetermined): "
               "a default field of view was used; pass --intrinsics or --transforms for metric shape")
-    if info.get("refine_loss"):
-        print(f"refinement loss {info['refine_loss'][0]:.4f} -> {info['refine_loss'][-1]:.4f}")
+    if info.refine_loss:
+        print(f"refinement loss {info.refine_loss[0]:.4f} -> {info.refine_loss[-1]:.4f}")
     print(f"wrote {args.out}/gaussians.ply, cameras.json, depth and confidence maps, preview.png")
     return 0

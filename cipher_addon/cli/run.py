@@ -24,15 +24,11 @@ def run(args: argparse.Namespace) -> int:
     result = run_pipeline(args.input, args.out, cfg, overwrite=args.overwrite,
                           progress=None if args.quiet else ProgressBar())
     m = result.metrics
-    print(f"pair {result.pair[0]} {result.pair[1]}; {m['gaussians']} Gaussians")
-    shown = [(k, m.get(k)) for k in ("psnr", "ssim", "depth_abs_rel", "rotation_error_deg",
-                                     "translation_error_deg", "chamfer") if m.get(k) is not None]
-    if shown:
-        print(", ".join(f"{k} {v:.4g}" for k, v in shown))
-    for warning in m["warnings"]:
+    print(f"pair {result.pair[0]} {result.pair[1]}; {m.gaussians} Gaussians")
+    _print_headline(m.headline())
+    for warning in m.warnings:
         print(f"warning: {warning}")
-    for what, why in m.get("unavailable", {}).items():
-        print(f"not measured: {what}: {why}")
+    _print_not_measured(m.not_measured())
     print(f"report: {result.report}")
     return 0
 
@@ -46,7 +42,7 @@ def add_evaluate_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def evaluate(args: argparse.Namespace) -> int:
-    from ..core.evaluation.evaluate import error_image, evaluate as evaluate_recon
+    from ..core.evaluation.evaluate import error_image, evaluate as evaluate_recon, headline
 
     result = evaluate_recon(args.dataset, args.recon, threshold=args.threshold,
                             progress=None if args.quiet else ProgressBar())
@@ -54,10 +50,17 @@ def evaluate(args: argparse.Namespace) -> int:
         atomic.write_png(args.recon / "evaluation" / f"view_{index:05d}.png", error_image(render, truth))
     target = args.json or args.recon / "metrics.json"
     atomic.write_json(target, result.metrics)
-    m = result.metrics
-    print(", ".join(f"{k} {m[k]:.4g}" for k in ("psnr", "ssim", "depth_abs_rel", "rotation_error_deg",
-                                                 "translation_error_deg", "chamfer") if m.get(k) is not None))
-    for what, why in m.get("unavailable", {}).items():
-        print(f"not measured: {what}: {why}")
+    _print_headline(headline(result.metrics))
+    _print_not_measured(result.unavailable)
     print(f"metrics: {target}")
     return 0
+
+
+def _print_headline(numbers: list[tuple[str, float]]) -> None:
+    if numbers:
+        print(", ".join(f"{k} {v:.4g}" for k, v in numbers))
+
+
+def _print_not_measured(unavailable: dict[str, str]) -> None:
+    for what, why in unavailable.items():
+        print(f"not measured: {what}: {why}")

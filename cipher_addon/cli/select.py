@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     if len(selection.skipped) > 10:
         print(f"... {len(selection.skipped)} frames skipped in all")
     if args.json:
-        atomic.write_json(args.json, selection.to_dict())
+        atomic.write_json(args.json, selection.to_json())
     if args.plot:
         from ..core.selection.plot import score_map
         atomic.write_png(args.plot, score_map(selection))

@@ -62,5 +62,5 @@ def test_pose_uncertainty_grows_as_the_travel_shrinks_and_flags_a_near_rotation(
             rms.append(_estimate(*_noisy_matches(rng, K, R, np.array([0.1, 0.0, 1.0]) * travel, 0.5, n=300), K)[2][1])
         direction.append(np.median(rms))
     assert direction[0] < 1.0 and direction[0] < direction[1] < direction[2], direction
-    assert pose_warning({"pose_rms_deg": {"translation_direction": direction[2]}}) is not None, direction
-    assert pose_warning({"pose_rms_deg": {"translation_direction": direction[0]}}) is None
+    assert pose_warning(direction[2]) is not None, direction
+    assert pose_warning(direction[0]) is None

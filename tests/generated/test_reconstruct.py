@@ -68,7 +68,7 @@ def test_pose_depth_and_surface_match_the_truth(scene, a, b, request):
     rec = request.getfixturevalue("dolly_rec") if scene == "dolly" else reconstruct(
         path / frames[0]["file_path"], path / frames[1]["file_path"],
         ReconstructConfig(intrinsics=given(K), refine_steps=0))
-    assert rec.info["pipe"]["shape"] == ("box" if scene == "box" else "cylinder")
+    assert rec.info.pipe["shape"] == ("box" if scene == "box" else "cylinder")
     R_true, t_true = relative_from_poses(*[c2w_gl_to_w2c_cv(m) for m in c2w_true])
     R, t = relative_from_poses(*rec.w2c)
     assert rotation_error_deg(R, R_true) < 1.0
@@ -98,7 +98,7 @@ def test_gaussians_are_thin_discs_on_the_surface_facing_the_camera(dolly_rec):
     # The normal (local z axis) of each Gaussian faces camera A or B and agrees with the fitted pipe's normal.
     w, x, y, z = g.rotations.T
     normal = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], 1)
-    pipe = dolly_rec.info["pipe"]
+    pipe = dolly_rec.info.pipe
     assert pipe["residual"] < 0.05
     centres = dolly_rec.c2w_gl[:, :3, 3]
     to_cam = np.minimum(*[np.linalg.norm(g.means - c, axis=1) for c in centres])
@@ -121,7 +121,7 @@ def test_refinement_lowers_the_photometric_loss(dolly):
     tf, frames, K, _ = _truth_pair(dolly, 0, 16)
     rec = reconstruct(dolly / frames[0]["file_path"], dolly / frames[1]["file_path"],
                       ReconstructConfig(intrinsics=given(K), refine_steps=4))
-    losses = rec.info["refine_loss"]
+    losses = rec.info.refine_loss
     assert len(losses) == 4 and losses[-1] < losses[0]
 
 
@@ -208,7 +208,7 @@ def test_bad_input_is_a_clear_error(dolly, tmp_path, capsys):
     corrupt.write_bytes(b"\x89PNG not really")
     cases = [([str(tmp_path / "missing.png"), b], "cannot read image"), ([corrupt, b], "cannot read image"),
              ([black, b], "feature matches"), ([small, b], "differ in size"), ([a, a], "did not move"),
-             ([a, b, "--intrinsics", "1,2"], "four numbers")]
+             ([a, b, "--intrinsics", "1,2"], "--intrinsics takes 4 comma-separated numbers")]
     for args, message in cases:
         out = tmp_path / "out"
         assert main(["reconstruct", *map(str, args), "--out", str(out), "--quiet"]) == 2, args

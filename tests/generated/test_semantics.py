@@ -49,8 +49,13 @@ def _gt(out):
 
 def test_fuse_true_labels_label_accuracy(culvert_rec):
     out, rec, masks, _, sim, _ = culvert_rec
-    origins = S.gaussian_origins(rec)
-    assert origins is not None and len(origins[0]) == len(rec.gaussians)
+    view, pixel = rec.origins
+    assert len(view) == len(pixel) == len(rec.gaussians)
+    # Each Gaussian came from the pixel it projects onto in its own view (no refinement moved it).
+    W = rec.w2c[view]
+    X = np.einsum("nij,nj->ni", W[:, :3, :3], rec.gaussians.means.astype(float)) + W[:, :3, 3]
+    uv = (X[:, :2] / X[:, 2:]) * np.diag(rec.K)[:2] + rec.K[:2, 2]
+    assert np.abs(uv - pixel).max() < 0.01
     fused = S.fuse_views(rec, *_one_hot(masks))
     assert fused.shape == (len(rec.gaussians), NUM_CLASSES)
     np.testing.assert_allclose(fused.sum(1), 1, atol=1e-5)
@@ -65,7 +70,6 @@ def test_fuse_without_known_origins(culvert_rec):
     g = rec.gaussians
     shuffled = Gaussians(g.means[perm], g.scales[perm], g.rotations[perm], g.opacities[perm], g.sh[perm])
     other = type(rec)(shuffled, rec.K, rec.w2c, rec.depth, rec.confidence, rec.intrinsics_source, rec.info)
-    assert S.gaussian_origins(other) is None
     fused = S.fuse_views(other, *_one_hot(masks))
     assert S.label_accuracy_3d(fused.argmax(1), sim.apply(shuffled.means), *_gt(out)) > 0.9
 
@@ -74,7 +78,7 @@ def test_defects_from_true_labels(culvert_rec):
     out, rec, masks, inst, sim, cams = culvert_rec
     scene = json.loads((out / "scene.json").read_text())
     fused = S.fuse_views(rec, *_one_hot(masks))
-    origins = S.gaussian_origins(rec)
+    origins = rec.origins
     conf = rec.confidence[origins[0], origins[1][:, 1], origins[1][:, 0]]
     found = S.defects(rec.gaussians, fused, rec.info, rec.c2w_gl[0], scale=sim.scale, origins=origins,
                       confidence=conf)
@@ -106,19 +110,23 @@ def test_defects_from_true_labels(culvert_rec):
 # -------------------------------------------------------------------------------------------- the whole run
 @pytest.mark.slow
 def test_run_with_and_without_semantics(culvert_rec, tmp_path):
-    from cipher.cipher_addon.core.run.job import RunConfig, run
+    from cipher.cipher_addon.core.run.config import RunConfig
+    from cipher.cipher_addon.core.run.job import run
     from cipher.cipher_addon.core.splats.reconstruct import ReconstructConfig
 
     out, *_ = culvert_rec
     on = run(out, tmp_path / "on", RunConfig(reconstruction=ReconstructConfig(refine_steps=0)))
-    m = on.metrics
-    assert (tmp_path / "on" / "defects.json").is_file() and "defects" in m
-    for key in ("defect_precision", "defect_recall", "label_accuracy_3d", "miou_2d"):
+    sem = on.metrics.semantics
+    assert (tmp_path / "on" / "defects.json").is_file() and sem.defects
+    assert None not in (sem.defect_precision, sem.defect_recall, sem.label_accuracy_3d, sem.miou_2d)
+    m = json.loads((tmp_path / "on" / "metrics.json").read_text())
+    for key in ("defects", "defect_precision", "defect_recall", "label_accuracy_3d", "miou_2d"):
         assert key in m, key
     assert "Semantics and defects" in on.report.read_text()
     ply = (tmp_path / "on" / "reconstruction" / "gaussians.ply").read_bytes()
     assert b"semantic_" in ply[:4000]
     off = run(out, tmp_path / "off", RunConfig(reconstruction=ReconstructConfig(refine_steps=0), semantics=False))
-    assert not (tmp_path / "off" / "defects.json").exists() and "defects" not in off.metrics
+    assert not (tmp_path / "off" / "defects.json").exists() and off.metrics.semantics is None
+    assert "defects" not in json.loads((tmp_path / "off" / "metrics.json").read_text())
     assert "Semantics and defects" not in off.report.read_text()
     assert b"semantic_" not in (tmp_path / "off" / "reconstruction" / "gaussians.ply").read_bytes()[:4000]

@@ -40,6 +40,13 @@ from ..geometry.two_view import direction_error_deg, relative_from_poses, rotati
 
 FSCORE_THRESHOLD_M = 0.02
 """Default distance under which a point counts as matched for precision, recall and F-score, metres."""
+HEADLINE = ("psnr", "ssim", "depth_abs_rel", "rotation_error_deg", "translation_error_deg", "chamfer")
+"""The metrics a one-line summary shows."""
+
+
+def headline(metrics: dict) -> list[tuple[str, float]]:
+    """(name, value) of the ``HEADLINE`` metrics an evaluation's ``metrics`` measured."""
+    return [(k, metrics[k]) for k in HEADLINE if metrics.get(k) is not None]
 
 
 @dataclass
@@ -53,6 +60,11 @@ class Evaluation:
     frames: tuple[int, int]
     point_errors: np.ndarray | None
     views: list = field(default_factory=list)
+
+    @property
+    def unavailable(self) -> dict[str, str]:
+        """What could not be measured, and why."""
+        return self.metrics["unavailable"]
 
 
 def _dataset_frames(dataset: Path) -> tuple[list, list[dict], dict]:

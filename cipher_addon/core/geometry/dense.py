@@ -473,3 +473,23 @@ def remove_speckles(depth: np.ndarray, min_region_px: int, max_step: float = 0.0
                                        32000), 0).astype(np.int16)
     cv2.filterSpeckles(code, 0, min_region_px, int(max_step * 1000))
     return np.where(code > 0, depth, 0.0).astype(np.float32)
+
+
+def verified_depth(depth: list[np.ndarray], ncc: list[np.ndarray], K: np.ndarray, rel, cfg: DenseConfig
+                   ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The swept depths of both views (2 x (H, W), ``depth_by_sweep``, with their ZNCC) kept where they pass the
+    geometric check (``cross_check``), have ``min_parallax_deg`` and lie in a region of at least
+    ``min_region_px`` -> (2 x (H, W) float32 depth, 0 elsewhere; 2 x (H, W) float32 confidence in [0.05, 1] there,
+    0 elsewhere). The confidence is the product of the parallax's rise from ``min_parallax_deg`` to
+    ``good_parallax_deg`` and the ZNCC's from ``min_ncc`` to 1. ``rel`` [(R, t) of B seen from A, and of A from B]."""
+    consistent = [cross_check(depth[i], depth[1 - i], K, *rel[i], cfg.consistency_px) for i in (0, 1)]
+    kept, conf = [], []
+    for i in (0, 1):
+        p = parallax_deg(depth[i], K, *rel[i])
+        c = np.clip((p - cfg.min_parallax_deg) / (cfg.good_parallax_deg - cfg.min_parallax_deg), 0, 1)
+        c *= np.clip((ncc[i] - cfg.min_ncc) / (1 - cfg.min_ncc), 0, 1)
+        valid = consistent[i] & (p >= cfg.min_parallax_deg)
+        valid &= remove_speckles(np.where(valid, depth[i], 0), cfg.min_region_px) > 0
+        conf.append(np.where(valid, np.maximum(c, 0.05), 0.0).astype(np.float32))
+        kept.append(np.where(valid, depth[i], 0.0).astype(np.float32))
+    return kept, conf

@@ -4,10 +4,7 @@ from __future__ import annotations
 import base64
 import html
 import json
-from dataclasses import asdict
 from pathlib import Path
-
-import cv2
 
 from ..base import atomic
 
@@ -46,14 +43,14 @@ def _table(rows, header=("metric", "value")) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
-def _defects_section(out: Path, metrics: dict) -> str:
-    """Semantics and defects (``run.semantic_step``): the label overlays, a table of the defects with crops, and
-    their scores when the run had ground truth; '' when the run had no semantic step."""
-    if "defects" not in metrics:
+def _defects_section(out: Path, sem) -> str:
+    """Semantics and defects (``run.semantic_step.SemanticsResult``): the label overlays, a table of the defects
+    with crops, and their scores when the run had ground truth; '' when the run had no semantic step."""
+    if sem is None or sem.source is None:
         return ""
-    found = metrics["defects"]
+    found = sem.defects
     units = found[0]["units"] if found else None
-    parts = [f"<h2>Semantics and defects</h2><p class=note>Segmented by {html.escape(metrics.get('semantics', ''))};"
+    parts = [f"<h2>Semantics and defects</h2><p class=note>Segmented by {html.escape(sem.source)};"
              " the most likely class of each pixel over frames A and B. Defects: clusters of Gaussians of a defect "
              "class; distance along the culvert axis from camera A, clock position looking along the direction of "
              "travel (12 = camera A's up)" + (", in metres (scale from the alignment to the true cameras)"
@@ -72,7 +69,7 @@ def _defects_section(out: Path, metrics: dict) -> str:
     head = "".join(f"<th>{h}</th>" for h in ("type", "distance along axis", "clock (h)", "extent along",
                                               "extent around", "confidence", "Gaussians", "matches truth", "crop"))
     parts.append(f"<table><tr>{head}</tr>{''.join(rows)}</table>" if rows else "<p>No defect found.</p>")
-    scores = metrics.get("defect_scores")
+    scores = sem.defect_scores
     if scores:
         parts.append("<h3>Against the truth</h3><p class=note>" + html.escape(
             f"Match: same type within {scores['tolerances']['axis_m']} m along the axis and "
@@ -80,51 +77,54 @@ def _defects_section(out: Path, metrics: dict) -> str:
             f"{scores['recall_counts']}.") + "</p>" + _table(
             [(k, v["found"], v["true"], v["precision"], v["recall"]) for k, v in scores.items()
              if isinstance(v, dict) and "found" in v], ("type", "found", "true (visible)", "precision", "recall")))
-    measured = [(k, metrics.get(k)) for k in ("defect_precision", "defect_recall", "label_accuracy_3d", "miou_2d")
-                if k in metrics]
+    measured = [(k, v) for k, v in (("defect_precision", sem.defect_precision), ("defect_recall", sem.defect_recall),
+                                    ("label_accuracy_3d", sem.label_accuracy_3d), ("miou_2d", sem.miou_2d))
+                if v is not None]
     if measured:
         parts.append(_table(measured))
     return "".join(parts)
 
 
-def write_report(out: Path, metrics: dict, selection, rec, cfg, evaluation) -> Path:
-    """Write ``out/report.html`` from a run's files and results -> its path."""
+def write_report(out: Path, metrics, selection, rec, cfg, evaluation) -> Path:
+    """Write ``out/report.html`` from a run's files and results (``run.job.RunMetrics``, ``Selection``,
+    ``Reconstruction``, ``RunConfig``, ``Evaluation`` or None) -> its path."""
     a, b = selection.pair
-    parts = [f"<h1>CIPHER run</h1><p>Input <code>{html.escape(metrics['input'])}</code>: frames {a} and {b} "
+    info = rec.info
+    parts = [f"<h1>CIPHER run</h1><p>Input <code>{html.escape(metrics.input)}</code>: frames {a} and {b} "
              f"chosen by <b>{html.escape(selection.method)}</b>"
              + (f", score {selection.score:.3f}" if selection.score is not None else "") + ".</p>"]
     frames = sorted((out / "frames").glob("*.png"))
     parts.append("<h2>The chosen frames</h2>" + " ".join(_img(p, 480) for p in frames))
     parts.append("<h2>Selection scores</h2><p class=note>Row: first frame, column: second frame; colour: score, "
                  "grey: measured but rejected; the ring marks the choice.</p>" + _img(out / "score_plot.png"))
-    parts.append("<h2>Reconstruction</h2><p>" + f"{len(rec.gaussians)} Gaussians; prior: {rec.info['prior']}; "
+    parts.append("<h2>Reconstruction</h2><p>" + f"{len(rec.gaussians)} Gaussians; prior: {info.prior}; "
                  f"intrinsics {rec.intrinsics_source} (f = {rec.K[0, 0]:.1f} px); verified depth on "
-                 + ", ".join(f"{v:.0%}" for v in rec.info.get("verified_fraction", [])) + " of the two frames. "
-                 f"Pose uncertainty (RMS over resampled matches): rotation "
-                 f"{rec.info['pose_rms_deg']['rotation']:.2f}, direction of travel "
-                 f"{rec.info['pose_rms_deg']['translation_direction']:.2f} degrees.</p>"
-                 + "".join(f"<p class=warn>Warning: {html.escape(w)}</p>" for w in rec.info["warnings"])
+                 + ", ".join(f"{v:.0%}" for v in info.verified_fraction) + " of the two frames. "
+                 f"Pose uncertainty (RMS over resampled matches): rotation {info.pose_rms_rotation_deg:.2f}, "
+                 f"direction of travel {info.pose_rms_direction_deg:.2f} degrees.</p>"
+                 + "".join(f"<p class=warn>Warning: {html.escape(w)}</p>" for w in info.warnings)
                  + "<p class=note>Top: frame A, frame B, a render halfway between them. Bottom: their depth "
                  "maps (unverified pixels completed from the fitted pipe included).</p>"
                  + _img(out / "reconstruction" / "preview.png"))
-    if metrics.get("unavailable"):
+    if metrics.not_measured():
         parts.append("<h2>Not measured</h2><ul>" + "".join(
-            f"<li><b>{html.escape(k)}</b>: {html.escape(str(v))}</li>" for k, v in metrics["unavailable"].items())
+            f"<li><b>{html.escape(k)}</b>: {html.escape(str(v))}</li>" for k, v in metrics.not_measured().items())
             + "</ul>")
     if evaluation is not None:
+        table = evaluation.metrics
         parts.append(f"<h2>Metrics against the ground truth</h2><p class=note>After aligning the two cameras "
-                     f"to the true ones (scale {metrics['scale']:.4g} m per reconstruction unit). Depth "
+                     f"to the true ones (scale {evaluation.sim3.scale:.4g} m per reconstruction unit). Depth "
                      "metrics on verified pixels; the <code>_all</code> rows include the completed ones.</p>")
         for title, keys in SECTIONS:
-            parts.append(f"<h3>{title}</h3>" + _table([(k, metrics.get(k)) for k in keys if k in metrics]))
-        if metrics.get("lpips_note"):
-            parts.append(f"<p class=note>LPIPS: {html.escape(metrics['lpips_note'])}</p>")
-        if metrics.get("per_label"):
+            parts.append(f"<h3>{title}</h3>" + _table([(k, table.get(k)) for k in keys if k in table]))
+        if table.get("lpips_note"):
+            parts.append(f"<p class=note>LPIPS: {html.escape(table['lpips_note'])}</p>")
+        if table.get("per_label"):
             rows = [(name, v["accuracy"], v["completeness"], v["fscore"], v["count_pred"], v["count_true"])
-                    for name, v in metrics["per_label"].items()]
+                    for name, v in table["per_label"].items()]
             parts.append("<h3>Per label</h3>" + _table(rows, ("label", "accuracy", "completeness", "fscore",
                                                               "Gaussians", "true points")))
-        views = metrics.get("novel_views", [])
+        views = table.get("novel_views", [])
         if views:
             parts.append("<h3>Held-out frames</h3>" + _table(
                 [(v["frame"], "between" if v["between"] else "outside", v["psnr"], v["ssim"], v["coverage"])
@@ -132,13 +132,13 @@ def write_report(out: Path, metrics: dict, selection, rec, cfg, evaluation) -> P
             pictures = [(v["frame"], out / "evaluation" / f"view_{v['frame']:05d}.png") for v in views]
             parts.append("<p class=note>Render | truth | absolute error x4.</p>" + "".join(
                 f"<p>frame {i}<br>{_img(p)}</p>" for i, p in pictures if p.is_file()))
-    parts.append(_defects_section(out, metrics))
-    timings = metrics.get("timings_s", {})
+    parts.append(_defects_section(out, metrics.semantics))
+    timings = metrics.timings_s
     steps = timings.get("reconstruction_steps", {})
     parts.append("<h2>Timings</h2>" + _table(
         [(k, v) for k, v in timings.items() if k != "reconstruction_steps"]
         + [(f"reconstruction: {k}", v) for k, v in steps.items()], ("step", "seconds")))
-    parts.append("<h2>Parameters</h2><pre>" + html.escape(json.dumps(atomic.plain(asdict(cfg)), indent=1))
+    parts.append("<h2>Settings</h2><pre>" + html.escape(json.dumps(atomic.plain(cfg.to_json()), indent=1))
                  + "</pre>")
     page = f"<!doctype html><html><head><meta charset=utf-8><title>CIPHER run</title><style>{STYLE}</style>" \
            f"</head><body>{''.join(parts)}</body></html>\n"

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,18 +27,71 @@ from ..base.errors import InputError, OutputExistsError
 from ..io.frames import open_source
 from ..base.progress import Progress
 from ..splats.folder import write_reconstruction
-from ..splats.reconstruct import ReconstructConfig, reconstruct
+from ..evaluation.evaluate import error_image, evaluate, headline
 from ..selection.pairs import select_pair
+from ..selection.plot import score_map
+from ..splats.reconstruct import ReconstructConfig, reconstruct
 from .config import RunConfig
+from .html_report import write_report
+from .semantic_step import SemanticsResult, add_semantics, segment_frames
 
 OUTPUTS = ("config.json", "metrics.json", "report.html", "selection.json", "reconstruction")
+
+
+@dataclass
+class RunMetrics:
+    """What a run measured (``to_json``: ``metrics.json``)."""
+    input: str
+    """the video, image folder or dataset the run read"""
+    pair: tuple[int, int]
+    """the chosen frames' indices"""
+    selection_score: float | None
+    """the pair's score (None for a baseline method)"""
+    selection_method: str
+    gaussians: int
+    intrinsics_source: str
+    """given, estimated or default (``ReconstructConfig.intrinsics``)"""
+    pose_rms_deg: tuple[float, float]
+    """how well the matches fix the pose: RMS over resampled matches of the rotation and of the direction of
+    travel, degrees"""
+    warnings: list[str]
+    """what may be wrong with the reconstruction"""
+    unavailable: dict[str, str]
+    """what could not be measured (the run's own part), and why"""
+    evaluation: dict | None = None
+    """the evaluation's metrics table (``evaluation.evaluate``), or None without ground truth"""
+    semantics: SemanticsResult | None = None
+    """the semantic step's result, or None when it was switched off"""
+    timings_s: dict = field(default_factory=dict)
+    """seconds per step (``reconstruction_steps``: the reconstruction's own)"""
+
+    def headline(self) -> list[tuple[str, float]]:
+        """The main measured numbers (``evaluate.headline``), [] without ground truth."""
+        return headline(self.evaluation) if self.evaluation is not None else []
+
+    def not_measured(self) -> dict[str, str]:
+        """What could not be measured, and why: the run's own reasons, the evaluation's and the semantic step's."""
+        semantics = self.semantics.to_json() if self.semantics is not None else {}
+        return {**self.unavailable, **(self.evaluation or {}).get("unavailable", {}),
+                **semantics.get("unavailable", {})}
+
+    def to_json(self) -> dict:
+        evaluation = self.evaluation or {}
+        semantics = {k: v for k, v in (self.semantics.to_json() if self.semantics else {}).items()
+                     if k != "unavailable"}
+        return {"input": self.input, "pair": list(self.pair), "selection_score": self.selection_score,
+                "selection_method": self.selection_method, "gaussians": self.gaussians,
+                "intrinsics_source": self.intrinsics_source,
+                "pose_rms_deg": {"rotation": self.pose_rms_deg[0], "translation_direction": self.pose_rms_deg[1]},
+                "warnings": self.warnings, **evaluation, "unavailable": self.not_measured(), **semantics,
+                "timings_s": self.timings_s}
 
 
 @dataclass
 class RunResult:
     out: Path
     pair: tuple[int, int]
-    metrics: dict
+    metrics: RunMetrics
     report: Path
 
 
@@ -52,6 +105,20 @@ def _frames(source, wanted: tuple[int, int]) -> list[np.ndarray]:
     if len(got) != 2:
         raise InputError(f"{source.path}: frames {wanted} could not be read back")
     return [got[i] for i in wanted]
+
+
+def _on_dataset_camera(dataset: Path, source, rgb: list[np.ndarray], cfg: ReconstructConfig):
+    """A dataset's frames and reconstruction settings: a video's two frames undistorted onto the dataset's pinhole
+    camera, whose intrinsics the reconstruction takes unless it was given its own -> (rgb, cfg)."""
+    transforms = json.loads((dataset / "transforms.json").read_text())
+    pinhole = read_cameras(dataset / "transforms.json")[0]
+    lens = video_lens(transforms)
+    if source.kind == "video" and lens is not None:
+        rgb = [undistort(im, lens[0], lens[1], pinhole.K) for im in rgb]
+    if cfg.intrinsics is None:
+        cfg = replace(cfg, intrinsics=(float(pinhole.fl_x), float(pinhole.fl_y), float(pinhole.cx),
+                                       float(pinhole.cy)))
+    return rgb, cfg
 
 
 def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None, overwrite: bool = False,
@@ -69,29 +136,16 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     clock = time.perf_counter()
     selection = select_pair(source, cfg.selection, progress)
     timings["selection"] = time.perf_counter() - clock
-    atomic.write_json(out / "selection.json", selection.to_dict())
-    from ..selection.plot import score_map
+    atomic.write_json(out / "selection.json", selection.to_json())
     atomic.write_png(out / "score_plot.png", score_map(selection))
     a, b = selection.pair
-    rgb = _frames(source, (a, b))
-
-    recon_cfg = cfg.reconstruction
+    rgb, recon_cfg = _frames(source, (a, b)), cfg.reconstruction
     if dataset is not None:
-        transforms = json.loads((dataset / "transforms.json").read_text())
-        pinhole = read_cameras(dataset / "transforms.json")[0]
-        lens = video_lens(transforms)
-        if source.kind == "video" and lens is not None:
-            rgb = [undistort(im, lens[0], lens[1], pinhole.K) for im in rgb]
-        if recon_cfg.intrinsics is None:
-            recon_cfg = _with_intrinsics(recon_cfg, (pinhole.fl_x, pinhole.fl_y, pinhole.cx, pinhole.cy))
-    names = []
-    for tag, index, im in zip("ab", (a, b), rgb):
-        names.append(f"frames/frame_{tag}_{index:05d}.png")
-        atomic.write_png(out / names[-1], im)
-    sem = None
-    if cfg.semantics:
-        from .semantic_step import segment_frames
-        sem = segment_frames(rgb, cfg.segmenter, [out / n for n in names])
+        rgb, recon_cfg = _on_dataset_camera(dataset, source, rgb, recon_cfg)
+    names = [f"frames/frame_{tag}_{index:05d}.png" for tag, index in zip("ab", (a, b))]
+    for name, im in zip(names, rgb):
+        atomic.write_png(out / name, im)
+    sem = segment_frames(rgb, cfg.segmenter, [out / n for n in names]) if cfg.semantics else None
     clock = time.perf_counter()
     rec = reconstruct(rgb[0], rgb[1], recon_cfg, progress,
                       **({"features": sem.gaussian_features()} if sem is not None else {}))
@@ -99,35 +153,25 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     write_reconstruction(rec, out / "reconstruction", tuple(names), rgb,
                          {"reconstruction": asdict(recon_cfg), "intrinsics_source": rec.intrinsics_source,
                           "source": str(input_path), "source_frames": [a, b]})
-
-    metrics = {"input": str(input_path), "pair": [a, b], "selection_score": selection.score,
-               "selection_method": selection.method, "gaussians": len(rec.gaussians),
-               "intrinsics_source": rec.intrinsics_source, "pose_rms_deg": rec.info["pose_rms_deg"],
-               "warnings": rec.info["warnings"], "unavailable": {}}
+    metrics = RunMetrics(str(input_path), (a, b), selection.score, selection.method, len(rec.gaussians),
+                         rec.intrinsics_source, (rec.info.pose_rms_rotation_deg, rec.info.pose_rms_direction_deg),
+                         rec.info.warnings, {})
     evaluation = None
     if dataset is not None and cfg.evaluate:
-        from ..evaluation.evaluate import error_image, evaluate
         clock = time.perf_counter()
         evaluation = evaluate(dataset, out / "reconstruction", progress=progress)
         timings["evaluation"] = time.perf_counter() - clock
         for index, render, truth in evaluation.views:
             atomic.write_png(out / "evaluation" / f"view_{index:05d}.png", error_image(render, truth))
-        metrics.update(evaluation.metrics)
+        metrics.evaluation = evaluation.metrics
     else:
-        metrics["unavailable"]["ground_truth"] = "the input is not a generated dataset: nothing to compare with" \
+        metrics.unavailable["ground_truth"] = "the input is not a generated dataset: nothing to compare with" \
             if dataset is None else "evaluation was switched off"
     if sem is not None:
-        from .semantic_step import add_semantics
         clock = time.perf_counter()
-        add_semantics(sem, rec, rgb, out, dataset, evaluation, metrics)
+        metrics.semantics = add_semantics(sem, rec, rgb, out, dataset, evaluation, (a, b))
         timings["semantics"] = sem.seconds + time.perf_counter() - clock
-    metrics["timings_s"] = {**timings, "reconstruction_steps": rec.info["timings_s"]}
-    atomic.write_json(out / "metrics.json", metrics)
-    from .html_report import write_report
+    metrics.timings_s = {**timings, "reconstruction_steps": rec.info.timings_s}
+    atomic.write_json(out / "metrics.json", metrics.to_json())
     report = write_report(out, metrics, selection, rec, cfg, evaluation)
     return RunResult(out, (a, b), metrics, report)
-
-
-def _with_intrinsics(cfg: ReconstructConfig, k) -> ReconstructConfig:
-    from dataclasses import replace
-    return replace(cfg, intrinsics=tuple(float(v) for v in k))

@@ -6,9 +6,9 @@ Writes into the run folder:
 - ``defects.json`` (``semantics.fusion.write_defects``): the defect list, metric when the run has ground truth (the
   scale of the alignment to the true cameras), else in baselines;
 - ``defects/defect_NN.png``: a crop of the frame that holds most of each defect, its box drawn.
-Adds to ``metrics``: ``defects`` (the list), ``semantics`` (how the frames were segmented) and, with ground truth,
-``defect_precision``, ``defect_recall``, ``defect_scores`` (per type), ``label_accuracy_3d`` and ``miou_2d``
-(``iou_2d_per_class``) of the two frames; when the segmenter cannot run, ``unavailable["semantics"]`` says why.
+Its result (``SemanticsResult``, part of the run's metrics): the defect list, how the frames were segmented and,
+with ground truth, the defects' precision and recall, the 3D label accuracy and the frames' mIoU; when the
+segmenter cannot run, why.
 """
 from __future__ import annotations
 
@@ -106,23 +106,57 @@ def _truth(dataset: Path, frames: tuple[int, int]):
     return out
 
 
+@dataclass
+class SemanticsResult:
+    """What the semantic step of a run found and measured (``to_json``: its part of ``metrics.json``)."""
+    source: str | None = None
+    """what segmented the frames (None: nothing could, see ``unavailable``)"""
+    unavailable: str | None = None
+    """why there are no semantics"""
+    defects: list[dict] = field(default_factory=list)
+    """the defect list (``semantics.fusion.defects``' records, with ``crop`` paths relative to the run folder and,
+    with ground truth, ``matches_truth``)"""
+    miou_2d: float | None = None
+    """mean IoU of the frames' labels over the classes present in their truth, except deformation"""
+    iou_2d_per_class: dict[str, float | None] | None = None
+    defect_precision: float | None = None
+    defect_recall: float | None = None
+    defect_scores: dict | None = None
+    """per type, the tolerances and what recall counts (``semantics.fusion.defect_scores``)"""
+    label_accuracy_3d: dict | None = None
+    """the Gaussians' labels against the nearest true surface labels (``semantics.fusion.label_accuracy_3d``)"""
+
+    def to_json(self) -> dict:
+        if self.source is None:
+            return {"unavailable": {"semantics": self.unavailable}}
+        out = {"semantics": self.source, "defects": self.defects}
+        if self.iou_2d_per_class is not None:
+            out.update(miou_2d=self.miou_2d, iou_2d_per_class=self.iou_2d_per_class,
+                       miou_2d_classes="classes present in the two frames' truth, except deformation")
+        if self.defect_scores is not None:
+            out.update(defect_precision=self.defect_precision, defect_recall=self.defect_recall,
+                       defect_scores=self.defect_scores)
+        if self.label_accuracy_3d is not None:
+            out["label_accuracy_3d"] = self.label_accuracy_3d
+        return out
+
+
 def add_semantics(sem: FrameSemantics, rec, rgb: list[np.ndarray], out: Path, dataset: Path | None, evaluation,
-                  metrics: dict) -> list[dict]:
-    """Fuse, list and (with ground truth) score the defects of a run; writes the files of the module docstring
-    and updates ``metrics`` -> the defect list (with ``crop`` paths relative to ``out``)."""
+                  pair: tuple[int, int]) -> SemanticsResult:
+    """Fuse, list and (with ground truth: ``evaluation``) score the defects of a run's reconstruction ``rec`` of
+    the frames ``pair``; writes the files of the module docstring."""
     from ..semantics.segmenter import labels_from_probs, overlay
-    from ..semantics.fusion import (confusion, defect_scores, defects, fuse_views, gaussian_origins,
-        iou_from_confusion, label_accuracy_3d, write_defects)
+    from ..semantics.fusion import (confusion, defect_scores, defects, fuse_views, iou_from_confusion,
+                                    label_accuracy_3d, write_defects)
 
     if not sem.ok:
-        metrics["unavailable"]["semantics"] = sem.reason
-        return []
-    metrics["semantics"] = sem.source
+        return SemanticsResult(unavailable=sem.reason)
+    result = SemanticsResult(sem.source)
     labels2d = [labels_from_probs(p) for p in sem.probs]
     for tag, im, lab in zip("ab", rgb, labels2d):
         atomic.write_png(out / "semantics" / f"labels_{tag}.png", overlay(im, lab))
     fused = fuse_views(rec, sem.probs[0], sem.probs[1])
-    origins = gaussian_origins(rec)
+    origins = rec.origins
     conf = rec.confidence[origins[0], origins[1][:, 1], origins[1][:, 0]] if origins is not None else None
     scale = evaluation.sim3.scale if evaluation is not None else None
     found = defects(rec.gaussians, fused, rec.info, rec.c2w_gl[0], scale=scale, origins=origins, confidence=conf)
@@ -143,20 +177,19 @@ def add_semantics(sem: FrameSemantics, rec, rgb: list[np.ndarray], out: Path, da
             d["crop"], d["crop_frame"] = name, "ab"[v]
     meta = {"units": "m" if scale else "baseline",
             "scale_source": "alignment to the dataset's true cameras" if scale else None,
-            "scale_m_per_unit": scale, "segmenter": sem.source, "frames": metrics.get("pair")}
+            "scale_m_per_unit": scale, "segmenter": sem.source, "frames": list(pair)}
     write_defects(out / "defects.json", found, meta)
-    metrics["defects"] = [{k: v for k, v in d.items() if k != "members"} for d in found]
+    result.defects = [{k: v for k, v in d.items() if k != "members"} for d in found]
 
     if evaluation is None or dataset is None:
-        return found
+        return result
     masks, instances = _truth(dataset, tuple(evaluation.frames))
     if all(m is not None for m in masks):
         cm = sum(confusion(p, t) for p, t in zip(labels2d, masks))
         ious = iou_from_confusion(cm)
         present = [c for c in range(NUM_CLASSES) if cm[c].sum() > 0 and CLASS_NAMES[c] != "deformation"]
-        metrics["miou_2d"] = float(np.mean([ious[c] or 0.0 for c in present])) if present else None
-        metrics["iou_2d_per_class"] = {CLASS_NAMES[c]: ious[c] for c in range(NUM_CLASSES) if cm[c].sum() > 0}
-        metrics["miou_2d_classes"] = "classes present in the two frames' truth, except deformation"
+        result.miou_2d = float(np.mean([ious[c] or 0.0 for c in present])) if present else None
+        result.iou_2d_per_class = {CLASS_NAMES[c]: ious[c] for c in range(NUM_CLASSES) if cm[c].sum() > 0}
     scene_path = dataset / "scene.json"
     if scene_path.is_file():
         scene = json.loads(scene_path.read_text())
@@ -165,19 +198,18 @@ def add_semantics(sem: FrameSemantics, rec, rgb: list[np.ndarray], out: Path, da
             ids, counts = np.unique(np.concatenate([m.ravel() for m in instances]), return_counts=True)
             visible = {int(i) for i, c in zip(ids, counts) if i > 0 and c >= MIN_VISIBLE_PX}
         scores = defect_scores(found, scene, evaluation.sim3, visible_instances=visible)
-        metrics["defect_precision"], metrics["defect_recall"] = scores["precision"], scores["recall"]
-        metrics["defect_scores"] = {**scores["per_type"], "tolerances": scores["tolerances"],
-                                    "recall_counts": "true defects with at least "
-                                                     f"{MIN_VISIBLE_PX} pixels in either frame"}
+        result.defect_precision, result.defect_recall = scores["precision"], scores["recall"]
+        result.defect_scores = {**scores["per_type"], "tolerances": scores["tolerances"],
+                                "recall_counts": f"true defects with at least {MIN_VISIBLE_PX} pixels in either frame"}
         matched = {m["found"] for m in scores["matches"]}
-        for k, d in enumerate(metrics["defects"]):
+        for k, d in enumerate(result.defects):
             d["matches_truth"] = k in matched
     gt_path = dataset / "gt_points.ply"
     if gt_path.is_file() and len(rec.gaussians):
         from ..io.ply import read_points
         gt = read_points(gt_path)
         if "label" in gt:
-            metrics["label_accuracy_3d"] = label_accuracy_3d(
+            result.label_accuracy_3d = label_accuracy_3d(
                 fused.argmax(1), evaluation.sim3.apply(rec.gaussians.means),
                 np.column_stack([gt["x"], gt["y"], gt["z"]]), gt["label"])
-    return found
+    return result

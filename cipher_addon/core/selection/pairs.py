@@ -156,7 +156,8 @@ class Selection:
     skipped: dict[int, str] = field(default_factory=dict)
     stride: int = 1
 
-    def to_dict(self) -> dict:
+    def to_json(self) -> dict:
+        """The selection's JSON (also a settings file: its ``selection`` section holds the settings)."""
         return {"pair": list(self.pair), "method": self.method, "score": self.score, "times_s": list(self.times),
                 "frame_count": self.frame_count, "thresholds": self.thresholds,
                 "thresholds_mode": self.thresholds_mode, "selection": self.config,
@@ -360,16 +361,49 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
         return Selection((a, b), cfg.method, None, (source.frame_time(a), source.frame_time(b)), **base)
     mask = _static_mask([raw[k] for k in usable[:: max(1, len(usable) // 30)]], cfg)
     stride = max(1, int(np.ceil(len(usable) / cfg.max_candidates)))
-    usable = usable[::stride]
+    frames = _features(raw, usable[::stride], mask, cfg, progress)
+    cands = _candidates(frames, cfg, float(np.hypot(*shape)), fixed, progress)
+    thresholds, mode = fixed, "fixed"
+    if not any(c.score is not None for c in cands) and cfg.thresholds == "auto":
+        auto = _auto_thresholds(cands, fixed)
+        if auto is not None:
+            thresholds, mode = auto, "auto"
+            for c in cands:
+                _judge(c, thresholds)
+    scored = [c for c in cands if c.score is not None]
+    if not scored:
+        reasons = {}
+        for c in cands:
+            reasons[c.rejected] = reasons.get(c.rejected, 0) + 1
+        summary = ", ".join(f"{n} {why}" for why, n in sorted(reasons.items(), key=lambda r: -r[1]))
+        raise SelectionRefused(f"{source.path}: no pair of frames is informative and matches reliably "
+                               f"({len(cands)} pairs: {summary})")
+    for c in cands:
+        c._pending = None  # let the frames go
+    best = max(scored, key=lambda c: (c.score, c.inliers))
+    base.update(thresholds=thresholds, thresholds_mode=mode)
+    return Selection((best.a, best.b), "cipher", best.score, (source.frame_time(best.a), source.frame_time(best.b)),
+                     candidates=cands, stride=stride, **base)
+
+
+def _features(raw: dict, candidates: list[int], mask, cfg: SelectionConfig, progress: Progress | None
+              ) -> list[_Frame]:
+    """The candidate frames' CLAHE analysis images and features (``_Detector``, outside the overlay ``mask``)."""
     clahe = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(8, 8)) if cfg.clahe_clip > 0 else None
     detect = _Detector(cfg)
     frames = []
-    for k, idx in enumerate(usable):
+    for k, idx in enumerate(candidates):
         grey = clahe.apply(raw[idx]) if clahe else raw[idx]
         points, desc = detect(grey, mask)
         frames.append(_Frame(idx, grey, points, desc))
-        notify(progress, "features", k + 1, len(usable))
-    diag = float(np.hypot(*shape))
+        notify(progress, "features", k + 1, len(candidates))
+    return frames
+
+
+def _candidates(frames: list[_Frame], cfg: SelectionConfig, diag: float, fixed: dict,
+                progress: Progress | None) -> list[Candidate]:
+    """Every candidate pair measured and judged with the ``fixed`` thresholds: from each frame, later frames at
+    growing offsets up to ``window`` (``offset_growth``) until ``patience`` in a row fail to match."""
     if cfg.offset_growth > 1:
         offsets = sorted({int(round(cfg.offset_growth ** k)) for k in range(256)
                           if cfg.offset_growth ** k <= cfg.window + 0.5})
@@ -401,27 +435,7 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
             for future in futures:
                 future.cancel()  # a cancel stops after the pairs in progress
             raise
-    thresholds, mode = fixed, "fixed"
-    if not any(c.score is not None for c in cands) and cfg.thresholds == "auto":
-        auto = _auto_thresholds(cands, fixed)
-        if auto is not None:
-            thresholds, mode = auto, "auto"
-            for c in cands:
-                _judge(c, thresholds)
-    scored = [c for c in cands if c.score is not None]
-    if not scored:
-        reasons = {}
-        for c in cands:
-            reasons[c.rejected] = reasons.get(c.rejected, 0) + 1
-        summary = ", ".join(f"{n} {why}" for why, n in sorted(reasons.items(), key=lambda r: -r[1]))
-        raise SelectionRefused(f"{source.path}: no pair of frames is informative and matches reliably "
-                               f"({len(cands)} pairs: {summary})")
-    for c in cands:
-        c._pending = None  # let the frames go
-    best = max(scored, key=lambda c: (c.score, c.inliers))
-    base.update(thresholds=thresholds, thresholds_mode=mode)
-    return Selection((best.a, best.b), "cipher", best.score, (source.frame_time(best.a), source.frame_time(best.b)),
-                     candidates=cands, stride=stride, **base)
+    return cands
 
 
 class SelectionRefused(CipherError):

@@ -3,8 +3,8 @@ defects found among them, and their scores against a generated dataset's truth (
 
 Classes are those of ``base.labels.CLASS_NAMES``; the defect classes are corrosion, pole, debris and deformation.
 
-Fusion (``fuse_views``): each Gaussian takes the probabilities of the pixel it came from (``reconstruct`` makes one
-Gaussian per kept pixel of frame A, then of frame B), averaged with those of the other frame's pixel where the
+Fusion (``fuse_views``): each Gaussian takes the probabilities of the pixel it came from (``Reconstruction.origins``:
+``reconstruct`` makes one Gaussian per kept pixel of frame A, then of frame B), averaged with those of the other frame's pixel where the
 other frame sees the same point (the Gaussian projected with ``rec.K`` and ``rec.w2c`` lands on a pixel whose depth
 agrees within 5 %). Gaussians that were not made by ``reconstruct`` (an external backend) are fused the same way
 from every view that sees them.
@@ -15,7 +15,7 @@ about 0.6 pixel at its depth); the grid is coarser for the Gaussians with larger
 so a defect far away, sampled more sparsely, stays one component. Components of fewer than ``min_gaussians`` are
 dropped. Each defect is described in the culvert's own terms:
 - ``distance_along_axis``: from camera A's centre to the defect's centroid along the culvert axis (the fitted pipe
-  axis when ``rec_info["pipe"]`` exists, else camera A's viewing direction), in metres when the scale (metres per
+  axis when the reconstruction fitted a pipe, else camera A's viewing direction), in metres when the scale (metres per
   reconstruction unit) is known, else in baselines: ``units`` says which (``"m"`` or ``"baseline"``);
 - ``clock_hours`` (and ``clock_deg``): the direction of the centroid from the axis, looking along the direction of
   travel (the axis, oriented the way camera A looks), 12 o'clock = camera A's up projected perpendicular to the
@@ -62,34 +62,6 @@ imported Gaussians)."""
 
 
 # ---------------------------------------------------------------------------------------------------- fusion
-def _relative(w2c: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    rel = w2c[1] @ np.linalg.inv(w2c[0])
-    R, t = rel[:3, :3], rel[:3, 3]
-    return [(R, t), (R.T, -R.T @ t)]
-
-
-def gaussian_origins(rec) -> tuple[np.ndarray, np.ndarray] | None:
-    """(N,) view (0 = A, 1 = B) and (N, 2) integer pixel (u, v) each Gaussian of ``rec`` came from, recomputed as
-    ``reconstruct`` chose them (``reconstruct._finer_view`` on ``rec.depth``; verified = confidence > 0), or None
-    when that does not reproduce the Gaussians (another backend made them, or they were edited)."""
-    from ..splats.reconstruct import _finer_view
-
-    if rec.depth is None or rec.confidence is None or rec.depth.ndim != 3 or len(rec.depth) != 2:
-        return None
-    depth = [np.asarray(d, np.float32) for d in rec.depth]
-    keep = _finer_view(depth, [c > 0 for c in rec.confidence], rec.K, _relative(np.asarray(rec.w2c, float)))
-    counts = [int(k.sum()) for k in keep]
-    if sum(counts) != len(rec.gaussians):
-        return None
-    view = np.repeat([0, 1], counts)
-    pix = np.concatenate([np.stack(np.nonzero(k)[::-1], 1) for k in keep])
-    # Check: each Gaussian projects (near) its pixel in its own view (refinement moves them a little only).
-    uv, _ = _project(rec.gaussians.means, rec.K, rec.w2c, view)
-    if np.mean(np.abs(uv - pix).max(axis=1) <= 1.0) < 0.98:
-        return None
-    return view, pix
-
-
 def _project(points, K, w2c, view):
     """Points (N, 3) into their views (N,) -> ((N, 2) pixel coordinates, (N,) z)."""
     W = np.asarray(w2c, float)[np.asarray(view)]
@@ -121,15 +93,15 @@ def _check_probs(probs, shape, name):
 
 def fuse_views(rec, probs_a: np.ndarray, probs_b: np.ndarray) -> np.ndarray:
     """Per-Gaussian class probabilities (N, C) float32 from both frames' (H, W, C) probability maps (see the module
-    docstring). ``rec`` a ``reconstruct.Reconstruction`` (or anything with ``gaussians``, ``K``, ``w2c``,
-    ``depth``, ``confidence``)."""
+    docstring). ``rec`` a ``splats.reconstruct.Reconstruction``: its ``origins`` (None: another backend made the
+    Gaussians) say which pixel each Gaussian came from."""
     shape = rec.depth.shape[1:]
     probs = [_check_probs(probs_a, shape, "probs_a"), _check_probs(probs_b, shape, "probs_b")]
     if probs[0].shape != probs[1].shape:
         raise InputError(f"probs_a {probs[0].shape} and probs_b {probs[1].shape} differ")
     means = np.asarray(rec.gaussians.means, float)
     n, c = len(means), probs[0].shape[2]
-    origins = gaussian_origins(rec)
+    origins = rec.origins
     total = np.zeros((n, c), np.float64)
     weight = np.zeros(n)
     if origins is not None:
@@ -248,16 +220,14 @@ def pixel_edges(origins, members: np.ndarray, points: np.ndarray, centre: np.nda
     return np.concatenate(out) if out else np.zeros((0, 2), int)
 
 
-def _axis_frame(gaussian_means: np.ndarray, rec_info: dict, c2w_a: np.ndarray):
+def _axis_frame(gaussian_means: np.ndarray, rec_info, c2w_a: np.ndarray):
     """-> (axis point (3,), unit axis direction (3,) oriented the way camera A looks, up (3,), right (3,),
     whether the axis is the fitted pipe's)."""
     c2w_a = np.asarray(c2w_a, float)
     forward, up_a, centre_a = -c2w_a[:3, 2], c2w_a[:3, 1], c2w_a[:3, 3]
-    pipe = (rec_info or {}).get("pipe")
+    pipe = rec_info.pipe_axis() if rec_info is not None else None
     if pipe is not None:
-        d = np.asarray(pipe["axis_direction"], float)
-        d /= np.linalg.norm(d)
-        point = np.asarray(pipe["axis_point"], float)
+        point, d = pipe
     else:
         d, point = forward / np.linalg.norm(forward), centre_a
     if d @ forward < 0:
@@ -273,15 +243,15 @@ def _axis_frame(gaussian_means: np.ndarray, rec_info: dict, c2w_a: np.ndarray):
     return point, d, up, right, pipe is not None
 
 
-def defects(gaussians, labels_probs: np.ndarray, rec_info: dict, c2w_a: np.ndarray, scale: float | None = None,
+def defects(gaussians, labels_probs: np.ndarray, rec_info, c2w_a: np.ndarray, scale: float | None = None,
             min_gaussians: int = 12, voxel_footprints: float = 3.0, origins=None,
             confidence: np.ndarray | None = None, min_confidence: float = MIN_CONFIDENCE) -> list[dict]:
     """The defects among the Gaussians (see the module docstring) -> list of dicts sorted by distance along the
     axis. ``gaussians`` a ``Gaussians``; ``labels_probs`` (N, C) per-Gaussian probabilities (``fuse_views``);
-    ``rec_info`` the reconstruction's ``info`` (``pipe`` is used when present); ``c2w_a`` (4, 4) camera A's
+    ``rec_info`` the reconstruction's ``ReconstructionInfo`` (its pipe axis is used when present) or None; ``c2w_a`` (4, 4) camera A's
     c2w_gl in the reconstruction world; ``scale`` metres per reconstruction unit, or None.
 
-    Optional: ``origins`` (``gaussian_origins``' (view, pixel)) also joins Gaussians of 8-adjacent pixels of one
+    Optional: ``origins`` (``Reconstruction.origins``: (view, pixel)) also joins Gaussians of 8-adjacent pixels of one
     view (without a depth edge between them): a thin pole, whose unverified pixels were completed onto the wall
     behind it, stays one defect; ``confidence`` (N,) the depth confidence of each Gaussian's pixel: where a
     defect has verified Gaussians (confidence > 0), its centroid is their mean (completed depths place thin

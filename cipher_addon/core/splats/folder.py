@@ -81,7 +81,7 @@ def write_reconstruction(rec, out: str | Path, names: tuple[str, str], rgb, extr
         atomic.write_png(out / "preview.png", preview(rec, rgb))
     else:
         (out / "preview.png").unlink(missing_ok=True)
-    atomic.write_json(out / "reconstruction.json", {**extra, **rec.info})
+    atomic.write_json(out / "reconstruction.json", {**extra, **rec.info.to_json()})
     return [name for name in OUTPUTS if with_preview or name != "preview.png"]
 
 

@@ -89,14 +89,73 @@ class ReconstructConfig:
             raise ConfigError(f"max_features must be at least 100, got {self.max_features}")
 
 
-def pose_warning(info: dict) -> str | None:
-    """The warning for a reconstruction whose direction of travel the matches leave uncertain, or None."""
-    rms = info.get("pose_rms_deg", {}).get("translation_direction")
-    if rms is None or rms < POSE_WARNING_DEG:
+def pose_warning(direction_rms_deg: float) -> str | None:
+    """The warning for a reconstruction whose direction of travel the matches leave uncertain (its RMS over
+    resampled matches, degrees), or None."""
+    if direction_rms_deg < POSE_WARNING_DEG:
         return None
-    return (f"the two frames leave the direction of travel uncertain (+-{rms:.1f} degrees from the matches; three "
-            "in four such pairs of generated culverts were more than 10 degrees off): the depth may be wrong; "
-            "frames with more travel between them are safer")
+    return (f"the two frames leave the direction of travel uncertain (+-{direction_rms_deg:.1f} degrees from the "
+            "matches; three in four such pairs of generated culverts were more than 10 degrees off): the depth may "
+            "be wrong; frames with more travel between them are safer")
+
+
+@dataclass
+class ReconstructionInfo:
+    """The numbers of a reconstruction worth reporting (``to_json``: its part of ``reconstruction.json``)."""
+    matches: int
+    """feature matches between the two frames"""
+    inliers: int
+    """matches that agree with the relative pose"""
+    sparse_points: int
+    """triangulated inliers with enough parallax for a depth"""
+    sampson_median_px: float
+    """median Sampson distance of the inliers to the refined pose, pixels"""
+    pose_rms_rotation_deg: float
+    """how well the matches fix the relative rotation: RMS change over resampled matches, degrees"""
+    pose_rms_direction_deg: float
+    """the same for the direction of travel (``pose_warning`` from ``POSE_WARNING_DEG``)"""
+    prior: str
+    """the shape the dense search started from: cylinder, box or plane"""
+    verified_fraction: tuple[float, float] = (0.0, 0.0)
+    """per view, the fraction of pixels whose depth passed every check"""
+    gaussians: int = 0
+    """how many Gaussians the two views gave"""
+    timings_s: dict[str, float] = field(default_factory=dict)
+    """seconds per step (match, pose, dense, gaussians, refine)"""
+    focal_estimate: float | None = None
+    """the focal length estimated from the matches, pixels (None: intrinsics given)"""
+    focal_basin: float | None = None
+    """the width of the estimate's cost minimum (above ``FOCAL_BASIN_MAX`` it is not trusted)"""
+    pipe: dict | None = None
+    """the culvert fitted to the verified pixels (or the sparse points): ``Pipe.describe`` in world coordinates and
+    ``fitted_to``; None when no pipe fits"""
+    refine_loss: list[float] | None = None
+    """the refinement's loss per step (None: no refinement)"""
+
+    @property
+    def warnings(self) -> list[str]:
+        """What may be wrong with this reconstruction, one sentence each."""
+        warning = pose_warning(self.pose_rms_direction_deg)
+        return [warning] if warning else []
+
+    def pipe_axis(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(point (3,), unit direction (3,)) of the fitted pipe's axis in world coordinates, or None."""
+        if self.pipe is None:
+            return None
+        d = np.asarray(self.pipe["axis_direction"], float)
+        return np.asarray(self.pipe["axis_point"], float), d / np.linalg.norm(d)
+
+    def to_json(self) -> dict:
+        focal = {} if self.focal_estimate is None else {"focal_estimate": self.focal_estimate,
+                                                        "focal_basin": self.focal_basin}
+        return {**focal, "matches": self.matches, "inliers": self.inliers, "sparse_points": self.sparse_points,
+                "sampson_median_px": self.sampson_median_px,
+                "pose_rms_deg": {"rotation": self.pose_rms_rotation_deg,
+                                 "translation_direction": self.pose_rms_direction_deg},
+                "warnings": self.warnings, "prior": self.prior, **({} if self.pipe is None else {"pipe": self.pipe}),
+                "verified_fraction": list(self.verified_fraction), "gaussians": self.gaussians,
+                **({} if self.refine_loss is None else {"refine_loss": self.refine_loss}),
+                "timings_s": self.timings_s}
 
 
 @dataclass
@@ -104,16 +163,16 @@ class Reconstruction:
     """The result. ``K`` (3, 3); ``w2c`` (2, 4, 4) OpenCV world-to-camera of A and B; ``depth``, ``confidence``
     (2, H, W) z-depth (baseline units, 0 = none) and [0, 1], confidence 0 where the depth was not verified
     (completed from the pipe, see ``ReconstructConfig.complete``); ``intrinsics_source`` 'given' or 'estimated' or
-    'default'; ``info`` numbers worth reporting (inliers, the pose's RMS uncertainty in degrees and the
-    ``warnings`` it calls for, the pipe fit: radius and axis in world coordinates, refinement losses, timings
-    in s)."""
+    'default'; ``origins`` the (N,) view (0 = A, 1 = B) and (N, 2) integer pixel (u, v) each Gaussian came from
+    (None when not known: another backend made them)."""
     gaussians: Gaussians
     K: np.ndarray
     w2c: np.ndarray
     depth: np.ndarray
     confidence: np.ndarray
     intrinsics_source: str
-    info: dict
+    info: ReconstructionInfo
+    origins: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def c2w_gl(self) -> np.ndarray:
@@ -147,7 +206,8 @@ def as_rgb(image) -> np.ndarray:
 
 def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progress: Progress | None = None,
                 features: tuple[np.ndarray, np.ndarray] | None = None) -> Reconstruction:
-    """Reconstruct two frames (paths or (H, W, 3) uint8 RGB arrays of one size) into Gaussians.
+    """Reconstruct two frames (paths or (H, W, 3) uint8 RGB arrays of one size) into Gaussians (the module
+    docstring's steps).
 
     ``features``: optional per-pixel (H, W, F) feature maps of both frames, carried into the Gaussians.
     Raises ``ReconstructionError`` when the frames cannot be reconstructed (the message says why), ``Cancelled``
@@ -159,7 +219,7 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
         raise InputError(f"the two frames differ in size: {rgb[0].shape[:2]} and {rgb[1].shape[:2]}")
     h, w = rgb[0].shape[:2]
     grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in rgb]
-    timings, info = {}, {}
+    timings = {}
     clock = time.perf_counter()
 
     notify(progress, "match", 0, 1)
@@ -169,59 +229,25 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
                                   "are they too dark, too far apart, or of different places?")
     if np.median(np.linalg.norm(pa - pb, axis=1)) < 0.5:
         raise ReconstructionError("the two frames are (nearly) the same picture: the camera did not move")
-    if cfg.intrinsics is not None:
-        K, source = make_K(*cfg.intrinsics), "given"
-    else:
-        f, basin = two_view.estimate_focal(pa, pb, w, h)
-        info["focal_estimate"], info["focal_basin"] = f, basin
-        if basin > FOCAL_BASIN_MAX:
-            f, source = w / 2 / np.tan(np.radians(DEFAULT_FOV_DEG) / 2), "default"
-        else:
-            source = "estimated"
-        K = make_K(f, f, w / 2 - 0.5, h / 2 - 0.5)
+    K, source, focal = _intrinsics(pa, pb, cfg, w, h)
     timings["match"] = time.perf_counter() - clock
     notify(progress, "match", 1, 1)
 
     clock = time.perf_counter()
-    pose = two_view.relative_pose(pa, pb, K, cfg.pose_threshold_px, cfg.min_inliers)
-    R, t = two_view.refine_pose(pose.points_a, pose.points_b, K, pose.R, pose.t)
-    X, par, reproj, front = two_view.triangulate(pose.points_a, pose.points_b, K, R, t)
-    good = front & (reproj < 2 * cfg.pose_threshold_px)
-    if good.sum() < cfg.min_inliers or np.median(par[good]) < cfg.min_median_parallax_deg:
-        raise ReconstructionError(
-            f"the camera barely moved between the frames (median parallax {np.median(par):.2f} deg): a turn "
-            "without travel gives no depth; choose frames further apart")
-    placed = good & (par > cfg.dense.min_parallax_deg)                   # sparse points with a usable depth
-    sparse = X[placed]
-    rms = two_view.pose_uncertainty(pose.points_a, pose.points_b, K, R, t)
-    info.update(matches=len(pa), inliers=len(pose.points_a), sparse_points=len(sparse),
-                sampson_median_px=float(np.median(two_view.sampson_px(pose.points_a, pose.points_b, K, R, t))),
-                pose_rms_deg={"rotation": rms[0], "translation_direction": rms[1]})
-    warning = pose_warning(info)
-    info["warnings"] = [warning] if warning else []
+    pose = _pose(pa, pb, K, cfg)
     timings["pose"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
+    R, t = pose.R, pose.t
     rel = [(R, t), (R.T, -R.T @ t)]
-    priors, pipe = _priors(sparse, K, R, t, (h, w))
-    info["prior"] = pipe.shape if pipe else "plane"
-    log_range = _log_range(sparse, pose.points_a[placed], priors[0])
+    priors, pipe = _priors(pose.sparse, K, R, t, (h, w))
+    log_range = _log_range(pose.sparse, pose.sparse_pixels, priors[0])
     notify(progress, "dense", 0, 1)
     with ThreadPoolExecutor(2) as pool:                                  # OpenCV and numpy release the GIL
         swept = list(pool.map(lambda i: dense.depth_by_sweep(grey[i], grey[1 - i], K, *rel[i], priors[i],
                                                                log_range, cfg.dense), (0, 1)))
-    depth, ncc = [list(s) for s in zip(*swept)]
     notify(progress, "dense", 1, 1)
-    conf = []
-    consistent = [dense.cross_check(depth[i], depth[1 - i], K, *rel[i], cfg.dense.consistency_px) for i in (0, 1)]
-    for i in (0, 1):
-        p = dense.parallax_deg(depth[i], K, *rel[i])
-        c = np.clip((p - cfg.dense.min_parallax_deg) / (cfg.dense.good_parallax_deg - cfg.dense.min_parallax_deg), 0, 1)
-        c *= np.clip((ncc[i] - cfg.dense.min_ncc) / (1 - cfg.dense.min_ncc), 0, 1)
-        valid = consistent[i] & (p >= cfg.dense.min_parallax_deg)
-        valid &= dense.remove_speckles(np.where(valid, depth[i], 0), cfg.dense.min_region_px) > 0
-        conf.append(np.where(valid, np.maximum(c, 0.05), 0.0).astype(np.float32))
-        depth[i] = np.where(valid, depth[i], 0.0).astype(np.float32)
+    depth, conf = dense.verified_depth([s[0] for s in swept], [s[1] for s in swept], K, rel, cfg.dense)
     timings["dense"] = time.perf_counter() - clock
     if not any((d > 0).sum() >= 100 for d in depth):
         raise ReconstructionError("no pixel's depth could be verified in both frames (too dark, textureless, or "
@@ -231,26 +257,76 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     notify(progress, "gaussians", 0, 1)
     w2c = np.stack(recon_w2c_cv(R, t))
     verified = [d > 0 for d in depth]
+    prior = pipe.shape if pipe else "plane"
     refit = _pipe_from_depth(depth, K, R, t, [pipe.direction] if pipe else [])
     if refit is not None:
         pipe, priors = refit, _pipe_priors(refit, K, R, t, (h, w))
-    if pipe:
-        info["pipe"] = pipe.describe(np.linalg.inv(w2c[0])[:3, :3])     # camera A's axes -> world
-        info["pipe"]["fitted_to"] = "verified pixels" if refit is not None else "sparse matches"
     if cfg.complete and pipe is not None:
         depth = [complete_with_prior(d, p, cfg.complete_sigma * max(h, w)) for d, p in zip(depth, priors)]
-    info["verified_fraction"] = [float(v.mean()) for v in verified]
     keep = _finer_view(depth, verified, K, rel)
     g = gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg, features)
     timings["gaussians"] = time.perf_counter() - clock
     notify(progress, "gaussians", 1, 1)
-    info["gaussians"] = len(g)
+    info = ReconstructionInfo(
+        matches=len(pa), inliers=len(pose.points_a), sparse_points=len(pose.sparse),
+        sampson_median_px=pose.sampson_median_px, pose_rms_rotation_deg=pose.rms_deg[0],
+        pose_rms_direction_deg=pose.rms_deg[1], prior=prior, verified_fraction=tuple(float(v.mean()) for v in verified),
+        gaussians=len(g), timings_s=timings, focal_estimate=focal[0], focal_basin=focal[1],
+        pipe=None if pipe is None else {**pipe.describe(np.linalg.inv(w2c[0])[:3, :3]),       # camera A -> world
+                                        "fitted_to": "verified pixels" if refit is not None else "sparse matches"})
     if cfg.refine_steps:
         clock = time.perf_counter()
-        info["refine_loss"] = refine(g, rgb, K, w2c, cfg, progress)
+        info.refine_loss = refine(g, rgb, K, w2c, cfg, progress)
         timings["refine"] = time.perf_counter() - clock
-    info["timings_s"] = timings
-    return Reconstruction(g, K, w2c, np.stack(depth), np.stack(conf), source, info)
+    origins = (np.repeat([0, 1], [int(k.sum()) for k in keep]),
+               np.concatenate([np.stack(np.nonzero(k)[::-1], 1) for k in keep]))
+    return Reconstruction(g, K, w2c, np.stack(depth), np.stack(conf), source, info, origins)
+
+
+def _intrinsics(pa, pb, cfg: ReconstructConfig, w: int, h: int):
+    """Step 1 -> (K (3, 3), 'given' / 'estimated' / 'default', (focal estimate px, its basin) or (None, None))."""
+    if cfg.intrinsics is not None:
+        return make_K(*cfg.intrinsics), "given", (None, None)
+    f, basin = two_view.estimate_focal(pa, pb, w, h)
+    estimate = (f, basin)
+    if basin > FOCAL_BASIN_MAX:
+        f, source = w / 2 / np.tan(np.radians(DEFAULT_FOV_DEG) / 2), "default"
+    else:
+        source = "estimated"
+    return make_K(f, f, w / 2 - 0.5, h / 2 - 0.5), source, estimate
+
+
+@dataclass
+class _Pose:
+    """Step 2's result: the refined relative pose of B (``R`` (3, 3), unit ``t`` (3,)), its inlier matches
+    ``points_a``/``points_b`` (M, 2), the ``sparse`` points (P, 3, camera A) with a usable depth and their
+    ``sparse_pixels`` (P, 2) in A, the inliers' median Sampson distance (px) and the RMS uncertainty (rotation,
+    direction of travel) in degrees."""
+    R: np.ndarray
+    t: np.ndarray
+    points_a: np.ndarray
+    points_b: np.ndarray
+    sparse: np.ndarray
+    sparse_pixels: np.ndarray
+    sampson_median_px: float
+    rms_deg: tuple[float, float]
+
+
+def _pose(pa, pb, K, cfg: ReconstructConfig) -> _Pose:
+    """Step 2: essential matrix, Gauss-Newton refinement, triangulation; ``ReconstructionError`` for a turn
+    without travel."""
+    pose = two_view.relative_pose(pa, pb, K, cfg.pose_threshold_px, cfg.min_inliers)
+    R, t = two_view.refine_pose(pose.points_a, pose.points_b, K, pose.R, pose.t)
+    X, par, reproj, front = two_view.triangulate(pose.points_a, pose.points_b, K, R, t)
+    good = front & (reproj < 2 * cfg.pose_threshold_px)
+    if good.sum() < cfg.min_inliers or np.median(par[good]) < cfg.min_median_parallax_deg:
+        raise ReconstructionError(
+            f"the camera barely moved between the frames (median parallax {np.median(par):.2f} deg): a turn "
+            "without travel gives no depth; choose frames further apart")
+    placed = good & (par > cfg.dense.min_parallax_deg)                   # sparse points with a usable depth
+    sampson = float(np.median(two_view.sampson_px(pose.points_a, pose.points_b, K, R, t)))
+    rms = two_view.pose_uncertainty(pose.points_a, pose.points_b, K, R, t)
+    return _Pose(R, t, pose.points_a, pose.points_b, X[placed], pose.points_a[placed], sampson, rms)
 
 
 def _priors(points, K, R, t, shape):

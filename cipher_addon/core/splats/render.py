@@ -45,6 +45,7 @@ O(pairs), not O(pixels x pairs); ``fused=False`` runs the same maths through pla
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 
@@ -239,7 +240,6 @@ def render(means, scales, rotations, opacities, colours, K, w2c, width, height, 
     opacities = opacities.reshape(-1)
     bg = torch.zeros(3, dtype=dtype, device=dev) if background is None else \
         torch.as_tensor(background, dtype=dtype, device=dev).reshape(3)
-    nf = 0 if features is None else features.shape[1]
 
     t, uv, cov = project_gaussians(means, scales, rotations, K, w2c)
     z = t[:, 2]
@@ -249,53 +249,101 @@ def render(means, scales, rotations, opacities, colours, K, w2c, width, height, 
     # so that their (unused) conics stay finite and their zero gradients do not turn into 0 * inf = NaN.
     det_safe = torch.where(det > 1e-12, det, torch.ones_like(det))
     conic = torch.stack([c, -b, a], -1) / det_safe[:, None]
+    lists = _tile_lists(uv, z, cov, det, opacities, W, H, int(tile), near)
+    attrs = torch.cat([colours, z[:, None]] + ([features] if features is not None else []), dim=1)[lists.vid]
+    done = _composite_tiles(lists, uv[lists.vid], conic[lists.vid], opacities[lists.vid], attrs, W, H, t_min,
+                            chunk, budget, _Composite.apply if fused else _composite_plain)
+    if not done[0]:  # nothing visible: keep the outputs connected to the inputs (zero gradients)
+        anchor = sum((x.sum() * 0 for x in (means, scales, rotations, opacities, colours) + (
+            (features,) if features is not None else ())))
+    else:
+        anchor = None
+    img, T = _assemble(lists, done, attrs.shape[1], W, H, anchor)
+    alpha = 1.0 - T
+    depth_acc = img[..., 3]
+    depth = torch.where(alpha > 0, depth_acc / torch.where(alpha > 0, alpha, torch.ones_like(alpha)),
+                        torch.zeros_like(alpha))
+    out = {"rgb": img[..., :3] + T[..., None] * bg, "depth": depth, "depth_acc": depth_acc, "alpha": alpha,
+           "visible": lists.visible}
+    if features is not None:
+        out["features"] = img[..., 4:4 + features.shape[1]]
+    return out
 
-    ts = int(tile)
+
+@dataclass
+class _TileLists:
+    """Which Gaussians touch which tiles: ``visible`` (N,) bool, ``vid`` the visible ones front to back, ``gid``
+    the (tile, Gaussian) pairs' index into ``vid`` sorted by tile then depth, ``counts``/``offsets`` per tile into
+    ``gid``, ``busy`` the tiles with work in raster order; ``px``, ``py`` (P,) a tile's pixel offsets from its
+    centre and ``phi6`` (P, 6) their monomials; tiles of ``tile`` px, ``ntx`` x ``nty`` of them."""
+    visible: torch.Tensor
+    vid: torch.Tensor
+    gid: torch.Tensor
+    counts: torch.Tensor
+    offsets: torch.Tensor
+    busy: torch.Tensor
+    px: torch.Tensor
+    py: torch.Tensor
+    phi6: torch.Tensor
+    tile: int
+    ntx: int
+    nty: int
+
+
+@torch.no_grad()
+def _tile_lists(uv, z, cov, det, opacities, W: int, H: int, ts: int, near: float) -> _TileLists:
+    """Cull the projected Gaussians and list each tile's, sorted by depth (the module docstring's cut-off)."""
+    dtype, dev = uv.dtype, uv.device
+    a, c = cov[:, 0, 0], cov[:, 1, 1]
     ntx, nty = (W + ts - 1) // ts, (H + ts - 1) // ts
-    with torch.no_grad():
-        # Squared Mahalanobis radius within which alpha >= 1/255 and the 3-sigma cut-off hold; bounding box of it.
-        m2 = torch.clamp(2.0 * torch.log(opacities.detach().clamp_min(1e-30) / ALPHA_MIN), max=CUTOFF_SIGMA2)
-        r = torch.sqrt(m2.clamp_min(0.0)) * (1 + 1e-4) + 1e-4
-        rx, ry = r * torch.sqrt(a.detach()), r * torch.sqrt(c.detach())
-        u, v = uv[:, 0].detach(), uv[:, 1].detach()
-        x0, x1 = torch.ceil(u - rx).clamp(min=0), torch.floor(u + rx).clamp(max=W - 1)
-        y0, y1 = torch.ceil(v - ry).clamp(min=0), torch.floor(v + ry).clamp(max=H - 1)
-        vis = (z.detach() > near) & (m2 >= 0) & (x0 <= x1) & (y0 <= y1) & (det.detach() > 0)
-        vis &= torch.isfinite(u) & torch.isfinite(v)
-        vid = torch.nonzero(vis).squeeze(1)
-        vid = vid[torch.sort(z.detach()[vid], stable=True).indices]  # front to back
-        tx0, tx1 = (x0[vid] // ts).long(), (x1[vid] // ts).long()
-        ty0, ty1 = (y0[vid] // ts).long(), (y1[vid] // ts).long()
-        nx, ny = tx1 - tx0 + 1, ty1 - ty0 + 1
-        cnt = nx * ny
-        gid = torch.repeat_interleave(torch.arange(len(vid), device=dev), cnt)
-        start = torch.cumsum(cnt, 0) - cnt
-        k = torch.arange(len(gid), device=dev) - start[gid]
-        tid = (ty0[gid] + k // nx[gid]) * ntx + tx0[gid] + k % nx[gid]
-        tid, order = torch.sort(tid, stable=True)                 # by tile, then depth
-        gid = gid[order]
-        counts = torch.bincount(tid, minlength=ntx * nty)
-        offsets = torch.cumsum(counts, 0) - counts
-        busy = torch.nonzero(counts).squeeze(1)                   # tiles with work, in raster order
-        iy, ix = torch.meshgrid(torch.arange(ts, device=dev), torch.arange(ts, device=dev), indexing="ij")
-        px, py = ix.reshape(-1).to(dtype) - (ts - 1) / 2.0, iy.reshape(-1).to(dtype) - (ts - 1) / 2.0
-        phi6 = torch.stack([px * px, px * py, py * py, px, py, torch.ones_like(px)], -1)   # (P, 6)
+    # Squared Mahalanobis radius within which alpha >= 1/255 and the 3-sigma cut-off hold; bounding box of it.
+    m2 = torch.clamp(2.0 * torch.log(opacities.detach().clamp_min(1e-30) / ALPHA_MIN), max=CUTOFF_SIGMA2)
+    r = torch.sqrt(m2.clamp_min(0.0)) * (1 + 1e-4) + 1e-4
+    rx, ry = r * torch.sqrt(a.detach()), r * torch.sqrt(c.detach())
+    u, v = uv[:, 0].detach(), uv[:, 1].detach()
+    x0, x1 = torch.ceil(u - rx).clamp(min=0), torch.floor(u + rx).clamp(max=W - 1)
+    y0, y1 = torch.ceil(v - ry).clamp(min=0), torch.floor(v + ry).clamp(max=H - 1)
+    vis = (z.detach() > near) & (m2 >= 0) & (x0 <= x1) & (y0 <= y1) & (det.detach() > 0)
+    vis &= torch.isfinite(u) & torch.isfinite(v)
+    vid = torch.nonzero(vis).squeeze(1)
+    vid = vid[torch.sort(z.detach()[vid], stable=True).indices]  # front to back
+    tx0, tx1 = (x0[vid] // ts).long(), (x1[vid] // ts).long()
+    ty0, ty1 = (y0[vid] // ts).long(), (y1[vid] // ts).long()
+    nx, ny = tx1 - tx0 + 1, ty1 - ty0 + 1
+    cnt = nx * ny
+    gid = torch.repeat_interleave(torch.arange(len(vid), device=dev), cnt)
+    start = torch.cumsum(cnt, 0) - cnt
+    k = torch.arange(len(gid), device=dev) - start[gid]
+    tid = (ty0[gid] + k // nx[gid]) * ntx + tx0[gid] + k % nx[gid]
+    tid, order = torch.sort(tid, stable=True)                 # by tile, then depth
+    gid = gid[order]
+    counts = torch.bincount(tid, minlength=ntx * nty)
+    offsets = torch.cumsum(counts, 0) - counts
+    busy = torch.nonzero(counts).squeeze(1)                   # tiles with work, in raster order
+    iy, ix = torch.meshgrid(torch.arange(ts, device=dev), torch.arange(ts, device=dev), indexing="ij")
+    px, py = ix.reshape(-1).to(dtype) - (ts - 1) / 2.0, iy.reshape(-1).to(dtype) - (ts - 1) / 2.0
+    phi6 = torch.stack([px * px, px * py, py * py, px, py, torch.ones_like(px)], -1)   # (P, 6)
+    return _TileLists(visible=vis, vid=vid, gid=gid, counts=counts, offsets=offsets, busy=busy, px=px, py=py,
+                      phi6=phi6, tile=ts, ntx=ntx, nty=nty)
 
+
+def _composite_tiles(lists: _TileLists, uv_v, conic_v, op_v, attrs_v, W: int, H: int, t_min: float, chunk: int,
+                     budget: int, composite):
+    """Composite every busy tile's list front to back, ``chunk`` Gaussians at a time for all tiles together
+    (``budget`` pixel-Gaussian entries per call) -> (tile ids, their (tiles, P, channels) composites, their
+    (tiles, P) final transmittance), as lists of the tiles that finished at each step."""
+    ts, ntx, busy, px, py = lists.tile, lists.ntx, lists.busy, lists.px, lists.py
+    dtype, dev = uv_v.dtype, uv_v.device
     P = ts * ts
-    attrs_v = torch.cat([colours, z[:, None]] + ([features] if features is not None else []), dim=1)[vid]
-    uv_v, conic_v, op_v = uv[vid], conic[vid], opacities[vid]
-    nch = attrs_v.shape[1]
-    composite = _Composite.apply if fused else _composite_plain
-
     # Waves: step c takes Gaussians [c chunk, (c + 1) chunk) of every tile still active.
     act = busy                                                   # active tile ids
-    cnt_act, off_act = counts[busy], offsets[busy]
+    cnt_act, off_act = lists.counts[busy], lists.offsets[busy]
     centre_act = torch.stack([(busy % ntx) * ts, (busy // ntx) * ts], -1).to(dtype) + (ts - 1) / 2.0
     T_act = torch.ones(len(busy), P, dtype=dtype, device=dev)
     with torch.no_grad():                                         # pixels past the image edge start done
         inside = ((centre_act[:, None, 0] + px) <= W - 1) & ((centre_act[:, None, 1] + py) <= H - 1)
         R_act = inside.to(dtype) if t_min > 0 else T_act.detach()
-    acc_act = torch.zeros(len(busy), P, nch, dtype=dtype, device=dev)
+    acc_act = torch.zeros(len(busy), P, attrs_v.shape[1], dtype=dtype, device=dev)
     done_ids, done_acc, done_T = [], [], []
     l0 = 0
     step = max(1, budget // (P * chunk))                          # tiles per call
@@ -306,10 +354,10 @@ def render(means, scales, rotations, opacities, colours, K, w2c, width, height, 
             sl = slice(s0, s0 + step)
             valid = ar[None, :] < cnt_act[sl, None]
             pos = torch.where(valid, off_act[sl, None] + ar[None, :], torch.zeros_like(ar)[None, :])
-            sel = gid[pos]                                        # (G, chunk) indices into vid
+            sel = lists.gid[pos]                                  # (G, chunk) indices into vid
             Psi = _quadratic(uv_v[sel] - centre_act[sl, None, :], conic_v[sel])
             op = torch.where(valid, op_v[sel], torch.zeros_like(op_v[sel]))
-            part, T1, R1 = composite(Psi, op, attrs_v[sel], T_act[sl], R_act[sl], phi6, t_min)
+            part, T1, R1 = composite(Psi, op, attrs_v[sel], T_act[sl], R_act[sl], lists.phi6, t_min)
             parts.append(part)
             Ts.append(T1)
             Rs.append(R1)
@@ -328,29 +376,27 @@ def render(means, scales, rotations, opacities, colours, K, w2c, width, height, 
             done_T.append(T_act[fin])
             act, cnt_act, off_act, centre_act = act[more], cnt_act[more], off_act[more], centre_act[more]
             acc_act, T_act, R_act = acc_act[more], T_act[more], R_act[more]
+    return done_ids, done_acc, done_T
 
-    n_tiles = ntx * nty
-    full = torch.zeros(n_tiles, P, nch, dtype=dtype, device=dev)
-    Tfull = torch.ones(n_tiles, P, dtype=dtype, device=dev)
+
+def _assemble(lists: _TileLists, done, channels: int, W: int, H: int, anchor):
+    """The finished tiles put together -> ((H, W, channels) composite, (H, W) final transmittance); ``anchor`` a
+    zero that keeps the outputs connected to the inputs when no tile had work (else None)."""
+    ts, ntx, nty = lists.tile, lists.ntx, lists.nty
+    done_ids, done_acc, done_T = done
+    dtype, dev = lists.phi6.dtype, lists.phi6.device
+    P = ts * ts
+    full = torch.zeros(ntx * nty, P, channels, dtype=dtype, device=dev)
+    Tfull = torch.ones(ntx * nty, P, dtype=dtype, device=dev)
     if done_ids:
         tcat = torch.cat(done_ids)
         full = full.index_copy(0, tcat, torch.cat(done_acc))
         Tfull = Tfull.index_copy(0, tcat, torch.cat(done_T))
-    else:  # nothing visible: keep the outputs connected to the inputs (zero gradients)
-        anchor = sum((x.sum() * 0 for x in (means, scales, rotations, opacities, colours) + (
-            (features,) if features is not None else ())))
+    else:
         full = full + anchor
-    img = full.reshape(nty, ntx, ts, ts, nch).permute(0, 2, 1, 3, 4).reshape(nty * ts, ntx * ts, nch)[:H, :W]
-    T = Tfull.reshape(nty, ntx, ts, ts).permute(0, 2, 1, 3).reshape(nty * ts, ntx * ts)[:H, :W]
-    alpha = 1.0 - T
-    depth_acc = img[..., 3]
-    depth = torch.where(alpha > 0, depth_acc / torch.where(alpha > 0, alpha, torch.ones_like(alpha)),
-                        torch.zeros_like(alpha))
-    out = {"rgb": img[..., :3] + T[..., None] * bg, "depth": depth, "depth_acc": depth_acc, "alpha": alpha,
-           "visible": vis}
-    if features is not None:
-        out["features"] = img[..., 4:4 + nf]
-    return out
+    img = full.reshape(nty, ntx, ts, ts, channels).permute(0, 2, 1, 3, 4).reshape(nty * ts, ntx * ts, channels)
+    T = Tfull.reshape(nty, ntx, ts, ts).permute(0, 2, 1, 3).reshape(nty * ts, ntx * ts)
+    return img[:H, :W], T[:H, :W]
 
 
 def render_gaussians(g, K, w2c, width, height, device=None, dtype=None, sh_degree=None, background=None,
