@@ -149,7 +149,8 @@ class _Runs:
 
 def _two_view_run(dataset: Path, folder: Path, scene: dict, strategy: str, cfg: AblationConfig,
                   progress: Progress | None) -> dict:
-    from ...cipher_addon.core.run.job import RunConfig, run as run_pipeline
+    from ...cipher_addon.core.run.config import RunConfig
+    from ...cipher_addon.core.run.job import run as run_pipeline
 
     run_cfg = RunConfig(selection=SelectionConfig(method=strategy, seed=scene["seed"]),
                         reconstruction=replace(ReconstructConfig(), refine_steps=cfg.refine_steps),
@@ -160,7 +161,7 @@ def _two_view_run(dataset: Path, folder: Path, scene: dict, strategy: str, cfg: 
     clock = time.perf_counter()
     try:
         result = run_pipeline(dataset, folder, run_cfg, overwrite=True, progress=progress)
-        record.update(completed=True, pair=list(result.pair), metrics=result.metrics)
+        record.update(completed=True, pair=list(result.pair), metrics=result.metrics.to_json())
     except (ReconstructionError, InputError) as e:
         record["failure"] = f"{type(e).__name__}: {e}"
         selection = read_json(folder / "selection.json")  # the pair, when the selection got that far
