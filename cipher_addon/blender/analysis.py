@@ -218,7 +218,7 @@ class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
             if not refine:
                 extra["skipped"] = "refinement and preview.png: torch is not installed"
             write_folder(rec, out, pair, rgb, extra, preview=refine)
-            return ReconResult(out, len(rec.gaussians), rec.intrinsics_source, refine, rec.info["warnings"])
+            return ReconResult(out, len(rec.gaussians), rec.intrinsics_source, refine, rec.info.warnings)
 
         self._wanted_steps = int(s.refine_steps)
         return ThreadJob(work, label="Reconstruct")
