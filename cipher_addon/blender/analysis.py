@@ -84,6 +84,21 @@ def _frames(path: Path):
     return open_source(path, prefer_images=True)
 
 
+def run_config(s):
+    """The ``RunConfig`` the operators use: the Settings File's (``core/run/config.py``) when one is set, else the
+    defaults with the panel's method and refinement steps. Checked."""
+    from ..core.run.config import RunConfig, read_config
+
+    path = abspath(s.config_path)
+    if path is not None:
+        cfg = read_config(path)
+    else:
+        cfg = RunConfig()
+        cfg.selection.method, cfg.reconstruction.refine_steps = s.selection_method, int(s.refine_steps)
+    cfg.validate()
+    return cfg
+
+
 def _input(s) -> Path:
     path = abspath(s.input_path)
     if path is None:
@@ -143,12 +158,9 @@ class CIPHER_OT_select_pair(JobOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def make_job(self, context):
-        from ..core.selection.pairs import SelectionConfig
-
         s = _settings(context)
         source = _frames(_input(s))
-        cfg = SelectionConfig(method=s.selection_method)
-        cfg.validate()
+        cfg = run_config(s).selection
 
         def work(progress):
             from ..core.selection.pairs import select_pair
@@ -192,14 +204,14 @@ class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def make_job(self, context):
-        from ..core.splats.reconstruct import ReconstructConfig
-
         s = _settings(context)
         path, out, pair = _input(s), _recon_folder(s), _pair(s)
         source = _frames(path)
         refine = torch_available()
-        base = dataclasses.replace(ReconstructConfig(), refine_steps=int(s.refine_steps) if refine else 0)
-        base.validate()
+        base = run_config(s).reconstruction
+        self._wanted_steps = base.refine_steps
+        if not refine:
+            base.refine_steps = 0
 
         def work(progress):
             from ..core.splats.folder import intrinsics_from_transforms
@@ -211,7 +223,7 @@ class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
             # A dataset's images share the pinhole camera of its transforms.json (its video does not).
             exact = is_dataset(path) and source.images is not None
             k = intrinsics_from_transforms(path / "transforms.json", w, h) if exact else None
-            cfg = dataclasses.replace(base, intrinsics=k)
+            cfg = dataclasses.replace(base, intrinsics=base.intrinsics or k)
             rec = reconstruct(rgb[0], rgb[1], cfg, progress)
             extra = {"reconstruction": dataclasses.asdict(cfg), "intrinsics_source": rec.intrinsics_source,
                      "source": str(path), "source_frames": list(pair)}
@@ -220,7 +232,6 @@ class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
             write_folder(rec, out, pair, rgb, extra, preview=refine)
             return ReconResult(out, len(rec.gaussians), rec.intrinsics_source, refine, rec.info.warnings)
 
-        self._wanted_steps = int(s.refine_steps)
         return ThreadJob(work, label="Reconstruct")
 
     def finish(self, context, result: ReconResult):

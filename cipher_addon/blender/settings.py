@@ -92,6 +92,10 @@ class CIPHER_PG_settings(bpy.types.PropertyGroup):
     selection_info: StringProperty(name="Selection", default="", description="What the last selection found")
     refine_steps: IntProperty(name="Refine Steps", default=5, min=0, max=10000,
                               description="Refinement steps against the two frames (needs torch; 0: none)")
+    config_path: StringProperty(name="Settings File", subtype="FILE_PATH", default="",
+                                description="A settings file CIPHER wrote (a run's config.json, a selection's JSON, "
+                                            "a reconstruction.json): Select Pair and Reconstruct then take all their "
+                                            "settings from it, method and refinement steps included")
 
     # -- comparison
     distance_max: FloatProperty(name="Range", default=0.05, min=1e-4, soft_max=0.5, unit="LENGTH",

@@ -57,7 +57,10 @@ def draw_select(layout, context) -> None:
 
     s = _settings(context)
     layout.prop(s, "input_path", text="")
-    layout.prop(s, "selection_method", text="")
+    layout.prop(s, "config_path", text="Settings")
+    row = layout.row()
+    row.enabled = not s.config_path
+    row.prop(s, "selection_method", text="")
     layout.operator("cipher.select_pair", icon="IMAGE_REFERENCE")
     row = layout.row(align=True)
     row.prop(s, "frame_a", text="A")
@@ -83,10 +86,12 @@ def draw_reconstruct(layout, context) -> None:
     s = _settings(context)
     layout.prop(s, "recon_path", text="")
     row = layout.row()
-    row.enabled = torch_available()
+    row.enabled = torch_available() and not s.config_path
     row.prop(s, "refine_steps")
-    if not row.enabled:
+    if not torch_available():
         layout.label(text="No torch in Blender's Python: no refinement", icon="INFO")
+    elif s.config_path:
+        layout.label(text="Settings from the settings file", icon="INFO")
     layout.operator("cipher.reconstruct", icon="POINTCLOUD_DATA")
 
 
