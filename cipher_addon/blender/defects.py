@@ -3,17 +3,17 @@
 - ``CIPHER_PG_defects`` (``scene.cipher_defects``): the loaded list (``items``, one ``CIPHER_PG_defect`` each:
   type, distance along the axis, clock hours, confidence, extents, centroid, its empty), the list's active
   row, the folder it came from and its units.
-- ``CIPHER_OT_load_defects`` (``cipher.load_defects``): reads ``defects.json`` (``semantics.fusion.write_defects``)
+- ``CIPHER_OT_load_defects`` (``cipher.load_defects``): reads ``defects.json`` (``semantics.defect_file``)
   from a run or reconstruction folder (``folder``, default the Reconstruct section's folder), or from that
   folder's parent, and makes one Empty per defect (display SPHERE, named ``CIPHER defect <k>: <type>``) in the
   ``CIPHER Defects`` collection at its centroid (the reconstruction's world). When the Gaussians of that
   reconstruction are imported (the object whose ``cipher_source`` is the absolute path of ``gaussians.ply`` in
   the folder, or beside ``defects.json``) the empties are parented to it, the centroid then being their
   location in its space, so an alignment (Compare sets the object's ``matrix_world``) carries them along. The
-  sphere's radius is half the larger extent, in reconstruction units (a metric extent is divided by the file's
-  ``scale_m_per_unit``), at least ``MIN_SIZE``. Loading again replaces the empties of the earlier load (tagged
-  with the custom property ``cipher_defect``), nothing else. A missing or malformed file is one error report
-  and changes nothing.
+  sphere's radius is ``defect_file.display_size``: half the larger extent, in reconstruction units (a metric
+  extent is divided by the file's ``scale_m_per_unit``), at least ``defect_file.MIN_SIZE``. Loading again
+  replaces the empties of the earlier load (tagged with the custom property ``cipher_defect``), nothing else. A
+  missing or malformed file is one error report and changes nothing.
 - ``CIPHER_OT_frame_defect`` (``cipher.frame_defect``): selects the empty of row ``index``, makes it active and,
   with a 3D viewport (not in background mode), frames it.
 - ``CIPHER_UL_defects``: the panel's list (type, distance and units, clock hours, confidence) and
@@ -21,7 +21,6 @@
 """
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -30,87 +29,15 @@ from bpy.props import (CollectionProperty, FloatProperty, FloatVectorProperty, I
                        StringProperty)
 
 from ..core.base.errors import InputError
+from ..core.semantics.defect_file import display_size, find_defects_json, read_defects
 from . import import_gaussians as imp
 from .registration import with_scene_property
 from .settings import abspath
 
-DEFECTS_JSON = "defects.json"
 GAUSSIANS_PLY = "gaussians.ply"
 COLLECTION = "CIPHER Defects"
 DEFECT_KEY = "cipher_defect"
 """Custom property on every empty ``load_defects`` made: the absolute path of the ``defects.json`` it came from."""
-MIN_SIZE = 0.02
-"""Smallest displayed radius of a defect's sphere, reconstruction units."""
-
-
-# -------------------------------------------------------------------------- pure helpers (no bpy below here)
-def find_defects_json(folder: Path) -> Path:
-    """``defects.json`` in ``folder`` or its parent; ``InputError`` when neither has one."""
-    for candidate in (folder / DEFECTS_JSON, folder.parent / DEFECTS_JSON):
-        if candidate.is_file():
-            return candidate
-    raise InputError(f"No {DEFECTS_JSON} in {folder} or its parent (run `cipher run` with semantics)")
-
-
-def _number(d: dict, key: str, where: str, default: float = math.nan) -> float:
-    value = d.get(key)
-    if value is None:
-        return default
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InputError(f"{where}: {key} must be a finite number, got {value!r}")
-    return float(value)
-
-
-def read_defects(path: Path) -> tuple[list[dict], dict]:
-    """The defects of a ``defects.json`` -> ([{type, distance, clock, confidence, extent_along, extent_around,
-    gaussians, centroid (3 floats), units}], the file's other top-level fields); ``InputError`` naming what is
-    wrong when the file is not such a list. A missing number is NaN (shown as ``?``)."""
-    try:
-        doc = json.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"Cannot read {path}: {e}") from e
-    except json.JSONDecodeError as e:
-        raise InputError(f"{path} is not valid JSON: {e}") from e
-    meta = {}
-    if isinstance(doc, dict):
-        rows = doc.get("defects")
-        meta = {k: v for k, v in doc.items() if k != "defects"}
-    else:
-        rows = doc
-    if not isinstance(rows, list):
-        raise InputError(f"{path}: expected a list of defects (a 'defects' list), got {type(rows).__name__}")
-    units = meta.get("units") if isinstance(meta.get("units"), str) else ""
-    out = []
-    for k, d in enumerate(rows):
-        where = f"{path.name}: defect {k}"
-        if not isinstance(d, dict):
-            raise InputError(f"{where} is not an object")
-        kind = d.get("type")
-        if not isinstance(kind, str) or not kind:
-            raise InputError(f"{where} has no type")
-        c = d.get("centroid")
-        if (not isinstance(c, (list, tuple)) or len(c) != 3
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in c)):
-            raise InputError(f"{where}: centroid must be 3 finite numbers, got {c!r}")
-        row_units = d.get("units", units)
-        out.append({"type": kind, "distance": _number(d, "distance_along_axis", where),
-                    "clock": _number(d, "clock_hours", where), "confidence": _number(d, "confidence", where),
-                    "extent_along": _number(d, "extent_along_axis", where, 0.0),
-                    "extent_around": _number(d, "extent_around", where, 0.0),
-                    "gaussians": int(_number(d, "gaussians", where, 0.0)),
-                    "centroid": tuple(float(v) for v in c),
-                    "units": row_units if isinstance(row_units, str) else ""})
-    return out, meta
-
-
-def display_size(d: dict, meta: dict) -> float:
-    """Radius of a defect's sphere in reconstruction units: half its larger extent (metric extents divided by
-    the file's ``scale_m_per_unit``), at least ``MIN_SIZE``."""
-    extent = max(d["extent_along"], d["extent_around"], 0.0)
-    scale = meta.get("scale_m_per_unit")
-    if d["units"] == "m" and isinstance(scale, (int, float)) and scale > 0:
-        extent /= scale
-    return max(extent / 2, MIN_SIZE)
 
 
 def _fmt(value: float, spec: str) -> str:

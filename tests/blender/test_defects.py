@@ -1,5 +1,4 @@
 """Colour modes of the Gaussian import and the defects of a run in the scene and the panel (headless bpy)."""
-import json
 
 import bpy
 import numpy as np
@@ -12,6 +11,7 @@ from cipher.cipher_addon.core.base.errors import ConfigError
 from cipher.cipher_addon.core.io.gaussians import Gaussians
 from cipher.cipher_addon.core.io.gaussians_ply import write_gaussians
 from cipher.cipher_addon.core.semantics.colours import feature_colours
+from cipher.cipher_addon.core.semantics.defect_file import write_defects
 from cipher.cipher_addon.core.semantics.fusion import LABEL_COLOURS
 from cipher.cipher_addon.core.splats.display import srgb_to_linear
 
@@ -60,9 +60,7 @@ DEFECTS = [
 
 
 def write_defects_json(folder, rows=DEFECTS, scale=None):
-    doc = {"format": "cipher-defects-1", "units": "m", "scale_m_per_unit": scale, "defects": rows}
-    (folder / "defects.json").write_text(json.dumps(doc))
-    return folder / "defects.json"
+    return write_defects(folder / "defects.json", rows, {"units": "m", "scale_m_per_unit": scale})
 
 
 def defect_empties():
@@ -179,17 +177,11 @@ def test_load_defects_again_replaces_only_its_empties_and_finds_the_parent_folde
     assert empties[0].empty_display_size == pytest.approx(0.4 / 0.5 / 2)  # metres -> reconstruction units
 
 
-@pytest.mark.parametrize("content, message", [
-    ("{not json", "not valid JSON"),
-    (json.dumps({"defects": {"type": "pole"}}), "expected a list of defects"),
-    (json.dumps({"defects": [{"type": "pole", "centroid": [0, 1]}]}), "centroid must be 3 finite numbers"),
-    (json.dumps([{"centroid": [0, 1, 2]}]), "has no type"),
-    (json.dumps([{"type": "pole", "centroid": [0, 1, 2], "confidence": "high"}]), "confidence must be"),
-])
-def test_a_malformed_defects_json_is_one_error_and_no_scene_change(tmp_path, content, message):
-    (tmp_path / "defects.json").write_text(content)
+def test_a_malformed_defects_json_is_one_error_and_no_scene_change(tmp_path):
+    # the reader's messages: tests/core/test_defect_file.py; here the first defect is fine, the second is not
+    write_defects_json(tmp_path, rows=[DEFECTS[0], {"type": "pole", "centroid": [0, 1]}])
     before = scene_counts()
-    with pytest.raises(RuntimeError, match=message):
+    with pytest.raises(RuntimeError, match="defect 1: centroid must be 3 finite numbers"):
         bpy.ops.cipher.load_defects(folder=str(tmp_path))
     assert scene_counts() == before and not defect_empties()
     assert len(bpy.context.scene.cipher_defects.items) == 0

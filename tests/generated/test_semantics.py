@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from cipher.cipher_addon.core.base.labels import NUM_CLASSES
+from cipher.cipher_addon.core.semantics import defect_file
 from cipher.cipher_addon.core.semantics import fusion as S
 from cipher.cipher_addon.core.geometry.align import align_two_cameras
 from cipher.cipher_addon.core.io.cameras import read_cameras
@@ -102,9 +103,9 @@ def test_defects_from_true_labels(culvert_rec):
     unscaled = S.defects(rec.gaussians, fused, rec.info, rec.c2w_gl[0], origins=origins, confidence=conf)
     assert [d["units"] for d in unscaled] == ["baseline"] * len(unscaled)
     assert unscaled[0]["distance_along_axis"] * sim.scale == pytest.approx(found[0]["distance_along_axis"])
-    path = S.write_defects(out / "defects.json", found, {"units": "m"})
+    path = defect_file.write_defects(out / "defects.json", found, {"units": "m"})
     doc = json.loads(path.read_text())
-    assert doc["format"] == S.FORMAT and len(doc["defects"]) == len(found) and "members" not in doc["defects"][0]
+    assert doc["format"] == defect_file.FORMAT and len(doc["defects"]) == len(found) and "members" not in doc["defects"][0]
 
 
 # -------------------------------------------------------------------------------------------- the whole run

@@ -3,7 +3,7 @@ frames, and after the reconstruction fuse the probabilities into the Gaussians, 
 
 Writes into the run folder:
 - ``semantics/labels_a.png``, ``semantics/labels_b.png``: the frames with their most likely class overlaid;
-- ``defects.json`` (``semantics.fusion.write_defects``): the defect list, metric when the run has ground truth (the
+- ``defects.json`` (``semantics.defect_file.write_defects``): the defect list, metric when the run has ground truth (the
   scale of the alignment to the true cameras), else in baselines;
 - ``defects/defect_NN.png``: a crop of the frame that holds most of each defect, its box drawn.
 Its result (``SemanticsResult``, part of the run's metrics): the defect list, how the frames were segmented and,
@@ -146,8 +146,9 @@ def add_semantics(sem: FrameSemantics, rec, rgb: list[np.ndarray], out: Path, da
     """Fuse, list and (with ground truth: ``evaluation``) score the defects of a run's reconstruction ``rec`` of
     the frames ``pair``; writes the files of the module docstring."""
     from ..semantics.segmenter import labels_from_probs, overlay
+    from ..semantics.defect_file import DEFECTS_JSON, write_defects
     from ..semantics.fusion import (confusion, defect_scores, defects, fuse_views, iou_from_confusion,
-                                    label_accuracy_3d, write_defects)
+                                    label_accuracy_3d)
 
     if not sem.ok:
         return SemanticsResult(unavailable=sem.reason)
@@ -178,7 +179,7 @@ def add_semantics(sem: FrameSemantics, rec, rgb: list[np.ndarray], out: Path, da
     meta = {"units": "m" if scale else "baseline",
             "scale_source": "alignment to the dataset's true cameras" if scale else None,
             "scale_m_per_unit": scale, "segmenter": sem.source, "frames": list(pair)}
-    write_defects(out / "defects.json", found, meta)
+    write_defects(out / DEFECTS_JSON, found, meta)
     result.defects = [{k: v for k, v in d.items() if k != "members"} for d in found]
 
     if evaluation is None or dataset is None:

@@ -1,1 +1,1 @@
-"""Semantic Gaussians: the frame segmenter, labels fused into 3D, the defect list and its scores."""
+"""Semantic Gaussians: the frame segmenter, labels fused into 3D, the defect list, its file and its scores."""

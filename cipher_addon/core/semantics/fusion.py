@@ -3,11 +3,11 @@ defects found among them, and their scores against a generated dataset's truth (
 
 Classes are those of ``base.labels.CLASS_NAMES``; the defect classes are corrosion, pole, debris and deformation.
 
-Fusion (``fuse_views``): each Gaussian takes the probabilities of the pixel it came from (``Reconstruction.origins``:
-``reconstruct`` makes one Gaussian per kept pixel of frame A, then of frame B), averaged with those of the other frame's pixel where the
-other frame sees the same point (the Gaussian projected with ``rec.K`` and ``rec.w2c`` lands on a pixel whose depth
-agrees within 5 %). Gaussians that were not made by ``reconstruct`` (an external backend) are fused the same way
-from every view that sees them.
+Fusion (``fuse_views``): each Gaussian takes the probabilities of the pixel it came from
+(``Reconstruction.origins``: ``reconstruct`` makes one Gaussian per kept pixel of frame A, then of frame B), averaged
+with those of the other frame's pixel where the other frame sees the same point (the Gaussian projected with
+``rec.K`` and ``rec.w2c`` lands on a pixel whose depth agrees within 5 %). Gaussians that were not made by
+``reconstruct`` (an external backend) are fused the same way from every view that sees them.
 
 Defects (``defects``): Gaussians whose most likely class is a defect class are grouped per class into connected
 components on voxel grids of ``voxel_footprints`` Gaussian footprints (the footprint: a Gaussian's middle scale,
@@ -25,6 +25,7 @@ dropped. Each defect is described in the culvert's own terms:
   ``extent_around_deg``: the 2nd-98th percentile spans of its Gaussians (as placed: a thin pole whose depth was
   not verified lies on the wall behind it, which stretches its extent along the axis);
 - ``confidence`` (mean probability of its class), ``gaussians`` (count), ``centroid`` (reconstruction world).
+``defect_file.write_defects`` writes the list to ``defects.json``.
 
 Scores against the truth (``defect_scores``): found defects are mapped into the dataset's world with the
 evaluation's Sim(3); there the culvert runs along +Y (distance along the axis = y) and the clock position follows
@@ -36,11 +37,8 @@ visible instances are given, else all).
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
-from ..base import atomic
 from ..base.conventions import clock_deg_from_xz, clock_hours
 from ..base.errors import InputError
 from ..evaluation.metrics import nearest_distances
@@ -54,7 +52,6 @@ MIN_CONFIDENCE = 0.6
 seeds 40100+, see ``train_segmenter``)."""
 POLE_BASE_QUANTILE = 0.1
 """An unverified pole is placed at the mean of its Gaussians nearest along the axis, up to this quantile."""
-FORMAT = "cipher-defects-1"
 LABEL_COLOURS = np.array([[0, 0, 0], [128, 128, 128], [60, 160, 230], [230, 110, 20], [240, 220, 30],
                           [120, 80, 40], [30, 60, 200], [200, 40, 160], [90, 200, 90]], np.uint8)
 """Display colours (sRGB, uint8 RGB) of the classes, in ``CLASS_NAMES`` order (contact sheets, label colouring of
@@ -248,8 +245,9 @@ def defects(gaussians, labels_probs: np.ndarray, rec_info, c2w_a: np.ndarray, sc
             confidence: np.ndarray | None = None, min_confidence: float = MIN_CONFIDENCE) -> list[dict]:
     """The defects among the Gaussians (see the module docstring) -> list of dicts sorted by distance along the
     axis. ``gaussians`` a ``Gaussians``; ``labels_probs`` (N, C) per-Gaussian probabilities (``fuse_views``);
-    ``rec_info`` the reconstruction's ``ReconstructionInfo`` (its pipe axis is used when present) or None; ``c2w_a`` (4, 4) camera A's
-    c2w_gl in the reconstruction world; ``scale`` metres per reconstruction unit, or None.
+    ``rec_info`` the reconstruction's ``ReconstructionInfo`` (its pipe axis is used when present) or None;
+    ``c2w_a`` (4, 4) camera A's c2w_gl in the reconstruction world; ``scale`` metres per reconstruction unit, or
+    None.
 
     Optional: ``origins`` (``Reconstruction.origins``: (view, pixel)) also joins Gaussians of 8-adjacent pixels of one
     view (without a depth edge between them): a thin pole, whose unverified pixels were completed onto the wall
@@ -318,20 +316,6 @@ def defects(gaussians, labels_probs: np.ndarray, rec_info, c2w_a: np.ndarray, sc
             })
     out.sort(key=lambda e: e["distance_along_axis"])
     return out
-
-
-def write_defects(path: str | Path, found: list[dict], meta: dict | None = None) -> Path:
-    """``defects.json`` (atomically): ``{"format", "conventions", **meta, "defects": [...]}`` without the member
-    index arrays -> its path."""
-    rows = [{k: v for k, v in e.items() if k != "members"} for e in found]
-    doc = {"format": FORMAT,
-           "conventions": "distance along the culvert axis from camera A's centre to the defect's centroid; clock "
-                          "position looking along the direction of travel, 12 = camera A's up, 3 = right; extents "
-                          "are 2nd-98th percentile spans of the defect's Gaussians; units: m when the scale is "
-                          "known, else baselines (the distance between the two cameras); centroid in the "
-                          "reconstruction's world",
-           **(meta or {}), "defects": rows}
-    return atomic.write_json(path, doc)
 
 
 # ------------------------------------------------------------------------------------------------ evaluation
