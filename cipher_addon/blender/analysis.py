@@ -10,9 +10,10 @@ mode and from Python) and applies the result to the scene on the main thread.
 - ``CIPHER_OT_reconstruct`` (``cipher.reconstruct``): ``splats.reconstruct.reconstruct`` on frames A and B, with the
   intrinsics of a dataset's ``transforms.json``, into the reconstruction folder: the two frames as
   ``frame_NNNNN.png`` (the dataset's names), and the folder of ``splats.folder`` with ``source_frames`` in
-  ``reconstruction.json``; earlier files of that folder are replaced. Then the Gaussians and cameras are
-  imported (``import_gaussians``). torch is not bundled with the extension: without it the refinement is
-  skipped (``refine_steps`` 0) and so is ``preview.png`` (the renderer needs torch); the report says so.
+  ``reconstruction.json`` (``splats.folder.write_reconstruction_with_frames``); earlier files of that folder are
+  replaced. Then the Gaussians and cameras are imported (``import_gaussians``). torch is not bundled with the
+  extension: without it the refinement is skipped (``refine_steps`` 0) and so is ``preview.png`` (the renderer
+  needs torch); the report says so.
 - ``CIPHER_OT_compare_ground_truth`` (``cipher.compare_ground_truth``): ``evaluation.evaluate.evaluate`` of the folder
   against the dataset. The Gaussians object (imported first when it is not in the file) gets the Sim(3) as its
   ``matrix_world`` (its data stay in the reconstruction's units), a ``distance`` point attribute (metres from
@@ -36,7 +37,7 @@ import numpy as np
 
 from ..core.base import atomic
 from ..core.base.errors import ConfigError, InputError
-from ..core.io.frames import frame_name, is_dataset, open_source
+from ..core.io.frames import is_dataset, open_source
 from ..core.splats.display import imported_indices
 from . import import_gaussians as imp
 from .distance_colours import colour_by_distance
@@ -59,19 +60,6 @@ def torch_hint() -> str:
     import sys
 
     return TORCH_INSTALL.format(python=sys.executable)
-
-
-# ------------------------------------------------------------------------------------------------ files
-def write_folder(rec, out: Path, pair: tuple[int, int], rgb: list, extra: dict, preview: bool) -> list[str]:
-    """The reconstruction folder (``splats.folder``) with the two frames beside it; without ``preview`` (no
-    torch) every file but ``preview.png``, and an older ``preview.png`` is removed. -> file names written."""
-    from ..core.splats.folder import write_reconstruction
-
-    out.mkdir(parents=True, exist_ok=True)
-    names = tuple(frame_name(i) for i in pair)
-    for name, image in zip(names, rgb):
-        atomic.write_png(out / name, image)
-    return [*names, *write_reconstruction(rec, out, names, rgb, extra, with_preview=preview)]
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -214,7 +202,7 @@ class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
             base.refine_steps = 0
 
         def work(progress):
-            from ..core.splats.folder import intrinsics_from_transforms
+            from ..core.splats.folder import intrinsics_from_transforms, write_reconstruction_with_frames
             from ..core.splats.reconstruct import reconstruct
 
             frames = source.read(pair)
@@ -229,7 +217,7 @@ class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
                      "source": str(path), "source_frames": list(pair)}
             if not refine:
                 extra["skipped"] = "refinement and preview.png: torch is not installed"
-            write_folder(rec, out, pair, rgb, extra, preview=refine)
+            write_reconstruction_with_frames(rec, out, pair, rgb, extra, with_preview=refine)
             return ReconResult(out, len(rec.gaussians), rec.intrinsics_source, refine, rec.info.warnings)
 
         return ThreadJob(work, label="Reconstruct")

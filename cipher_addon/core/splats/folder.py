@@ -8,6 +8,8 @@ Folder layout (written by ``write_reconstruction``; every file atomically):
   ``confidence_a.npy``, ``confidence_b.npy`` (H, W) float32 in [0, 1].
 - ``preview.png``: the frames, their depths, and a render from halfway between the cameras.
 - ``reconstruction.json``: the configuration used, the numbers of the run (inliers, pipe fit, timings...).
+- with ``write_reconstruction_with_frames`` (the add-on's Reconstruct): also the two frames, named as in a dataset's
+  ``images/`` (``io.frames.frame_name``: ``frame_00012.png``), which ``cameras.json``'s ``file_path`` names.
 
 External command (``--backend "command ..."``): the placeholders ``{image_a}``, ``{image_b}`` and ``{out}`` are
 replaced by the two frames' paths and an empty folder; the command must exit with 0 after writing
@@ -28,6 +30,7 @@ from ..io.cameras import read_cameras
 from ..base.conventions import c2w_gl_to_w2c_cv, scale_intrinsics
 from ..base.errors import InputError
 from ..base.external import run_external
+from ..io.frames import frame_name
 from ..io.gaussians_ply import read_gaussians, write_gaussians
 from ..geometry.two_view import ReconstructionError
 
@@ -83,6 +86,18 @@ def write_reconstruction(rec, out: str | Path, names: tuple[str, str], rgb, extr
         (out / "preview.png").unlink(missing_ok=True)
     atomic.write_json(out / "reconstruction.json", {**extra, **rec.info.to_json()})
     return [name for name in OUTPUTS if with_preview or name != "preview.png"]
+
+
+def write_reconstruction_with_frames(rec, out: str | Path, pair: tuple[int, int], rgb, extra: dict,
+                                     with_preview: bool = True) -> list[str]:
+    """``write_reconstruction`` into ``out`` (made when missing) with frames ``pair`` (their indices) beside it,
+    ``rgb`` their (H, W, 3) uint8 images, as ``frame_name`` PNGs -> the names of the files written."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = tuple(frame_name(i) for i in pair)
+    for name, image in zip(names, rgb):
+        atomic.write_png(out / name, image)
+    return [*names, *write_reconstruction(rec, out, names, rgb, extra, with_preview=with_preview)]
 
 
 def run_backend(command: str, image_a: str | Path, image_b: str | Path, out: str | Path) -> list[str]:
