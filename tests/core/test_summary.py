@@ -1,5 +1,5 @@
 """The metrics as display rows: which, in which order, how formatted."""
-from cipher.cipher_addon.core.evaluation.summary import MAIN_METRICS, metric_rows
+from cipher.cipher_addon.core.evaluation.summary import MAIN_METRICS, format_value, metric_rows
 
 
 def test_the_main_metrics_come_first_then_the_other_numbers_in_their_order():
@@ -15,3 +15,9 @@ def test_the_main_metrics_come_first_then_the_other_numbers_in_their_order():
 
 def test_no_metrics_no_rows():
     assert metric_rows({}) == [] and metric_rows({"frames": [1, 2], "note": "x"}) == []
+
+
+def test_one_format_for_the_panel_and_the_report():
+    values = (None, True, 1234567, 0.0123456, float("nan"), "wall")
+    assert [format_value(v) for v in values] == ["n/a", "True", "1,234,567", "0.01235", "nan", "wall"]
+    assert [format_value(v, thousands=False) for v in values] == ["n/a", "True", "1234567", "0.01235", "nan", "wall"]

@@ -6,16 +6,19 @@ MAIN_METRICS = ("psnr", "ssim", "lpips", "depth_abs_rel", "rotation_error_deg", 
 """Metrics listed first, in this order (then any other number of the metrics)."""
 
 
-def _format(value) -> str:
-    """A metric's value as shown: 'n/a' for None, an int with thousands separators, a float to 4 significant
-    digits."""
+def format_value(value, thousands: bool = True) -> str:
+    """A metric's value as shown (the panel's rows, the run's report): 'n/a' for None, 'True' / 'False' for a
+    bool, an int with thousands separators (none when not ``thousands``), a float to 4 significant digits,
+    anything else as ``str``."""
     if value is None:
         return "n/a"
     if isinstance(value, bool):
         return str(value)
     if isinstance(value, int):
-        return f"{value:,}"
-    return f"{value:.4g}"
+        return f"{value:,}" if thousands else str(value)
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
 
 
 def metric_rows(metrics: dict) -> list[tuple[str, str]]:
@@ -26,4 +29,4 @@ def metric_rows(metrics: dict) -> list[tuple[str, str]]:
 
     names = [k for k in MAIN_METRICS if k in metrics]
     names += [k for k, v in metrics.items() if k not in names and scalar(v)]
-    return [(k, _format(metrics[k])) for k in names if scalar(metrics[k])]
+    return [(k, format_value(metrics[k])) for k in names if scalar(metrics[k])]

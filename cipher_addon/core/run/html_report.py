@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from ..base import atomic
+from ..evaluation.summary import format_value
 
 STYLE = """body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}
 img{max-width:100%;image-rendering:pixelated}table{border-collapse:collapse;margin:.5em 0}
@@ -30,11 +31,8 @@ def _img(path: Path, width: int | None = None) -> str:
 
 
 def _value(v) -> str:
-    if v is None:
-        return "n/a"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return html.escape(str(v))
+    """A table cell: ``format_value`` without thousands separators, escaped."""
+    return html.escape(format_value(v, thousands=False))
 
 
 def _table(rows, header=("metric", "value")) -> str:
