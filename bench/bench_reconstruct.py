@@ -27,6 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from cipher.cipher_addon.core.geometry import two_view  # noqa: E402
+from cipher.cipher_addon.core.io.frames import frame_name  # noqa: E402
 from cipher.cipher_addon.core.splats.reconstruct import ReconstructConfig, reconstruct, refine  # noqa: E402
 from cipher.cipher_addon.core.splats.render import render_gaussians  # noqa: E402
 from cipher.synth.config import SceneConfig, with_overrides  # noqa: E402
@@ -70,7 +71,7 @@ def main() -> int:
                                              diameter=1.5, degrade="clean"))
     ds = generate(cfg, args.data)
     K = ds.K
-    paths = [args.data / "images" / f"frame_{i:05d}.png" for i in (0, 20)]
+    paths = [args.data / "images" / frame_name(i) for i in (0, 20)]
     rgb = [cv2.imread(str(p))[..., ::-1].copy() for p in paths]
     grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in rgb]
     rc = ReconstructConfig(intrinsics=(K[0, 0], K[1, 1], K[0, 2], K[1, 2]), refine_steps=0)

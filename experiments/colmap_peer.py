@@ -44,7 +44,7 @@ from ..cipher_addon.core.geometry.align import align_cameras, ate_rmse
 from ..cipher_addon.core.io.cameras import read_cameras, undistort, video_lens
 from ..cipher_addon.core.base.conventions import c2w_gl_to_w2c_cv, w2c_cv_to_c2w_gl
 from ..cipher_addon.core.base.errors import Cancelled, ConfigError, InputError
-from ..cipher_addon.core.io.frames import open_source
+from ..cipher_addon.core.io.frames import frame_name, open_source
 from ..cipher_addon.core.base.progress import Progress, notify
 from ..cipher_addon.core.geometry.two_view import direction_error_deg, relative_from_poses, rotation_error_deg
 
@@ -146,7 +146,7 @@ def _frames_for_colmap(dataset: Path, images: Path, progress: Progress | None) -
         notify(progress, "colmap frames", index, total)
         if source.kind == "video" and lens is not None:
             rgb = undistort(rgb, lens[0], lens[1], K)
-        names.append(f"frame_{index:05d}.png")
+        names.append(frame_name(index))
         atomic.write_png(images / names[-1], rgb)
     notify(progress, "colmap frames", total, total)
     return names, K

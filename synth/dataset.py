@@ -22,6 +22,7 @@ from ..cipher_addon.core.base.conventions import blender_intrinsics
 from ..cipher_addon.core.base.claim import claim_folder
 from ..cipher_addon.core.base.errors import InputError
 from ..cipher_addon.core.base.progress import Progress, notify
+from ..cipher_addon.core.io.frames import frame_name
 from . import degrade
 from .config import SceneConfig, resolve
 from ..cipher_addon.core.base.labels import CLASS_NAMES
@@ -44,7 +45,8 @@ class Dataset:
     poses: np.ndarray
 
     def frame_name(self, i: int) -> str:
-        return f"frame_{i:05d}"
+        """Frame ``i``'s file name without its extension (``frame_00012``; ``io.frames.frame_name`` less .png)."""
+        return Path(frame_name(i)).stem
 
 
 def plan(config: SceneConfig) -> tuple[SceneConfig, Culvert, np.ndarray, np.ndarray]:
