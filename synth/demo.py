@@ -10,7 +10,7 @@ import numpy as np
 from ..cipher_addon.core.base import atomic
 from ..cipher_addon.core.base.labels import CLASS_NAMES
 from ..cipher_addon.core.base.progress import ProgressBar
-from ..cipher_addon.core.semantics.fusion import LABEL_COLOURS
+from ..cipher_addon.core.semantics.colours import LABEL_COLOURS
 from .config import SceneConfig, with_overrides
 
 

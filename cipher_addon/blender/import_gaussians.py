@@ -9,7 +9,7 @@ the core: ``splats.display.point_attributes``, the Label and Features colours by
   converted to linear (Blender colour attributes are scene-linear), alpha 1. With the view transform
   *Standard* a render then shows the splat's own colour; AgX/Filmic tone-map it as any emitter.
   ``ImportOptions.colour_by`` picks what ``colour`` shows: ``RGB`` (that base colour), ``LABEL`` (the colour
-  of each Gaussian's most likely class, ``semantics.fusion.LABEL_COLOURS``, from the argmax of its first 9
+  of each Gaussian's most likely class, ``semantics.colours.LABEL_COLOURS``, from the argmax of its first 9
   features, the class probabilities in ``base.labels.CLASS_NAMES`` order) or ``FEATURES`` (the features after
   those 9, or all of them when there are fewer than 10, projected on their first 3 principal components, each
   channel min-max normalised to [0, 1] over the imported Gaussians). Both are display colours, converted to linear

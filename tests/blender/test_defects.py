@@ -10,9 +10,8 @@ from cipher.cipher_addon.blender import import_gaussians as imp
 from cipher.cipher_addon.core.base.errors import ConfigError
 from cipher.cipher_addon.core.io.gaussians import Gaussians
 from cipher.cipher_addon.core.io.gaussians_ply import write_gaussians
-from cipher.cipher_addon.core.semantics.colours import feature_colours
+from cipher.cipher_addon.core.semantics.colours import LABEL_COLOURS, feature_colours
 from cipher.cipher_addon.core.semantics.defect_file import write_defects
-from cipher.cipher_addon.core.semantics.fusion import LABEL_COLOURS
 from cipher.cipher_addon.core.splats.display import srgb_to_linear
 
 from blender_helpers import attribute

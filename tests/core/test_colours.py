@@ -4,8 +4,7 @@ import pytest
 
 from cipher.cipher_addon.core.base.errors import ConfigError
 from cipher.cipher_addon.core.base.labels import NUM_CLASSES
-from cipher.cipher_addon.core.semantics.colours import LABEL_FEATURES, feature_colours
-from cipher.cipher_addon.core.semantics.fusion import LABEL_COLOURS
+from cipher.cipher_addon.core.semantics.colours import LABEL_COLOURS, LABEL_FEATURES, feature_colours
 
 
 def first_component(x):

@@ -1,20 +1,23 @@
-"""Display colours of per-Gaussian semantic features: the colour of the most likely class, or a PCA of the
-feature vectors (the add-on's *Colour By* Label and Features)."""
+"""Display colours of the classes and of per-Gaussian semantic features: the colour of the most likely class, or a
+PCA of the feature vectors (the add-on's *Colour By* Label and Features)."""
 from __future__ import annotations
 
 import numpy as np
 
 from ..base.errors import ConfigError
 from ..base.labels import NUM_CLASSES
-from .fusion import LABEL_COLOURS
 
+LABEL_COLOURS = np.array([[0, 0, 0], [128, 128, 128], [60, 160, 230], [230, 110, 20], [240, 220, 30],
+                          [120, 80, 40], [30, 60, 200], [200, 40, 160], [90, 200, 90]], np.uint8)
+"""Display colours (sRGB, uint8 RGB) of the classes, in ``CLASS_NAMES`` order (contact sheets, label colouring of
+imported Gaussians)."""
 LABEL_FEATURES = NUM_CLASSES
 """The first features of a semantic PLY: the class probabilities (``base.labels.CLASS_NAMES`` order)."""
 
 
 def feature_colours(features: np.ndarray | None, mode: str) -> np.ndarray:
     """(M, F) per-Gaussian features -> (M, 3) float32 display (sRGB-encoded) colours in [0, 1] for ``mode``
-    LABEL (``fusion.LABEL_COLOURS`` of the argmax of the first 9 features) or FEATURES (the features after the
+    LABEL (``LABEL_COLOURS`` of the argmax of the first 9 features) or FEATURES (the features after the
     first 9, all of them when F < 10, centred and projected on their first 3 principal components (SVD; each
     component's sign set so its largest loading is positive), each channel min-max normalised to [0, 1]; a
     constant channel is 0.5, a missing one (fewer than 3 components) 0). ``ConfigError`` when the features

@@ -52,10 +52,6 @@ MIN_CONFIDENCE = 0.6
 seeds 40100+, see ``train_segmenter``)."""
 POLE_BASE_QUANTILE = 0.1
 """An unverified pole is placed at the mean of its Gaussians nearest along the axis, up to this quantile."""
-LABEL_COLOURS = np.array([[0, 0, 0], [128, 128, 128], [60, 160, 230], [230, 110, 20], [240, 220, 30],
-                          [120, 80, 40], [30, 60, 200], [200, 40, 160], [90, 200, 90]], np.uint8)
-"""Display colours (sRGB, uint8 RGB) of the classes, in ``CLASS_NAMES`` order (contact sheets, label colouring of
-imported Gaussians)."""
 
 
 # ---------------------------------------------------------------------------------------------------- fusion
