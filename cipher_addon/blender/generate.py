@@ -226,7 +226,7 @@ def render_command(config_file: Path, out: Path, overwrite: bool, binary: str | 
 
 
 def remove_partial_writes(out: Path) -> int:
-    """Remove the temporary files of atomic writes (``.NAME.XXXX.tmp``, ``core.atomic``) that a terminated
+    """Remove the temporary files of atomic writes (``.NAME.XXXX.tmp``, ``core.base.atomic``) that a terminated
     render left in the dataset folder; -> how many. The finished files are never touched."""
     removed = 0
     for folder in (out, *(out / name for name in ("images", "depth", "masks", "instances"))):

@@ -3,7 +3,7 @@ CIPHER operator that takes longer than a moment.
 
 - ``ThreadJob``: pure-Python work (selection, reconstruction, comparison) in a background thread. numpy, OpenCV
   and torch release the GIL, so Blender's UI stays responsive. The work receives a ``Progress`` callback
-  (``core.progress``) that stores (stage, done, total) and returns False once a cancel was requested, so the
+  (``core.base.progress``) that stores (stage, done, total) and returns False once a cancel was requested, so the
   core raises ``Cancelled`` at its next report. The thread never touches ``bpy`` (which is not thread-safe):
   it returns a plain value that the operator applies to the scene on the main thread.
 - ``ProcessJob``: work that needs a Blender of its own (rendering a dataset reads a fresh factory file, which
@@ -146,7 +146,7 @@ class ThreadJob(Job):
 
 
 PROGRESS_LINE = re.compile(r"^\s*(?P<stage>\S.*?) \[[# ]*\] (?P<done>\d+)/(?P<total>\d+)")
-"""A line of ``core.progress.ProgressBar``: ``    rendering [#####      ] 5/17 0.16 s each``."""
+"""A line of ``core.base.progress.ProgressBar``: ``    rendering [#####      ] 5/17 0.16 s each``."""
 NOISE = ("EGL Error", "WARNING CUEW", "Color management:")
 """stderr lines of Blender that say nothing about the job (kept out of error messages)."""
 

@@ -2,9 +2,10 @@
 its path properties.
 
 The settings hold the generator's main parameters (defaults: ``synth.config.SceneConfig``'s; a size of 0 and a
-count of -1 mean "drawn from the seed", as ``None`` does in the config), the paths of the pipeline and the
-results its operators store (chosen pair, metrics). Registered first: the operators and the panel of the other
-modules read it. Changing ``distance_max`` updates the distance colours (``distance_colours``).
+count of -1 mean "drawn from the seed", as ``None`` does in the config), the paths that the select, reconstruct
+and compare operators (``analysis``) read, and the results they store (chosen pair, metrics). Registered first:
+the operators and the panel of the other modules read it. Changing ``distance_max`` updates the distance colours
+(``distance_colours``).
 """
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""The add-on's generator and pipeline operators, and the job runner behind them (headless bpy)."""
+"""The add-on's generator operators (generate.py), its select, reconstruct and compare operators (analysis.py), and
+the job runner behind them (jobs.py) (headless bpy)."""
 import json
 import os
 import signal

@@ -48,8 +48,9 @@ DEPTH_AGREEMENT = 0.05
 """Relative depth difference under which the other frame sees the same point."""
 DEFECT_IDS = tuple(CLASS_NAMES.index(k) for k in DEFECT_CLASSES)
 MIN_CONFIDENCE = 0.6
-"""A defect whose Gaussians' mean probability of its class is lower is dropped (chosen on the tuning scenes,
-seeds 40100+, see ``train_segmenter``)."""
+"""A defect whose Gaussians' mean probability of its class is lower is dropped (chosen on scenes of the
+``defects3d`` recipe of ``experiments/segmenter_training``, seeds 40100-40107, not those it is scored on; the model
+card ``assets/segmenter.md`` says so)."""
 POLE_BASE_QUANTILE = 0.1
 """An unverified pole is placed at the mean of its Gaussians nearest along the axis, up to this quantile."""
 
