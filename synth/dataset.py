@@ -31,8 +31,10 @@ from .lighting import shade
 from .trajectory import camera_poses
 
 MARKER = ".cipher_synth.json"
-OUTPUTS = ("images", "depth", "masks", "instances", "video.mp4", "transforms.json", "scene.json",
-           "gt_points.ply", "README.md", ".render_tmp", MARKER)
+FRAME_FOLDERS = ("images", "depth", "masks", "instances")
+"""The folders of a dataset that hold one file per frame."""
+OUTPUTS = (*FRAME_FOLDERS, "video.mp4", "transforms.json", "scene.json", "gt_points.ply", "README.md", ".render_tmp",
+           MARKER)
 FORMAT_VERSION = 1
 
 
@@ -70,6 +72,11 @@ def _claim(out: Path, fingerprint: dict, overwrite: bool) -> str:
     return "fresh"
 
 
+def remove_partial_writes(out: Path) -> int:
+    """Remove what interrupted atomic writes left in the dataset folder ``out`` and its frame folders -> how many."""
+    return sum(atomic.remove_partial_writes(folder) for folder in (out, *(out / name for name in FRAME_FOLDERS)))
+
+
 def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
              progress: Progress | None = None) -> Dataset:
     """Generate (or resume, or find complete) the dataset of ``config`` in folder ``out``."""
@@ -78,8 +85,11 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     realism = resolved.camera_realism()
     fingerprint = {"format_version": FORMAT_VERSION, "config": resolved.to_dict()}
     dataset = Dataset(out, resolved, K, poses)
-    if _claim(out, fingerprint, overwrite) == "complete":
+    state = _claim(out, fingerprint, overwrite)
+    if state == "complete":
         return dataset
+    if state == "resume":
+        remove_partial_writes(out)                                        # a killed run's half-written files
     n = len(poses)
     names = [dataset.frame_name(i) for i in range(n)]
     todo = [i for i in range(n) if not (out / "images" / f"{names[i]}.png").exists()]

@@ -225,18 +225,6 @@ def render_command(config_file: Path, out: Path, overwrite: bool, binary: str | 
     return [sys.executable, str(SYNTH_CLI), *args]
 
 
-def remove_partial_writes(out: Path) -> int:
-    """Remove the temporary files of atomic writes (``.NAME.XXXX.tmp``, ``core.base.atomic``) that a terminated
-    render left in the dataset folder; -> how many. The finished files are never touched."""
-    removed = 0
-    for folder in (out, *(out / name for name in ("images", "depth", "masks", "instances"))):
-        if folder.is_dir():
-            for p in folder.glob(".*.tmp"):
-                p.unlink(missing_ok=True)
-                removed += 1
-    return removed
-
-
 def dataset_state(out: Path, frames: int) -> str:
     """What the user finds in a dataset folder after a cancelled render."""
     done = len(list((out / "images").glob("frame_*.png"))) if (out / "images").is_dir() else 0
@@ -264,6 +252,8 @@ class CIPHER_OT_render_dataset(JobOperator, bpy.types.Operator):
         (tmp / "config.json").write_text(json.dumps(config.to_dict()))
 
         def cleanup(returncode):
+            from ...synth.dataset import remove_partial_writes
+
             shutil.rmtree(tmp, ignore_errors=True)
             if returncode != 0:
                 remove_partial_writes(out)

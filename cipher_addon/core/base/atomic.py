@@ -28,6 +28,16 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     return path
 
 
+def remove_partial_writes(folder: str | os.PathLike) -> int:
+    """Remove the temporary files (``.NAME.XXXX.tmp``) that writes interrupted by a kill left in ``folder`` ->
+    how many. Finished files are never touched."""
+    removed = 0
+    for p in Path(folder).glob(".*.tmp") if Path(folder).is_dir() else ():
+        p.unlink(missing_ok=True)
+        removed += 1
+    return removed
+
+
 def plain(obj):
     """numpy scalars and arrays, tuples, non-finite floats -> JSON-ready Python values (inf and nan: None)."""
     if isinstance(obj, dict):

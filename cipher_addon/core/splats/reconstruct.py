@@ -238,16 +238,9 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     timings["pose"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    R, t = pose.R, pose.t
-    rel = [(R, t), (R.T, -R.T @ t)]
-    priors, pipe = _priors(pose.sparse, K, R, t, (h, w))
-    log_range = _log_range(pose.sparse, pose.sparse_pixels, priors[0])
     notify(progress, "dense", 0, 1)
-    with ThreadPoolExecutor(2) as pool:                                  # OpenCV and numpy release the GIL
-        swept = list(pool.map(lambda i: dense.depth_by_sweep(grey[i], grey[1 - i], K, *rel[i], priors[i],
-                                                               log_range, cfg.dense), (0, 1)))
+    depth, conf, priors, pipe = _dense_depth(grey, K, pose, cfg)
     notify(progress, "dense", 1, 1)
-    depth, conf = dense.verified_depth([s[0] for s in swept], [s[1] for s in swept], K, rel, cfg.dense)
     timings["dense"] = time.perf_counter() - clock
     if not any((d > 0).sum() >= 100 for d in depth):
         raise ReconstructionError("no pixel's depth could be verified in both frames (too dark, textureless, or "
@@ -255,25 +248,22 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
 
     clock = time.perf_counter()
     notify(progress, "gaussians", 0, 1)
-    w2c = np.stack(recon_w2c_cv(R, t))
     verified = [d > 0 for d in depth]
     prior = pipe.shape if pipe else "plane"
-    refit = _pipe_from_depth(depth, K, R, t, [pipe.direction] if pipe else [])
-    if refit is not None:
-        pipe, priors = refit, _pipe_priors(refit, K, R, t, (h, w))
-    if cfg.complete and pipe is not None:
-        depth = [complete_with_prior(d, p, cfg.complete_sigma * max(h, w)) for d, p in zip(depth, priors)]
-    keep = _finer_view(depth, verified, K, rel)
+    depth, pipe, refit = _completed(depth, K, pose, pipe, priors, cfg)
+    keep = _finer_view(depth, verified, K, pose.rel)
+    w2c = np.stack(recon_w2c_cv(pose.R, pose.t))
     g = gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg, features)
     timings["gaussians"] = time.perf_counter() - clock
     notify(progress, "gaussians", 1, 1)
     info = ReconstructionInfo(
         matches=len(pa), inliers=len(pose.points_a), sparse_points=len(pose.sparse),
         sampson_median_px=pose.sampson_median_px, pose_rms_rotation_deg=pose.rms_deg[0],
-        pose_rms_direction_deg=pose.rms_deg[1], prior=prior, verified_fraction=tuple(float(v.mean()) for v in verified),
-        gaussians=len(g), timings_s=timings, focal_estimate=focal[0], focal_basin=focal[1],
+        pose_rms_direction_deg=pose.rms_deg[1], prior=prior,
+        verified_fraction=tuple(float(v.mean()) for v in verified), gaussians=len(g), timings_s=timings,
+        focal_estimate=focal[0], focal_basin=focal[1],
         pipe=None if pipe is None else {**pipe.describe(np.linalg.inv(w2c[0])[:3, :3]),       # camera A -> world
-                                        "fitted_to": "verified pixels" if refit is not None else "sparse matches"})
+                                        "fitted_to": "verified pixels" if refit else "sparse matches"})
     if cfg.refine_steps:
         clock = time.perf_counter()
         info.refine_loss = refine(g, rgb, K, w2c, cfg, progress)
@@ -311,6 +301,11 @@ class _Pose:
     sampson_median_px: float
     rms_deg: tuple[float, float]
 
+    @property
+    def rel(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """[(R, t) of B seen from A, (R, t) of A seen from B]."""
+        return [(self.R, self.t), (self.R.T, -self.R.T @ self.t)]
+
 
 def _pose(pa, pb, K, cfg: ReconstructConfig) -> _Pose:
     """Step 2: essential matrix, Gauss-Newton refinement, triangulation; ``ReconstructionError`` for a turn
@@ -327,6 +322,33 @@ def _pose(pa, pb, K, cfg: ReconstructConfig) -> _Pose:
     sampson = float(np.median(two_view.sampson_px(pose.points_a, pose.points_b, K, R, t)))
     rms = two_view.pose_uncertainty(pose.points_a, pose.points_b, K, R, t)
     return _Pose(R, t, pose.points_a, pose.points_b, X[placed], pose.points_a[placed], sampson, rms)
+
+
+def _dense_depth(grey, K, pose: _Pose, cfg: ReconstructConfig):
+    """Step 3: both views' verified depth, swept along the rays from a culvert (or plane) fitted to the sparse
+    points -> (2 x (H, W) depth, 2 x (H, W) confidence, 2 x (H, W) starting depths, the fitted pipe or None)."""
+    shape = grey[0].shape
+    rel = pose.rel
+    priors, pipe = _priors(pose.sparse, K, pose.R, pose.t, shape)
+    log_range = _log_range(pose.sparse, pose.sparse_pixels, priors[0])
+    with ThreadPoolExecutor(2) as pool:                                  # OpenCV and numpy release the GIL
+        swept = list(pool.map(lambda i: dense.depth_by_sweep(grey[i], grey[1 - i], K, *rel[i], priors[i],
+                                                               log_range, cfg.dense), (0, 1)))
+    depth, conf = dense.verified_depth([s[0] for s in swept], [s[1] for s in swept], K, rel, cfg.dense)
+    return depth, conf, priors, pipe
+
+
+def _completed(depth, K, pose: _Pose, pipe, priors, cfg: ReconstructConfig):
+    """Step 4: the pipe fitted again to the verified pixels and, in a pipe, the pixels without a verified depth
+    given its depth corrected by the verified ones nearby -> (2 x (H, W) depth, the pipe or None, whether the
+    refit replaced the sparse fit)."""
+    h, w = depth[0].shape
+    refit = _pipe_from_depth(depth, K, pose.R, pose.t, [pipe.direction] if pipe else [])
+    if refit is not None:
+        pipe, priors = refit, _pipe_priors(refit, K, pose.R, pose.t, (h, w))
+    if cfg.complete and pipe is not None:
+        depth = [complete_with_prior(d, p, cfg.complete_sigma * max(h, w)) for d, p in zip(depth, priors)]
+    return depth, pipe, refit is not None
 
 
 def _priors(points, K, R, t, shape):
