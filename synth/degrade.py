@@ -1,7 +1,7 @@
 """Camera realism: turns a clean render into what a real inspection camera delivers.
 
 Input is Blender's linear scene-referred RGB (float32 (H, W, 3)) with its z-depth (float32 (H, W), metres,
-0 = no surface). Conventions are those of ``cipher_addon.core.conventions`` (c2w_gl poses, OpenCV K).
+0 = no surface). Conventions are those of ``cipher_addon.core.base.conventions`` (c2w_gl poses, OpenCV K).
 Pure numpy + cv2; never imports bpy.
 
 Per frame, in physical order (``apply_camera``): motion blur from the camera's own motion, lens distortion,

@@ -1,6 +1,6 @@
 """The culvert as exact geometry (pure numpy, never imports bpy).
 
-The wall is a cross-section profile swept along +Y (conventions in ``cipher_addon/core/conventions.py``),
+The wall is a cross-section profile swept along +Y (conventions in ``cipher_addon/core/base/conventions.py``),
 displaced along its outward normal by ``wall_offset(s, y)``: corrugation, joint grooves, corrosion
 (material loss with pits: the surface moves outward) and dents (inward). ``s`` is the arc length around the
 profile in metres, 0 at the crown, increasing clockwise when looking along +Y (toward +X first).

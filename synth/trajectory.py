@@ -1,7 +1,7 @@
 """Camera paths of an inspection vehicle: dolly, pan and tilt, with vehicle jitter (pure numpy).
 
 Poses are (4, 4) camera-to-world matrices with Blender/OpenGL camera axes (``c2w_gl``, see
-``cipher_addon/core/conventions.py``), one per frame at time ``i / fps``.
+``cipher_addon/core/base/conventions.py``), one per frame at time ``i / fps``.
 """
 from __future__ import annotations
 

@@ -131,3 +131,14 @@ def test_core_tests_need_neither_blender_nor_the_generator():
             if _loads_blender(name, helpers):
                 wrong.append(f"{path.relative_to(ROOT)}:{line} imports {name}")
     assert not wrong, "\n".join(wrong)
+
+
+def test_every_package_is_installed():
+    """pyproject.toml lists the packages one by one: a package missing there is missing from a wheel."""
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {"cipher"} | {"cipher." + ".".join(p.parent.relative_to(ROOT).parts)
+                          for folder in ("cipher_addon", "synth", "experiments")
+                          for p in (ROOT / folder).rglob("__init__.py")}
+    assert listed == found, (sorted(found - listed), sorted(listed - found))

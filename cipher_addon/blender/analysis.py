@@ -27,7 +27,6 @@ mode and from Python) and applies the result to the scene on the main thread.
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +36,7 @@ import numpy as np
 
 from ..core.base import atomic
 from ..core.base.errors import ConfigError, InputError
+from ..core.base.optional import torch_available, torch_hint
 from ..core.io.frames import is_dataset, open_source
 from ..core.splats.display import imported_indices
 from . import import_gaussians as imp
@@ -49,19 +49,6 @@ IMAGE_KIND = "cipher_frame"
 COMPARE_COLLECTION = "CIPHER Compare"
 COMPARE_KEY = "cipher_compare"
 """Custom property on what ``compare_ground_truth`` made (true cameras): the reconstruction folder."""
-TORCH_INSTALL = "{python} -m pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu"
-
-
-def torch_available() -> bool:
-    return importlib.util.find_spec("torch") is not None
-
-
-def torch_hint() -> str:
-    import sys
-
-    return TORCH_INSTALL.format(python=sys.executable)
-
-
 # ---------------------------------------------------------------------------------------------- helpers
 def _settings(context):
     return context.scene.cipher

@@ -81,7 +81,7 @@ def draw_select(layout, context) -> None:
 
 
 def draw_reconstruct(layout, context) -> None:
-    from .analysis import torch_available
+    from ..core.base.optional import torch_available
 
     s = _settings(context)
     layout.prop(s, "recon_path", text="")

@@ -30,6 +30,13 @@ def _img(path: Path, width: int | None = None) -> str:
     return f'<img src="data:image/png;base64,{data}"{size} alt="{html.escape(path.name)}">'
 
 
+def _preview(path: Path) -> str:
+    if not path.is_file():
+        return "<p class=note>No preview: it is rendered with torch, which is not installed.</p>"
+    return ("<p class=note>Top: frame A, frame B, a render halfway between them. Bottom: their depth maps "
+            "(unverified pixels completed from the fitted pipe included).</p>" + _img(path))
+
+
 def _value(v) -> str:
     """A table cell: ``format_value`` without thousands separators, escaped."""
     return html.escape(format_value(v, thousands=False))
@@ -101,9 +108,7 @@ def write_report(out: Path, metrics, selection, rec, cfg, evaluation) -> Path:
                  f"Pose uncertainty (RMS over resampled matches): rotation {info.pose_rms_rotation_deg:.2f}, "
                  f"direction of travel {info.pose_rms_direction_deg:.2f} degrees.</p>"
                  + "".join(f"<p class=warn>Warning: {html.escape(w)}</p>" for w in info.warnings)
-                 + "<p class=note>Top: frame A, frame B, a render halfway between them. Bottom: their depth "
-                 "maps (unverified pixels completed from the fitted pipe included).</p>"
-                 + _img(out / "reconstruction" / "preview.png"))
+                 + _preview(out / "reconstruction" / "preview.png"))
     if metrics.not_measured():
         parts.append("<h2>Not measured</h2><ul>" + "".join(
             f"<li><b>{html.escape(k)}</b>: {html.escape(str(v))}</li>" for k, v in metrics.not_measured().items())

@@ -23,7 +23,8 @@ import numpy as np
 
 from ..base import atomic
 from ..io.cameras import read_cameras, undistort, video_lens
-from ..base.errors import InputError, OutputExistsError
+from ..base.errors import ConfigError, InputError, OutputExistsError
+from ..base.optional import torch_available, torch_hint
 from ..io.frames import open_source
 from ..base.progress import Progress
 from ..splats.folder import write_reconstruction
@@ -126,6 +127,9 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     """Select, reconstruct, evaluate and report ``input_path`` (video, image folder or dataset) into ``out``."""
     cfg = config or RunConfig()
     cfg.validate()
+    if cfg.reconstruction.refine_steps and not torch_available():
+        raise ConfigError(f"the refinement needs torch, which is not installed: set refine_steps 0 (--refine-steps "
+                          f"0), or install it: {torch_hint()}")
     out = Path(out)
     if not overwrite and any((out / name).exists() for name in OUTPUTS):
         raise OutputExistsError(f"{out} already holds a run (use --overwrite to replace it)")
@@ -152,7 +156,7 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     timings["reconstruction"] = time.perf_counter() - clock
     write_reconstruction(rec, out / "reconstruction", tuple(names), rgb,
                          {"reconstruction": asdict(recon_cfg), "intrinsics_source": rec.intrinsics_source,
-                          "source": str(input_path), "source_frames": [a, b]})
+                          "source": str(input_path), "source_frames": [a, b]}, with_preview=torch_available())
     metrics = RunMetrics(str(input_path), (a, b), selection.score, selection.method, len(rec.gaussians),
                          rec.intrinsics_source, (rec.info.pose_rms_rotation_deg, rec.info.pose_rms_direction_deg),
                          rec.info.warnings, {})
