@@ -12,7 +12,7 @@ import numpy as np
 
 from ..cipher_addon.core.base.conventions import unproject
 from ..cipher_addon.core.base.labels import LABEL_ID
-from .config import SceneConfig, _rng, parse_vector
+from .config import SceneConfig, parse_vector
 from .geometry import Culvert
 
 LAMP_COLOUR = (1.0, 0.96, 0.9)

@@ -12,7 +12,7 @@ import pytest
 
 from cipher.cipher_addon.cli import main
 from cipher.cipher_addon.core.base import atomic
-from cipher.cipher_addon.core.base.conventions import c2w_gl_to_w2c_cv, unproject
+from cipher.cipher_addon.core.base.conventions import unproject
 from cipher.cipher_addon.core.evaluation.evaluate import evaluate, held_out_frames
 from cipher.cipher_addon.core.io.gaussians import SH_C0, Gaussians
 from cipher.cipher_addon.core.io.gaussians_ply import write_gaussians

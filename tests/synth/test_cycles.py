@@ -1,6 +1,5 @@
 """Cycles renders (slow): the image is a lit culvert and the truth does not depend on the engine."""
 import cv2
-import numpy as np
 import pytest
 
 from cipher.synth.config import SceneConfig, with_overrides
