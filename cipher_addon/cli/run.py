@@ -25,6 +25,8 @@ def run(args: argparse.Namespace) -> int:
                           progress=None if args.quiet else ProgressBar())
     m = result.metrics
     print(f"pair {result.pair[0]} {result.pair[1]}; {m.gaussians} Gaussians")
+    for t in m.tried_first:
+        print(f"tried first: frames {t['pair'][0]} and {t['pair'][1]}: {t['reason']}")
     _print_headline(m.headline())
     for warning in m.warnings:
         print(f"warning: {warning}")

@@ -11,9 +11,8 @@ from ..colmap_peer import SUCCESS_DEFINITION as COLMAP_SUCCESS_DEFINITION
 from ..colmap_peer import run_colmap
 from ...cipher_addon.core.base import atomic
 from ...cipher_addon.core.base.claim import claim_folder, read_json
-from ...cipher_addon.core.base.errors import InputError
+from ...cipher_addon.core.base.errors import Cancelled, CipherError
 from ...cipher_addon.core.base.progress import Progress, notify
-from ...cipher_addon.core.geometry.two_view import ReconstructionError
 from ...cipher_addon.core.selection.pairs import SelectionConfig
 from ...cipher_addon.core.splats.reconstruct import ReconstructConfig
 from .aggregate import aggregate, lpips_note, mean
@@ -100,13 +99,14 @@ class _Runs:
             for strategy in STRATEGIES:
                 folder = out / "runs" / scene["id"] / strategy
                 records.append(self.task(folder, lambda: _two_view_run(dataset, folder, scene, strategy, cfg,
-                                                                       self.inner)))
+                                                                       self.inner), dataset, scene, strategy))
         for scene in self.colmap_scenes:
             for preset in cfg.colmap_presets:
                 dataset = self.dataset(scene, preset)
                 folder = out / "runs" / scene["id"] / f"colmap-{preset}"
                 records.append(self.task(folder, lambda: _colmap_run(dataset, folder, scene, preset, cfg,
-                                                                     self.inner)))
+                                                                     self.inner), dataset, scene,
+                                         f"colmap-{preset}"))
         return records
 
     def inner(self, stage, done, count):
@@ -117,24 +117,36 @@ class _Runs:
         self.done += 1
         notify(self.progress, "ablation", self.done, self.total)
 
-    def dataset(self, scene: dict, preset: str) -> Path:
-        """The scene's dataset at camera preset ``preset``, generated (and its time recorded) unless complete."""
+    def dataset(self, scene: dict, preset: str) -> Path | str:
+        """The scene's dataset at camera preset ``preset``, generated (and its time recorded) unless complete, or
+        why it could not be (an expected failure or Blender's: the runs on it count as failed, the ablation goes
+        on; a cancel or a bug stops it)."""
         from ...synth.dataset import generate
 
         out, cfg = self.out, self.cfg
         path = out / "scenes" / (scene["id"] if preset == cfg.degrade else f"{scene['id']}-{preset}")
-        if not (path / "transforms.json").is_file():
-            clock = time.perf_counter()
-            generate(scene_config(cfg, scene, preset), path, progress=self.inner)
-            atomic.write_json(out / "runs" / scene["id"] / f"generate-{preset}.json",
-                              {"dataset": str(path), "time_s": time.perf_counter() - clock})
-        else:
-            generate(scene_config(cfg, scene, preset), path)  # only checks it is the same, complete dataset
+        try:
+            if not (path / "transforms.json").is_file():
+                clock = time.perf_counter()
+                generate(scene_config(cfg, scene, preset), path, progress=self.inner)
+                atomic.write_json(out / "runs" / scene["id"] / f"generate-{preset}.json",
+                                  {"dataset": str(path), "time_s": time.perf_counter() - clock})
+            else:
+                generate(scene_config(cfg, scene, preset), path)  # only checks it is the same, complete dataset
+        except Cancelled:
+            raise
+        except (CipherError, OSError, RuntimeError) as e:     # RuntimeError: what Blender raises when it fails
+            path = f"the scene could not be generated: {type(e).__name__}: {e}"
         self._step()
         return path
 
-    def task(self, folder: Path, make) -> dict:
-        """``folder / result.json``: read when complete (missing or torn by a crash: ``make()`` it again)."""
+    def task(self, folder: Path, make, dataset: Path | str, scene: dict, strategy: str) -> dict:
+        """``folder / result.json``: read when complete (missing or torn by a crash: ``make()`` it again); a run
+        on a scene that could not be generated (``dataset`` says why) is a failure that is not saved, so that a
+        later call tries the scene again."""
+        if isinstance(dataset, str):
+            self._step()
+            return _not_generated(scene, strategy, dataset)
         path = folder / "result.json"
         record = read_json(path)
         if record is None:
@@ -154,7 +166,7 @@ def _two_view_run(dataset: Path, folder: Path, scene: dict, strategy: str, cfg: 
 
     run_cfg = RunConfig(selection=SelectionConfig(method=strategy, seed=scene["seed"]),
                         reconstruction=replace(ReconstructConfig(), refine_steps=cfg.refine_steps),
-                        semantics=False)                              # the ablation measures pair selection
+                        semantics=False, attempts=1)                  # the ablation measures pair selection
     record = {"scene": scene["id"], "strategy": strategy, "kind": "two-view", "completed": False,
               "failure": None, "pair": None, "metrics": None}
     (folder / "selection.json").unlink(missing_ok=True)  # left by an interrupted attempt: not this run's pair
@@ -162,13 +174,30 @@ def _two_view_run(dataset: Path, folder: Path, scene: dict, strategy: str, cfg: 
     try:
         result = run_pipeline(dataset, folder, run_cfg, overwrite=True, progress=progress)
         record.update(completed=True, pair=list(result.pair), metrics=result.metrics.to_json())
-    except (ReconstructionError, InputError) as e:
+    except Cancelled:
+        raise
+    except CipherError as e:           # a refused selection, a failed reconstruction, unreadable input: a failure
         record["failure"] = f"{type(e).__name__}: {e}"
-        selection = read_json(folder / "selection.json")  # the pair, when the selection got that far
-        if selection and selection.get("pair"):
-            record["pair"] = list(selection["pair"])
+        selection = read_json(folder / "selection.json") or {}   # the pair, when the selection got that far
+        pair = selection.get("pair") or next((t["pair"] for t in selection.get("tried", [])), None)
+        if pair:
+            record["pair"] = list(pair)
     record["time_s"] = time.perf_counter() - clock
     record["success"], record["why_not"] = judge(record)
+    return record
+
+
+def _not_generated(scene: dict, strategy: str, why: str) -> dict:
+    """The record of a run on a scene that could not be generated: failed, with the reason."""
+    colmap = strategy.startswith("colmap-")
+    record = {"scene": scene["id"], "strategy": strategy, "kind": "colmap" if colmap else "two-view",
+              "completed": False, "failure": why, "pair": None, "metrics": None, "time_s": 0.0}
+    if colmap:
+        record.update(preset=strategy[len("colmap-"):], success=False, colmap_time_s=0.0,
+                      colmap={"registered": 0, "total_frames": 0, "registered_fraction": 0.0, "ate_fraction": None,
+                              "time_s": 0.0})
+    else:
+        record["success"], record["why_not"] = judge(record)
     return record
 
 

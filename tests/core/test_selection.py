@@ -1,5 +1,6 @@
 """Pair selection without the generator: the real CCTV frames, bad input, the CLI's imports and the static-logo
 mask."""
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -80,3 +81,25 @@ def test_a_static_logo_is_masked_out_of_feature_detection():
     assert mask is not None
     assert (mask[68:84, 5:60] == 0).mean() > 0.8  # the logo
     assert (mask[:50] == 255).mean() > 0.99  # the moving scene
+
+
+@pytest.mark.parametrize("clip", ["sewer_cctv_pan", "sewer_cctv_clips/1_16_left", "sewer_cctv_clips/4_3_right",
+                                  "sewer_cctv_clips/8_3_right"])
+def test_a_real_clip_ends_reconstructed_or_refused_at_selection_never_with_a_pair_that_fails(clip, tmp_path):
+    from cipher.cipher_addon.core.run.config import RunConfig
+    from cipher.cipher_addon.core.run.job import run
+    from cipher.cipher_addon.core.splats.reconstruct import ReconstructConfig
+
+    path = REAL / clip
+    if not path.is_dir():
+        pytest.fail(f"the real clip {path} is missing (../shared/data/real/)")
+    cfg = RunConfig(reconstruction=ReconstructConfig(refine_steps=0), semantics=False)
+    try:
+        result = run(path, tmp_path, cfg)
+    except SelectionRefused as e:
+        assert "no pair" in str(e)
+        saved = tmp_path / "selection.json"
+        assert not saved.exists() or json.loads(saved.read_text())["pair"] is None
+        assert not (tmp_path / "reconstruction").exists()
+    else:
+        assert result.metrics.gaussians > 0 and (tmp_path / "reconstruction" / "gaussians.ply").is_file()

@@ -182,3 +182,25 @@ def test_tiny_ablation_runs_resumes_and_reuses(tmp_path):
     with pytest.raises(OutputExistsError):
         run_ablation(out, AblationConfig(scenes=2, resolution="160x90", frames=16, degrade="realistic",
                                          refine_steps=0, colmap_presets=("clean",), colmap_scenes=1))
+
+
+def test_a_refused_selection_and_a_scene_that_cannot_be_generated_are_counted_failures(tmp_path):
+    """At 64x36 the informative selection refuses (too few features); a file where scene 1's folder belongs makes
+    that scene impossible to generate. The ablation goes on and counts both as failures, with their reasons."""
+    out = tmp_path / "abl"
+    cfg = AblationConfig(scenes=2, resolution="64x36", frames=6, degrade="clean", refine_steps=0,
+                         colmap_presets=("clean",), colmap_scenes=2)
+    with pytest.raises(Cancelled):                                      # claims the folder, runs nothing
+        run_ablation(out, cfg, lambda stage, done, total: False)
+    (out / "scenes").mkdir()
+    (out / "scenes" / "scene_0001").write_text("in the way")
+    res = run_ablation(out, cfg)
+    by = {(r["scene"], r["strategy"]): r for r in res.records}
+    ours = by["scene_0000", "cipher"]
+    assert not ours["completed"] and not ours["success"] and ours["failure"].startswith("SelectionRefused: ")
+    for strategy in (*STRATEGIES, "colmap-clean"):
+        lost = by["scene_0001", strategy]
+        assert not lost["success"] and "could not be generated" in lost["failure"], lost
+    table = {r["strategy"]: r for r in csv.DictReader(res.table_csv.open())}
+    assert all(int(table[s]["scenes"]) == 2 for s in STRATEGIES) and table["cipher"]["successful"] == "0"
+    assert not (out / "runs" / "scene_0001" / "cipher" / "result.json").exists()   # tried again next time

@@ -39,10 +39,15 @@ class RunConfig:
     segmenter: str | None = None
     """your own segmenter instead of the shipped one: "command {image} {out}" writing an (H, W, 9) .npy of class
     probabilities (the contract in core/semantics/segmenter.py)"""
+    attempts: int = 3
+    """pairs the informative method tries, best first, until one reconstructs; when none does the run ends in a
+    refusal that lists them (a baseline method's pair is its definition: it is tried alone)"""
 
     def validate(self) -> None:
         self.selection.validate()
         self.reconstruction.validate()
+        if self.attempts < 1:
+            raise ConfigError(f"run.attempts must be at least 1, got {self.attempts}")
 
     def to_json(self) -> dict:
         """The settings file of this configuration (all three sections)."""

@@ -97,7 +97,9 @@ def write_report(out: Path, metrics, selection, rec, cfg, evaluation) -> Path:
     info = rec.info
     parts = [f"<h1>CIPHER run</h1><p>Input <code>{html.escape(metrics.input)}</code>: frames {a} and {b} "
              f"chosen by <b>{html.escape(selection.method)}</b>"
-             + (f", score {selection.score:.3f}" if selection.score is not None else "") + ".</p>"]
+             + (f", score {selection.score:.3f}" if selection.score is not None else "") + ".</p>"
+             + "".join(f"<p class=warn>Tried first, better ranked: frames {t['pair'][0]} and {t['pair'][1]}, which "
+                       f"did not reconstruct: {html.escape(t['reason'])}</p>" for t in metrics.tried_first)]
     frames = sorted((out / "frames").glob("*.png"))
     parts.append("<h2>The chosen frames</h2>" + " ".join(_img(p, 480) for p in frames))
     parts.append("<h2>Selection scores</h2><p class=note>Row: first frame, column: second frame; colour: score, "

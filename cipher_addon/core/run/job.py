@@ -29,7 +29,8 @@ from ..io.frames import open_source
 from ..base.progress import Progress
 from ..splats.folder import write_reconstruction
 from ..evaluation.evaluate import error_image, evaluate, headline
-from ..selection.pairs import select_pair
+from ..geometry.two_view import ReconstructionError
+from ..selection.pairs import Selection, SelectionRefused, select_pair
 from ..selection.plot import score_map
 from ..splats.reconstruct import ReconstructConfig, reconstruct
 from .config import RunConfig
@@ -65,6 +66,8 @@ class RunMetrics:
     """the semantic step's result, or None when it was switched off"""
     timings_s: dict = field(default_factory=dict)
     """seconds per step (``reconstruction_steps``: the reconstruction's own)"""
+    tried_first: list[dict] = field(default_factory=list)
+    """better-ranked pairs that were tried and did not reconstruct: {"pair", "reason"} each"""
 
     def headline(self) -> list[tuple[str, float]]:
         """The main measured numbers (``evaluate.headline``), [] without ground truth."""
@@ -81,7 +84,8 @@ class RunMetrics:
         semantics = {k: v for k, v in (self.semantics.to_json() if self.semantics else {}).items()
                      if k != "unavailable"}
         return {"input": self.input, "pair": list(self.pair), "selection_score": self.selection_score,
-                "selection_method": self.selection_method, "gaussians": self.gaussians,
+                "selection_method": self.selection_method,
+                **({"tried_first": self.tried_first} if self.tried_first else {}), "gaussians": self.gaussians,
                 "intrinsics_source": self.intrinsics_source,
                 "pose_rms_deg": {"rotation": self.pose_rms_deg[0], "translation_direction": self.pose_rms_deg[1]},
                 "warnings": self.warnings, **evaluation, "unavailable": self.not_measured(), **semantics,
@@ -122,6 +126,53 @@ def _on_dataset_camera(dataset: Path, source, rgb: list[np.ndarray], cfg: Recons
     return rgb, cfg
 
 
+def _reconstruct_pair(pair: tuple[int, int], source, dataset: Path | None, out: Path, cfg: RunConfig,
+                      progress: Progress | None):
+    """Read, save, segment and reconstruct the frames ``pair`` -> (rgb, their names in ``out``, the frames'
+    semantics or None, the reconstruction, its settings, seconds); the saved frames go again when it fails."""
+    rgb, recon_cfg = _frames(source, pair), cfg.reconstruction
+    if dataset is not None:
+        rgb, recon_cfg = _on_dataset_camera(dataset, source, rgb, recon_cfg)
+    names = [f"frames/frame_{tag}_{index:05d}.png" for tag, index in zip("ab", pair)]
+    for name, im in zip(names, rgb):
+        atomic.write_png(out / name, im)
+    try:
+        sem = segment_frames(rgb, cfg.segmenter, [out / n for n in names]) if cfg.semantics else None
+        clock = time.perf_counter()
+        rec = reconstruct(rgb[0], rgb[1], recon_cfg, progress,
+                          **({"features": sem.gaussian_features()} if sem is not None else {}))
+    except ReconstructionError:
+        for name in names:
+            (out / name).unlink(missing_ok=True)
+        raise
+    return rgb, names, sem, rec, recon_cfg, time.perf_counter() - clock
+
+
+def _first_reconstructed(selection: Selection, source, dataset: Path | None, out: Path, cfg: RunConfig,
+                         progress: Progress | None):
+    """The best-ranked pair that reconstructs: the informative method tries up to ``cfg.attempts`` of the pairs
+    that passed, a baseline its own pair -> (the selection with that pair chosen and the pairs tried before it,
+    ``_reconstruct_pair``'s result). When none reconstructs, the selection is written as refused (no pair) and
+    ``SelectionRefused`` says what was tried."""
+    if selection.method != "cipher":
+        return selection, _reconstruct_pair(selection.pair, source, dataset, out, cfg, progress)
+    tried = []
+    for c in selection.ranked(cfg.attempts):
+        try:
+            result = _reconstruct_pair((c.a, c.b), source, dataset, out, cfg, progress)
+        except ReconstructionError as e:
+            tried.append({"pair": [c.a, c.b], "reason": str(e)})
+            continue
+        return replace(selection, pair=(c.a, c.b), score=c.score, tried=tried,
+                       times=(source.frame_time(c.a), source.frame_time(c.b))), result
+    reason = "no pair that passed could be reconstructed: " + "; ".join(
+        f"frames {t['pair'][0]} and {t['pair'][1]}: {t['reason']}" for t in tried)
+    refused = replace(selection, pair=None, score=None, times=(None, None), tried=tried, refused=reason)
+    atomic.write_json(out / "selection.json", refused.to_json())
+    atomic.write_png(out / "score_plot.png", score_map(refused))
+    raise SelectionRefused(f"{source.path}: {reason}")
+
+
 def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None, overwrite: bool = False,
         progress: Progress | None = None) -> RunResult:
     """Select, reconstruct, evaluate and report ``input_path`` (video, image folder or dataset) into ``out``."""
@@ -141,25 +192,17 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     selection = select_pair(source, cfg.selection, progress)
     timings["selection"] = time.perf_counter() - clock
     atomic.write_json(out / "selection.json", selection.to_json())
+    selection, (rgb, names, sem, rec, recon_cfg, timings["reconstruction"]) = _first_reconstructed(
+        selection, source, dataset, out, cfg, progress)
+    atomic.write_json(out / "selection.json", selection.to_json())
     atomic.write_png(out / "score_plot.png", score_map(selection))
     a, b = selection.pair
-    rgb, recon_cfg = _frames(source, (a, b)), cfg.reconstruction
-    if dataset is not None:
-        rgb, recon_cfg = _on_dataset_camera(dataset, source, rgb, recon_cfg)
-    names = [f"frames/frame_{tag}_{index:05d}.png" for tag, index in zip("ab", (a, b))]
-    for name, im in zip(names, rgb):
-        atomic.write_png(out / name, im)
-    sem = segment_frames(rgb, cfg.segmenter, [out / n for n in names]) if cfg.semantics else None
-    clock = time.perf_counter()
-    rec = reconstruct(rgb[0], rgb[1], recon_cfg, progress,
-                      **({"features": sem.gaussian_features()} if sem is not None else {}))
-    timings["reconstruction"] = time.perf_counter() - clock
     write_reconstruction(rec, out / "reconstruction", tuple(names), rgb,
                          {"reconstruction": asdict(recon_cfg), "intrinsics_source": rec.intrinsics_source,
                           "source": str(input_path), "source_frames": [a, b]}, with_preview=torch_available())
     metrics = RunMetrics(str(input_path), (a, b), selection.score, selection.method, len(rec.gaussians),
                          rec.intrinsics_source, (rec.info.pose_rms_rotation_deg, rec.info.pose_rms_direction_deg),
-                         rec.info.warnings, {})
+                         rec.info.warnings, {}, tried_first=selection.tried)
     evaluation = None
     if dataset is not None and cfg.evaluate:
         clock = time.perf_counter()

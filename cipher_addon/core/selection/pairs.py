@@ -143,8 +143,9 @@ class Candidate:
 
 @dataclass
 class Selection:
-    """The chosen pair (0-based frame indices) and everything that led to it."""
-    pair: tuple[int, int]
+    """The chosen pair (0-based frame indices; None when the pairs that passed could not be reconstructed, see
+    ``refused``) and everything that led to it."""
+    pair: tuple[int, int] | None
     method: str
     score: float | None
     times: tuple[float | None, float | None]
@@ -155,10 +156,21 @@ class Selection:
     candidates: list[Candidate] = field(default_factory=list)
     skipped: dict[int, str] = field(default_factory=dict)
     stride: int = 1
+    tried: list[dict] = field(default_factory=list)
+    """pairs ranked above the chosen one that were tried and failed: {"pair", "reason"} each"""
+    refused: str | None = None
+    """why no pair was chosen after all (every candidate tried failed)"""
+
+    def ranked(self, limit: int) -> list[Candidate]:
+        """At most ``limit`` of the pairs that passed, best first (the first is ``select_pair``'s choice)."""
+        scored = [c for c in self.candidates if c.score is not None]
+        return sorted(scored, key=lambda c: (c.score, c.inliers), reverse=True)[:limit]
 
     def to_json(self) -> dict:
         """The selection's JSON (also a settings file: its ``selection`` section holds the settings)."""
-        return {"pair": list(self.pair), "method": self.method, "score": self.score, "times_s": list(self.times),
+        outcome = {**({"tried": self.tried} if self.tried else {}),
+                   **({"refused": self.refused} if self.refused else {})}
+        return {"pair": None if self.pair is None else list(self.pair), **outcome, "method": self.method, "score": self.score, "times_s": list(self.times),
                 "frame_count": self.frame_count, "thresholds": self.thresholds,
                 "thresholds_mode": self.thresholds_mode, "selection": self.config,
                 "skipped_frames": {str(k): v for k, v in self.skipped.items()}, "candidate_stride": self.stride,
