@@ -5,7 +5,9 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from ..core.base.errors import ConfigError, OutputExistsError
+import cv2
+
+from ..core.base.errors import ConfigError, InputError, OutputExistsError
 from ..core.base.progress import ProgressBar
 from ..core.splats.folder import OUTPUTS, intrinsics_from_transforms, run_backend, write_reconstruction
 from ..core.splats.reconstruct import as_rgb, reconstruct
@@ -18,6 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--transforms", type=Path, help="transforms.json or cameras.json to take the intrinsics "
                                                         "from (instead of --intrinsics)")
+    parser.add_argument("--mask", type=Path, help="an image of the frames' size, non-zero on pixels that show no "
+                                                  "scene in either frame (burnt-in text): no match, depth or Gaussian "
+                                                  "comes from them")
     add_config_arguments(parser, ("reconstruction", "dense"))
     parser.add_argument("--backend", help='an external command instead of the built-in method, e.g. "python '
                                           'my_lsm.py {image_a} {image_b} {out}" (see the README for the contract)')
@@ -39,7 +44,13 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("give the intrinsics once: --intrinsics or --transforms")
         h, w = rgb[0].shape[:2]
         cfg.intrinsics = intrinsics_from_transforms(args.transforms, w, h)
-    rec = reconstruct(rgb[0], rgb[1], cfg, progress=None if args.quiet else ProgressBar())
+    ignore = None
+    if args.mask:
+        image = cv2.imread(str(args.mask), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise InputError(f"cannot read the mask {args.mask} (missing, or not an image)")
+        ignore = image > 0
+    rec = reconstruct(rgb[0], rgb[1], cfg, progress=None if args.quiet else ProgressBar(), ignore=ignore)
     write_reconstruction(rec, args.out, (str(args.image_a), str(args.image_b)), rgb,
                          {"reconstruction": dataclasses.asdict(cfg), "intrinsics_source": rec.intrinsics_source})
     info = rec.info

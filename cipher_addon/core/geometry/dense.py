@@ -493,3 +493,24 @@ def verified_depth(depth: list[np.ndarray], ncc: list[np.ndarray], K: np.ndarray
         conf.append(np.where(valid, np.maximum(c, 0.05), 0.0).astype(np.float32))
         kept.append(np.where(valid, depth[i], 0.0).astype(np.float32))
     return kept, conf
+
+
+def without_ignored(depth: list[np.ndarray], conf: list[np.ndarray], ignore: np.ndarray, K: np.ndarray, rel,
+                    margin_px: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Both views' depth and confidence (2 x (H, W)) with nothing that rests on the (H, W) bool ``ignore`` pixels
+    (a burnt-in overlay, the same in both frames): a pixel within ``margin_px`` of one (its ZNCC window touches
+    it), or whose point lands within ``margin_px`` of one in the other view, gets depth and confidence 0.
+    ``rel`` [(R, t) of B seen from A, and of A from B]."""
+    size = 2 * int(margin_px) + 1
+    near = cv2.dilate(ignore.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+    h, w = near.shape
+    kept_depth, kept_conf = [], []
+    for i in (0, 1):
+        z, u, v = project_depth(depth[i], K, *rel[i])
+        ok = (depth[i] > 0) & (z > 0) & np.isfinite(u) & np.isfinite(v)
+        ui = np.clip(np.rint(np.where(ok, u, 0)), 0, w - 1).astype(int)
+        vi = np.clip(np.rint(np.where(ok, v, 0)), 0, h - 1).astype(int)
+        bad = near | (ok & near[vi, ui])
+        kept_depth.append(np.where(bad, 0.0, depth[i]).astype(np.float32))
+        kept_conf.append(np.where(bad, 0.0, conf[i]).astype(np.float32))
+    return kept_depth, kept_conf

@@ -27,13 +27,15 @@ class RelativePose:
     points_b: np.ndarray
 
 
-def match_features(grey_a: np.ndarray, grey_b: np.ndarray, max_features: int = 4000, ratio: float = 0.8):
+def match_features(grey_a: np.ndarray, grey_b: np.ndarray, max_features: int = 4000, ratio: float = 0.8,
+                   ignore: np.ndarray | None = None):
     """SIFT matches between two uint8 grey images (contrast normalised with CLAHE first), ratio test plus
-    cross-check -> ((M, 2), (M, 2)) float64 pixel coordinates."""
+    cross-check, no feature on the (H, W) bool ``ignore`` pixels -> ((M, 2), (M, 2)) float64 pixel coordinates."""
     clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
     sift = cv2.SIFT_create(nfeatures=max_features, contrastThreshold=0.01)
-    ka, da = sift.detectAndCompute(clahe.apply(grey_a), None)
-    kb, db = sift.detectAndCompute(clahe.apply(grey_b), None)
+    mask = None if ignore is None else np.where(ignore, 0, 255).astype(np.uint8)
+    ka, da = sift.detectAndCompute(clahe.apply(grey_a), mask)
+    kb, db = sift.detectAndCompute(clahe.apply(grey_b), mask)
     if len(ka) < 8 or len(kb) < 8:
         return np.zeros((0, 2)), np.zeros((0, 2))
     ia, ib = mutual_matches(da, db, cv2.NORM_L2, ratio)

@@ -2,7 +2,8 @@
 
 Output folder:
 - ``config.json``: the settings of the run (``run.config``: give it back with ``--config`` to repeat them);
-- ``selection.json`` (the choice, parameters, every candidate) and ``score_plot.png``;
+- ``selection.json`` (the choice, parameters, every candidate) and ``score_plot.png``; ``overlay.png`` (white:
+  the burnt-in overlay the selection found, which the reconstruction ignores) when there is one;
 - ``frames/``: the two chosen frames as PNG. From a generated dataset's video the lens distortion is removed
   first, onto the dataset's pinhole camera (so the frames line up with the truth);
 - ``reconstruction/``: the reconstruction folder of ``splats.folder`` (``reconstruction.json`` names the source
@@ -112,34 +113,40 @@ def _frames(source, wanted: tuple[int, int]) -> list[np.ndarray]:
     return [got[i] for i in wanted]
 
 
-def _on_dataset_camera(dataset: Path, source, rgb: list[np.ndarray], cfg: ReconstructConfig):
-    """A dataset's frames and reconstruction settings: a video's two frames undistorted onto the dataset's pinhole
-    camera, whose intrinsics the reconstruction takes unless it was given its own -> (rgb, cfg)."""
+def _on_dataset_camera(dataset: Path, source, rgb: list[np.ndarray], ignore: np.ndarray | None,
+                       cfg: ReconstructConfig):
+    """A dataset's frames, overlay mask and reconstruction settings: a video's two frames (and the mask)
+    undistorted onto the dataset's pinhole camera, whose intrinsics the reconstruction takes unless it was given
+    its own -> (rgb, ignore, cfg)."""
     transforms = json.loads((dataset / "transforms.json").read_text())
     pinhole = read_cameras(dataset / "transforms.json")[0]
     lens = video_lens(transforms)
     if source.kind == "video" and lens is not None:
         rgb = [undistort(im, lens[0], lens[1], pinhole.K) for im in rgb]
+        if ignore is not None:
+            ignore = undistort(ignore.astype(np.uint8) * 255, lens[0], lens[1], pinhole.K) > 0
     if cfg.intrinsics is None:
         cfg = replace(cfg, intrinsics=(float(pinhole.fl_x), float(pinhole.fl_y), float(pinhole.cx),
                                        float(pinhole.cy)))
-    return rgb, cfg
+    return rgb, ignore, cfg
 
 
-def _reconstruct_pair(pair: tuple[int, int], source, dataset: Path | None, out: Path, cfg: RunConfig,
-                      progress: Progress | None):
-    """Read, save, segment and reconstruct the frames ``pair`` -> (rgb, their names in ``out``, the frames'
-    semantics or None, the reconstruction, its settings, seconds); the saved frames go again when it fails."""
+def _reconstruct_pair(pair: tuple[int, int], selection: Selection, source, dataset: Path | None, out: Path,
+                      cfg: RunConfig, progress: Progress | None):
+    """Read, save, segment and reconstruct the frames ``pair``, ignoring the overlay the selection found ->
+    (rgb, their names in ``out``, the frames' semantics or None, the reconstruction, its settings, seconds); the
+    saved frames go again when it fails."""
     rgb, recon_cfg = _frames(source, pair), cfg.reconstruction
+    ignore = selection.overlay_at(rgb[0].shape[1], rgb[0].shape[0])
     if dataset is not None:
-        rgb, recon_cfg = _on_dataset_camera(dataset, source, rgb, recon_cfg)
+        rgb, ignore, recon_cfg = _on_dataset_camera(dataset, source, rgb, ignore, recon_cfg)
     names = [f"frames/frame_{tag}_{index:05d}.png" for tag, index in zip("ab", pair)]
     for name, im in zip(names, rgb):
         atomic.write_png(out / name, im)
     try:
         sem = segment_frames(rgb, cfg.segmenter, [out / n for n in names]) if cfg.semantics else None
         clock = time.perf_counter()
-        rec = reconstruct(rgb[0], rgb[1], recon_cfg, progress,
+        rec = reconstruct(rgb[0], rgb[1], recon_cfg, progress, ignore=ignore,
                           **({"features": sem.gaussian_features()} if sem is not None else {}))
     except ReconstructionError:
         for name in names:
@@ -155,11 +162,11 @@ def _first_reconstructed(selection: Selection, source, dataset: Path | None, out
     ``_reconstruct_pair``'s result). When none reconstructs, the selection is written as refused (no pair) and
     ``SelectionRefused`` says what was tried."""
     if selection.method != "cipher":
-        return selection, _reconstruct_pair(selection.pair, source, dataset, out, cfg, progress)
+        return selection, _reconstruct_pair(selection.pair, selection, source, dataset, out, cfg, progress)
     tried = []
     for c in selection.ranked(cfg.attempts):
         try:
-            result = _reconstruct_pair((c.a, c.b), source, dataset, out, cfg, progress)
+            result = _reconstruct_pair((c.a, c.b), selection, source, dataset, out, cfg, progress)
         except ReconstructionError as e:
             tried.append({"pair": [c.a, c.b], "reason": str(e)})
             continue
@@ -196,6 +203,9 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
         selection, source, dataset, out, cfg, progress)
     atomic.write_json(out / "selection.json", selection.to_json())
     atomic.write_png(out / "score_plot.png", score_map(selection))
+    if selection.overlay is not None:
+        overlay = selection.overlay_at(rgb[0].shape[1], rgb[0].shape[0])
+        atomic.write_png(out / "overlay.png", overlay.astype(np.uint8) * 255)
     a, b = selection.pair
     write_reconstruction(rec, out / "reconstruction", tuple(names), rgb,
                          {"reconstruction": asdict(recon_cfg), "intrinsics_source": rec.intrinsics_source,

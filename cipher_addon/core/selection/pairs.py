@@ -160,6 +160,15 @@ class Selection:
     """pairs ranked above the chosen one that were tried and failed: {"pair", "reason"} each"""
     refused: str | None = None
     """why no pair was chosen after all (every candidate tried failed)"""
+    overlay: np.ndarray | None = field(default=None, repr=False, compare=False)
+    """(h, w) bool at the analysis size, True on the burnt-in overlay found (text that stays put while the scene
+    moves), or None when there is none; ``overlay_at`` scales it to the frames"""
+
+    def overlay_at(self, width: int, height: int) -> np.ndarray | None:
+        """The overlay as an (height, width) bool mask of the frames, or None."""
+        if self.overlay is None:
+            return None
+        return cv2.resize(self.overlay.astype(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST) > 0
 
     def ranked(self, limit: int) -> list[Candidate]:
         """At most ``limit`` of the pairs that passed, best first (the first is ``select_pair``'s choice)."""
@@ -368,10 +377,11 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
                                           "t_parallax_ratio")}
     base = dict(frame_count=count, config=dataclasses.asdict(cfg), skipped=skipped, thresholds=fixed,
                 thresholds_mode="fixed")
+    mask = _static_mask([raw[k] for k in usable[:: max(1, len(usable) // 30)]], cfg)
+    base["overlay"] = None if mask is None else mask == 0
     if cfg.method != "cipher":
         a, b = _baseline(cfg, usable)
         return Selection((a, b), cfg.method, None, (source.frame_time(a), source.frame_time(b)), **base)
-    mask = _static_mask([raw[k] for k in usable[:: max(1, len(usable) // 30)]], cfg)
     stride = max(1, int(np.ceil(len(usable) / cfg.max_candidates)))
     frames = _features(raw, usable[::stride], mask, cfg, progress)
     cands = _candidates(frames, cfg, float(np.hypot(*shape)), fixed, progress)

@@ -131,6 +131,8 @@ class ReconstructionInfo:
     ``fitted_to``; None when no pipe fits"""
     refine_loss: list[float] | None = None
     """the refinement's loss per step (None: no refinement)"""
+    ignored_fraction: float | None = None
+    """the fraction of the frames' pixels ignored as overlay (None: no mask)"""
 
     @property
     def warnings(self) -> list[str]:
@@ -155,6 +157,7 @@ class ReconstructionInfo:
                 "warnings": self.warnings, "prior": self.prior, **({} if self.pipe is None else {"pipe": self.pipe}),
                 "verified_fraction": list(self.verified_fraction), "gaussians": self.gaussians,
                 **({} if self.refine_loss is None else {"refine_loss": self.refine_loss}),
+                **({} if self.ignored_fraction is None else {"ignored_fraction": self.ignored_fraction}),
                 "timings_s": self.timings_s}
 
 
@@ -205,11 +208,14 @@ def as_rgb(image) -> np.ndarray:
 
 
 def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progress: Progress | None = None,
-                features: tuple[np.ndarray, np.ndarray] | None = None) -> Reconstruction:
+                features: tuple[np.ndarray, np.ndarray] | None = None,
+                ignore: np.ndarray | None = None) -> Reconstruction:
     """Reconstruct two frames (paths or (H, W, 3) uint8 RGB arrays of one size) into Gaussians (the module
     docstring's steps).
 
     ``features``: optional per-pixel (H, W, F) feature maps of both frames, carried into the Gaussians.
+    ``ignore``: optional (H, W) bool, True on pixels that show no scene in either frame (a burnt-in overlay): no
+    match, no depth (``dense.without_ignored``) and no Gaussian comes from them.
     Raises ``ReconstructionError`` when the frames cannot be reconstructed (the message says why), ``Cancelled``
     when ``progress`` returns False."""
     cfg = config or ReconstructConfig()
@@ -218,12 +224,14 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     if rgb[0].shape != rgb[1].shape:
         raise InputError(f"the two frames differ in size: {rgb[0].shape[:2]} and {rgb[1].shape[:2]}")
     h, w = rgb[0].shape[:2]
+    if ignore is not None and ignore.shape != (h, w):
+        raise InputError(f"the mask of pixels to ignore is {ignore.shape[1]}x{ignore.shape[0]}, the frames {w}x{h}")
     grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in rgb]
     timings = {}
     clock = time.perf_counter()
 
     notify(progress, "match", 0, 1)
-    pa, pb = two_view.match_features(*grey, max_features=cfg.max_features)
+    pa, pb = two_view.match_features(*grey, max_features=cfg.max_features, ignore=ignore)
     if len(pa) < cfg.min_inliers:
         raise ReconstructionError(f"only {len(pa)} feature matches between the frames (need {cfg.min_inliers}); "
                                   "are they too dark, too far apart, or of different places?")
@@ -240,6 +248,8 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     clock = time.perf_counter()
     notify(progress, "dense", 0, 1)
     depth, conf, priors, pipe = _dense_depth(grey, K, pose, cfg)
+    if ignore is not None:
+        depth, conf = dense.without_ignored(depth, conf, ignore, K, pose.rel, cfg.dense.window // 2)
     notify(progress, "dense", 1, 1)
     timings["dense"] = time.perf_counter() - clock
     if not any((d > 0).sum() >= 100 for d in depth):
@@ -252,6 +262,8 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     prior = pipe.shape if pipe else "plane"
     depth, pipe, refit = _completed(depth, K, pose, pipe, priors, cfg)
     keep = _finer_view(depth, verified, K, pose.rel)
+    if ignore is not None:
+        keep = [k & ~ignore for k in keep]
     w2c = np.stack(recon_w2c_cv(pose.R, pose.t))
     g = gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg, features)
     timings["gaussians"] = time.perf_counter() - clock
@@ -262,6 +274,7 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
         pose_rms_direction_deg=pose.rms_deg[1], prior=prior,
         verified_fraction=tuple(float(v.mean()) for v in verified), gaussians=len(g), timings_s=timings,
         focal_estimate=focal[0], focal_basin=focal[1],
+        ignored_fraction=None if ignore is None else float(ignore.mean()),
         pipe=None if pipe is None else {**pipe.describe(np.linalg.inv(w2c[0])[:3, :3]),       # camera A -> world
                                         "fitted_to": "verified pixels" if refit else "sparse matches"})
     if cfg.refine_steps:
