@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from cipher.cipher_addon.core.geometry.two_view import (ReconstructionError, direction_error_deg, pose_uncertainty,
-    refine_pose, relative_pose, rotation_error_deg)
+from cipher.cipher_addon.core.geometry.two_view import (HOMOGRAPHY_MODELS, ReconstructionError, direction_error_deg,
+    pose_uncertainty, refine_pose, relative_pose, rotation_error_deg, two_view_model)
 from cipher.cipher_addon.core.splats.reconstruct import pose_warning
 
 
@@ -64,3 +64,18 @@ def test_pose_uncertainty_grows_as_the_travel_shrinks_and_flags_a_near_rotation(
     assert direction[0] < 1.0 and direction[0] < direction[1] < direction[2], direction
     assert pose_warning(direction[2]) is not None, direction
     assert pose_warning(direction[0]) is None
+
+
+def test_colmaps_model_selection_tells_a_homography_from_a_motion_with_depth():
+    rng = np.random.default_rng(3)
+    K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
+    R = cv2.Rodrigues(np.array([0.02, 0.15, 0.01]))[0]
+    general = _noisy_matches(rng, K, R, np.array([0.5, 0.05, 0.2]), 0.5, n=400)
+    turn = _noisy_matches(rng, K, R, np.zeros(3), 0.5, n=400)
+    X = np.column_stack([rng.uniform(-1, 1, 400), rng.uniform(-0.7, 0.7, 400)])
+    X = np.column_stack([X, 3 + 0.5 * X[:, 0]])                          # every point on one plane
+    flat = [(P @ K.T)[:, :2] / (P @ K.T)[:, 2:] + rng.normal(0, 0.5, (400, 2))
+            for P in (X, X @ R.T + np.array([0.5, 0.05, 0.2]))]
+    assert two_view_model(*general, K, 320, 240) == "CALIBRATED"
+    assert two_view_model(*turn, K, 320, 240) in HOMOGRAPHY_MODELS
+    assert two_view_model(*flat, K, 320, 240) in HOMOGRAPHY_MODELS

@@ -62,6 +62,27 @@ def relative_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, thr
     return RelativePose(R, t.ravel() / np.linalg.norm(t), points_a[mask], points_b[mask])
 
 
+HOMOGRAPHY_MODELS = ("PLANAR", "PANORAMIC", "PLANAR_OR_PANORAMIC")
+"""COLMAP's two-view configurations in which a homography explains the matches about as well as an essential
+matrix: a planar scene, a turn without travel, or too little parallax to tell."""
+
+
+def two_view_model(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, width: int, height: int) -> str:
+    """COLMAP's model selection (``pycolmap.estimate_calibrated_two_view_geometry``: essential matrix, fundamental
+    matrix and homography fitted, compared by their inliers) on (M, 2) matches of a pinhole camera ``K`` ->
+    its configuration's name (CALIBRATED for a general motion, one of ``HOMOGRAPHY_MODELS``, DEGENERATE...)."""
+    import pycolmap
+
+    # COLMAP puts pixel centres at +0.5 (conventions: ours are at integers).
+    camera = pycolmap.Camera(model="PINHOLE", width=int(width), height=int(height),
+                             params=[K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5])
+    index = np.arange(len(points_a), dtype=np.uint32)
+    geometry = pycolmap.estimate_calibrated_two_view_geometry(
+        camera, np.asarray(points_a, np.float64) + 0.5, camera, np.asarray(points_b, np.float64) + 0.5,
+        np.stack([index, index], 1))
+    return pycolmap.TwoViewGeometryConfiguration(geometry.config).name
+
+
 def triangulate(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray):
     """Linear triangulation of (M, 2) matches -> ((M, 3) points in camera a's coordinates, (M,) parallax
     angle in degrees, (M,) largest reprojection error in pixels, (M,) bool in front of both cameras)."""

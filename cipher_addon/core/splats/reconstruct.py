@@ -114,6 +114,9 @@ class ReconstructionInfo:
     """how well the matches fix the relative rotation: RMS change over resampled matches, degrees"""
     pose_rms_direction_deg: float
     """the same for the direction of travel (``pose_warning`` from ``POSE_WARNING_DEG``)"""
+    two_view_model: str
+    """COLMAP's model selection on the matches (``two_view.two_view_model``): CALIBRATED for a general motion; one
+    of ``two_view.HOMOGRAPHY_MODELS`` is warned about"""
     prior: str
     """the shape the dense search started from: cylinder, box or plane"""
     verified_fraction: tuple[float, float] = (0.0, 0.0)
@@ -137,8 +140,13 @@ class ReconstructionInfo:
     @property
     def warnings(self) -> list[str]:
         """What may be wrong with this reconstruction, one sentence each."""
-        warning = pose_warning(self.pose_rms_direction_deg)
-        return [warning] if warning else []
+        found = [pose_warning(self.pose_rms_direction_deg)]
+        if self.two_view_model in two_view.HOMOGRAPHY_MODELS:
+            found.append(f"a homography explains the matches about as well as a camera motion with depth "
+                         f"(COLMAP's model selection: {self.two_view_model}): a flat scene, a turn without travel "
+                         "or too little parallax, where the pose can land in a wrong solution; the depth may be "
+                         "wrong")
+        return [w for w in found if w]
 
     def pipe_axis(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(point (3,), unit direction (3,)) of the fitted pipe's axis in world coordinates, or None."""
@@ -154,6 +162,7 @@ class ReconstructionInfo:
                 "sampson_median_px": self.sampson_median_px,
                 "pose_rms_deg": {"rotation": self.pose_rms_rotation_deg,
                                  "translation_direction": self.pose_rms_direction_deg},
+                "two_view_model": self.two_view_model,
                 "warnings": self.warnings, "prior": self.prior, **({} if self.pipe is None else {"pipe": self.pipe}),
                 "verified_fraction": list(self.verified_fraction), "gaussians": self.gaussians,
                 **({} if self.refine_loss is None else {"refine_loss": self.refine_loss}),
@@ -242,7 +251,7 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     notify(progress, "match", 1, 1)
 
     clock = time.perf_counter()
-    pose = _pose(pa, pb, K, cfg)
+    pose = _pose(pa, pb, K, cfg, (w, h))
     timings["pose"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
@@ -271,7 +280,7 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     info = ReconstructionInfo(
         matches=len(pa), inliers=len(pose.points_a), sparse_points=len(pose.sparse),
         sampson_median_px=pose.sampson_median_px, pose_rms_rotation_deg=pose.rms_deg[0],
-        pose_rms_direction_deg=pose.rms_deg[1], prior=prior,
+        pose_rms_direction_deg=pose.rms_deg[1], two_view_model=pose.model, prior=prior,
         verified_fraction=tuple(float(v.mean()) for v in verified), gaussians=len(g), timings_s=timings,
         focal_estimate=focal[0], focal_basin=focal[1],
         ignored_fraction=None if ignore is None else float(ignore.mean()),
@@ -303,8 +312,8 @@ def _intrinsics(pa, pb, cfg: ReconstructConfig, w: int, h: int):
 class _Pose:
     """Step 2's result: the refined relative pose of B (``R`` (3, 3), unit ``t`` (3,)), its inlier matches
     ``points_a``/``points_b`` (M, 2), the ``sparse`` points (P, 3, camera A) with a usable depth and their
-    ``sparse_pixels`` (P, 2) in A, the inliers' median Sampson distance (px) and the RMS uncertainty (rotation,
-    direction of travel) in degrees."""
+    ``sparse_pixels`` (P, 2) in A, the inliers' median Sampson distance (px), the RMS uncertainty (rotation,
+    direction of travel) in degrees and COLMAP's model selection on the matches (``two_view.two_view_model``)."""
     R: np.ndarray
     t: np.ndarray
     points_a: np.ndarray
@@ -313,6 +322,7 @@ class _Pose:
     sparse_pixels: np.ndarray
     sampson_median_px: float
     rms_deg: tuple[float, float]
+    model: str
 
     @property
     def rel(self) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -320,7 +330,7 @@ class _Pose:
         return [(self.R, self.t), (self.R.T, -self.R.T @ self.t)]
 
 
-def _pose(pa, pb, K, cfg: ReconstructConfig) -> _Pose:
+def _pose(pa, pb, K, cfg: ReconstructConfig, size: tuple[int, int]) -> _Pose:
     """Step 2: essential matrix, Gauss-Newton refinement, triangulation; ``ReconstructionError`` for a turn
     without travel."""
     pose = two_view.relative_pose(pa, pb, K, cfg.pose_threshold_px, cfg.min_inliers)
@@ -334,7 +344,8 @@ def _pose(pa, pb, K, cfg: ReconstructConfig) -> _Pose:
     placed = good & (par > cfg.dense.min_parallax_deg)                   # sparse points with a usable depth
     sampson = float(np.median(two_view.sampson_px(pose.points_a, pose.points_b, K, R, t)))
     rms = two_view.pose_uncertainty(pose.points_a, pose.points_b, K, R, t)
-    return _Pose(R, t, pose.points_a, pose.points_b, X[placed], pose.points_a[placed], sampson, rms)
+    return _Pose(R, t, pose.points_a, pose.points_b, X[placed], pose.points_a[placed], sampson, rms,
+                 two_view.two_view_model(pa, pb, K, *size))
 
 
 def _dense_depth(grey, K, pose: _Pose, cfg: ReconstructConfig):
