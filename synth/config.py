@@ -1,8 +1,9 @@
 """Every parameter of a generated culvert dataset, with its default, its range and its random draw.
 
 A field whose default is ``None`` is drawn from the seed when the config is resolved (each field from its
-own random stream, so adding a field never changes the others); every other default is fixed. Whatever the
-user sets wins. ``resolve`` returns a config without ``None`` (defects included), which is written to
+own random stream, so adding a field never changes the others), or follows from other fields (an inspection
+run's frames from the planned run); every other default is fixed. Whatever the user sets wins. ``resolve``
+returns a config without ``None`` (defect items, drawn in ``synth.geometry``, aside), which is written to
 ``scene.json`` exactly, and ``SceneConfig.from_dict`` reads it back to the same scene.
 """
 from __future__ import annotations
@@ -18,9 +19,15 @@ from ..cipher_addon.core.base.errors import ConfigError
 from . import degrade
 
 
-def _f(default, help: str, choices: tuple | None = None, lo: float | None = None, hi: float | None = None):
-    """A documented field: ``help`` doubles as CLI help; ``lo``/``hi`` bound numbers (inclusive)."""
-    return field(default=default, metadata={"help": help, "choices": choices, "lo": lo, "hi": hi})
+def _f(default, help: str, choices: tuple | None = None, lo: float | None = None, hi: float | None = None,
+       path: str | None = None):
+    """A documented field: ``help`` doubles as CLI help; ``lo``/``hi`` bound numbers (inclusive); ``path``: the
+    one camera path it acts on (recorded only for that path, see ``record``)."""
+    return field(default=default, metadata={"help": help, "choices": choices, "lo": lo, "hi": hi, "path": path})
+
+
+DEFAULT_FRAMES = 60
+"""Frames of a dolly, pan or tilt path when ``camera.frames`` is unset (an inspection run has as many as it lasts)."""
 
 
 @dataclass
@@ -59,16 +66,19 @@ class DefectConfig:
 
 @dataclass
 class CameraConfig:
-    trajectory: str = _f("dolly", "camera path", choices=("dolly", "pan", "tilt"))
-    frames: int = _f(60, "number of frames", lo=1, hi=100000)
+    trajectory: str = _f("dolly", "camera path: dolly, pan, tilt, or inspection: a CCTV crawler's run (drives at "
+                                  "varying speed, stops at joints and defects, turns its head toward them, reverses, "
+                                  "jolts)", choices=("dolly", "pan", "tilt", "inspection"))
+    frames: int | None = _f(None, f"number of frames ({DEFAULT_FRAMES}; inspection: the whole run, or its first N "
+                                  "frames)", lo=1, hi=100000)
     fps: float = _f(10.0, "frames per second of the video", lo=0.1, hi=240.0)
     resolution: str = _f("256x144", "image size WxH (landscape)")
     fov_deg: float = _f(80.0, "horizontal field of view, degrees (ignored when focal_mm is set)", lo=10.0, hi=150.0)
     focal_mm: float | None = _f(None, "focal length on a 36 mm wide sensor, mm (from fov_deg when unset)",
                                 lo=1.0, hi=500.0)
     start: float = _f(1.5, "distance along the axis of the first frame, m", lo=0.0, hi=200.0)
-    speed: float = _f(0.3, "forward speed of the vehicle, m/s (pan: it creeps at half of it)",
-                      lo=0.0, hi=5.0)
+    speed: float = _f(0.3, "forward speed of the vehicle, m/s (pan: it creeps at half of it; inspection: the "
+                           "fastest cruise)", lo=0.0, hi=5.0)
     camera_height: float | None = _f(None, "camera height above the invert, m (random 40-55% of the rise)",
                                      lo=0.05, hi=5.0)
     lateral_offset: float | None = _f(None, "camera offset from the centreline, m (random within 5% of the span)",
@@ -79,6 +89,34 @@ class CameraConfig:
                          lo=0.0, hi=90.0)
     jitter_m: float = _f(0.004, "vehicle jitter: position amplitude, m", lo=0.0, hi=0.2)
     jitter_deg: float = _f(0.6, "vehicle jitter: rotation amplitude, degrees", lo=0.0, hi=20.0)
+    # An inspection run's own parameters (``path="inspection"``: recorded for that path only).
+    run_distance: float | None = _f(None, "inspection: how far the crawler drives from start, m (to 0.5 m before "
+                                          "the far end)", lo=0.5, hi=200.0, path="inspection")
+    min_speed: float = _f(0.05, "inspection: slowest cruising speed, m/s (speed is the fastest)", lo=0.01,
+                          hi=5.0, path="inspection")
+    accel: float = _f(0.15, "inspection: the crawler's acceleration when it starts, stops or changes speed, m/s^2 "
+                            "(it peaks at 1.5 times this)", lo=0.01, hi=5.0, path="inspection")
+    stop_min_s: float = _f(1.0, "inspection: shortest stop at a joint, a defect or after a reverse, s", lo=0.3,
+                           hi=600.0, path="inspection")
+    stop_max_s: float = _f(10.0, "inspection: longest stop, s (unless its head turns need longer even at "
+                                 "turn_rate_max)", lo=0.3, hi=600.0, path="inspection")
+    joint_stops: float = _f(0.5, "inspection: chance of stopping at each joint", lo=0.0, hi=1.0,
+                            path="inspection")
+    head_yaw_deg: float = _f(90.0, "inspection: the pan-tilt head's yaw limit, +-degrees from straight ahead",
+                             lo=0.0, hi=90.0, path="inspection")
+    head_pitch_deg: float = _f(45.0, "inspection: the pan-tilt head's pitch limit, +-degrees from horizontal",
+                               lo=0.0, hi=60.0, path="inspection")
+    turn_rate_min: float = _f(10.0, "inspection: slowest head turn, degrees/s (of yaw and pitch together)",
+                              lo=1.0, hi=360.0, path="inspection")
+    turn_rate_max: float = _f(30.0, "inspection: fastest head turn, degrees/s", lo=1.0, hi=360.0,
+                              path="inspection")
+    reverses: float = _f(0.15, "inspection: chance of a short reverse (0.2-0.6 m) after each stop", lo=0.0,
+                         hi=1.0, path="inspection")
+    jolt_deg: float = _f(2.5, "inspection: largest pitch bump of a jolt over debris or sediment, degrees",
+                         lo=0.0, hi=20.0, path="inspection")
+    jolt_m: float = _f(0.015, "inspection: largest height bump of a jolt, m", lo=0.0, hi=0.2, path="inspection")
+    sediment_jolts: float = _f(0.4, "inspection: jolts per metre driven over sediment (debris: one per rock)",
+                               lo=0.0, hi=20.0, path="inspection")
 
 
 @dataclass
@@ -121,6 +159,17 @@ class SceneConfig:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    def record(self) -> dict:
+        """``to_dict()`` as a dataset records it (scene.json, its folder's marker): without the parameters of
+        another camera path than its own, which do nothing here (so a path's records stay as they were before
+        another path's parameters existed). ``from_dict`` reads it back to the same scene."""
+        data = self.to_dict()
+        for section in self.SECTIONS:
+            for f in fields({f.name: f for f in fields(SceneConfig)}[section].default_factory):
+                if f.metadata.get("path") not in (None, self.camera.trajectory):
+                    del data[section][f.name]
+        return data
 
     @classmethod
     def from_dict(cls, data: dict) -> "SceneConfig":
@@ -247,14 +296,55 @@ def resolve(config: SceneConfig) -> SceneConfig:
         cam.pitch_deg = round(float(_rng(s, "pitch_deg").uniform(-4, 4)), 2)
     if cam.focal_mm is None:
         cam.focal_mm = round(18.0 / np.tan(np.radians(cam.fov_deg) / 2), 4)
-    travel = forward_speed(cam) * (cam.frames - 1) / cam.fps
-    if cam.start + travel > cv.length - 0.5:
-        raise ConfigError(f"camera path ends at {cam.start + travel:.1f} m, past the culvert's length "
-                          f"({cv.length} m, less 0.5 m): fewer frames, a lower speed or a longer culvert")
+    if cam.trajectory == "inspection":
+        _resolve_run_distance(cam, cv.length)
+    else:
+        if cam.frames is None:
+            cam.frames = DEFAULT_FRAMES
+        travel = forward_speed(cam) * (cam.frames - 1) / cam.fps
+        if cam.start + travel > cv.length - 0.5:
+            raise ConfigError(f"camera path ends at {cam.start + travel:.1f} m, past the culvert's length "
+                              f"({cv.length} m, less 0.5 m): fewer frames, a lower speed or a longer culvert")
     for name, lo, hi in (("corrosion_patches", 1, 3), ("poles", 1, 2), ("dents", 0, 1), ("debris", 0, 3)):
         if getattr(d, name) is None:
             setattr(d, name, int(_rng(s, name).integers(lo, hi + 1)))
+    if cam.trajectory == "inspection":
+        _resolve_run_frames(c)
     return c
+
+
+def _resolve_run_distance(cam: CameraConfig, length: float) -> None:
+    """An inspection run's own checks, and its distance (to 0.5 m before the far end when unset)."""
+    for low, high in (("min_speed", "speed"), ("stop_min_s", "stop_max_s"), ("turn_rate_min", "turn_rate_max")):
+        if getattr(cam, low) > getattr(cam, high):
+            raise ConfigError(f"camera.{low} must be at most camera.{high} ({getattr(cam, high)}), "
+                              f"got {getattr(cam, low)}")
+    room = round(length - 0.5 - cam.start, 3)
+    if cam.run_distance is None:
+        if room < 0.5:
+            raise ConfigError(f"camera.start must leave at least 1 m before the culvert's far end ({length} m) "
+                              f"for an inspection run, got {cam.start}")
+        cam.run_distance = room
+    elif cam.run_distance > room:
+        raise ConfigError(f"camera.run_distance must end 0.5 m before the culvert's far end: at most {room} m "
+                          f"from camera.start {cam.start}, got {cam.run_distance}")
+
+
+def _resolve_run_frames(c: SceneConfig) -> None:
+    """Plan the inspection run (its defects drawn from ``c`` as the dataset will draw them) -> ``camera.frames``:
+    the whole run when unset; a larger number than the run lasts is an error."""
+    from .geometry import Culvert
+    from .trajectory import plan_run
+
+    cam = c.camera
+    run = plan_run(c, Culvert(c))
+    whole = run.frame_count(cam.fps)
+    if cam.frames is None:
+        cam.frames = whole
+    elif cam.frames > whole:
+        raise ConfigError(f"camera.frames must be at most {whole}: the inspection run lasts {run.duration:.1f} s "
+                          f"({whole} frames at {cam.fps:g} fps), got {cam.frames}; drive farther "
+                          f"(camera.run_distance, culvert.length) or ask for fewer frames")
 
 
 def flat_fields() -> list[tuple[str, str, dataclasses.Field]]:

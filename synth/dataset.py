@@ -28,7 +28,7 @@ from .config import SceneConfig, resolve
 from ..cipher_addon.core.base.labels import CLASS_NAMES
 from .geometry import Culvert
 from .lighting import shade
-from .trajectory import camera_poses
+from .trajectory import camera_poses, plan_run
 
 MARKER = ".cipher_synth.json"
 FRAME_FOLDERS = ("images", "depth", "masks", "instances")
@@ -83,7 +83,7 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     out = Path(out)
     resolved, culvert, K, poses = plan(config)
     realism = resolved.camera_realism()
-    fingerprint = {"format_version": FORMAT_VERSION, "config": resolved.to_dict()}
+    fingerprint = {"format_version": FORMAT_VERSION, "config": resolved.record()}
     dataset = Dataset(out, resolved, K, poses)
     state = _claim(out, fingerprint, overwrite)
     if state == "complete":
@@ -139,7 +139,8 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     pts, nrm, lab, inst = culvert.sample_surface(spacing=resolved.culvert.gt_spacing)
     ply.write_points(out / "gt_points.ply", pts, nrm, label=lab.astype(np.uint8), instance=inst.astype(np.uint16))
     atomic.write_json(out / "scene.json", _scene_record(resolved, culvert, realism))
-    atomic.write_bytes(out / "README.md", DATASET_README.encode())
+    inspection = resolved.camera.trajectory == "inspection"
+    atomic.write_bytes(out / "README.md", (DATASET_README + (INSPECTION_README if inspection else "")).encode())
     atomic.write_json(out / "transforms.json", _transforms(dataset, realism, K_video, names))
     notify(progress, "ground truth", 1, 1)
     return dataset
@@ -203,7 +204,14 @@ def software_versions() -> dict:
 
 
 def _scene_record(config: SceneConfig, culvert: Culvert, realism: degrade.DegradeConfig) -> dict:
-    return {"format_version": FORMAT_VERSION, "seed": config.seed, "config": config.to_dict(),
+    record = _scene_fields(config, culvert, realism)
+    if config.camera.trajectory == "inspection":
+        record["events"] = plan_run(config, culvert).records(config.camera.fps, config.camera.frames)
+    return record
+
+
+def _scene_fields(config: SceneConfig, culvert: Culvert, realism: degrade.DegradeConfig) -> dict:
+    return {"format_version": FORMAT_VERSION, "seed": config.seed, "config": config.record(),
             "camera_realism": realism.to_dict(), "labels": {str(k): v for k, v in enumerate(CLASS_NAMES)},
             "defects": culvert.defect_records(),
             "culvert": {"rise_m": culvert.profile.rise, "span_m": culvert.profile.span,
@@ -235,4 +243,12 @@ Made by `cipher synth`. Everything is in metres; the world is +Z up, the culvert
 - `scene.json`: every parameter and the seed, the label map, each defect with position, extent, distance
   along the axis and clock position, software versions.
 - `gt_points.ply`: samples of the true surface: x y z nx ny nz (normals into the culvert), label, instance.
+"""
+
+INSPECTION_README = """\
+- `scene.json`'s `events`: the inspection run as it happened, in time order, tiling the frames: each with its
+  `kind` (drive, stop, turn_toward, look, turn_back, reverse, jolt), frames `start_frame` to `end_frame`
+  (excluded), `start_s`/`end_s`, `y_m` (distance along the axis at its start and end) and its own fields (cruise
+  speeds, why it stopped, the defect the head turns to with its position and the head's yaw/pitch and rate, a
+  jolt's cause and size).
 """

@@ -278,8 +278,18 @@ class Culvert:
     def _draw_defects(self) -> list[Defect]:
         cfg, P = self.config, self.profile.perimeter
         cam = cfg.camera
-        travel = forward_speed(cam) * (cam.frames - 1) / cam.fps
-        y_lo, y_hi = cam.start + 1.0, min(cam.start + travel + 4.0, self.length - 0.5)
+        if cam.trajectory == "inspection":
+            # Everything lies along the run, where the crawler stops before it; far enough from the start that
+            # the head can look at it from there within its pitch limit.
+            end = cam.start + cam.run_distance
+            y_hi = max(end - 0.2, cam.start + 0.1)
+            y_lo = min(cam.start + 1.0 + self.profile.rise, y_hi)
+            pole_lo, pole_hi = y_lo, y_hi
+        else:
+            travel = forward_speed(cam) * (cam.frames - 1) / cam.fps
+            y_lo, y_hi = cam.start + 1.0, min(cam.start + travel + 4.0, self.length - 0.5)
+            end = cam.start + travel
+            pole_lo, pole_hi = end + 0.6, min(end + 3.0, self.length - 0.3)
         out, inst = [], 1
         # Upper part of the wall (8 to 4 o'clock through 12), away from sediment and water.
         upper = lambda rng: float(rng.uniform(-P / 3, P / 3) % P)
@@ -294,11 +304,11 @@ class Culvert:
             out.append(Defect("corrosion", inst, y0, s=s0, size_s=float(size_s), size_y=float(size_y),
                               depth=cfg.defects.corrosion_loss, shape=shape, pits=pits))
             inst += 1
-        # Poles stand ahead of the path's end: in view for the whole video, and a target for the tilt.
-        end = cam.start + travel
+        # Poles stand ahead of the path's end: in view for the whole video, and a target for the tilt (an
+        # inspection run passes them instead).
         rng = _rng(cfg.seed, "poles")
         for _ in range(cfg.defects.poles):
-            y_pole = float(rng.uniform(end + 0.6, min(end + 3.0, self.length - 0.3)))
+            y_pole = float(rng.uniform(pole_lo, pole_hi))
             out.append(Defect("pole", inst, y_pole, s=upper(rng),
                               length=float(rng.uniform(0.15, 0.35) * self.profile.rise),
                               diameter=float(rng.uniform(0.02, 0.06)), angle_deg=float(rng.uniform(-30, 30)),
