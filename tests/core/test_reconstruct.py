@@ -34,6 +34,42 @@ def test_real_tum_pair_rotation_under_one_degree():
     assert rotation_error_deg(R, R_true) < 1.0
 
 
+def test_large_frames_are_reconstructed_at_the_working_size():
+    """The 640x480 TUM pair with max_size 320: reconstructed at 320x240 with the intrinsics halved (pixel-centre
+    convention), its depth against the Kinect's (scaled by the true baseline) and its rotation still right."""
+    from cipher.cipher_addon.core.base.conventions import scale_intrinsics
+
+    K = np.loadtxt(TUM / "kinect_params.txt")
+    rec = reconstruct(TUM / "img_prev.png", TUM / "img_curr.png",
+                      ReconstructConfig(intrinsics=given(K), refine_steps=0, max_size=320))
+    assert rec.depth.shape == (2, 240, 320) and rec.info.working_size == (320, 240)
+    np.testing.assert_allclose(rec.K, scale_intrinsics(K, 0.5, 0.5), rtol=1e-12)
+    w2c = [_tum_pose("prev"), _tum_pose("curr")]
+    R_true, t_true = relative_from_poses(*w2c)
+    R, _ = relative_from_poses(*rec.w2c)
+    assert rotation_error_deg(R, R_true) < 1.0
+    import cv2
+
+    full = reconstruct(TUM / "img_prev.png", TUM / "img_curr.png",
+                       ReconstructConfig(intrinsics=given(K), refine_steps=0))
+    assert full.depth.shape == (2, 480, 640) and full.info.working_size is None
+    assert len(rec.gaussians) < 0.4 * len(full.gaussians)
+    # The shape of the verified depth against the Kinect's (scale-free: the median spread of log(depth / Kinect)):
+    # measured 0.026 at full size and 0.083 at half size (the price of the working size, said in the README).
+    import cv2
+
+    kinect = cv2.imread(str(TUM / "dep_prev.png"), cv2.IMREAD_UNCHANGED).astype(float) / 5000
+
+    def spread(r):
+        truth = cv2.resize(kinect, r.depth.shape[:0:-1], interpolation=cv2.INTER_NEAREST)
+        both = (r.confidence[0] > 0) & (truth > 0)
+        ratio = np.log(r.depth[0][both] / truth[both])
+        return both.mean(), float(np.median(np.abs(ratio - np.median(ratio))))
+
+    (seen, small), (_, large) = spread(rec), spread(full)
+    assert seen > 0.05 and large < 0.04 and small < 0.12, (small, large)
+
+
 def test_pipe_fit_recovers_a_known_cylinder():
     rng = np.random.default_rng(0)
     axis = np.array([0.1, -0.05, 1.0]) / np.linalg.norm([0.1, -0.05, 1.0])

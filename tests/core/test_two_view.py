@@ -76,6 +76,8 @@ def test_colmaps_model_selection_tells_a_homography_from_a_motion_with_depth():
     X = np.column_stack([X, 3 + 0.5 * X[:, 0]])                          # every point on one plane
     flat = [(P @ K.T)[:, :2] / (P @ K.T)[:, 2:] + rng.normal(0, 0.5, (400, 2))
             for P in (X, X @ R.T + np.array([0.5, 0.05, 0.2]))]
-    assert two_view_model(*general, K, 320, 240) == "CALIBRATED"
-    assert two_view_model(*turn, K, 320, 240) in HOMOGRAPHY_MODELS
-    assert two_view_model(*flat, K, 320, 240) in HOMOGRAPHY_MODELS
+    # Inliers within 2 px: 6 times the median Sampson distance of 0.5 px noise (0.32 px), as reconstruct sets it;
+    # at 1 px a pure turn passes for a general motion in 6 seeds of 6, at 1.6 px in none.
+    assert two_view_model(*general, K, 320, 240, 2.0) == "CALIBRATED"
+    assert two_view_model(*turn, K, 320, 240, 2.0) in HOMOGRAPHY_MODELS
+    assert two_view_model(*flat, K, 320, 240, 2.0) in HOMOGRAPHY_MODELS

@@ -15,7 +15,7 @@ from cipher.cipher_addon.core.io.gaussians_ply import read_gaussians
 from cipher.cipher_addon.core.evaluation.metrics import depth_metrics, geometry_metrics
 from cipher.cipher_addon.core.io.ply import read_points
 from cipher.cipher_addon.core.splats.reconstruct import FOCAL_BASIN_MAX, ReconstructConfig, reconstruct
-from cipher.cipher_addon.core.geometry.two_view import (HOMOGRAPHY_MODELS, direction_error_deg, estimate_focal,
+from cipher.cipher_addon.core.geometry.two_view import (direction_error_deg, estimate_focal,
     match_features, relative_from_poses, rotation_error_deg)
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate
@@ -247,13 +247,12 @@ def test_features_are_carried_into_the_gaussians_and_cancel_stops_the_work(dolly
     assert stages[-1] == "dense" and "gaussians" not in stages
 
 
-def test_a_pair_a_homography_explains_is_flagged(dolly, dolly_rec):
-    """Frames 0 and 2 of the dolly are 2 cm apart: COLMAP's model selection finds them explained by a homography,
-    and the reconstruction says the depth may be wrong; frames 0 and 16 are a general motion and say nothing."""
+def test_a_general_motion_is_not_called_a_homography(dolly, dolly_rec):
+    """COLMAP's model selection at the reconstruction's 1 px threshold: the dolly's short and long pairs (poses
+    within 0.2 degrees) are general motions, and no warning says otherwise."""
     tf, frames, K, _ = _truth_pair(dolly, 0, 2)
     near = reconstruct(dolly / frames[0]["file_path"], dolly / frames[1]["file_path"],
                        ReconstructConfig(intrinsics=given(K), refine_steps=0))
-    assert near.info.two_view_model in HOMOGRAPHY_MODELS
-    assert any("homography" in w for w in near.info.warnings)
-    assert dolly_rec.info.two_view_model == "CALIBRATED"
-    assert not any("homography" in w for w in dolly_rec.info.warnings)
+    for rec in (near, dolly_rec):
+        assert rec.info.two_view_model == "CALIBRATED"
+        assert not any("homography" in w for w in rec.info.warnings)

@@ -120,17 +120,20 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
         path = dataset / frame.get("depth_file_path", "")
         truth_depth.append(np.load(path) if "depth_file_path" in frame and path.is_file() else None)
     preds = [_load(recon / f"depth_{t}.npy") for t in "ab"]
+    # A reconstruction at a working size below the dataset's (ReconstructConfig.max_size): truth at its size.
+    truth_at = [t if t is None or p is None or t.shape == p.shape else
+                cv2.resize(t, p.shape[::-1], interpolation=cv2.INTER_NEAREST) for t, p in zip(truth_depth, preds)]
     confs = [_load(recon / f"confidence_{t}.npy") for t in "ab"]
-    if all(d is not None for d in truth_depth) and all(p is not None for p in preds):
+    if all(d is not None for d in truth_at) and all(p is not None for p in preds):
         verified = [c > 0 if c is not None else np.ones(p.shape, bool) for c, p in zip(confs, preds)]
         for suffix, masks in (("", verified), ("_all", [None, None])):
-            per_view = [depth_metrics(p * sim.scale, t, mk) for p, t, mk in zip(preds, truth_depth, masks)]
+            per_view = [depth_metrics(p * sim.scale, t, mk) for p, t, mk in zip(preds, truth_at, masks)]
             count = sum(v["count"] for v in per_view)
             for key in ("abs_rel", "rmse", "delta_1_25"):
                 vals = [(v[key], v["count"]) for v in per_view if v["count"]]
                 m[f"depth_{key}{suffix}"] = sum(x * c for x, c in vals) / count if count else None
             m[f"depth_pixels{suffix}"] = count
-        m["depth_verified_fraction"] = m["depth_pixels"] / sum(int((t > 0).sum()) for t in truth_depth)
+        m["depth_verified_fraction"] = m["depth_pixels"] / sum(int((t > 0).sum()) for t in truth_at)
     else:
         m["unavailable"]["depth"] = "the dataset has no depth maps" if any(d is None for d in truth_depth) \
             else "the reconstruction has no depth_a.npy / depth_b.npy"

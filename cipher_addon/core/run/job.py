@@ -33,7 +33,7 @@ from ..evaluation.evaluate import error_image, evaluate, headline
 from ..geometry.two_view import ReconstructionError
 from ..selection.pairs import Selection, SelectionRefused, select_pair
 from ..selection.plot import score_map
-from ..splats.reconstruct import ReconstructConfig, reconstruct
+from ..splats.reconstruct import ReconstructConfig, reconstruct, working_size
 from .config import RunConfig
 from .html_report import write_report
 from .semantic_step import SemanticsResult, add_semantics, segment_frames
@@ -140,6 +140,8 @@ def _reconstruct_pair(pair: tuple[int, int], selection: Selection, source, datas
     ignore = selection.overlay_at(rgb[0].shape[1], rgb[0].shape[0])
     if dataset is not None:
         rgb, ignore, recon_cfg = _on_dataset_camera(dataset, source, rgb, ignore, recon_cfg)
+    rgb, intrinsics, ignore = working_size(rgb, recon_cfg.intrinsics, recon_cfg.max_size, ignore)
+    recon_cfg = replace(recon_cfg, intrinsics=intrinsics)       # everything from here on at the working size
     names = [f"frames/frame_{tag}_{index:05d}.png" for tag, index in zip("ab", pair)]
     for name, im in zip(names, rgb):
         atomic.write_png(out / name, im)

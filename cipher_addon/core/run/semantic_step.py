@@ -90,8 +90,9 @@ def _crop(rgb: np.ndarray, uv: np.ndarray, pad: int = 6, min_size: int = 40, zoo
     return crop
 
 
-def _truth(dataset: Path, frames: tuple[int, int]):
-    """(labels, instances) of the dataset's frames a and b, or None where missing."""
+def _truth(dataset: Path, frames: tuple[int, int], shape: tuple[int, int]):
+    """(labels, instances) of the dataset's frames a and b at (H, W) ``shape`` (the reconstruction's working size;
+    nearest), or None where missing."""
     import cv2
 
     tf = json.loads((dataset / "transforms.json").read_text())
@@ -100,8 +101,10 @@ def _truth(dataset: Path, frames: tuple[int, int]):
         maps = []
         for i in frames:
             path = dataset / tf["frames"][i].get(key, "")
-            maps.append(cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if key in tf["frames"][i] and path.is_file()
-                        else None)
+            image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if key in tf["frames"][i] and path.is_file() else None
+            if image is not None and image.shape[:2] != tuple(shape):
+                image = cv2.resize(image, tuple(shape)[::-1], interpolation=cv2.INTER_NEAREST)
+            maps.append(image)
         out.append(maps)
     return out
 
@@ -184,7 +187,7 @@ def add_semantics(sem: FrameSemantics, rec, rgb: list[np.ndarray], out: Path, da
 
     if evaluation is None or dataset is None:
         return result
-    masks, instances = _truth(dataset, tuple(evaluation.frames))
+    masks, instances = _truth(dataset, tuple(evaluation.frames), labels2d[0].shape)
     if all(m is not None for m in masks):
         cm = sum(confusion(p, t) for p, t in zip(labels2d, masks))
         ious = iou_from_confusion(cm)

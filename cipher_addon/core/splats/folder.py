@@ -58,7 +58,8 @@ def preview(rec, rgb) -> np.ndarray:
     """(2H, 3W, 3) uint8 RGB: frames A and B, their depths, a render halfway between them and its depth."""
     from .render import render_gaussians
 
-    h, w = rgb[0].shape[:2]
+    h, w = rec.depth.shape[1:]
+    rgb = [im if im.shape[:2] == (h, w) else cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in rgb]
     c2w = rec.c2w_gl
     mid = c2w[0].copy()
     mid[:3, 3] = (c2w[0][:3, 3] + c2w[1][:3, 3]) / 2

@@ -50,8 +50,11 @@ FOCAL_BASIN_MAX = 1.5
 @dataclass
 class ReconstructConfig:
     intrinsics: tuple[float, float, float, float] | None = None
-    """fx, fy, cx, cy in pixels (pixel-centre convention); None: estimated from the matches (by cipher run on a
-    dataset: the dataset's own)"""
+    """fx, fy, cx, cy in pixels of the frames as given (pixel-centre convention); None: estimated from the
+    matches (by cipher run on a dataset: the dataset's own)"""
+    max_size: int = 640
+    """frames whose longer side is larger are reconstructed at this longer side (the intrinsics scaled to match;
+    the paper ran 256x144 and 512x288): a 1080p pair gives about 0.2 M Gaussians instead of 2 M; 0 = as given"""
     max_features: int = 4000
     """SIFT features per frame"""
     pose_threshold_px: float = 1.0
@@ -87,6 +90,8 @@ class ReconstructConfig:
             raise ConfigError(f"refine_scale must be in [0.1, 1], got {self.refine_scale}")
         if self.max_features < 100:
             raise ConfigError(f"max_features must be at least 100, got {self.max_features}")
+        if self.max_size and self.max_size < 64:
+            raise ConfigError(f"max_size must be 0 (as given) or at least 64 pixels, got {self.max_size}")
 
 
 def pose_warning(direction_rms_deg: float) -> str | None:
@@ -115,8 +120,9 @@ class ReconstructionInfo:
     pose_rms_direction_deg: float
     """the same for the direction of travel (``pose_warning`` from ``POSE_WARNING_DEG``)"""
     two_view_model: str
-    """COLMAP's model selection on the matches (``two_view.two_view_model``): CALIBRATED for a general motion; one
-    of ``two_view.HOMOGRAPHY_MODELS`` is warned about"""
+    """COLMAP's model selection on the matches (``two_view.two_view_model``, inliers within 6 times the median
+    Sampson distance, at least the pose threshold): CALIBRATED for a general motion; one of
+    ``two_view.HOMOGRAPHY_MODELS`` is warned about"""
     prior: str
     """the shape the dense search started from: cylinder, box or plane"""
     verified_fraction: tuple[float, float] = (0.0, 0.0)
@@ -136,6 +142,8 @@ class ReconstructionInfo:
     """the refinement's loss per step (None: no refinement)"""
     ignored_fraction: float | None = None
     """the fraction of the frames' pixels ignored as overlay (None: no mask)"""
+    working_size: tuple[int, int] | None = None
+    """(width, height) the frames were reconstructed at when larger than ``max_size`` (None: as given)"""
 
     @property
     def warnings(self) -> list[str]:
@@ -167,6 +175,7 @@ class ReconstructionInfo:
                 "verified_fraction": list(self.verified_fraction), "gaussians": self.gaussians,
                 **({} if self.refine_loss is None else {"refine_loss": self.refine_loss}),
                 **({} if self.ignored_fraction is None else {"ignored_fraction": self.ignored_fraction}),
+                **({} if self.working_size is None else {"working_size": list(self.working_size)}),
                 "timings_s": self.timings_s}
 
 
@@ -216,6 +225,31 @@ def as_rgb(image) -> np.ndarray:
     return np.ascontiguousarray(image)
 
 
+def working_size(rgb: list[np.ndarray], intrinsics, max_size: int, *maps):
+    """Two (H, W, 3) frames at the working size (``ReconstructConfig.max_size``; area-averaged), their
+    intrinsics (fx, fy, cx, cy or None) scaled to match, and any further per-frame maps (2 x (H, W, ...) float
+    arrays, bilinear; bool masks, nearest) resized alike -> (rgb, intrinsics, *maps); unchanged when they fit."""
+    h, w = rgb[0].shape[:2]
+    if not max_size or max(h, w) <= max_size:
+        return (rgb, intrinsics, *maps)
+    s = max_size / max(h, w)
+    size = (max(1, round(w * s)), max(1, round(h * s)))
+
+    def fit(image):
+        if image is None:
+            return None
+        if image.dtype == bool:
+            return cv2.resize(image.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
+        return cv2.resize(image, size, interpolation=cv2.INTER_AREA if image.dtype == np.uint8 else cv2.INTER_LINEAR)
+
+    if intrinsics is not None:
+        K = scale_intrinsics(make_K(*intrinsics), size[0] / w, size[1] / h)
+        intrinsics = (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+    resized = [None if m is None else (fit(m) if isinstance(m, np.ndarray) else tuple(fit(x) for x in m))
+               for m in maps]
+    return ([fit(im) for im in rgb], intrinsics, *resized)
+
+
 def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progress: Progress | None = None,
                 features: tuple[np.ndarray, np.ndarray] | None = None,
                 ignore: np.ndarray | None = None) -> Reconstruction:
@@ -235,6 +269,9 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     h, w = rgb[0].shape[:2]
     if ignore is not None and ignore.shape != (h, w):
         raise InputError(f"the mask of pixels to ignore is {ignore.shape[1]}x{ignore.shape[0]}, the frames {w}x{h}")
+    given = (w, h)
+    rgb, intrinsics, features, ignore = working_size(rgb, cfg.intrinsics, cfg.max_size, features, ignore)
+    h, w = rgb[0].shape[:2]
     grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in rgb]
     timings = {}
     clock = time.perf_counter()
@@ -246,7 +283,7 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
                                   "are they too dark, too far apart, or of different places?")
     if np.median(np.linalg.norm(pa - pb, axis=1)) < 0.5:
         raise ReconstructionError("the two frames are (nearly) the same picture: the camera did not move")
-    K, source, focal = _intrinsics(pa, pb, cfg, w, h)
+    K, source, focal = _intrinsics(pa, pb, intrinsics, w, h)
     timings["match"] = time.perf_counter() - clock
     notify(progress, "match", 1, 1)
 
@@ -284,6 +321,7 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
         verified_fraction=tuple(float(v.mean()) for v in verified), gaussians=len(g), timings_s=timings,
         focal_estimate=focal[0], focal_basin=focal[1],
         ignored_fraction=None if ignore is None else float(ignore.mean()),
+        working_size=None if (w, h) == given else (w, h),
         pipe=None if pipe is None else {**pipe.describe(np.linalg.inv(w2c[0])[:3, :3]),       # camera A -> world
                                         "fitted_to": "verified pixels" if refit else "sparse matches"})
     if cfg.refine_steps:
@@ -295,10 +333,10 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     return Reconstruction(g, K, w2c, np.stack(depth), np.stack(conf), source, info, origins)
 
 
-def _intrinsics(pa, pb, cfg: ReconstructConfig, w: int, h: int):
+def _intrinsics(pa, pb, intrinsics, w: int, h: int):
     """Step 1 -> (K (3, 3), 'given' / 'estimated' / 'default', (focal estimate px, its basin) or (None, None))."""
-    if cfg.intrinsics is not None:
-        return make_K(*cfg.intrinsics), "given", (None, None)
+    if intrinsics is not None:
+        return make_K(*intrinsics), "given", (None, None)
     f, basin = two_view.estimate_focal(pa, pb, w, h)
     estimate = (f, basin)
     if basin > FOCAL_BASIN_MAX:
@@ -345,7 +383,7 @@ def _pose(pa, pb, K, cfg: ReconstructConfig, size: tuple[int, int]) -> _Pose:
     sampson = float(np.median(two_view.sampson_px(pose.points_a, pose.points_b, K, R, t)))
     rms = two_view.pose_uncertainty(pose.points_a, pose.points_b, K, R, t)
     return _Pose(R, t, pose.points_a, pose.points_b, X[placed], pose.points_a[placed], sampson, rms,
-                 two_view.two_view_model(pa, pb, K, *size))
+                 two_view.two_view_model(pa, pb, K, *size, max(cfg.pose_threshold_px, 6 * sampson)))
 
 
 def _dense_depth(grey, K, pose: _Pose, cfg: ReconstructConfig):
