@@ -8,13 +8,15 @@ SUCCESS_MAX_ROTATION_DEG = 2.0
 SUCCESS_MAX_TRANSLATION_DEG = 10.0
 SUCCESS_MAX_DEPTH_ABS_REL = 0.10
 SUCCESS_DEFINITION = (
-    f"Two-view success: the run completes (a pair is selected, reconstructed and evaluated: pipeline.run raises "
-    f"neither InputError nor ReconstructionError) and, measured against the truth, the relative rotation error "
+    f"Two-view success: the run completes (a pair is selected, reconstructed and evaluated: the run raises no "
+    f"expected failure, such as a refused selection or a pair that does not reconstruct) and, measured against "
+    f"the truth, the relative rotation error "
     f"is < {SUCCESS_MAX_ROTATION_DEG:g} deg, the translation-direction error is < "
     f"{SUCCESS_MAX_TRANSLATION_DEG:g} deg and the depth AbsRel of the verified pixels of both input views is < "
     f"{SUCCESS_MAX_DEPTH_ABS_REL:.0%} (a run without verified depth pixels fails).")
 FAILURE_COUNTING = (
-    "Success rate = successful runs / scenes; a run that raised (no pair, no reconstruction) counts as a failure. "
+    "Success rate = successful runs / scenes; a run that raised (no pair, no reconstruction, a scene that could "
+    "not be generated) counts as a failure. "
     "The main table averages each strategy's metrics over its own successful runs only: a failed run's PSNR, "
     "SSIM, LPIPS, depth and pose errors are not averaged (a strategy that succeeds rarely is averaged over its "
     "easy scenes, so read the means with the success rate). Two further views are given: the scenes where all "
