@@ -131,29 +131,29 @@ def _on_dataset_camera(dataset: Path, source, rgb: list[np.ndarray], ignore: np.
     return rgb, ignore, cfg
 
 
+def _frame_names(pair: tuple[int, int]) -> list[str]:
+    """Where a run keeps the frames of ``pair``, relative to its folder."""
+    return [f"frames/frame_{tag}_{index:05d}.png" for tag, index in zip("ab", pair)]
+
+
 def _reconstruct_pair(pair: tuple[int, int], selection: Selection, source, dataset: Path | None, out: Path,
                       cfg: RunConfig, progress: Progress | None):
     """Read, save, segment and reconstruct the frames ``pair``, ignoring the overlay the selection found ->
     (rgb, their names in ``out``, the frames' semantics or None, the reconstruction, its settings, seconds); the
-    saved frames go again when it fails."""
+    frames stay in ``out/frames`` (the caller removes them when it tries another pair)."""
     rgb, recon_cfg = _frames(source, pair), cfg.reconstruction
     ignore = selection.overlay_at(rgb[0].shape[1], rgb[0].shape[0])
     if dataset is not None:
         rgb, ignore, recon_cfg = _on_dataset_camera(dataset, source, rgb, ignore, recon_cfg)
     rgb, intrinsics, ignore = working_size(rgb, recon_cfg.intrinsics, recon_cfg.max_size, ignore)
     recon_cfg = replace(recon_cfg, intrinsics=intrinsics)       # everything from here on at the working size
-    names = [f"frames/frame_{tag}_{index:05d}.png" for tag, index in zip("ab", pair)]
+    names = _frame_names(pair)
     for name, im in zip(names, rgb):
         atomic.write_png(out / name, im)
-    try:
-        sem = segment_frames(rgb, cfg.segmenter, [out / n for n in names]) if cfg.semantics else None
-        clock = time.perf_counter()
-        rec = reconstruct(rgb[0], rgb[1], recon_cfg, progress, ignore=ignore,
-                          **({"features": sem.gaussian_features()} if sem is not None else {}))
-    except ReconstructionError:
-        for name in names:
-            (out / name).unlink(missing_ok=True)
-        raise
+    sem = segment_frames(rgb, cfg.segmenter, [out / n for n in names]) if cfg.semantics else None
+    clock = time.perf_counter()
+    rec = reconstruct(rgb[0], rgb[1], recon_cfg, progress, ignore=ignore,
+                      **({"features": sem.gaussian_features()} if sem is not None else {}))
     return rgb, names, sem, rec, recon_cfg, time.perf_counter() - clock
 
 
@@ -171,6 +171,8 @@ def _first_reconstructed(selection: Selection, source, dataset: Path | None, out
             result = _reconstruct_pair((c.a, c.b), selection, source, dataset, out, cfg, progress)
         except ReconstructionError as e:
             tried.append({"pair": [c.a, c.b], "reason": str(e)})
+            for name in _frame_names((c.a, c.b)):
+                (out / name).unlink(missing_ok=True)
             continue
         return replace(selection, pair=(c.a, c.b), score=c.score, tried=tried,
                        times=(source.frame_time(c.a), source.frame_time(c.b))), result
@@ -201,10 +203,13 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     selection = select_pair(source, cfg.selection, progress)
     timings["selection"] = time.perf_counter() - clock
     atomic.write_json(out / "selection.json", selection.to_json())
-    selection, (rgb, names, sem, rec, recon_cfg, timings["reconstruction"]) = _first_reconstructed(
-        selection, source, dataset, out, cfg, progress)
-    atomic.write_json(out / "selection.json", selection.to_json())
     atomic.write_png(out / "score_plot.png", score_map(selection))
+    chosen, (rgb, names, sem, rec, recon_cfg, timings["reconstruction"]) = _first_reconstructed(
+        selection, source, dataset, out, cfg, progress)
+    if chosen.pair != selection.pair:                                    # a better-ranked pair did not reconstruct
+        selection = chosen
+        atomic.write_json(out / "selection.json", selection.to_json())
+        atomic.write_png(out / "score_plot.png", score_map(selection))
     if selection.overlay is not None:
         overlay = selection.overlay_at(rgb[0].shape[1], rgb[0].shape[0])
         atomic.write_png(out / "overlay.png", overlay.astype(np.uint8) * 255)
