@@ -50,7 +50,10 @@ class CIPHER_PG_settings(bpy.types.PropertyGroup):
     trajectory: EnumProperty(name="Trajectory", default="dolly", description="Camera path",
                              items=(("dolly", "Dolly", "Straight ahead along the axis"),
                                     ("pan", "Pan", "A horizontal sweep while creeping forward"),
-                                    ("tilt", "Tilt", "Turns toward the first defect ahead")))
+                                    ("tilt", "Tilt", "Turns toward the first defect ahead"),
+                                    ("inspection", "Inspection", "A crawler's run: drives at varying speed, stops "
+                                     "at joints and defects and turns its head toward them (Frames: its first "
+                                     "frames)")))
     frames: IntProperty(name="Frames", default=60, min=1, max=100000, description="Number of frames")
     fps: FloatProperty(name="FPS", default=10.0, min=0.1, max=240.0, description="Frames per second")
     resolution_x: IntProperty(name="Resolution X", default=256, min=16, max=8192, subtype="PIXEL",

@@ -587,3 +587,15 @@ def test_a_bad_input_fails_before_any_job_starts(monkeypatch):
     op, context = Refusing(None), _Context()
     assert op.invoke(context, _Event("LEFTMOUSE")) == {"CANCELLED"}
     assert op.reports == [({"ERROR"}, "set the input first")] and context.window_manager.log == []
+
+
+def test_generate_culvert_keys_an_inspection_run_as_the_generator_plans_it():
+    from cipher.synth.dataset import plan
+
+    s = settings(trajectory="inspection", frames=12, resolution_x=64, resolution_y=36, seed=3)
+    assert bpy.ops.cipher.generate_culvert() == {"FINISHED"}
+    cam = bpy.context.scene.camera
+    poses = plan(gen.scene_config(s))[3]
+    for frame in (0, 6, 11):
+        bpy.context.scene.frame_set(frame)
+        np.testing.assert_allclose(np.array(cam.matrix_world), poses[frame], atol=1e-4)
