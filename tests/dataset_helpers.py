@@ -1,4 +1,4 @@
-"""Reading a generated dataset back, independently of the generator's own writer."""
+"""Generated datasets for the tests, and reading them back independently of the generator's own writer."""
 import json
 from pathlib import Path
 
@@ -6,8 +6,19 @@ import cv2
 import numpy as np
 
 from cipher.cipher_addon.core.base.conventions import intrinsics, unproject
-from cipher.synth.config import SceneConfig
+from cipher.synth.config import SceneConfig, with_overrides
+from cipher.synth.dataset import generate
 from cipher.synth.geometry import Culvert
+
+PAIR_SCENE = dict(resolution="320x180", trajectory="dolly", frames=17, diameter=1.5, seed=4, degrade="clean",
+                  engine="workbench")
+"""A small culvert (Workbench, clean camera) whose frames 0 and 16, and its informative pair, reconstruct."""
+
+
+def pair_scene(out: Path) -> Path:
+    """Generate ``PAIR_SCENE`` into ``out`` -> ``out``."""
+    generate(with_overrides(SceneConfig(), PAIR_SCENE), out)
+    return out
 
 
 def load(path: Path):

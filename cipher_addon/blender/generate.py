@@ -71,7 +71,7 @@ def scene_config(s: CIPHER_PG_settings):
         "width": size(s.width) if box else None, "height": size(s.height) if box else None,
         "length": _number(s.length), "corrosion_patches": count(s.corrosion_patches), "poles": count(s.poles),
         "lamp_power": _number(s.lamp_power), "uneven": _number(s.uneven), "extra_lights": int(s.extra_lights),
-        "trajectory": s.trajectory, "frames": int(s.frames), "fps": _number(s.fps),
+        "trajectory": s.trajectory, "frames": int(s.frames) or None, "fps": _number(s.fps),
         "resolution": f"{s.resolution_x}x{s.resolution_y}", "engine": s.engine, "degrade": s.degrade})
     validate(config)
     return config

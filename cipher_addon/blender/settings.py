@@ -54,7 +54,9 @@ class CIPHER_PG_settings(bpy.types.PropertyGroup):
                                     ("inspection", "Inspection", "A crawler's run: drives at varying speed, stops "
                                      "at joints and defects and turns its head toward them (Frames: its first "
                                      "frames)")))
-    frames: IntProperty(name="Frames", default=60, min=1, max=100000, description="Number of frames")
+    frames: IntProperty(name="Frames", default=0, min=0, max=100000,
+                        description="Number of frames (0: the path's own: 60 for dolly, pan and tilt, an inspection "
+                                    "run's whole length)")
     fps: FloatProperty(name="FPS", default=10.0, min=0.1, max=240.0, description="Frames per second")
     resolution_x: IntProperty(name="Resolution X", default=256, min=16, max=8192, subtype="PIXEL",
                               description="Image width (landscape)")

@@ -19,16 +19,14 @@ from cipher.cipher_addon.blender import analysis, distance_colours, jobs, settin
 from cipher.cipher_addon.core.base.errors import Cancelled, ConfigError, InputError
 from cipher.cipher_addon.core.evaluation.summary import MAIN_METRICS, metric_rows
 from cipher.cipher_addon.core.io.frames import frame_name
-from cipher.synth.config import SceneConfig, with_overrides
+from cipher.synth.config import SceneConfig
 from cipher.synth.dataset import generate, plan
 
 from blender_helpers import attribute
+from dataset_helpers import pair_scene
 
 TINY = dict(frames=3, resolution_x=64, resolution_y=36, engine="workbench")
 """Settings of the smallest dataset the tests render (64x36, 3 frames, Workbench)."""
-PAIR_DATASET = dict(resolution="320x180", trajectory="dolly", frames=17, diameter=1.5, seed=4, degrade="clean",
-                    engine="workbench")
-"""A dataset two of whose frames reconstruct."""
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -77,9 +75,7 @@ def tiny(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def pair_dataset(tmp_path_factory):
-    out = tmp_path_factory.mktemp("pair") / "dataset"
-    generate(with_overrides(SceneConfig(), PAIR_DATASET), out)
-    return out
+    return pair_scene(tmp_path_factory.mktemp("pair") / "dataset")
 
 
 @pytest.fixture(scope="module")

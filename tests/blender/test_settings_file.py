@@ -8,8 +8,7 @@ from pathlib import Path
 import bpy
 import pytest
 
-from cipher.synth.config import SceneConfig, with_overrides
-from cipher.synth.dataset import generate
+from dataset_helpers import pair_scene
 
 CIPHER = str(Path(sys.executable).with_name("cipher"))
 TUNED = ["--features", "sift", "--t-baseline", "0.03", "--window", "6"]
@@ -18,10 +17,7 @@ TUNED = ["--features", "sift", "--t-baseline", "0.03", "--window", "6"]
 
 @pytest.fixture(scope="module")
 def frames(tmp_path_factory):
-    out = tmp_path_factory.mktemp("tuned")
-    generate(with_overrides(SceneConfig(), dict(resolution="320x180", trajectory="dolly", frames=17, diameter=1.5,
-                                                seed=4, degrade="clean", engine="workbench")), out)
-    return out / "images"
+    return pair_scene(tmp_path_factory.mktemp("tuned")) / "images"
 
 
 def _select(frames: Path, out: Path, *flags: str) -> dict:

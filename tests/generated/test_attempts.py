@@ -12,16 +12,13 @@ from cipher.cipher_addon.core.run.config import RunConfig
 from cipher.cipher_addon.core.run.job import run
 from cipher.cipher_addon.core.selection.pairs import SelectionConfig, SelectionRefused, select_pair
 from cipher.cipher_addon.core.splats.reconstruct import ReconstructConfig
-from cipher.synth.config import SceneConfig, with_overrides
-from cipher.synth.dataset import generate
+
+from dataset_helpers import pair_scene
 
 
 @pytest.fixture(scope="module")
 def frames(tmp_path_factory):
-    out = tmp_path_factory.mktemp("attempts")
-    generate(with_overrides(SceneConfig(), dict(resolution="320x180", trajectory="dolly", frames=17, diameter=1.5,
-                                                seed=4, degrade="clean", engine="workbench")), out)
-    return out / "images"
+    return pair_scene(tmp_path_factory.mktemp("attempts")) / "images"
 
 
 def _quick(**run) -> RunConfig:

@@ -11,8 +11,8 @@ from cipher.cipher_addon.core.run.config import RunConfig
 from cipher.cipher_addon.core.run.job import run
 from cipher.cipher_addon.core.selection.pairs import select_pair
 from cipher.cipher_addon.core.splats.reconstruct import ReconstructConfig, reconstruct
-from cipher.synth.config import SceneConfig, with_overrides
-from cipher.synth.dataset import generate
+
+from dataset_helpers import pair_scene
 
 
 def _burn(image: np.ndarray) -> np.ndarray:
@@ -26,8 +26,7 @@ def _burn(image: np.ndarray) -> np.ndarray:
 @pytest.fixture(scope="module")
 def osd(tmp_path_factory):
     out = tmp_path_factory.mktemp("osd")
-    generate(with_overrides(SceneConfig(), dict(resolution="320x180", trajectory="dolly", frames=17, diameter=1.5,
-                                                seed=4, degrade="clean", engine="workbench")), out / "dataset")
+    pair_scene(out / "dataset")
     folder = out / "images"
     shutil.copytree(out / "dataset" / "images", folder)
     for path in folder.iterdir():
