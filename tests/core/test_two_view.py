@@ -81,3 +81,13 @@ def test_colmaps_model_selection_tells_a_homography_from_a_motion_with_depth():
     assert two_view_model(*general, K, 320, 240, 2.0) == "CALIBRATED"
     assert two_view_model(*turn, K, 320, 240, 2.0) in HOMOGRAPHY_MODELS
     assert two_view_model(*flat, K, 320, 240, 2.0) in HOMOGRAPHY_MODELS
+
+
+def test_a_model_check_that_could_not_run_is_said():
+    from cipher.cipher_addon.core.splats.reconstruct import ReconstructionInfo
+
+    info = dict(matches=500, inliers=400, sparse_points=300, sampson_median_px=0.3, pose_rms_rotation_deg=0.1,
+                pose_rms_direction_deg=1.0, prior="cylinder")
+    assert ReconstructionInfo(two_view_model="CALIBRATED", **info).warnings == []
+    assert "pycolmap is not installed" in ReconstructionInfo(two_view_model=None, **info).warnings[0]
+    assert "homography" in ReconstructionInfo(two_view_model="PLANAR_OR_PANORAMIC", **info).warnings[0]

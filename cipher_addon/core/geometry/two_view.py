@@ -68,14 +68,18 @@ matrix: a planar scene, a turn without travel, or too little parallax to tell.""
 
 
 def two_view_model(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, width: int, height: int,
-                   threshold_px: float = 1.0) -> str:
+                   threshold_px: float = 1.0) -> str | None:
     """COLMAP's model selection (``pycolmap.estimate_calibrated_two_view_geometry``: essential matrix, fundamental
     matrix and homography fitted with inliers within ``threshold_px``, compared by their inliers) on (M, 2)
     matches of a pinhole camera ``K`` -> its configuration's name (CALIBRATED for a general motion, one of
     ``HOMOGRAPHY_MODELS``, DEGENERATE...). The threshold must follow the matches' noise: COLMAP's own 4 px calls
     good pairs of 160x90 to 320x180 culvert frames (pose within 0.4 degrees) PLANAR_OR_PANORAMIC, while below about
-    3 times the noise a pure turn passes for a general motion (measured on synthetic matches)."""
-    import pycolmap
+    3 times the noise a pure turn passes for a general motion (measured on synthetic matches). None when pycolmap
+    is not installed (the Blender extension does not bundle it)."""
+    try:
+        import pycolmap
+    except ImportError:
+        return None
 
     # COLMAP puts pixel centres at +0.5 (conventions: ours are at integers).
     camera = pycolmap.Camera(model="PINHOLE", width=int(width), height=int(height),

@@ -119,10 +119,10 @@ class ReconstructionInfo:
     """how well the matches fix the relative rotation: RMS change over resampled matches, degrees"""
     pose_rms_direction_deg: float
     """the same for the direction of travel (``pose_warning`` from ``POSE_WARNING_DEG``)"""
-    two_view_model: str
+    two_view_model: str | None
     """COLMAP's model selection on the matches (``two_view.two_view_model``, inliers within 6 times the median
     Sampson distance, at least the pose threshold): CALIBRATED for a general motion; one of
-    ``two_view.HOMOGRAPHY_MODELS`` is warned about"""
+    ``two_view.HOMOGRAPHY_MODELS`` is warned about; None when pycolmap is not installed (said in ``warnings``)"""
     prior: str
     """the shape the dense search started from: cylinder, box or plane"""
     verified_fraction: tuple[float, float] = (0.0, 0.0)
@@ -149,7 +149,10 @@ class ReconstructionInfo:
     def warnings(self) -> list[str]:
         """What may be wrong with this reconstruction, one sentence each."""
         found = [pose_warning(self.pose_rms_direction_deg)]
-        if self.two_view_model in two_view.HOMOGRAPHY_MODELS:
+        if self.two_view_model is None:
+            found.append("COLMAP's model selection could not check the matches (pycolmap is not installed): a flat "
+                         "scene or a turn without travel would go unnoticed")
+        elif self.two_view_model in two_view.HOMOGRAPHY_MODELS:
             found.append(f"a homography explains the matches about as well as a camera motion with depth "
                          f"(COLMAP's model selection: {self.two_view_model}): a flat scene, a turn without travel "
                          "or too little parallax, where the pose can land in a wrong solution; the depth may be "
