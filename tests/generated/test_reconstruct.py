@@ -138,6 +138,26 @@ def test_focal_length_estimate(tilt, dolly):
         assert abs(rec.K[0, 0] / K[0, 0] - 1) < 0.1
 
 
+def test_non_square_pixels_given_or_estimated(tilt, tmp_path):
+    """The tilt pair stretched 4/3 wide (4:3 video delivered as 16:9): its focal length estimated with
+    pixel_aspect 4/3 is the true one stretched (fx = 4/3 f, fy = f), and given the stretched intrinsics the pose
+    is as good as on the original frames."""
+    tf, frames, K, c2w = _truth_pair(tilt, 0, 15)
+    rgb = [cv2.imread(str(tilt / f["file_path"]))[..., ::-1] for f in frames]
+    wide = [np.ascontiguousarray(cv2.resize(im, (427, 180), interpolation=cv2.INTER_CUBIC)) for im in rgb]
+    grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in wide]
+    fx, basin = estimate_focal(*match_features(*grey), 427, 180, pixel_aspect=4 / 3)
+    assert abs(fx / (K[0, 0] * 427 / 320) - 1) < 0.1 and basin < FOCAL_BASIN_MAX
+    rec = reconstruct(*wide, ReconstructConfig(refine_steps=0, pixel_aspect=4 / 3))
+    assert rec.intrinsics_source == "estimated" and rec.K[0, 0] / rec.K[1, 1] == pytest.approx(4 / 3)
+    sx = 427 / 320
+    given_wide = (K[0, 0] * sx, K[1, 1], (K[0, 2] + 0.5) * sx - 0.5, K[1, 2])
+    rec = reconstruct(*wide, ReconstructConfig(intrinsics=given_wide, refine_steps=0))
+    R_true, t_true = relative_from_poses(*[c2w_gl_to_w2c_cv(m) for m in c2w])
+    R, t = relative_from_poses(*rec.w2c)
+    assert rotation_error_deg(R, R_true) < 1.0 and direction_error_deg(t, t_true) < 5.0
+
+
 def _pair_files(dolly):
     tf, frames, K, _ = _truth_pair(dolly, 0, 16)
     return [str(dolly / f["file_path"]) for f in frames], ",".join(f"{v:.6f}" for v in given(K))

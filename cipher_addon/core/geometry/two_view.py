@@ -192,8 +192,10 @@ def pose_uncertainty(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, 
 
 
 def estimate_focal(points_a: np.ndarray, points_b: np.ndarray, width: int, height: int,
-                   fov_range_deg: tuple[float, float] = (30.0, 130.0)) -> tuple[float, float]:
-    """Focal length (pixels, square pixels, principal point at the image centre) from two views' (M, 2) matches.
+                   fov_range_deg: tuple[float, float] = (30.0, 130.0), pixel_aspect: float = 1.0
+                   ) -> tuple[float, float]:
+    """Focal length fx (pixels; fy = fx / ``pixel_aspect``, principal point at the image centre) from two views'
+    (M, 2) matches.
 
     The fundamental matrix is fitted once (MAGSAC++); for each focal length f, E = K^T F K is an essential
     matrix only if its two non-zero singular values are equal, so f minimises (s1 - s2) / (s1 + s2) (Mendonca and
@@ -208,7 +210,7 @@ def estimate_focal(points_a: np.ndarray, points_b: np.ndarray, width: int, heigh
     cx, cy = width / 2 - 0.5, height / 2 - 0.5
 
     def cost(f):
-        Kf = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]])
+        Kf = np.array([[f, 0, cx], [0, f / pixel_aspect, cy], [0, 0, 1]])
         s = np.linalg.svd(Kf.T @ F @ Kf, compute_uv=False)
         return (s[0] - s[1]) / (s[0] + s[1])
 

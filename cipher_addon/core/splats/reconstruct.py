@@ -52,6 +52,9 @@ class ReconstructConfig:
     intrinsics: tuple[float, float, float, float] | None = None
     """fx, fy, cx, cy in pixels of the frames as given (pixel-centre convention); None: estimated from the
     matches (by cipher run on a dataset: the dataset's own)"""
+    pixel_aspect: float = 1.0
+    """fx / fy of the frames' pixels, used when the focal length is estimated (given intrinsics carry their own):
+    4:3 video delivered stretched to 16:9 has 4/3"""
     max_size: int = 640
     """frames whose longer side is larger are reconstructed at this longer side (the intrinsics scaled to match;
     the paper ran 256x144 and 512x288): a 1080p pair gives about 0.2 M Gaussians instead of 2 M; 0 = as given"""
@@ -90,6 +93,8 @@ class ReconstructConfig:
             raise ConfigError(f"refine_scale must be in [0.1, 1], got {self.refine_scale}")
         if self.max_features < 100:
             raise ConfigError(f"max_features must be at least 100, got {self.max_features}")
+        if not 0.25 <= self.pixel_aspect <= 4:
+            raise ConfigError(f"pixel_aspect must be in [0.25, 4], got {self.pixel_aspect}")
         if self.max_size and self.max_size < 64:
             raise ConfigError(f"max_size must be 0 (as given) or at least 64 pixels, got {self.max_size}")
 
@@ -286,7 +291,7 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
                                   "are they too dark, too far apart, or of different places?")
     if np.median(np.linalg.norm(pa - pb, axis=1)) < 0.5:
         raise ReconstructionError("the two frames are (nearly) the same picture: the camera did not move")
-    K, source, focal = _intrinsics(pa, pb, intrinsics, w, h)
+    K, source, focal = _intrinsics(pa, pb, intrinsics, w, h, cfg.pixel_aspect)
     timings["match"] = time.perf_counter() - clock
     notify(progress, "match", 1, 1)
 
@@ -336,17 +341,18 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     return Reconstruction(g, K, w2c, np.stack(depth), np.stack(conf), source, info, origins)
 
 
-def _intrinsics(pa, pb, intrinsics, w: int, h: int):
-    """Step 1 -> (K (3, 3), 'given' / 'estimated' / 'default', (focal estimate px, its basin) or (None, None))."""
+def _intrinsics(pa, pb, intrinsics, w: int, h: int, pixel_aspect: float):
+    """Step 1 -> (K (3, 3), 'given' / 'estimated' / 'default', (focal estimate px, its basin) or (None, None));
+    an estimated or default K has fy = fx / ``pixel_aspect``."""
     if intrinsics is not None:
         return make_K(*intrinsics), "given", (None, None)
-    f, basin = two_view.estimate_focal(pa, pb, w, h)
+    f, basin = two_view.estimate_focal(pa, pb, w, h, pixel_aspect=pixel_aspect)
     estimate = (f, basin)
     if basin > FOCAL_BASIN_MAX:
         f, source = w / 2 / np.tan(np.radians(DEFAULT_FOV_DEG) / 2), "default"
     else:
         source = "estimated"
-    return make_K(f, f, w / 2 - 0.5, h / 2 - 0.5), source, estimate
+    return make_K(f, f / pixel_aspect, w / 2 - 0.5, h / 2 - 0.5), source, estimate
 
 
 @dataclass
