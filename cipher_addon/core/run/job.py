@@ -24,7 +24,7 @@ import numpy as np
 
 from ..base import atomic
 from ..io.cameras import read_cameras, undistort, video_lens
-from ..base.errors import ConfigError, InputError, OutputExistsError
+from ..base.errors import ConfigError, OutputExistsError
 from ..base.optional import torch_available, torch_hint
 from ..io.frames import open_source
 from ..base.progress import Progress
@@ -101,18 +101,6 @@ class RunResult:
     report: Path
 
 
-def _frames(source, wanted: tuple[int, int]) -> list[np.ndarray]:
-    got = {}
-    for index, rgb in source.frames():
-        if index in wanted:
-            got[index] = rgb
-        if len(got) == 2:
-            break
-    if len(got) != 2:
-        raise InputError(f"{source.path}: frames {wanted} could not be read back")
-    return [got[i] for i in wanted]
-
-
 def _on_dataset_camera(dataset: Path, source, rgb: list[np.ndarray], ignore: np.ndarray | None,
                        cfg: ReconstructConfig):
     """A dataset's frames, overlay mask and reconstruction settings: a video's two frames (and the mask)
@@ -141,7 +129,8 @@ def _reconstruct_pair(pair: tuple[int, int], selection: Selection, source, datas
     """Read, save, segment and reconstruct the frames ``pair``, ignoring the overlay the selection found ->
     (rgb, their names in ``out``, the frames' semantics or None, the reconstruction, its settings, seconds); the
     frames stay in ``out/frames`` (the caller removes them when it tries another pair)."""
-    rgb, recon_cfg = _frames(source, pair), cfg.reconstruction
+    frames, recon_cfg = source.read(pair), cfg.reconstruction
+    rgb = [frames[i] for i in pair]
     ignore = selection.overlay_at(rgb[0].shape[1], rgb[0].shape[0])
     if dataset is not None:
         rgb, ignore, recon_cfg = _on_dataset_camera(dataset, source, rgb, ignore, recon_cfg)
