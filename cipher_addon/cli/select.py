@@ -5,7 +5,7 @@ import argparse
 from pathlib import Path
 
 from ..core.base import atomic
-from ..core.io.frames import open_source
+from ..core.io.frames import frame_name, open_source
 from ..core.base.progress import ProgressBar
 from ..core.selection.pairs import select_pair
 from .options import add_config_arguments, config_from_args
@@ -17,7 +17,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, help="write the selection, its settings (a settings file for --config) "
                                                   "and every candidate pair")
     parser.add_argument("--plot", type=Path, help="write a PNG of the scores over the candidate pairs")
-    parser.add_argument("--export", type=Path, help="write the two chosen frames as PNG into this folder")
+    parser.add_argument("--export", type=Path, help="write the two chosen frames as PNG into this folder, named as a "
+                                                    "dataset's images (frame_00012.png, so that cipher evaluate finds "
+                                                    "them); from a dataset, its own images/ on the pinhole camera of "
+                                                    "its transforms.json")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -42,10 +45,8 @@ def run(args: argparse.Namespace) -> int:
         from ..core.selection.plot import score_map
         atomic.write_png(args.plot, score_map(selection))
     if args.export:
-        wanted = {a: "a", b: "b"}
-        for index, rgb in source.frames():
-            if index in wanted:
-                atomic.write_png(args.export / f"frame_{wanted[index]}_{index:05d}.png", rgb)
-            if index >= b:
-                break
+        frames = open_source(args.input, prefer_images=True).read((a, b))
+        for index in (a, b):
+            atomic.write_png(args.export / frame_name(index), frames[index])
+        print(f"wrote {args.export / frame_name(a)} and {frame_name(b)}")
     return 0

@@ -194,7 +194,6 @@ def test_cli_writes_json_plot_and_frames(videos, tmp_path):
     assert any(c["rejected"] for c in data["candidates"])
     assert cv2.imread(str(tmp_path / "s.png")) is not None
     exported = sorted((tmp_path / "pair").glob("*.png"))
-    assert len(exported) == 2
-    cap = cv2.VideoCapture(str(videos["tilt"] / "video.mp4"))
-    frames = [cap.read()[1] for _ in range(b + 1)]
-    assert np.array_equal(cv2.imread(str(exported[0])), frames[a])
+    assert [p.name for p in exported] == [f"frame_{a:05d}.png", f"frame_{b:05d}.png"]
+    dataset_image = videos["tilt"] / "images" / exported[0].name        # its own frame, not the distorted video's
+    assert np.array_equal(cv2.imread(str(exported[0])), cv2.imread(str(dataset_image)))
