@@ -143,9 +143,11 @@ def _from_file(data: np.ndarray, path) -> Gaussians:
 # ---------------------------------------------------------------------------------------------------------------
 
 
-def write_gaussians(path: str | os.PathLike, g: Gaussians) -> None:
+def write_gaussians(path: str | os.PathLike, g: Gaussians, file_values: dict | None = None) -> None:
     """Write ``g`` as a standard 3DGS PLY (see the module docstring), atomically: on any failure the target is
-    left as it was. The inverse of ``read_gaussians``."""
+    left as it was. The inverse of ``read_gaussians``. ``file_values`` ({property name: (N,) float32}) are written
+    as given instead of the values ``g`` gives those properties: a file's own ``opacity``, ``scale_i`` ... kept
+    elsewhere, so that writing them back is bit for bit."""
     g.validate()
     if np.any(g.scales < 0):
         raise ValueError("gaussians.scales must be >= 0 (standard deviations)")
@@ -158,7 +160,12 @@ def write_gaussians(path: str | os.PathLike, g: Gaussians) -> None:
             raise ValueError(f"gaussians.extra name {name!r} clashes with a standard 3DGS property")
     if 0 < sum(name in g.extra for name in NORMALS) < 3:
         raise ValueError("gaussians.extra holds some of nx ny nz: give all three normals or none")
-    ply.write_vertices(path, _to_file(g))
+    columns, file_values = _to_file(g), file_values or {}
+    unknown = sorted(set(file_values) - {name for name, _ in columns})
+    if unknown:
+        raise ValueError(f"file_values names properties these Gaussians do not have: {' '.join(unknown)}")
+    ply.write_vertices(path, [(name, np.asarray(file_values[name], np.float32) if name in file_values else v)
+                              for name, v in columns])
 
 
 def read_gaussians(path: str | os.PathLike) -> Gaussians:
