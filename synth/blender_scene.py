@@ -6,7 +6,11 @@ Two scenes share one collection and one camera:
 - the *truth* scene renders ground truth with Workbench, anti-aliasing off (one sample at each pixel centre):
   z-depth from the Z pass, and label and instance id from a per-face colour attribute shown in flat light
   (red = label / 255, green and blue = instance id, low and high byte). Both engines thus get the same truth.
-Frames are written as multilayer EXR by Blender and read back with the OpenImageIO inside the bpy wheel.
+Each pass is written as a single-layer float OpenEXR (the truth scene's compositor writes one file a pass) and
+read back with OpenCV, so no OpenImageIO Python module is needed: the bpy 4.2 wheel and Linux distributions'
+Blender builds have none. What else the build may lack (Cycles, a denoiser, blue-noise sampling) is probed by
+``setup_appearance``: a missing denoiser or sampling pattern falls back and says so, a missing mode is a
+``BlenderBuildError``.
 """
 from __future__ import annotations
 
@@ -19,12 +23,24 @@ import bpy
 import numpy as np
 
 from .config import SceneConfig
+from ..cipher_addon.core.base.errors import CipherError
 from ..cipher_addon.core.base.labels import LABEL_ID
 from .geometry import Culvert, quads_from_pairs
 from .lighting import lamps, world_light
 
 COLLECTION = "CIPHER Culvert"
 LABEL_ATTR = "cipher_label"
+DENOISERS = ("OPENIMAGEDENOISE", "OPTIX")
+"""Cycles' denoisers in the order they are tried: the first this build offers is used (Linux distributions'
+Blender builds may have no OpenImageDenoise; OptiX needs an NVIDIA GPU)."""
+TRUTH_PASSES = ("Combined", "Depth")
+"""The truth scene's passes, each written to its own EXR file: the colour code with alpha, and z-depth."""
+
+os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")  # OpenCV reads EXR files only when this asks it to
+
+
+class BlenderBuildError(CipherError):
+    """This Blender build lacks what the asked mode needs; the message names it and what to use instead."""
 
 
 @dataclass
@@ -294,58 +310,19 @@ class CulvertScene:
         self.collection = bpy.data.collections.new(COLLECTION)
         self.scene.collection.children.link(self.collection)
         self.camera = build_culvert(config, culvert, self.scene, self.collection)
-        self._setup_appearance()
+        self._common(self.scene)
+        self.rendering = setup_appearance(self.scene, config)
+        for note in self.rendering["notes"]:
+            print(f"cipher synth: {note}", file=sys.stderr)
         self.truth = self._setup_truth()
-        _ensure_oiio()
 
     def _common(self, scene):
         r = scene.render
         r.resolution_x, r.resolution_y, r.resolution_percentage = self.width, self.height, 100
         r.dither_intensity = 0.0
         scene.view_settings.view_transform = "Standard"
-        img = r.image_settings
-        if hasattr(img, "media_type"):
-            img.media_type = "MULTI_LAYER_IMAGE"
-        img.file_format, img.color_depth, img.exr_codec = "OPEN_EXR_MULTILAYER", "32", "ZIP"
         if self.config.render.threads:
             r.threads_mode, r.threads = "FIXED", self.config.render.threads
-
-    def _setup_appearance(self):
-        sc, rc = self.scene, self.config.render
-        self._common(sc)
-        if rc.engine == "workbench":
-            sc.render.engine = "BLENDER_WORKBENCH"
-            sh = sc.display.shading
-            sh.light, sh.color_type = "STUDIO", "MATERIAL"
-            sc.display.render_aa = "FXAA"
-            return
-        sc.render.engine = "CYCLES"
-        cy = sc.cycles
-        cy.device = "CPU"
-        cy.samples = rc.samples
-        cy.use_adaptive_sampling = rc.adaptive_threshold > 0
-        cy.adaptive_threshold = max(rc.adaptive_threshold, 1e-4)
-        cy.use_denoising = rc.denoise
-        if rc.denoise:
-            cy.denoiser = "OPENIMAGEDENOISE"
-            cy.denoising_input_passes = "RGB_ALBEDO_NORMAL"
-            # At a few samples the albedo and normal passes are noisy too (texture, bump): denoising them
-            # first ("accurate") keeps the wall texture; the "balanced" networks keep that affordable.
-            cy.denoising_prefilter = "ACCURATE"
-            cy.denoising_quality = "BALANCED"
-        cy.max_bounces = rc.max_bounces
-        cy.diffuse_bounces = cy.glossy_bounces = min(rc.max_bounces, 2)
-        cy.transmission_bounces = cy.volume_bounces = 0
-        cy.transparent_max_bounces = 2
-        cy.caustics_reflective = cy.caustics_refractive = False
-        cy.use_light_tree = False  # one or a few lights: the tree only costs time
-        try:  # at a few samples per pixel blue noise leaves less error after denoising than Sobol
-            cy.sampling_pattern = "BLUE_NOISE"
-        except TypeError:  # a Blender without it keeps its own pattern
-            pass
-        sc.render.use_persistent_data = True  # meshes, shaders and their sync are kept between frames
-        # Linear RGB needs no 32-bit float on its way to an 8-bit image (the truth scene keeps 32-bit depth).
-        sc.render.image_settings.color_depth = "16"
 
     def _setup_truth(self):
         truth = bpy.data.scenes.new("CIPHER truth")
@@ -361,6 +338,7 @@ class CulvertScene:
             setattr(sh, flag, False)
         truth.display.render_aa = "OFF"
         truth.view_layers[0].use_pass_z = True
+        _write_passes(truth, self.workdir / "truth")
         return truth
 
     # ------------------------------------------------------------------------------------------ rendering
@@ -373,18 +351,28 @@ class CulvertScene:
         self.pose = np.array(self.camera.matrix_world, dtype=float)
         return self.pose
 
-    def _render(self, scene, path: Path) -> dict:
-        scene.render.filepath = str(path)
+    def render_truth(self) -> dict[str, np.ndarray]:
+        """Render the truth scene at the current pose -> {pass: (H, W, 4) float32 RGBA} for ``TRUTH_PASSES``
+        (Depth in its red channel), as Blender computed them."""
+        folder = self.workdir / "truth"
+        for stale in folder.glob("*.exr"):
+            stale.unlink()
         with _quiet():
-            bpy.ops.render.render(write_still=True, scene=scene.name)
-        layers = read_exr_layers(path)
-        path.unlink()
-        return layers
+            bpy.ops.render.render(write_still=False, scene=self.truth.name)
+        passes = {}
+        for name in TRUTH_PASSES:
+            written = sorted(folder.glob(f"{name}*.exr"))
+            if len(written) != 1:
+                raise BlenderBuildError(f"Blender's compositor wrote {len(written)} files for the truth pass "
+                                        f"{name} into {folder}, not one")
+            passes[name] = read_exr(written[0])
+            written[0].unlink()
+        return passes
 
     def render_frame(self, index: int) -> FrameRender:
         """Render the truth and, with Cycles, the picture at the current camera pose (in the fast mode
         ``rgb`` is None: the picture is shaded from the truth by ``lighting.shade``, which needs no Blender)."""
-        truth = self._render(self.truth, self.workdir / f"truth_{index:05d}.exr")
+        truth = self.render_truth()
         code, alpha = truth["Combined"][..., :3], truth["Combined"][..., 3]
         valid = alpha > 0.5
         ids = np.rint(code * 255).astype(np.int64)
@@ -393,43 +381,140 @@ class CulvertScene:
         depth = np.where(valid, truth["Depth"][..., 0], 0.0).astype(np.float32)
         rgb = None
         if self.config.render.engine != "workbench":
-            rgb = self._render(self.scene, self.workdir / f"rgb_{index:05d}.exr")["Combined"][..., :3]
-            rgb = rgb.astype(np.float32)
+            path = self.workdir / f"rgb_{index:05d}.exr"
+            self.scene.render.filepath = str(path)
+            with _quiet():
+                bpy.ops.render.render(write_still=True, scene=self.scene.name)
+            rgb = read_exr(path)[..., :3]
+            path.unlink()
         return FrameRender(rgb, depth, labels, instances)
 
 
-# ------------------------------------------------------------------------------------------------ EXR I/O
-def _ensure_oiio():
-    site = os.path.join(bpy.utils.resource_path("LOCAL"), "python", "lib",
-                        f"python{sys.version_info.major}.{sys.version_info.minor}", "site-packages")
-    if os.path.isdir(site) and site not in sys.path:
-        sys.path.append(site)
+# ---------------------------------------------------------------------------------- build features, EXR I/O
+def setup_appearance(scene: bpy.types.Scene, config: SceneConfig) -> dict:
+    """Set ``scene`` up to render the picture of ``config`` with what this Blender build offers -> the choices,
+    as scene.json's ``rendering`` record: ``engine``, and for Cycles ``denoiser`` (None: off, or none offered)
+    and ``sampling_pattern``; ``notes``: what fell back, in words. A build without Cycles (for the Cycles mode)
+    or without OpenEXR (for both) is a ``BlenderBuildError``."""
+    rc, notes = config.render, []
+    _exr_format(scene.render.image_settings, "32")
+    if rc.engine == "workbench":
+        scene.render.engine = "BLENDER_WORKBENCH"
+        sh = scene.display.shading
+        sh.light, sh.color_type = "STUDIO", "MATERIAL"
+        scene.display.render_aa = "FXAA"
+        return {"engine": rc.engine, "notes": notes}
+    if _first_offered(scene.render, "engine", ("CYCLES",)) is None:
+        raise BlenderBuildError("this Blender build has no Cycles: render with --engine workbench (the fast "
+                                "mode)")
+    cy = scene.cycles
+    cy.device = "CPU"
+    cy.samples = rc.samples
+    cy.use_adaptive_sampling = rc.adaptive_threshold > 0
+    cy.adaptive_threshold = max(rc.adaptive_threshold, 1e-4)
+    denoiser = _first_offered(cy, "denoiser", DENOISERS) if rc.denoise else None
+    if rc.denoise and denoiser != DENOISERS[0]:
+        notes.append(f"this Blender build has no OpenImageDenoise: denoising with "
+                     f"{'OptiX' if denoiser else 'none (the picture stays noisy: raise --samples)'}")
+    cy.use_denoising = denoiser is not None
+    if denoiser is not None:
+        cy.denoising_input_passes = "RGB_ALBEDO_NORMAL"
+        # At a few samples the albedo and normal passes are noisy too (texture, bump): denoising them first
+        # ("accurate") keeps the wall texture; the "balanced" networks keep that affordable (OpenImageDenoise).
+        cy.denoising_prefilter = "ACCURATE"
+        cy.denoising_quality = "BALANCED"
+    cy.max_bounces = rc.max_bounces
+    cy.diffuse_bounces = cy.glossy_bounces = min(rc.max_bounces, 2)
+    cy.transmission_bounces = cy.volume_bounces = 0
+    cy.transparent_max_bounces = 2
+    cy.caustics_reflective = cy.caustics_refractive = False
+    cy.use_light_tree = False  # one or a few lights: the tree only costs time
+    # At a few samples per pixel blue noise leaves less error after denoising than Sobol (Blender 4.3+).
+    if _first_offered(cy, "sampling_pattern", ("BLUE_NOISE",)) is None:
+        notes.append(f"this Blender ({bpy.app.version_string}) has no blue-noise sampling: Cycles samples with "
+                     f"its own pattern, {cy.sampling_pattern}")
+    scene.render.use_persistent_data = True  # meshes, shaders and their sync are kept between frames
+    # Linear RGB needs no 32-bit float on its way to an 8-bit image (the truth scene keeps 32-bit depth).
+    scene.render.image_settings.color_depth = "16"
+    return {"engine": rc.engine, "denoiser": denoiser, "sampling_pattern": cy.sampling_pattern, "notes": notes}
 
 
-def read_exr_layers(path: Path) -> dict[str, np.ndarray]:
-    """Multilayer EXR (one part per layer as Blender 5 writes, or one part as 4.x) -> {pass: (H, W, C)}.
-    Pass names are the part before the channel letter: ``ViewLayer.Depth.Z`` -> ``Depth``."""
-    import OpenImageIO as oiio
-
-    inp = oiio.ImageInput.open(str(path))
-    if inp is None:
-        raise OSError(f"cannot read the render {path}: {oiio.geterror()}")
-    channels: dict[str, list] = {}
+def rendering_record(config: SceneConfig) -> dict:
+    """What this Blender build renders ``config`` with (``setup_appearance``'s record), probed on a scratch
+    scene; raises ``BlenderBuildError`` before anything is rendered when it lacks what the mode needs."""
+    probe = bpy.data.scenes.new("CIPHER probe")
     try:
-        part = 0
-        while inp.seek_subimage(part, 0):
-            names = inp.spec().channelnames
-            pixels = inp.read_image(format="float")
-            for k, name in enumerate(names):
-                pieces = name.split(".")
-                channels.setdefault(pieces[-2] if len(pieces) > 1 else pieces[0], []).append(
-                    (pieces[-1], pixels[..., k]))
-            part += 1
+        return setup_appearance(probe, config)
     finally:
-        inp.close()
-    order = {c: k for k, c in enumerate("RGBAXYZV")}
-    return {name: np.stack([a for _, a in sorted(chs, key=lambda c: order.get(c[0], 9))], -1)
-            for name, chs in channels.items()}
+        bpy.data.scenes.remove(probe)
+
+
+def _first_offered(settings, name: str, values) -> str | None:
+    """Set the enum property ``name`` of ``settings`` to the first of ``values`` this build offers -> that value,
+    or None (left as it was) when it offers none of them."""
+    for value in values:
+        try:
+            setattr(settings, name, value)
+            return value
+        except TypeError:  # "enum ... not found": this build lacks it
+            continue
+    return None
+
+
+def _exr_format(settings, depth: str) -> None:
+    """Single-layer OpenEXR, ``depth`` "16" (half) or "32" (float) bits, ZIP, into image format ``settings``."""
+    if hasattr(settings, "media_type"):  # Blender 5
+        settings.media_type = "IMAGE"
+    if _first_offered(settings, "file_format", ("OPEN_EXR",)) is None:
+        raise BlenderBuildError("this Blender build cannot write OpenEXR files, which the generator's renders "
+                                "pass through")
+    settings.color_depth, settings.exr_codec = depth, "ZIP"
+
+
+def _write_passes(scene: bpy.types.Scene, folder: Path) -> None:
+    """Make ``scene``'s compositor write ``TRUTH_PASSES`` of its render as 32-bit float RGBA EXRs into
+    ``folder``, one file a pass named after it. Depth goes through a Combine Color node into red: a value
+    socket written directly is one channel named "V" on Blender 4.2, which OpenCV does not read."""
+    if hasattr(scene, "compositing_node_group"):  # Blender 5: the compositor's tree is a node group
+        tree = bpy.data.node_groups.new("CIPHER truth passes", "CompositorNodeTree")
+        scene.compositing_node_group = tree
+    else:
+        scene.use_nodes = True
+        tree = scene.node_tree
+        tree.nodes.clear()
+    layers = tree.nodes.new("CompositorNodeRLayers")
+    layers.scene = scene
+    out = tree.nodes.new("CompositorNodeOutputFile")
+    _exr_format(out.format, "32")
+    if hasattr(out, "file_output_items"):  # Blender 5
+        out.directory, out.file_name = str(folder), ""
+        for name in TRUTH_PASSES:
+            out.file_output_items.new("RGBA", name)
+    else:
+        out.base_path = str(folder)
+        out.file_slots.clear()
+        for name in TRUTH_PASSES:
+            out.file_slots.new(name)
+    tree.links.new(layers.outputs["Image"], out.inputs["Combined"])
+    to_red = tree.nodes.new("CompositorNodeCombineColor")
+    tree.links.new(layers.outputs["Depth"], to_red.inputs["Red"])
+    tree.links.new(to_red.outputs[0], out.inputs["Depth"])
+
+
+def read_exr(path: Path) -> np.ndarray:
+    """A single-layer OpenEXR file -> (H, W, C) float32, channels in RGB(A) order, values as stored (half
+    floats widened exactly)."""
+    import cv2
+
+    if not path.is_file():
+        raise BlenderBuildError(f"Blender wrote no render at {path}")
+    pixels = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if pixels is None:
+        raise BlenderBuildError(f"OpenCV {cv2.__version__} cannot read the render {path}: it needs an OpenCV "
+                                f"with OpenEXR (opencv-python-headless has it) and OPENCV_IO_ENABLE_OPENEXR "
+                                f"unset or 1")
+    order = [2, 1, 0, 3][:pixels.shape[2]] if pixels.ndim == 3 else [0]
+    return np.atleast_3d(pixels)[..., order].astype(np.float32)
 
 
 class _quiet:
