@@ -21,7 +21,14 @@ Output folder ``out``:
   ``runs/scene_XXXX/colmap-<preset>/``: ``colmap_peer.run_colmap``'s folder and its ``result.json``;
 - ``table.md`` (Table 2's layout plus the extra columns, the definitions, the claim, per-scene results, timings),
   ``table.csv`` (one row per strategy and COLMAP preset, column ``strategy``), ``plot.png`` (bars per metric) and
-  ``summary.json`` (all of it as data). These are rewritten from the result files on every run.
+  ``summary.json`` (all of it as data, with 95 % bootstrap intervals over scenes). These are rewritten from the
+  result files on every run.
+
+Spread over machines: ``run_ablation(..., shard=Shard(i, n))`` (``--shard i/n`` or ``auto``) runs only the
+scenes k with k % n == i into its own folder, whose ``ablation.json`` records the share and whose tables say
+they cover a share; ``merge_ablation(out, folders)`` (``--merge``) checks that the folders are the n shares of
+one ablation, every run finished, and writes the whole table into ``out`` from their ``result.json`` files
+(nothing is run or copied).
 
 Success, failures and the claim are defined once: ``definitions.SUCCESS_DEFINITION``,
 ``definitions.FAILURE_COUNTING``, ``colmap_peer.SUCCESS_DEFINITION`` and ``paper_claim.check_claim``. Nothing

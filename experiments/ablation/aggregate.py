@@ -1,5 +1,5 @@
 """The ablation's runs summed up: a row per strategy and COLMAP preset (counts, success rate, metric means in
-three views), and why LPIPS is missing where it is."""
+three views, bootstrap confidence intervals), and why LPIPS is missing where it is."""
 from __future__ import annotations
 
 import math
@@ -14,6 +14,27 @@ def mean(values) -> float | None:
     """The mean of the finite values that are not None; None when there are none."""
     vals = [float(v) for v in values if v is not None and math.isfinite(v)]
     return float(np.mean(vals)) if vals else None
+
+
+BOOTSTRAP_RESAMPLES = 2000
+CONFIDENCE = 0.95
+BOOTSTRAP_DEFINITION = (
+    f"Confidence intervals: {CONFIDENCE:.0%} percentile bootstrap over scenes ({BOOTSTRAP_RESAMPLES} resamples of "
+    "the scenes with replacement, seed 0): the success rate's over all of the row's scenes, the mean PSNR's "
+    "over its successful runs (resamples without one left out).")
+
+
+def bootstrap_ci(scene_values: list[float | None], statistic=np.mean) -> tuple[float, float] | None:
+    """The ``CONFIDENCE`` percentile bootstrap interval (low, high) of ``statistic`` over the finite values of
+    ``scene_values`` (one per scene, None where a scene has none), resampling the scenes; None without values."""
+    values = np.array([np.nan if v is None else float(v) for v in scene_values], dtype=float)
+    if not np.isfinite(values).any():
+        return None
+    picks = np.random.default_rng(0).integers(0, len(values), size=(BOOTSTRAP_RESAMPLES, len(values)))
+    stats = [statistic(row[np.isfinite(row)]) for row in values[picks] if np.isfinite(row).any()]
+    tail = (1 - CONFIDENCE) / 2 * 100
+    low, high = np.percentile(stats, [tail, 100 - tail])
+    return float(low), float(high)
 
 
 def aggregate(records: list[dict], scenes: list[dict]) -> tuple[list[dict], list[str]]:
@@ -38,6 +59,9 @@ def aggregate(records: list[dict], scenes: list[dict]) -> tuple[list[dict], list
                 row[key + suffix] = mean((r.get("metrics") or {}).get(key) for r in chosen)
             row["n" + suffix] = len(chosen)
         row["registered_fraction"] = row["ate_fraction"] = None
+        row["success_rate_ci"] = bootstrap_ci([1.0 if r.get("success") else 0.0 for r in runs])
+        row["psnr_ci"] = bootstrap_ci([(r.get("metrics") or {}).get("psnr") if r.get("success") else None
+                                       for r in runs])
         rows.append(row)
     for strategy in sorted(s for s in by if s.startswith("colmap-")):
         runs = by[strategy]
@@ -55,6 +79,8 @@ def aggregate(records: list[dict], scenes: list[dict]) -> tuple[list[dict], list
         row["registered_fraction"] = mean(r["colmap"]["registered_fraction"] for r in runs)
         row["colmap_time_s"] = mean(r["colmap"]["time_s"] for r in runs)
         row["n_common"] = None
+        row["success_rate_ci"] = bootstrap_ci([1.0 if r.get("success") else 0.0 for r in runs])
+        row["psnr_ci"] = None
         rows.append(row)
     return rows, common
 

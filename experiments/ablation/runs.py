@@ -1,5 +1,6 @@
 """Running the ablation (``run_ablation``): claim the output folder, generate the scenes, run every strategy and
-COLMAP once (a run with a ``result.json`` is reused), then write the tables (the package docstring)."""
+COLMAP once (a run with a ``result.json`` is reused), then write the tables; one share of the scenes per machine
+(``shard``) and the shares' folders joined into one table (``merge_ablation``) (the package docstring)."""
 from __future__ import annotations
 
 import json
@@ -8,11 +9,12 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from ..colmap_peer import SUCCESS_DEFINITION as COLMAP_SUCCESS_DEFINITION
-from ..colmap_peer import run_colmap
+from ..colmap_peer import ColmapConfig, run_colmap
 from ...cipher_addon.core.base import atomic
 from ...cipher_addon.core.base.claim import claim_folder, read_json
-from ...cipher_addon.core.base.errors import Cancelled, CipherError
+from ...cipher_addon.core.base.errors import Cancelled, CipherError, InputError
 from ...cipher_addon.core.base.progress import Progress, notify
+from ...cipher_addon.core.base.shard import Shard
 from ...cipher_addon.core.selection.pairs import SelectionConfig
 from ...cipher_addon.core.splats.reconstruct import ReconstructConfig
 from .aggregate import aggregate, lpips_note, mean
@@ -46,24 +48,92 @@ class AblationResult:
     timings: dict
     lpips_note: str | None = None
     """why LPIPS is missing (None when measured)"""
+    shard: Shard = Shard()
+    """the share of the scenes this folder holds (0/1: all of them)"""
 
 
-def run_ablation(out: str | Path, config: AblationConfig | None = None,
-                 progress: Progress | None = None) -> AblationResult:
-    """Run (or resume) the ablation of ``config`` into ``out`` and write its tables (the package docstring)."""
+def run_ablation(out: str | Path, config: AblationConfig | None = None, progress: Progress | None = None,
+                 shard: Shard = Shard()) -> AblationResult:
+    """Run (or resume) the ablation of ``config`` into ``out`` and write its tables (the package docstring);
+    ``shard``: only the scenes k in it (``merge_ablation`` joins the shares' folders)."""
     started = time.perf_counter()
     cfg = (config or AblationConfig()).resolved()
     scenes = scene_list(cfg)
-    _check_scenes(cfg, scenes)
+    mine = [s for s in scenes if s["index"] in shard]
+    _check_scenes(cfg, mine)
     out = Path(out)
-    claim_folder(out, MARKER, _fingerprint(cfg, scenes), what="an ablation",
+    claim_folder(out, MARKER, _fingerprint(cfg, scenes, shard), what="an ablation",
                  remedy="choose a new or empty --out folder (or delete this one) to run these settings")
-    runs = _Runs(out, cfg, scenes, progress)
-    records = runs.records()
-    for r in records:  # the definition lives here: judge again, whatever an older result.json said
+    runs = _Runs(out, cfg, mine, progress)
+    records = _judged(runs.records())
+    return _write_results(out, cfg, mine, records, {s["id"]: out for s in mine}, runs.ran, runs.reused, started,
+                          shard)
+
+
+def merge_ablation(out: str | Path, shards: list[str | Path]) -> AblationResult:
+    """Join the folders of an ablation's shares (``run_ablation(..., shard=I/N)`` for every I of one N, all run
+    to the end) into one table in ``out``; refused (``InputError``, naming the folder) when a folder is not a
+    share of the same ablation, a share is missing or twice, or a run in one is not finished."""
+    started = time.perf_counter()
+    if not shards:
+        raise InputError("--merge needs the folders of the ablation's shares")
+    prints = []
+    for folder in map(Path, shards):
+        fingerprint = read_json(folder / MARKER)
+        if not isinstance(fingerprint, dict) or "config" not in fingerprint:
+            raise InputError(f"{folder} is not an ablation's folder (no readable {MARKER})")
+        prints.append((folder, fingerprint))
+    first_folder, first = prints[0]
+    for folder, fingerprint in prints[1:]:
+        if {k: v for k, v in fingerprint.items() if k != "shard"} != {k: v for k, v in first.items() if k != "shard"}:
+            raise InputError(f"{folder} and {first_folder} are shares of ablations with different settings")
+    count = Shard(*map(int, first.get("shard", "0/1").split("/"))).count
+    held = {}
+    for folder, fingerprint in prints:
+        shard = Shard(*map(int, fingerprint.get("shard", "0/1").split("/")))
+        if shard.count != count:
+            raise InputError(f"{folder} holds share {shard} and {first_folder} one of {count}: not one split")
+        if shard.index in held:
+            raise InputError(f"{folder} and {held[shard.index]} both hold share {shard}")
+        held[shard.index] = folder
+    missing = [f"{i}/{count}" for i in range(count) if i not in held]
+    if missing:
+        raise InputError(f"--merge lacks the share(s) {', '.join(missing)} of {count}")
+    cfg = AblationConfig(**{**first["config"], "colmap_presets": tuple(first["config"]["colmap_presets"]),
+                            "colmap_config": ColmapConfig(**first["config"]["colmap_config"])})
+    scenes = first["scenes"]
+    where = {s["id"]: held[s["index"] % count] for s in scenes}
+    records = []
+    for scene, strategy, _ in _plan(cfg, scenes):
+        path = where[scene["id"]] / "runs" / scene["id"] / strategy / "result.json"
+        record = read_json(path)
+        if record is None:
+            raise InputError(f"{where[scene['id']]}: the {strategy} run on {scene['id']} is not finished "
+                             f"(no {path.relative_to(where[scene['id']])}); run that share to its end first")
+        records.append(record)
+    out = Path(out)
+    claim_folder(out, MARKER, {**first, "shard": None, "merged": count}, what="an ablation",
+                 remedy="choose a new or empty --out folder for the merged table")
+    return _write_results(out, cfg, scenes, _judged(records), where, 0, len(records), started)
+
+
+def _judged(records: list[dict]) -> list[dict]:
+    """The records, two-view runs judged again: the definition lives here, whatever an older result.json said."""
+    for r in records:
         if r["kind"] == "two-view":
             r["success"], r["why_not"] = judge(r)
-    return _write_results(out, cfg, scenes, records, runs, started)
+    return records
+
+
+def _plan(cfg: AblationConfig, scenes: list[dict]):
+    """(scene, run name, camera preset) of every run, in order: the strategies on each scene, then COLMAP on the
+    first ``colmap_scenes`` scenes of the list at each of its presets."""
+    for scene in scenes:
+        for strategy in STRATEGIES:
+            yield scene, strategy, cfg.degrade
+    for scene in (s for s in scenes if cfg.colmap and s["index"] < cfg.colmap_scenes):
+        for preset in cfg.colmap_presets:
+            yield scene, f"colmap-{preset}", preset
 
 
 def _check_scenes(cfg: AblationConfig, scenes: list[dict]) -> None:
@@ -75,9 +145,12 @@ def _check_scenes(cfg: AblationConfig, scenes: list[dict]) -> None:
             resolve(scene_config(cfg, scene, preset))
 
 
-def _fingerprint(cfg: AblationConfig, scenes: list[dict]) -> dict:
+def _fingerprint(cfg: AblationConfig, scenes: list[dict], shard: Shard) -> dict:
+    """What decides the folder's results: the format, the settings, the whole scene list and the share of it (a
+    whole ablation's folder records no share)."""
+    share = {} if shard == Shard() else {"shard": str(shard)}
     return json.loads(json.dumps(atomic.plain({"format_version": FORMAT_VERSION, "config": asdict(cfg),
-                                               "scenes": scenes})))
+                                               "scenes": scenes, **share})))
 
 
 class _Runs:
@@ -85,28 +158,25 @@ class _Runs:
 
     def __init__(self, out: Path, cfg: AblationConfig, scenes: list[dict], progress: Progress | None):
         self.out, self.cfg, self.scenes, self.progress = out, cfg, scenes, progress
-        self.colmap_scenes = scenes[:cfg.colmap_scenes] if cfg.colmap else []
-        self.total = len(scenes) * (1 + len(STRATEGIES)) + len(self.colmap_scenes) * len(cfg.colmap_presets) * 2
+        self.plan = list(_plan(cfg, scenes))
+        self.total = len(self.plan) + len({(s["id"], preset) for s, _, preset in self.plan})
         self.done = self.ran = self.reused = 0
 
     def records(self) -> list[dict]:
-        """Every run's ``result.json``: the strategies on each scene, then COLMAP on its scenes and presets."""
+        """Every run's ``result.json`` in ``_plan``'s order, each scene generated at a preset before its first run."""
         cfg, out = self.cfg, self.out
         notify(self.progress, "ablation", 0, self.total)
-        records = []
-        for scene in self.scenes:
-            dataset = self.dataset(scene, cfg.degrade)
-            for strategy in STRATEGIES:
-                folder = out / "runs" / scene["id"] / strategy
-                records.append(self.task(folder, lambda: _two_view_run(dataset, folder, scene, strategy, cfg,
-                                                                       self.inner), dataset, scene, strategy))
-        for scene in self.colmap_scenes:
-            for preset in cfg.colmap_presets:
-                dataset = self.dataset(scene, preset)
-                folder = out / "runs" / scene["id"] / f"colmap-{preset}"
-                records.append(self.task(folder, lambda: _colmap_run(dataset, folder, scene, preset, cfg,
-                                                                     self.inner), dataset, scene,
-                                         f"colmap-{preset}"))
+        records, datasets = [], {}
+        for scene, strategy, preset in self.plan:
+            if (scene["id"], preset) not in datasets:
+                datasets[scene["id"], preset] = self.dataset(scene, preset)
+            dataset = datasets[scene["id"], preset]
+            folder = out / "runs" / scene["id"] / strategy
+            if strategy.startswith("colmap-"):
+                make = lambda: _colmap_run(dataset, folder, scene, preset, cfg, self.inner)  # noqa: E731
+            else:
+                make = lambda: _two_view_run(dataset, folder, scene, strategy, cfg, self.inner)  # noqa: E731
+            records.append(self.task(folder, make, dataset, scene, strategy))
         return records
 
     def inner(self, stage, done, count):
@@ -210,34 +280,35 @@ def _colmap_run(dataset: Path, folder: Path, scene: dict, preset: str, cfg: Abla
             "success": r.success, "time_s": time.perf_counter() - clock, "colmap_time_s": r.time_s}
 
 
-def _write_results(out: Path, cfg: AblationConfig, scenes: list[dict], records: list[dict], runs: _Runs,
-                   started: float) -> AblationResult:
+def _write_results(out: Path, cfg: AblationConfig, scenes: list[dict], records: list[dict], where: dict[str, Path],
+                   ran: int, reused: int, started: float, shard: Shard = Shard()) -> AblationResult:
     """Aggregate the records, test the claim, write ``table.md``, ``table.csv``, ``plot.png`` and
-    ``summary.json``."""
+    ``summary.json`` into ``out``; ``where``: each scene's ablation folder (its generation times)."""
     rows, common = aggregate(records, scenes)
     claim = check_claim(rows, len(scenes), common)
-    timings = _timings(records, out, scenes, time.perf_counter() - started)
+    timings = _timings(records, where, scenes, time.perf_counter() - started)
     note = lpips_note(records)
-    md = table_markdown(rows, claim, records, scenes, cfg, common, timings, note)
+    md = table_markdown(rows, claim, records, scenes, cfg, common, timings, note, shard)
     paths = (atomic.write_bytes(out / "table.md", md.encode()),
              atomic.write_bytes(out / "table.csv", table_csv(rows).encode()),
              atomic.write_png(out / "plot.png", plot(rows)))
     atomic.write_json(out / "summary.json", {
         "config": asdict(cfg), "scenes": scenes, "success_definition": SUCCESS_DEFINITION,
         "colmap_success_definition": COLMAP_SUCCESS_DEFINITION, "failure_counting": FAILURE_COUNTING,
-        "rows": rows, "common_scenes": common, "claim": claim, "timings": timings, "lpips": note})
-    return AblationResult(out, cfg, scenes, rows, claim, records, *paths, ran=runs.ran, reused=runs.reused,
-                          time_s=time.perf_counter() - started, timings=timings, lpips_note=note)
+        "rows": rows, "common_scenes": common, "claim": claim, "timings": timings, "lpips": note,
+        "shard": str(shard)})
+    return AblationResult(out, cfg, scenes, rows, claim, records, *paths, ran=ran, reused=reused,
+                          time_s=time.perf_counter() - started, timings=timings, lpips_note=note, shard=shard)
 
 
-def _timings(records: list[dict], out: Path, scenes: list[dict], wall: float) -> dict:
+def _timings(records: list[dict], where: dict[str, Path], scenes: list[dict], wall: float) -> dict:
     """Seconds: this call, the scenes' generation (as recorded when they were made), the runs per strategy."""
     per = {}
     for r in records:
         per.setdefault(r["strategy"], []).append(r.get("time_s") or 0.0)
     gen = []
     for scene in scenes:
-        for f in sorted((out / "runs" / scene["id"]).glob("generate-*.json")):
+        for f in sorted((where[scene["id"]] / "runs" / scene["id"]).glob("generate-*.json")):
             rec = read_json(f)
             if rec:
                 gen.append(rec["time_s"])

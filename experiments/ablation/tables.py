@@ -6,6 +6,8 @@ import csv
 import io
 
 from ..colmap_peer import SUCCESS_DEFINITION as COLMAP_SUCCESS_DEFINITION
+from ...cipher_addon.core.base.shard import Shard
+from .aggregate import BOOTSTRAP_DEFINITION
 from .config import SHAPES, TRAJECTORIES, AblationConfig
 from .definitions import FAILURE_COUNTING, METRICS, SUCCESS_DEFINITION
 
@@ -50,12 +52,13 @@ def main_table(rows: list[dict], lpips_note: str | None) -> str:
     """The Table 2 layout with the extra columns, over each strategy's successful runs, and its footnotes."""
     out = io.StringIO()
     w = out.write
-    w("| Selection Strategy | PSNR ↑ | SSIM ↑ | LPIPS ↓ | Success ↑ | Depth AbsRel ↓ | Rot. err (deg) ↓ | "
-      "Transl. err (deg) ↓ | Registered | ATE / path ↓ | Time / run (s) |\n"
-      "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
+    w("| Selection Strategy | PSNR ↑ | PSNR 95% CI | SSIM ↑ | LPIPS ↓ | Success ↑ | Success 95% CI | "
+      "Depth AbsRel ↓ | Rot. err (deg) ↓ | Transl. err (deg) ↓ | Registered | ATE / path ↓ | Time / run (s) |\n"
+      "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
     for r, c in zip(rows, _metric_cells(rows, "", lpips_note)):
         success = f"{r['successful']}/{r['scenes']} ({fmt(r['success_rate'], '.2f')})"
-        w(f"| {r['label']} | {c[0]} | {c[1]} | {c[2]} | {success} | {c[3]} | {c[4]} | {c[5]} | "
+        w(f"| {r['label']} | {c[0]} | {_interval(r.get('psnr_ci'), '.2f')} | {c[1]} | {c[2]} | {success} | "
+          f"{_interval(r.get('success_rate_ci'), '.2f')} | {c[3]} | {c[4]} | {c[5]} | "
           f"{fmt(r.get('registered_fraction'), '.0%')} | {fmt(r.get('ate_fraction'), '.2%')} | "
           f"{fmt(r['mean_time_s'], '.1f')} |\n")
     w("\n")
@@ -68,14 +71,23 @@ def main_table(rows: list[dict], lpips_note: str | None) -> str:
           "fraction of the frames registered, over all its runs (0 without a model); ATE / path: over its "
           "successful runs. Time / run: COLMAP's includes writing its frames.\n\n")
     w("Bold: the best of the four selection strategies in the column. Time / run: mean wall time over all of the "
-      "row's runs (failures included), measured on a shared 2-core CPU.\n\n")
+      f"row's runs (failures included), measured on a shared 2-core CPU. {BOOTSTRAP_DEFINITION}\n\n")
     return out.getvalue()
 
 
-def table_markdown(rows, claim, records, scenes, cfg: AblationConfig, common, timings, lpips_note) -> str:
+def _interval(ci: tuple[float, float] | None, spec: str) -> str:
+    """A confidence interval as "low-high"; n/a without one."""
+    return "n/a" if ci is None else f"{format(ci[0], spec)}-{format(ci[1], spec)}"
+
+
+def table_markdown(rows, claim, records, scenes, cfg: AblationConfig, common, timings, lpips_note,
+                   shard: Shard = Shard()) -> str:
     out = io.StringIO()
     w = out.write
     w("# Ablation of the pair selection (paper Table 2) and a COLMAP peer\n\n")
+    if shard != Shard():
+        w(f"**Share {shard} of the scenes only** (scene k with k % {shard.count} == {shard.index}); "
+          "`cipher ablation --merge` joins the shares into the whole table.\n\n")
     w(f"{len(scenes)} generated scenes, {cfg.resolution}, {cfg.frames} frames, engine {cfg.engine}, camera "
       f"preset {cfg.degrade} (the video, undistorted onto the true pinhole camera), reconstruction refine steps "
       f"{cfg.refine_steps}, true intrinsics given. Scene k: {'/'.join(SHAPES)}[k % 2] x "
@@ -157,7 +169,8 @@ CSV_KEYS = ("strategy", "label", "kind", "scenes", "completed", "successful", "s
             *(k for k, _, _ in METRICS), "n",
             *(k + "_common" for k, _, _ in METRICS), "n_common",
             *(k + "_completed" for k, _, _ in METRICS), "n_completed",
-            "registered_fraction", "ate_fraction", "colmap_time_s")
+            "registered_fraction", "ate_fraction", "colmap_time_s",
+            "success_rate_ci_low", "success_rate_ci_high", "psnr_ci_low", "psnr_ci_high")
 
 
 def table_csv(rows: list[dict]) -> str:
@@ -166,5 +179,8 @@ def table_csv(rows: list[dict]) -> str:
     writer = csv.DictWriter(buf, fieldnames=CSV_KEYS, extrasaction="ignore", lineterminator="\n")
     writer.writeheader()
     for r in rows:
-        writer.writerow({k: "" if r.get(k) is None else r.get(k) for k in CSV_KEYS})
+        flat = dict(r)
+        for key in ("success_rate_ci", "psnr_ci"):
+            flat[key + "_low"], flat[key + "_high"] = r.get(key) or (None, None)
+        writer.writerow({k: "" if flat.get(k) is None else flat.get(k) for k in CSV_KEYS})
     return buf.getvalue()

@@ -8,15 +8,16 @@ import numpy as np
 import pytest
 
 from cipher.cipher_addon.cli import main
-from cipher.experiments.ablation.aggregate import aggregate
+from cipher.experiments.ablation.aggregate import aggregate, bootstrap_ci
 from cipher.experiments.ablation.config import BASELINES, STRATEGIES, AblationConfig, scene_list
 from cipher.experiments.ablation.definitions import judge
 from cipher.experiments.ablation.paper_claim import check_claim
 from cipher.experiments.ablation.plot import plot
-from cipher.experiments.ablation.runs import run_ablation
+from cipher.experiments.ablation.runs import merge_ablation, run_ablation
 from cipher.experiments.ablation.tables import table_csv
 from cipher.experiments.colmap_peer import MAX_ATE_FRACTION, run_colmap
-from cipher.cipher_addon.core.base.errors import Cancelled, ConfigError, OutputExistsError
+from cipher.cipher_addon.core.base.errors import Cancelled, ConfigError, InputError, OutputExistsError
+from cipher.cipher_addon.core.base.shard import Shard
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate
 
@@ -204,3 +205,41 @@ def test_a_refused_selection_and_a_scene_that_cannot_be_generated_are_counted_fa
     table = {r["strategy"]: r for r in csv.DictReader(res.table_csv.open())}
     assert all(int(table[s]["scenes"]) == 2 for s in STRATEGIES) and table["cipher"]["successful"] == "0"
     assert not (out / "runs" / "scene_0001" / "cipher" / "result.json").exists()   # tried again next time
+
+
+def test_shards_merge_into_the_whole_ablation(tmp_path):
+    """Two shares of a tiny ablation, run apart and merged, give the table of the same ablation run whole; a
+    missing share, a share of other settings and an unfinished run are refused by name."""
+    cfg = AblationConfig(scenes=3, resolution="64x36", frames=6, degrade="clean", refine_steps=0, colmap=False)
+    whole = run_ablation(tmp_path / "whole", cfg)
+    parts = [run_ablation(tmp_path / f"share{i}", cfg, shard=Shard(i, 2)) for i in range(2)]
+    assert [[s["id"] for s in p.scenes] for p in parts] == [["scene_0000", "scene_0002"], ["scene_0001"]]
+    assert "Share 1/2 of the scenes only" in parts[1].table_md.read_text()
+    assert main(["ablation", "--out", str(tmp_path / "m"), "--merge", str(tmp_path / "share0"), "--quiet"]) == 2
+    merged = merge_ablation(tmp_path / "merged", [tmp_path / "share1", tmp_path / "share0"])
+    def plain(records, *folders):  # without times, and with the folders' names (in failure messages) made one
+        text = json.dumps(sorted(({k: v for k, v in r.items() if k != "time_s"} for r in records),
+                                 key=lambda r: (r["scene"], r["strategy"])))
+        for folder in folders:
+            text = text.replace(str(folder), "OUT")
+        return json.loads(text)
+
+    assert plain(merged.records, *(p.out for p in parts)) == plain(whole.records, whole.out)
+    keep = lambda rows: [{k: v for k, v in r.items() if "time" not in k} for r in rows]  # noqa: E731
+    assert keep(merged.rows) == keep(whole.rows)
+    assert "Share" not in merged.table_md.read_text()
+    other = run_ablation(tmp_path / "other", AblationConfig(scenes=3, resolution="64x36", frames=7, degrade="clean",
+                                                            refine_steps=0, colmap=False), shard=Shard(1, 2))
+    with pytest.raises(InputError, match="different settings"):
+        merge_ablation(tmp_path / "m2", [tmp_path / "share0", other.out])
+    (tmp_path / "share0" / "runs" / "scene_0002" / "q1-q3" / "result.json").unlink()
+    with pytest.raises(InputError, match="q1-q3 run on scene_0002 is not finished"):
+        merge_ablation(tmp_path / "m3", [tmp_path / "share0", tmp_path / "share1"])
+
+
+def test_bootstrap_interval_brackets_the_mean_and_narrows_with_more_scenes():
+    few = bootstrap_ci([1.0, 0.0, 1.0, 1.0])
+    many = bootstrap_ci([1.0, 0.0, 1.0, 1.0] * 25)
+    assert few[0] <= 0.75 <= few[1] and many[0] <= 0.75 <= many[1]
+    assert many[1] - many[0] < few[1] - few[0]
+    assert bootstrap_ci([None, None]) is None and bootstrap_ci([2.0, None, 2.0]) == (2.0, 2.0)
