@@ -31,8 +31,12 @@ def raw(path=DONUT):
 
 
 
-def evaluated(ob):
-    return ob.evaluated_get(bpy.context.evaluated_depsgraph_get()).evaluated_geometry()
+def evaluated_point_cloud(ob):
+    """The point cloud ``ob``'s modifier makes, among the depsgraph's instances (Blender 4.2 has no
+    ``Object.evaluated_geometry``)."""
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    return next(inst.object.data for inst in depsgraph.object_instances if inst.is_instance and inst.parent
+                and inst.parent.original == ob and inst.object.type == "POINTCLOUD")
 
 
 def instance_matrices(ob) -> dict:
@@ -212,7 +216,6 @@ def test_ellipsoids_are_instances_rotated_and_scaled_per_gaussian():
     ob = bpy.data.objects["donut_fused"]
     (modifier,) = ob.modifiers
     assert modifier.type == "NODES" and modifier.node_group.name == imp.NODE_GROUP
-    assert str(evaluated(ob)).endswith(f"{DONUT_COUNT} instances>")
     mats = instance_matrices(ob)
     assert len(mats) == DONUT_COUNT
     pick = np.arange(0, DONUT_COUNT, 997)
@@ -226,9 +229,8 @@ def test_ellipsoids_are_instances_rotated_and_scaled_per_gaussian():
 def test_points_display_is_a_point_cloud_with_the_mean_scale_as_radius():
     bpy.ops.cipher.import_gaussians(filepath=str(DONUT), display="POINTS", scale_factor=1.5)
     ob = bpy.data.objects["donut_fused"]
-    geometry = evaluated(ob)  # held: the point cloud lives as long as it
-    cloud = geometry.pointcloud
-    assert cloud is not None and len(cloud.points) == DONUT_COUNT
+    cloud = evaluated_point_cloud(ob)
+    assert len(cloud.points) == DONUT_COUNT
     radius = np.empty(DONUT_COUNT, np.float32)
     cloud.attributes["radius"].data.foreach_get("value", radius)
     np.testing.assert_allclose(radius, 1.5 * attribute(ob, "scale", 3).mean(axis=1), rtol=1e-5)
