@@ -32,7 +32,7 @@ def _estimate(pa, pb, K):
     """The pose as ``reconstruct`` estimates it -> (R, t, (rotation RMS, direction RMS) in degrees)."""
     pose = relative_pose(pa, pb, K, threshold_px=2.0)
     R, t = refine_pose(pose.points_a, pose.points_b, K, pose.R, pose.t)
-    return R, t, pose_uncertainty(pose.points_a, pose.points_b, K, R, t)
+    return R, t, pose_uncertainty(pose.points_a, pose.points_b, K, R, t, threshold_px=2.0)
 
 
 def test_pose_uncertainty_predicts_the_scatter_of_repeated_estimates():

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..base.conventions import FILE_PIXEL_CENTRE, principal_point_to_file
 from ..base.errors import CipherError
 from .matching import mutual_matches
 
@@ -83,12 +84,13 @@ def two_view_model(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, wi
 
     # COLMAP puts pixel centres at +0.5 (conventions: ours are at integers).
     camera = pycolmap.Camera(model="PINHOLE", width=int(width), height=int(height),
-                             params=[K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5])
+                             params=[K[0, 0], K[1, 1], *principal_point_to_file(K[0, 2], K[1, 2])])
     index = np.arange(len(points_a), dtype=np.uint32)
     options = pycolmap.TwoViewGeometryOptions()
     options.ransac.max_error = float(threshold_px)
     geometry = pycolmap.estimate_calibrated_two_view_geometry(
-        camera, np.asarray(points_a, np.float64) + 0.5, camera, np.asarray(points_b, np.float64) + 0.5,
+        camera, np.asarray(points_a, np.float64) + FILE_PIXEL_CENTRE, camera,
+        np.asarray(points_b, np.float64) + FILE_PIXEL_CENTRE,
         np.stack([index, index], 1), options)
     return pycolmap.TwoViewGeometryConfiguration(geometry.config).name
 
@@ -144,6 +146,12 @@ def sampson_px(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.
     return np.abs(num) / np.sqrt(Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Fb[:, 0] ** 2 + Fb[:, 1] ** 2 + 1e-18)
 
 
+def _huber(residuals: np.ndarray, huber_px: float) -> float:
+    """Huber cost of (M,) residuals in pixels: quadratic up to ``huber_px``, linear beyond."""
+    r = residuals
+    return float(np.sum(np.where(r < huber_px, r * r, 2 * huber_px * r - huber_px ** 2)))
+
+
 def refine_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
                 iterations: int = 10, huber_px: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Newton on the 5 degrees of freedom of (R, unit t), minimising the Huber-weighted Sampson distances
@@ -164,30 +172,44 @@ def refine_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np
         w = np.sqrt(np.minimum(1.0, huber_px / np.maximum(r0, 1e-12)))
         delta = np.linalg.lstsq(J * w[:, None], -r0 * w, rcond=None)[0]
         r1, R1, t1 = residual(delta, R, t, basis)
-        cost = lambda r: np.sum(np.where(r < huber_px, r * r, 2 * huber_px * r - huber_px ** 2))
-        if cost(r1) >= cost(r0):
+        if _huber(r1, huber_px) >= _huber(r0, huber_px):
             break
         R, t = R1, t1
     return R, t
 
 
 def pose_uncertainty(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
-                     resamples: int = 24, seed: int = 0) -> tuple[float, float]:
+                     threshold_px: float = 1.0, resamples: int = 24, seed: int = 0) -> tuple[float, float]:
     """How well (M, 2) inlier matches fix the pose (R, unit t) they were fitted to -> RMS change, degrees, of the
-    rotation and of the translation direction when ``refine_pose`` refits it (from (R, t)) to ``resamples``
-    bootstrap resamples of the matches (deterministic for a ``seed``).
+    rotation and of the translation direction when the whole fit is redone on ``resamples`` random halves of the
+    matches (the delete-half jackknife: its RMS estimates the full set's without rescaling, and no match is
+    duplicated to mislead the robust fit; deterministic for a ``seed``). Each half gets the robust fit
+    (``relative_pose``, MAGSAC++ with ``threshold_px``), and ``refine_pose`` runs from whichever of that fit and
+    (R, t) the half's Huber-weighted Sampson cost prefers: a half that prefers another basin of a degenerate pair
+    lands there. Halves the robust fit refuses are left out; (inf, inf) when it refuses all of them.
 
-    It sees the matches' noise and how flat the cost is (a near pure rotation), not a wrong camera model or a
-    wrong basin. Measured on 520 pairs of generated culverts (realistic camera), the true direction error was
-    1.26 times this value (median); under 2 degrees, 2 % of the pairs were more than 10 degrees off; 2 to 5
-    degrees, 22 %; 5 and more, 76 %."""
+    It sees the matches' noise, how flat the cost is (a near pure rotation) and a second basin that the matches
+    support about as well (a near-planar scene), not a wrong camera model. On the real TUM pair in
+    ``../shared/data/real/`` (direction of travel 10.5 degrees off) refining alone from (R, t) on bootstrap
+    resamples said +-3.2 degrees, this says +-6.8; over 40 draws of a synthetic general motion (0.5 px noise) the
+    true scatter was 1.25 and 1.07 times what they said. Measured with refining alone on 520 pairs of generated culverts
+    (realistic camera), the true direction error was 1.26 times this value (median); under 2 degrees, 2 % of
+    the pairs were more than 10 degrees off; 2 to 5 degrees, 22 %; 5 and more, 76 %."""
     rng = np.random.default_rng(seed)
     rotation, direction = [], []
     for _ in range(resamples):
-        pick = rng.integers(0, len(points_a), len(points_a))
-        Rb, tb = refine_pose(points_a[pick], points_b[pick], K, R, t)
+        pick = rng.choice(len(points_a), len(points_a) // 2, replace=False)
+        sample = points_a[pick], points_b[pick]
+        try:
+            fit = relative_pose(*sample, K, threshold_px, min_inliers=5)
+        except ReconstructionError:
+            continue
+        start = min(((R, t), (fit.R, fit.t)), key=lambda p: _huber(sampson_px(*sample, K, *p), threshold_px))
+        Rb, tb = refine_pose(*sample, K, *start)
         rotation.append(rotation_error_deg(Rb, R))
         direction.append(direction_error_deg(tb, t))
+    if not rotation:
+        return float("inf"), float("inf")
     return float(np.sqrt(np.mean(np.square(rotation)))), float(np.sqrt(np.mean(np.square(direction))))
 
 

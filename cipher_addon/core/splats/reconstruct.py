@@ -390,7 +390,7 @@ def _pose(pa, pb, K, cfg: ReconstructConfig, size: tuple[int, int]) -> _Pose:
             "without travel gives no depth; choose frames further apart")
     placed = good & (par > cfg.dense.min_parallax_deg)                   # sparse points with a usable depth
     sampson = float(np.median(two_view.sampson_px(pose.points_a, pose.points_b, K, R, t)))
-    rms = two_view.pose_uncertainty(pose.points_a, pose.points_b, K, R, t)
+    rms = two_view.pose_uncertainty(pose.points_a, pose.points_b, K, R, t, cfg.pose_threshold_px)
     return _Pose(R, t, pose.points_a, pose.points_b, X[placed], pose.points_a[placed], sampson, rms,
                  two_view.two_view_model(pa, pb, K, *size, max(cfg.pose_threshold_px, 6 * sampson)))
 
