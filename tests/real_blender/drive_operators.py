@@ -1,0 +1,151 @@
+"""Every operator of the installed extension in a real Blender's background mode (.ci/real-blender):
+
+    blender -b --factory-startup --python-exit-code 1 --python drive_operators.py -- --work DIR
+
+Generate Culvert, Render Dataset (a child Blender), Select Pair, Reconstruct, Compare with Ground Truth, Import
+Gaussians, Load Defects and Frame Defect, each checked for what it made; an operator the extension registers that
+is not driven here fails the run. Writes into DIR: the dataset, the reconstruction, ``empty.blend`` (the factory
+scene, nothing of CIPHER's) and ``loaded.blend`` (everything the operators made) for the UI session
+(drive_ui.py), and ``operators.json`` (the seconds each operator took).
+"""
+import argparse
+import importlib
+import json
+import sys
+import time
+from pathlib import Path
+
+import addon_utils
+import bpy
+
+EXTENSION = "bl_ext.user_default.cipher"
+"""The extension as ``blender --command extension install-file -r user_default`` installs it."""
+DATASET = dict(resolution_x=320, resolution_y=180, trajectory="dolly", frames=17, diameter=1.5, seed=4,
+               degrade="clean", engine="workbench")
+"""The panel's settings of tests/dataset_helpers.py's PAIR_SCENE: a culvert whose frames reconstruct."""
+
+
+def module(name: str):
+    return importlib.import_module(f"{EXTENSION}.{name}")
+
+
+def check(condition: bool, what: str) -> None:
+    if not condition:
+        raise SystemExit(f"drive_operators: {what}")
+
+
+def kinds(kind: str) -> list:
+    imp = module("cipher_addon.blender.import_gaussians")
+    return [ob for ob in bpy.data.objects if ob.get(imp.KIND_KEY) == kind]
+
+
+def generate_culvert(s, work: Path) -> str:
+    for key, value in DATASET.items():
+        setattr(s, key, value)
+    bpy.ops.cipher.generate_culvert()
+    gen = module("cipher_addon.blender.generate")
+    camera = bpy.context.scene.camera
+    check(s.culvert_collection is not None and s.culvert_collection.name == gen.COLLECTION, "no culvert collection")
+    check(camera is not None and camera.animation_data is not None, "the camera is not keyed")
+    return f"{len(s.culvert_collection.objects)} objects, frames 0-{bpy.context.scene.frame_end}"
+
+
+def render_dataset(s, work: Path) -> str:
+    s.dataset_path = str(work / "dataset")
+    bpy.ops.cipher.render_dataset()
+    frames = json.loads((work / "dataset" / "transforms.json").read_text())["frames"]
+    check(len(frames) == DATASET["frames"], f"{len(frames)} frames rendered")
+    check(all((work / "dataset" / f["file_path"]).is_file() for f in frames), "an image is missing")
+    return f"{len(frames)} frames in {s.dataset_path}"
+
+
+def select_pair(s, work: Path) -> str:
+    s.input_path = s.dataset_path
+    bpy.ops.cipher.select_pair()
+    images = module("cipher_addon.blender.analysis").frame_images()
+    check(s.frame_a != s.frame_b and sorted(images) == ["A", "B"], f"pair {s.frame_a}, {s.frame_b}, {sorted(images)}")
+    return f"frames {s.frame_a} and {s.frame_b} ({s.selection_info})"
+
+
+def reconstruct(s, work: Path) -> str:
+    s.recon_path, s.refine_steps = str(work / "recon"), 0
+    try:
+        bpy.ops.cipher.reconstruct()
+    except RuntimeError as e:  # the selection may pick a pair this method cannot reconstruct: a wide one does
+        print(f"drive_operators: frames {s.frame_a}, {s.frame_b} did not reconstruct ({e}); frames 0, 16")
+        s.frame_a, s.frame_b = 0, 16
+        bpy.ops.cipher.reconstruct()
+    (ob,) = kinds("gaussians")
+    check(len(ob.data.vertices) > 1000 and len(kinds("camera")) == 2, "too few Gaussians or no cameras")
+    return f"{len(ob.data.vertices):,} Gaussians, frames {s.frame_a} and {s.frame_b}"
+
+
+def compare_ground_truth(s, work: Path) -> str:
+    bpy.ops.cipher.compare_ground_truth()
+    metrics = json.loads(s.metrics_json)
+    (ob,) = kinds("gaussians")
+    check(metrics.get("rotation_error_deg") is not None, f"no rotation error in {sorted(metrics)}")
+    check(ob.matrix_world != ob.matrix_world.Identity(4), "the alignment did not move the Gaussians")
+    return f"rotation error {metrics['rotation_error_deg']:.2f} deg, F-score {metrics.get('fscore')}"
+
+
+def import_gaussians(s, work: Path) -> str:
+    ply = work / "recon" / "gaussians.ply"
+    count = len(kinds("gaussians")[0].data.vertices)
+    bpy.ops.cipher.import_gaussians(filepath=str(ply), display="POINTS")
+    (ob,) = kinds("gaussians")  # the import replaced what CIPHER made from this file
+    check(len(ob.data.vertices) == count, f"{len(ob.data.vertices)} Gaussians, {count} before")
+    return f"{ply.name} again as points: {len(ob.data.vertices):,}"
+
+
+def load_defects(s, work: Path) -> str:
+    from mathutils import Vector
+
+    write_defects = module("cipher_addon.core.semantics.defect_file").write_defects
+    (ob,) = kinds("gaussians")
+    points = [ob.data.vertices[k].co for k in (0, len(ob.data.vertices) // 2)]
+    rows = [{"type": kind, "distance_along_axis": 1.0 + k, "clock_hours": 3.0, "extent_along_axis": 0.2,
+             "extent_around": 0.1, "confidence": 0.9, "gaussians": 10, "centroid": list(p), "units": "m"}
+            for k, (kind, p) in enumerate(zip(("corrosion", "pole"), points))]
+    write_defects(work / "recon" / "defects.json", rows, {"units": "m", "scale_m_per_unit": 1.0})
+    bpy.ops.cipher.load_defects()
+    state = bpy.context.scene.cipher_defects
+    check(len(state.items) == 2 and all(d.object.parent == ob for d in state.items), "defects not parented")
+    check((state.items[1].object.location - Vector(points[1])).length < 1e-5, "a defect is misplaced")
+    return f"{len(state.items)} defects on {ob.name}"
+
+
+def frame_defect(s, work: Path) -> str:
+    bpy.ops.cipher.frame_defect(index=1)
+    state = bpy.context.scene.cipher_defects
+    check(bpy.context.view_layer.objects.active == state.items[1].object, "the defect is not active")
+    return f"active: {state.items[1].object.name}"
+
+
+DRIVEN = (generate_culvert, render_dataset, select_pair, reconstruct, compare_ground_truth, import_gaussians,
+          load_defects, frame_defect)
+"""In order: each needs what the ones before it made."""
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="drive_operators.py")
+    parser.add_argument("--work", type=Path, required=True)
+    work = parser.parse_args(sys.argv[sys.argv.index("--") + 1:]).work
+    work.mkdir(parents=True, exist_ok=True)
+    addon_utils.enable(EXTENSION, default_set=True)
+    check(EXTENSION in bpy.context.preferences.addons, f"{EXTENSION} is not enabled")
+    registered = {name for name in dir(bpy.ops.cipher) if not name.startswith("_")}
+    undriven = registered - {f.__name__ for f in DRIVEN}
+    check(not undriven, f"operators registered but not driven here: {sorted(undriven)}")
+    bpy.ops.wm.save_as_mainfile(filepath=str(work / "empty.blend"), copy=True)
+    s, seconds = bpy.context.scene.cipher, {}
+    for drive in DRIVEN:
+        start = time.perf_counter()
+        what = drive(s, work)
+        seconds[drive.__name__] = round(time.perf_counter() - start, 2)
+        print(f"drive_operators: cipher.{drive.__name__}: {what} ({seconds[drive.__name__]:.1f} s)")
+    bpy.ops.wm.save_as_mainfile(filepath=str(work / "loaded.blend"), copy=True)
+    (work / "operators.json").write_text(json.dumps(seconds, indent=1))
+
+
+main()
