@@ -253,6 +253,11 @@ def validate(config: SceneConfig) -> None:
         raise ConfigError("defects.items must be a list of defects")
     realism = config.camera_realism()
     realism.validate()
+    w, h = config.resolution_wh
+    if realism.anamorphic and (w % 16 or 9 * w != 16 * h):
+        raise ConfigError(f"camera.resolution must be 16:9 with a width divisible by 16 for an anamorphic camera "
+                          f"(degrade.anamorphic: a 4:3 sensor 3/4 as wide), e.g. 256x144 or 1024x576, got "
+                          f"{config.camera.resolution!r}")
 
 
 def _rng(seed: int, name: str) -> np.random.Generator:

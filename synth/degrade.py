@@ -4,11 +4,20 @@ Input is Blender's linear scene-referred RGB (float32 (H, W, 3)) with its z-dept
 0 = no surface). Conventions are those of ``cipher_addon.core.base.conventions`` (c2w_gl poses, OpenCV K).
 Pure numpy + cv2; never imports bpy.
 
-Per frame, in physical order (``apply_camera``): motion blur from the camera's own motion, lens distortion,
-vignetting, lens droplets and floating particles, exposure (auto gain and flicker), sensor noise, then
-clipping, the sRGB transfer function and 8-bit quantisation. Every random draw comes from a generator seeded
-by (stream, seed, frame_index), so any frame is reproducible on its own; droplets use the seed alone, so they
-stay put over a video.
+Per frame, in physical order (``apply_camera``): motion blur from the camera's own motion, the second field
+of an interlaced frame (half a frame later), lens distortion, the sensor's pixels (a 4 x 4 mean of the render
+when the picture is delivered stretched), vignetting, lens droplets and floating particles, exposure (auto gain,
+with a lag when the gain is fed back from the delivered frames, and flicker), sensor noise, then clipping, the
+sRGB transfer function and 8-bit quantisation. Then ``deliver``: the burnt-in OSD (``synth.osd``), chroma bleed
+and the 4:3 picture stretched to 16:9. Every random draw comes from a generator seeded by (stream, seed,
+frame_index), so any frame is reproducible on its own; droplets use the seed alone, so they stay put over a
+video.
+
+Non-square pixels (``anamorphic``): the delivered frame (``camera.resolution``, 16:9) has fx = 4/3 fy. Blender
+renders square pixels only, so the scene is rendered at ``render_grid``: 3 x 4 times the delivered size (one
+more row), whose pixels (3 u + 1, 4 v + 2) lie exactly on the rays of the delivered pixels (u, v) (the truth is
+sampled there, ``delivered_truth``) and whose 4 x 4 blocks are the 4:3 sensor's square pixels (3/4 of the
+delivered width); the sensor's picture is then stretched to the delivered width (linear, as a capture card).
 """
 from __future__ import annotations
 
@@ -16,12 +25,14 @@ import dataclasses
 import math
 import numbers
 from dataclasses import dataclass
+from datetime import datetime
 
 import cv2
 import numpy as np
 
 from ..cipher_addon.core.base import conventions
 from ..cipher_addon.core.base.errors import ConfigError
+from . import osd
 
 LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
 """Rec. 709 luminance weights of linear RGB."""
@@ -30,6 +41,13 @@ _DROPLETS, _PARTICLES, _FLICKER, _NOISE = range(4)
 """RNG stream tags; they come first in the seed so streams never collide (numpy pads seeds with zeros)."""
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+
+STRETCH = 4 / 3
+"""fx / fy of an anamorphic camera's delivered pixels: a 4:3 picture stretched to 16:9."""
+RENDER_STEP = (3, 4)
+"""(columns, rows) of the render grid per delivered pixel of an anamorphic camera (``render_grid``)."""
+SENSOR_BIN = 4
+"""Render pixels per sensor pixel, each way, of an anamorphic camera."""
 
 
 @dataclass(frozen=True)
@@ -77,6 +95,39 @@ class DegradeConfig:
     """Floating particles lit by the lamp: small bright specks, at new random positions every frame."""
     video_bitrate_kbps: float = 1500.0
     """Bitrate of the delivered video (used by the video writer), > 0."""
+    ae_centre_weight: float = 0.0
+    """Centre-weighted metering, in [0, 1]: the auto exposure weighs a pixel 1 - w + w exp(-(r / 0.3)^2 / 2), r
+    its distance to the image centre over the corners' (0 = the plain mean). Looking down a pipe the centre is
+    the dark far end: the near walls clip; turned to a wall, the rest goes black."""
+    ae_lag_s: float = 0.0
+    """Auto-exposure lag, s: 0 = each frame's gain from its own render; > 0 = a feedback loop as a real AGC: the
+    gain moves 1 - exp(-1 / (fps * ae_lag_s)) of the way (in log) toward the gain that would have brought the
+    previous delivered frame's metering to ``ae_target``, so it pumps when the view brightens or darkens (the
+    first frame starts settled)."""
+    interlace: bool = False
+    """Interlaced video: the odd rows (the second field) see the scene half a frame interval later than the even
+    rows (the render warped through its depth to the pose half-way to the next frame), so edges comb under
+    motion."""
+    chroma_blur_px: float = 0.0
+    """Chroma bleed: the colour-difference channels (YCrCb of the sRGB frame) blurred horizontally by a Gaussian
+    of this std, in sensor pixels (0 = off), as composite video and 4:2:x subsampling smear colour."""
+    anamorphic: bool = False
+    """4:3 sensor pictures delivered stretched to 16:9: pixels 4/3 as wide as high (fx = 4/3 fy in
+    transforms.json). camera.resolution is the delivered 16:9 size (width a multiple of 16; the sensor is 3/4 of
+    it wide: 1024x576 for a 768x576 PAL sensor); the scene is rendered at 12 times its pixels."""
+    osd: str = "off"
+    """Burnt-in on-screen display (synth/osd.py): off, outline (text with a black edge) or box (text on a dark
+    box). Its pixels are recorded in osd/ (needs a lens without distortion)."""
+    osd_colour: str = "white"
+    """OSD text colour: white or yellow."""
+    osd_units: str = "ft"
+    """OSD distance counter units: ft or m."""
+    osd_start: str = "2026-06-24 09:30:00"
+    """OSD date and time of the first frame (ISO 8601); the clock runs with the frames."""
+    osd_from: str = "1-193"
+    """OSD: the manhole the survey starts from (at y = 0)."""
+    osd_to: str = "1-194"
+    """OSD: the manhole it drives toward."""
 
     def __post_init__(self):
         self.validate()
@@ -91,6 +142,8 @@ class DegradeConfig:
             v = getattr(self, f.name)
             if f.type == "bool":
                 need(isinstance(v, bool), f.name, "true or false")
+            elif f.type == "str":
+                need(isinstance(v, str), f.name, "a string")
             elif f.type == "int":
                 need(isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= 0, f.name,
                      "a non-negative integer")
@@ -108,6 +161,18 @@ class DegradeConfig:
         need(0 <= self.motion_blur_shutter <= 1, "motion_blur_shutter", "in [0, 1]")
         need(self.motion_blur_samples >= 1, "motion_blur_samples", ">= 1")
         need(self.video_bitrate_kbps > 0, "video_bitrate_kbps", "> 0")
+        need(0 <= self.ae_centre_weight <= 1, "ae_centre_weight", "in [0, 1]")
+        need(self.ae_lag_s >= 0, "ae_lag_s", ">= 0")
+        need(self.chroma_blur_px >= 0, "chroma_blur_px", ">= 0")
+        for name, choices in (("osd", ("off", "outline", "box")), ("osd_colour", ("white", "yellow")),
+                              ("osd_units", ("ft", "m"))):
+            need(getattr(self, name) in choices, name, "one of " + ", ".join(choices))
+        try:
+            datetime.fromisoformat(self.osd_start)
+        except ValueError:
+            need(False, "osd_start", "a date and time like 2026-06-24 09:30:00")
+        need(self.osd == "off" or not self.dist_coeffs.any(), "osd",
+             "off with lens distortion (the video is distorted from images/, whose text the lens would bend)")
 
     def to_dict(self) -> dict:
         """Field name -> value (JSON-ready)."""
@@ -117,6 +182,11 @@ class DegradeConfig:
     def dist_coeffs(self) -> np.ndarray:
         """(5,) OpenCV distortion vector (k1, k2, p1, p2, k3)."""
         return np.array([self.k1, self.k2, self.p1, self.p2, self.k3], float)
+
+    @property
+    def feedback_exposure(self) -> bool:
+        """Whether the gain of a frame follows from the frames before it (``next_gain``)."""
+        return self.auto_exposure and self.ae_lag_s > 0
 
 
 PRESETS = {
@@ -133,6 +203,14 @@ PRESETS = {
     "harsh": DegradeConfig(flicker=0.08, full_well_e=1500.0, read_noise_e=6.0, vignetting=0.55,
                            motion_blur_shutter=0.9, motion_blur_samples=12, k1=-0.22, k2=0.05, droplets=3,
                            particles=12, video_bitrate_kbps=400.0),
+    # A legacy CCTV sewer camera as archived survey footage shows it: a 4:3 PAL head (interlaced, composite
+    # video's colour bleed) delivered stretched to 16:9 at a low bitrate, an AGC metering the centre with a lag
+    # (the near wall clips orange-white as the head turns to it, then the far end goes black), the OSD
+    # generator's distance, date and manholes burnt in. No lens distortion: the OSD must not bend (see ``osd``).
+    "cctv": DegradeConfig(flicker=0.04, full_well_e=2000.0, read_noise_e=5.0, vignetting=0.45,
+                          motion_blur_shutter=0.7, k1=0.0, k2=0.0, particles=6, video_bitrate_kbps=600.0,
+                          ae_target=0.25, ae_centre_weight=0.8, ae_lag_s=0.8, interlace=True, chroma_blur_px=1.5,
+                          anamorphic=True, osd="outline"),
 }
 
 
@@ -211,39 +289,90 @@ def _pose_toward(c2w: np.ndarray, other: np.ndarray, a: float) -> np.ndarray:
     return pose
 
 
+def _view_from(linear: np.ndarray, depth: np.ndarray, K: np.ndarray, c2w: np.ndarray,
+               pose: np.ndarray) -> np.ndarray:
+    """(H, W, 3) the render of camera ``c2w`` (z-depth ``depth``, metres) as seen from the nearby c2w_gl ``pose``
+    with the same K: pixel (u, v) of that view samples the render where the point at the render's depth there
+    lands (exact for a fronto-parallel scene, close for small moves); pixels without depth stay put."""
+    c2w = np.asarray(c2w, float)
+    (fx, fy), (cx, cy) = np.diag(K)[:2], K[:2, 2]
+    h, w = depth.shape
+    vv, uu = np.mgrid[0:h, 0:w].astype(float)
+    # Pixel (u, v) of the view sees about the point at the render's depth there, depth * Kinv (u, v, 1) in the
+    # view's camera; in the render camera that is depth * M (u, v, 1) + t with M = R Kinv: three planes in (u, v).
+    K_inv = np.linalg.inv(np.asarray(K, float)[:3, :3])
+    z_map = np.asarray(depth, float)
+    rel = conventions.c2w_gl_to_w2c_cv(c2w) @ pose @ conventions.GL_FROM_CV  # view -> render camera, OpenCV axes
+    M, t = rel[:3, :3] @ K_inv, rel[:3, 3]
+    x, y, z = (z_map * (m[0] * uu + m[1] * vv + m[2]) + tk for m, tk in zip(M, t))
+    ok = (depth > 0) & (z > 0)
+    inv_z = np.divide(1.0, z, out=np.zeros_like(z), where=ok)
+    map_x = np.where(ok, fx * x * inv_z + cx, uu).astype(np.float32)
+    map_y = np.where(ok, fy * y * inv_z + cy, vv).astype(np.float32)
+    return cv2.remap(linear, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
 def motion_blur(linear: np.ndarray, depth: np.ndarray, K: np.ndarray, c2w_prev: np.ndarray | None,
                 c2w: np.ndarray, c2w_next: np.ndarray | None, shutter: float, samples: int) -> np.ndarray:
     """(H, W, 3) linear image averaged over the exposure, during which the camera moves from shutter/2 of the way
     toward c2w_prev to shutter/2 toward c2w_next (only the available side at the ends of a video). Each sub-pose's
-    view is the render warped through the depth (sampled at the centres of ``samples`` equal time slices);
-    pixels without depth stay unblurred."""
+    view is the render warped through the depth (``_view_from``, sampled at the centres of ``samples`` equal time
+    slices); pixels without depth stay unblurred."""
     lo = -shutter / 2 if c2w_prev is not None else 0.0
     hi = shutter / 2 if c2w_next is not None else 0.0
     if hi == lo:
         return linear
     c2w = np.asarray(c2w, float)
-    (fx, fy), (cx, cy) = np.diag(K)[:2], K[:2, 2]
-    h, w = depth.shape
-    vv, uu = np.mgrid[0:h, 0:w].astype(float)
-    valid = depth > 0
-    # Pixel (u, v) of a sub-pose's view sees about the point at the render's depth there, depth * Kinv (u, v, 1)
-    # in the sub-pose's camera; in the render camera that is depth * M (u, v, 1) + t with M = R Kinv: three
-    # planes in (u, v).
-    K_inv = np.linalg.inv(np.asarray(K, float)[:3, :3])
-    z_map = np.asarray(depth, float)
-    w2c_cv = conventions.c2w_gl_to_w2c_cv(c2w)
     acc = np.zeros_like(linear, dtype=np.float32)
     for a in lo + (np.arange(samples) + 0.5) / samples * (hi - lo):
         pose = _pose_toward(c2w, np.asarray(c2w_prev if a < 0 else c2w_next, float), abs(a))
-        rel = w2c_cv @ pose @ conventions.GL_FROM_CV  # sub-pose camera -> render camera, OpenCV axes
-        M, t = rel[:3, :3] @ K_inv, rel[:3, 3]
-        x, y, z = (z_map * (m[0] * uu + m[1] * vv + m[2]) + tk for m, tk in zip(M, t))
-        ok = valid & (z > 0)
-        inv_z = np.divide(1.0, z, out=np.zeros_like(z), where=ok)
-        map_x = np.where(ok, fx * x * inv_z + cx, uu).astype(np.float32)
-        map_y = np.where(ok, fy * y * inv_z + cy, vv).astype(np.float32)
-        acc += cv2.remap(linear, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        acc += _view_from(linear, depth, K, c2w, pose)
     return acc / samples
+
+
+def second_field_pose(c2w_prev: np.ndarray | None, c2w: np.ndarray, c2w_next: np.ndarray | None) -> np.ndarray:
+    """(4, 4) c2w_gl pose of an interlaced frame's second field, half a frame interval after ``c2w``: half-way
+    to the next pose, or at the end of a video the motion from the previous one carried on (``c2w`` alone
+    without neighbours)."""
+    c2w = np.asarray(c2w, float)
+    if c2w_next is not None:
+        return _pose_toward(c2w, np.asarray(c2w_next, float), 0.5)
+    if c2w_prev is not None:
+        return _pose_toward(c2w, np.asarray(c2w_prev, float), -0.5)
+    return c2w
+
+
+def render_grid(width: int, height: int, cfg: DegradeConfig) -> tuple[int, int]:
+    """(W, H) Blender renders for a delivered frame of ``width`` x ``height``: the same, or for an anamorphic
+    camera 3 x 4 times it and one row more (see the module docstring)."""
+    if not cfg.anamorphic:
+        return width, height
+    return RENDER_STEP[0] * width, RENDER_STEP[1] * height + 1
+
+
+def delivered_intrinsics(K_render: np.ndarray, cfg: DegradeConfig) -> np.ndarray:
+    """(3, 3) K of the delivered frames from the square-pixel K of ``render_grid``'s render (OpenCV pixel
+    centres): the same, or for an anamorphic camera the pixels (3 u + 1, 4 v + 2) renamed (u, v), fx = 4/3 fy."""
+    K = np.array(K_render, float)
+    if cfg.anamorphic:
+        (sx, sy), (ox, oy) = RENDER_STEP, (1, 2)
+        K[0] = [K[0, 0] / sx, 0.0, (K[0, 2] - ox) / sx]
+        K[1] = [0.0, K[1, 1] / sy, (K[1, 2] - oy) / sy]
+    return K
+
+
+def delivered_truth(render: np.ndarray, cfg: DegradeConfig) -> np.ndarray:
+    """A truth image (depth, labels, instances: (H_r, W_r, ...)) of ``render_grid``'s render -> the same at the
+    delivered pixels: exact samples on their rays, no interpolation."""
+    return render[2::RENDER_STEP[1], 1::RENDER_STEP[0]] if cfg.anamorphic else render
+
+
+def sensor_pixels(render: np.ndarray) -> np.ndarray:
+    """An anamorphic render (4 H + 1, 4 S, C) -> the 4:3 sensor's (H, S, C): each square sensor pixel the mean of
+    the render over its area (rows 4 v .. 4 v + 4 with half weight at both ends, columns 4 j .. 4 j + 3)."""
+    mid = (render[:-1] + render[1:]) / 2
+    h, w = mid.shape[0] // SENSOR_BIN, mid.shape[1] // SENSOR_BIN
+    return mid.reshape(h, SENSOR_BIN, w, SENSOR_BIN, -1).mean(axis=(1, 3)).astype(np.float32)
 
 
 # --- optics and sensor ---------------------------------------------------------------------------------------
@@ -284,17 +413,61 @@ def _particles(linear: np.ndarray, n: int, level: float, rng: np.random.Generato
     return linear + level * specks[..., None]
 
 
-def mean_luminance(linear: np.ndarray, valid: np.ndarray | None = None) -> float:
-    """Mean linear luminance of (H, W, 3) ``linear`` over the (H, W) bool mask ``valid`` (all when None)."""
-    lum = linear @ LUMA if valid is None else (linear @ LUMA)[valid]
+def metering_weights(cfg: DegradeConfig, width: int, height: int) -> np.ndarray | None:
+    """float32 (H, W) auto-exposure weights of ``cfg.ae_centre_weight`` (None for the plain mean)."""
+    w = cfg.ae_centre_weight
+    if w == 0:
+        return None
+    vv, uu = np.mgrid[0:height, 0:width].astype(np.float32)
+    r2 = (uu - (width - 1) / 2) ** 2 + (vv - (height - 1) / 2) ** 2
+    return (1 - w + w * np.exp(-r2 / r2.max() / (2 * 0.3 ** 2))).astype(np.float32)
+
+
+def mean_luminance(linear: np.ndarray, valid: np.ndarray | None = None, weights: np.ndarray | None = None) -> float:
+    """Mean linear luminance of (H, W, 3) ``linear`` over the (H, W) bool mask ``valid`` (all when None),
+    weighted by (H, W) ``weights`` (equal when None)."""
+    lum = linear @ LUMA
+    if weights is not None:
+        w = weights if valid is None else weights * valid
+        return float((lum * w).sum() / w.sum()) if w.sum() > 0 else 0.0
+    lum = lum if valid is None else lum[valid]
     return float(lum.mean()) if lum.size else 0.0
 
 
-def auto_gain(linear: np.ndarray, cfg: DegradeConfig, valid: np.ndarray | None = None) -> float:
-    """Gain bringing the mean luminance of the valid pixels to cfg.ae_target, clipped to the gain range."""
-    mean = mean_luminance(linear, valid)
+def _gain_for(mean: float, cfg: DegradeConfig) -> float:
     gain = cfg.ae_target / mean if mean > 0 else cfg.ae_max_gain
     return float(np.clip(gain, cfg.ae_min_gain, cfg.ae_max_gain))
+
+
+def auto_gain(linear: np.ndarray, cfg: DegradeConfig, valid: np.ndarray | None = None) -> float:
+    """Gain bringing the (centre-weighted) mean luminance of the valid pixels to cfg.ae_target, clipped to the
+    gain range."""
+    h, w = linear.shape[:2]
+    return _gain_for(mean_luminance(linear, valid, metering_weights(cfg, w, h)), cfg)
+
+
+def srgb8_to_linear(image: np.ndarray) -> np.ndarray:
+    """uint8 sRGB -> float32 linear values (inverse of ``to_srgb8`` up to its rounding)."""
+    x = np.asarray(image, np.float32) / 255
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def exposure_meter(image: np.ndarray, cfg: DegradeConfig) -> float:
+    """What the camera's AGC reads off a uint8 (H, W, 3) sRGB frame off its sensor: its (centre-weighted) mean
+    linear luminance. Clipped pixels read low, so a bright wall pulls the gain down only as far as the clip lets
+    it see."""
+    h, w = image.shape[:2]
+    return mean_luminance(srgb8_to_linear(image), None, metering_weights(cfg, w, h))
+
+
+def next_gain(gain: float, metered: float, cfg: DegradeConfig, fps: float) -> float:
+    """The feedback AGC (``cfg.ae_lag_s`` > 0): the gain of the frame after one taken with ``gain`` that metered
+    ``metered`` (``exposure_meter``) -> ``gain`` moved 1 - exp(-1 / (fps * ae_lag_s)) of the way, in log, toward
+    the gain that would have met ``ae_target``, within the gain range."""
+    wanted = _gain_for(metered / gain, cfg)
+    step = 1 - math.exp(-1 / (fps * cfg.ae_lag_s))
+    return float(np.clip(math.exp((1 - step) * math.log(gain) + step * math.log(wanted)),
+                         cfg.ae_min_gain, cfg.ae_max_gain))
 
 
 def sensor_noise(linear: np.ndarray, gain: float, cfg: DegradeConfig, rng: np.random.Generator) -> np.ndarray:
@@ -317,28 +490,79 @@ def to_srgb8(linear: np.ndarray) -> np.ndarray:
 
 def apply_camera(linear_rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, c2w_prev: np.ndarray | None,
                  c2w: np.ndarray, c2w_next: np.ndarray | None, cfg: DegradeConfig, seed: int, frame_index: int,
-                 maps: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, dict]:
-    """One delivered frame: float32 (H, W, 3) linear render + (H, W) z-depth (metres, 0 = none), its c2w_gl pose
-    and its neighbours' (None at the ends of a video) -> (uint8 (H, W, 3) sRGB image, {"gain", "flicker"}: the
-    exposure gain (auto or fixed) and the flicker multiplier applied). ``maps``: ``distortion_maps(K, cfg, W, H)``,
-    computed once per video (None = no distortion)."""
+                 maps: tuple[np.ndarray, np.ndarray] | None = None,
+                 gain: float | None = None) -> tuple[np.ndarray, dict]:
+    """One frame off the sensor: float32 (H, W, 3) linear render (``render_grid``'s) + (H, W) z-depth (metres,
+    0 = none), K of that render, its c2w_gl pose and its neighbours' (None at the ends of a video) -> (uint8
+    sRGB image: (H, W, 3), or the 4:3 sensor's (H_r // 4, W_r // 4, 3) for an anamorphic camera, before
+    ``deliver``; {"gain", "flicker"}: the exposure gain (auto, fixed or the given ``gain`` of a feedback AGC)
+    and the flicker multiplier applied). ``maps``: ``distortion_maps(K, cfg, W, H)``, computed once per video
+    (None = no distortion)."""
     img = np.clip(np.asarray(linear_rgb, np.float32), 0, None)
     h, w = depth.shape
     if img.shape != (h, w, 3):
         raise ValueError(f"linear_rgb must be (H, W, 3) = ({h}, {w}, 3) like depth, got {img.shape}")
     if cfg.motion_blur_shutter > 0:
         img = motion_blur(img, depth, K, c2w_prev, c2w, c2w_next, cfg.motion_blur_shutter, cfg.motion_blur_samples)
+    fields = [img]
+    if cfg.interlace:
+        fields.append(_view_from(img, depth, K, c2w, second_field_pose(c2w_prev, c2w, c2w_next)))
     valid = None
     if maps is not None:
-        img = cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        fields = [cv2.remap(f, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                  for f in fields]
         valid = (maps[0] >= 0) & (maps[0] <= w - 1) & (maps[1] >= 0) & (maps[1] <= h - 1)
+    if cfg.anamorphic:
+        fields = [sensor_pixels(f) for f in fields]
+        valid = None if valid is None else sensor_pixels(valid[..., None].astype(np.float32))[..., 0] == 1
+    img = fields[0]
+    if cfg.interlace:
+        img[1::2] = fields[1][1::2]
+    h, w = img.shape[:2]
     if cfg.vignetting > 0:
         img = img * vignette(cfg.vignetting, w, h)[..., None]
     if cfg.droplets:
         img = _droplets(img, cfg.droplets, _rng(_DROPLETS, seed))
     if cfg.particles:
         img = _particles(img, cfg.particles, mean_luminance(img, valid), _rng(_PARTICLES, seed, frame_index))
-    gain = auto_gain(img, cfg, valid) if cfg.auto_exposure else cfg.exposure_gain
+    if gain is None:
+        gain = auto_gain(img, cfg, valid) if cfg.auto_exposure else cfg.exposure_gain
     flicker = max(0.0, 1.0 + cfg.flicker * _rng(_FLICKER, seed, frame_index).standard_normal())
     out = sensor_noise(img, gain * flicker, cfg, _rng(_NOISE, seed, frame_index))
     return to_srgb8(out), {"gain": gain, "flicker": flicker}
+
+
+# --- delivery ------------------------------------------------------------------------------------------------
+
+def _chroma_bleed(srgb: np.ndarray, sigma: float) -> np.ndarray:
+    """float32 (H, W, 3) sRGB in [0, 1] with its chroma (Cr, Cb of YCrCb) blurred horizontally, luma kept."""
+    ycc = cv2.cvtColor(srgb, cv2.COLOR_RGB2YCrCb)
+    kernel = cv2.getGaussianKernel(2 * math.ceil(3 * sigma) + 1, sigma)
+    ycc[..., 1:] = cv2.sepFilter2D(ycc[..., 1:], -1, kernel, np.ones(1), borderType=cv2.BORDER_REFLECT)
+    return cv2.cvtColor(ycc, cv2.COLOR_YCrCb2RGB)
+
+
+def deliver(image: np.ndarray, cfg: DegradeConfig, osd_lines: list[str] | None = None) -> np.ndarray:
+    """What leaves the camera's cable: uint8 (H, W, 3) sRGB off the sensor (``apply_camera``) -> the delivered
+    frame: the OSD's ``osd_lines`` burnt in (``synth.osd``; none when None or ``cfg.osd`` is off), chroma bleed,
+    and an anamorphic picture stretched to 4/3 of its width (linear, pixel centres kept: delivered u sees sensor
+    3 u / 4 - 1/8). Unchanged when none of these apply."""
+    burn = osd_lines is not None and cfg.osd != "off"
+    if not (burn or cfg.chroma_blur_px > 0 or cfg.anamorphic):
+        return image
+    img = np.asarray(image, np.float32) / 255
+    if burn:
+        img = osd.burn(img, osd_lines, cfg)
+    if cfg.chroma_blur_px > 0:
+        img = _chroma_bleed(img, cfg.chroma_blur_px)
+    if cfg.anamorphic:
+        h, w = img.shape[:2]
+        img = cv2.resize(img, (round(w * STRETCH), h), interpolation=cv2.INTER_LINEAR)
+    return np.rint(np.clip(img, 0, 1) * 255).astype(np.uint8)
+
+
+def deliver_with_osd(image: np.ndarray, cfg: DegradeConfig, osd_lines: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """``deliver`` with the OSD -> (uint8 (H', W', 3) frame, (H', W') bool mask: exactly the pixels where it
+    differs from the same frame delivered without the OSD)."""
+    frame = deliver(image, cfg, osd_lines)
+    return frame, (frame != deliver(image, cfg, None)).any(axis=2)
