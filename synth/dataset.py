@@ -85,6 +85,8 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     realism = resolved.camera_realism()
     fingerprint = {"format_version": FORMAT_VERSION, "config": resolved.record()}
     dataset = Dataset(out, resolved, K, poses)
+    from .blender_scene import rendering_record
+    rendering = rendering_record(resolved)  # what this Blender build renders with; one that cannot fails here
     state = _claim(out, fingerprint, overwrite)
     if state == "complete":
         return dataset
@@ -138,7 +140,7 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     notify(progress, "ground truth", 0, 1)
     pts, nrm, lab, inst = culvert.sample_surface(spacing=resolved.culvert.gt_spacing)
     ply.write_points(out / "gt_points.ply", pts, nrm, label=lab.astype(np.uint8), instance=inst.astype(np.uint16))
-    atomic.write_json(out / "scene.json", _scene_record(resolved, culvert, realism))
+    atomic.write_json(out / "scene.json", {**_scene_record(resolved, culvert, realism), "rendering": rendering})
     inspection = resolved.camera.trajectory == "inspection"
     atomic.write_bytes(out / "README.md", (DATASET_README + (INSPECTION_README if inspection else "")).encode())
     atomic.write_json(out / "transforms.json", _transforms(dataset, realism, K_video, names))
