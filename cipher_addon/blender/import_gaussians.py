@@ -25,6 +25,12 @@ the core: ``splats.display.point_attributes``, the Label and Features colours by
   as FLOAT with its PLY name (``ply_<name>`` where the name is taken: ``colour``, ``position``, ...).
 - The higher SH coefficients (``f_rest_*``) are not kept: Blender's materials have no view-dependent colour,
   and at degree 3 they are 45 floats a Gaussian (180 MB for a million). The file stays the source.
+- With ``ImportOptions.keep_sh`` the file's own values are kept exactly: the SH coefficients as ``f_dc_*`` and
+  ``f_rest_*`` (named and ordered as in the PLY), and the file's stored ``opacity``, ``scale_i`` and ``rot_i``
+  (logit, log scales, unnormalised quaternion; float32 files only, not a compressed PLY) as ``ply_opacity``,
+  ``ply_scale_0..2`` and ``ply_rot_0..3``, so that ``export_gaussians`` writes every kept Gaussian back bit for bit.
+  The object's custom property ``cipher_ply_fields`` maps the attributes of the file's other fields to their PLY
+  names and numpy dtypes ({attribute: [name, dtype]}), for the export.
 
 A Geometry Nodes modifier (node group ``CIPHER Gaussians``, reused while its version tag matches) displays
 them: ELLIPSOIDS instances a 20-face ico sphere on each point, rotated by ``rotation`` and scaled by
@@ -32,9 +38,13 @@ them: ELLIPSOIDS instances a 20-face ico sphere on each point, rotated by ``rota
 scale_factor``. Both inputs stay on the modifier (``Points``, ``Scale Factor``) to change later. The materials
 read ``colour`` with an Attribute node (instancer attribute for the instances, geometry attribute for the point
 cloud) into an Emission shader (the colours are baked radiance), for Cycles and EEVEE (Rendered and Material
-Preview shading). Workbench (Solid shading) draws the shapes in the materials' grey: its *Attribute* colour
-reads a mesh's colour attribute, which instances and point clouds do not have. (The mesh's active colour
-attribute is ``colour`` all the same.)
+Preview shading). Workbench (Solid shading) cannot show them: whatever its colour type (Material, Attribute,
+Object), it draws instances and point clouds in one colour per material (measured in Blender 4.5 and 5.0: its
+*Attribute* colour reads a mesh's own colour attribute, which instances and point clouds do not carry). So an
+import switches every 3D view of the scene's windows that is in Solid shading to Material Preview
+(``show_colours``), where EEVEE draws the colours. The mesh's active colour attribute is ``colour`` all the same.
+The Gaussians become the active object, selected with the cameras, everything else deselected, as Blender's own
+importers leave it.
 
 Cameras: a ``cameras.json`` beside the PLY (nerfstudio ``transforms.json`` layout: top-level ``fl_x fl_y cx cy
 w h``, ``frames`` with ``file_path`` and a camera-to-world ``transform_matrix`` in Blender/OpenGL axes,
@@ -57,6 +67,7 @@ import numpy as np
 
 from ..core.base.conventions import blender_camera_from_intrinsics
 from ..core.base.errors import ConfigError
+from ..core.io import ply
 from ..core.io.cameras import CameraFrame, read_cameras
 from ..core.io.gaussians_ply import read_gaussians
 from ..core.splats.display import point_attributes, select_gaussians
@@ -65,6 +76,9 @@ COLLECTION = "CIPHER Gaussians"
 SOURCE_KEY = "cipher_source"
 """Custom property on every object an import makes: the absolute path of the PLY it came from."""
 KIND_KEY = "cipher_kind"
+FIELDS_KEY = "cipher_ply_fields"
+"""Custom property of an imported Gaussians object: {attribute name: [PLY property name, numpy dtype]} of the
+file's fields other than the standard 3DGS ones (``extra``)."""
 CAMERAS_JSON = "cameras.json"
 DISPLAYS = ("ELLIPSOIDS", "POINTS")
 COLOUR_MODES = ("RGB", "LABEL", "FEATURES")
@@ -91,9 +105,10 @@ class ImportOptions:
     import_cameras: bool = True
     """Also create the cameras of a ``cameras.json`` beside the PLY."""
     keep_sh: bool = False
-    """Also keep the spherical-harmonic coefficients exactly, as FLOAT attributes ``f_dc_*`` and ``f_rest_*``
-    named and ordered as in the PLY (channel-major), for scripts that need the file's values (Blender's materials
-    show only the base colour)."""
+    """Also keep the file's values exactly: the spherical-harmonic coefficients (FLOAT attributes ``f_dc_*`` and
+    ``f_rest_*``, named and ordered as in the PLY, channel-major) and the stored opacity, scales and rotation
+    (``ply_*``), for scripts and for an export that writes the Gaussians back bit for bit (Blender's materials show
+    only the base colour)."""
     colour_by: str = "RGB"
     """What the ``colour`` attribute shows: RGB (the base colour), LABEL (the most likely class's colour, needs
     at least 9 features) or FEATURES (a PCA of the features); see the module docstring."""
@@ -124,7 +139,7 @@ class ImportResult:
 
 
 # ------------------------------------------------------------------------------------------------- import
-_VALUE_KEY = {"FLOAT": "value", "FLOAT_VECTOR": "vector", "FLOAT_COLOR": "color", "QUATERNION": "value"}
+VALUE_KEY = {"FLOAT": "value", "FLOAT_VECTOR": "vector", "FLOAT_COLOR": "color", "QUATERNION": "value"}
 
 
 def supports_quaternion_attributes() -> bool:
@@ -151,6 +166,10 @@ def import_gaussians(path: str | os.PathLike, options: ImportOptions | None = No
 
         shown = feature_colours(None if g.features is None else g.features[index], options.colour_by)
     attrs = point_attributes(g, index, supports_quaternion_attributes(), options.keep_sh, shown)
+    fields = dict(zip((name for name, _, _ in attrs[len(attrs) - len(g.extra):]),  # the extras come last
+                      ([name, np.asarray(v).dtype.str] for name, v in g.extra.items())))
+    if options.keep_sh:
+        attrs += _stored_values(path, index)
 
     source = str(path)
     remove_imported(source)
@@ -161,12 +180,13 @@ def import_gaussians(path: str | os.PathLike, options: ImportOptions | None = No
     mesh.vertices.foreach_set("co", np.ascontiguousarray(g.means[index], np.float32).ravel())
     for name, kind, values in attrs:
         attr = mesh.attributes.new(name, kind, "POINT")
-        attr.data.foreach_set(_VALUE_KEY[kind], values.ravel())
+        attr.data.foreach_set(VALUE_KEY[kind], values.ravel())
     mesh.color_attributes.active_color = mesh.color_attributes["colour"]
     mesh.update()
     ob = bpy.data.objects.new(path.stem, mesh)
     ob[SOURCE_KEY], ob[KIND_KEY] = source, "gaussians"
     ob["cipher_sh_degree"] = g.sh_degree
+    ob[FIELDS_KEY] = fields
     collection.objects.link(ob)
     modifier = ob.modifiers.new(NODE_GROUP, "NODES")
     group = display_node_group()
@@ -179,7 +199,45 @@ def import_gaussians(path: str | os.PathLike, options: ImportOptions | None = No
         _render_settings(bpy.context.scene, frames[0])
         if bpy.context.scene.camera is None:
             bpy.context.scene.camera = made[0]
+    _select([ob, *made])
+    show_colours(bpy.context.scene)
     return ImportResult(ob, made, len(index), len(g) - len(index))
+
+
+STORED = ("opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3")
+"""The file properties kept as ``ply_<name>`` with ``keep_sh``: stored converted (logit, log, unnormalised) in
+the file, so their display attributes cannot give them back exactly."""
+
+
+def _stored_values(path: Path, index: np.ndarray) -> list:
+    """[(``ply_<name>``, FLOAT, (M,) float32)] of the file's own ``STORED`` values of the Gaussians ``index``, when
+    the file holds them all as float32; else none."""
+    data, _ = ply.read_vertices(path)
+    names = data.dtype.names or ()
+    if not all(name in names and data.dtype[name] == np.float32 for name in STORED):
+        return []
+    return [(f"ply_{name}", "FLOAT", np.ascontiguousarray(data[name][index])) for name in STORED]
+
+
+def _select(obs: list) -> None:
+    """Make ``obs`` the selection of the view layer and the first of them its active object."""
+    for other in bpy.data.objects:  # not view_layer.objects: it is stale (and crashes) after a re-import's removal
+        if other.select_get():
+            other.select_set(False)
+    for ob in obs:
+        ob.select_set(True)
+    bpy.context.view_layer.objects.active = obs[0]
+
+
+def show_colours(scene: bpy.types.Scene) -> int:
+    """Switch every 3D view in Solid shading of the windows showing ``scene`` to Material Preview, where the
+    Gaussians' colours show (Solid cannot draw them: see the module docstring); returns how many switched."""
+    views = [space for window in bpy.context.window_manager.windows if window.scene == scene
+             for area in window.screen.areas if area.type == "VIEW_3D"
+             for space in area.spaces if space.type == "VIEW_3D" and space.shading.type == "SOLID"]
+    for space in views:
+        space.shading.type = "MATERIAL"
+    return len(views)
 
 
 def remove_imported(source: str) -> int:

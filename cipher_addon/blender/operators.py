@@ -1,15 +1,23 @@
 """Operators of the CIPHER add-on: each turns its properties into an options dataclass, calls one function of
-the Blender layer and maps CIPHER's known failures (``CipherError``) to one ``self.report``."""
+the Blender layer and maps CIPHER's known failures (``CipherError``, and ``OSError`` for a file not written) to
+one ``self.report``.
+
+- ``CIPHER_OT_import_gaussians`` (``cipher.import_gaussians``, File > Import > CIPHER Gaussians (.ply));
+- ``CIPHER_OT_export_gaussians`` (``cipher.export_gaussians``, File > Export > CIPHER Gaussians (.ply)): the
+  active object's Gaussians as a standard 3DGS PLY.
+"""
 from __future__ import annotations
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
-from bpy_extras.io_utils import ImportHelper
+from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..core.base.errors import CipherError
+from .export_gaussians import REQUIRED, ExportOptions, export_gaussians
 from .import_gaussians import ImportOptions, import_gaussians
 
 _DEFAULTS = ImportOptions()
+_EXPORT_DEFAULTS = ExportOptions()
 
 
 class CIPHER_OT_import_gaussians(bpy.types.Operator, ImportHelper):
@@ -38,8 +46,10 @@ class CIPHER_OT_import_gaussians(bpy.types.Operator, ImportHelper):
         name="Import Cameras", default=_DEFAULTS.import_cameras,
         description="Also create the cameras of a cameras.json next to the PLY")
     keep_sh: BoolProperty(
-        name="Keep SH Coefficients", default=_DEFAULTS.keep_sh,
-        description="Also store the spherical-harmonic coefficients exactly (f_dc_*, f_rest_* attributes)")
+        name="Keep File Values", default=_DEFAULTS.keep_sh,
+        description="Also store the file's values exactly (the spherical-harmonic coefficients as f_dc_*, f_rest_*, "
+                    "the stored opacity, scales and rotations as ply_*), so that an export writes them back bit "
+                    "for bit")
     colour_by: EnumProperty(
         name="Colour By", default=_DEFAULTS.colour_by,
         items=(("RGB", "RGB", "The Gaussians' own base colour"),
@@ -65,11 +75,60 @@ class CIPHER_OT_import_gaussians(bpy.types.Operator, ImportHelper):
         return {"FINISHED"}
 
 
+def has_gaussians(ob) -> bool:
+    """Whether ``ob`` holds Gaussians an import made (a mesh with their display attributes)."""
+    return ob is not None and ob.type == "MESH" and all(name in ob.data.attributes for name in REQUIRED)
+
+
+class CIPHER_OT_export_gaussians(bpy.types.Operator, ExportHelper):
+    """Write the active object's Gaussians (as edited: deleted points are left out) as a standard 3D Gaussian
+    splat PLY"""
+    bl_idname = "cipher.export_gaussians"
+    bl_label = "Export Gaussians"
+    bl_options = {"REGISTER"}
+
+    filename_ext = ".ply"
+    filter_glob: StringProperty(default="*.ply", options={"HIDDEN"})
+
+    apply_transform: BoolProperty(
+        name="Apply Transform", default=_EXPORT_DEFAULTS.apply_transform,
+        description="Write world positions: the object's rotation, uniform scale and location applied to the "
+                    "Gaussians' positions, rotations and scales")
+
+    @classmethod
+    def poll(cls, context):
+        if not has_gaussians(context.active_object):
+            cls.poll_message_set("Select Gaussians a CIPHER import made")
+            return False
+        return True
+
+    def invoke(self, context, event):
+        if not self.filepath:
+            self.filepath = bpy.path.ensure_ext(bpy.path.clean_name(context.active_object.name), self.filename_ext)
+        return super().invoke(context, event)
+
+    def execute(self, context):
+        try:
+            result = export_gaussians(context.active_object, self.filepath,
+                                      ExportOptions(apply_transform=self.apply_transform))
+        except (CipherError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        for warning in result.warnings:
+            self.report({"WARNING"}, warning)
+        self.report({"INFO"}, f"Exported {result.count:,} Gaussians (SH degree {result.sh_degree}) to {self.filepath}")
+        return {"FINISHED"}
+
+
 def menu_import(self, context):
     self.layout.operator(CIPHER_OT_import_gaussians.bl_idname, text="CIPHER Gaussians (.ply)")
 
 
-classes = (CIPHER_OT_import_gaussians,)
+def menu_export(self, context):
+    self.layout.operator(CIPHER_OT_export_gaussians.bl_idname, text="CIPHER Gaussians (.ply)")
+
+
+classes = (CIPHER_OT_import_gaussians, CIPHER_OT_export_gaussians)
 
 
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
@@ -78,8 +137,10 @@ _register_classes, _unregister_classes = bpy.utils.register_classes_factory(clas
 def register():
     _register_classes()
     bpy.types.TOPBAR_MT_file_import.append(menu_import)
+    bpy.types.TOPBAR_MT_file_export.append(menu_export)
 
 
 def unregister():
+    bpy.types.TOPBAR_MT_file_export.remove(menu_export)
     bpy.types.TOPBAR_MT_file_import.remove(menu_import)
     _unregister_classes()

@@ -122,6 +122,7 @@ def draw_compare(layout, context) -> None:
 
 def draw_gaussians(layout, context) -> None:
     layout.operator("cipher.import_gaussians", text="Import Gaussians", icon="IMPORT")
+    layout.operator("cipher.export_gaussians", text="Export Gaussians", icon="EXPORT")
 
 
 def draw_defects(layout, context) -> None:
