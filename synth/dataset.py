@@ -18,7 +18,6 @@ import numpy as np
 
 from ..cipher_addon.core.base import atomic
 from ..cipher_addon.core.io import ply
-from ..cipher_addon.core.base.conventions import blender_intrinsics
 from ..cipher_addon.core.base.claim import claim_folder
 from ..cipher_addon.core.base.errors import InputError
 from ..cipher_addon.core.base.progress import Progress, notify
@@ -27,11 +26,11 @@ from . import degrade
 from .config import SceneConfig, resolve
 from ..cipher_addon.core.base.labels import CLASS_NAMES
 from .geometry import Culvert
-from .lighting import shade
+from . import footage
 from .trajectory import camera_poses, plan_run
 
 MARKER = ".cipher_synth.json"
-FRAME_FOLDERS = ("images", "depth", "masks", "instances")
+FRAME_FOLDERS = ("images", "depth", "masks", "instances", *footage.FOLDERS)
 """The folders of a dataset that hold one file per frame."""
 OUTPUTS = (*FRAME_FOLDERS, "video.mp4", "transforms.json", "scene.json", "gt_points.ply", "README.md", ".render_tmp",
            MARKER)
@@ -56,8 +55,7 @@ def plan(config: SceneConfig) -> tuple[SceneConfig, Culvert, np.ndarray, np.ndar
     resolved = resolve(config)
     culvert = Culvert(resolved)
     resolved.defects.items = [d.to_dict() for d in culvert.defects]
-    w, h = resolved.resolution_wh
-    return resolved, culvert, blender_intrinsics(resolved.camera.focal_mm, 36.0, w, h), camera_poses(resolved, culvert)
+    return resolved, culvert, footage.delivered_intrinsics(resolved), camera_poses(resolved, culvert)
 
 
 def _claim(out: Path, fingerprint: dict, overwrite: bool) -> str:
@@ -95,24 +93,15 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     n = len(poses)
     names = [dataset.frame_name(i) for i in range(n)]
     todo = [i for i in range(n) if not (out / "images" / f"{names[i]}.png").exists()]
+    camera = footage.Footage(resolved, culvert, poses, out, names)  # renders -> the frames' files
     if todo:
         from .blender_scene import CulvertScene
 
         notify(progress, "building", 0, 1)
         tmp = out / ".render_tmp"
         tmp.mkdir(exist_ok=True)
-        scene = CulvertScene(resolved, culvert, K, tmp)
+        scene = CulvertScene(camera.render_config, culvert, camera.K_render, tmp)
         notify(progress, "building", 1, 1)
-
-        def finish(i: int, frame, pose: np.ndarray) -> None:
-            """Everything after the renders of frame ``i`` (no Blender): fast-mode shading, camera model, files."""
-            rgb = frame.rgb if frame.rgb is not None else shade(frame.depth, frame.labels, K, pose, resolved, culvert)
-            atomic.write_npy(out / "depth" / f"{names[i]}.npy", frame.depth)
-            atomic.write_png(out / "masks" / f"{names[i]}.png", frame.labels)
-            atomic.write_png(out / "instances" / f"{names[i]}.png", frame.instances)
-            image, _ = degrade.apply_camera(rgb, frame.depth, K, poses[i - 1] if i > 0 else None, poses[i],
-                                            poses[i + 1] if i + 1 < n else None, realism, resolved.seed, i)
-            atomic.write_png(out / "images" / f"{names[i]}.png", image)
 
         # One frame's finishing runs on a second thread while Blender renders the next (frames stay in order;
         # leaving the block waits for the last one).
@@ -124,7 +113,7 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
                 frame = scene.render_frame(i)
                 if pending is not None:
                     pending.result()
-                pending = finisher.submit(finish, i, frame, pose)
+                pending = finisher.submit(camera.finish, i, frame, pose)
             pending.result()
         notify(progress, "rendering", len(todo), len(todo))
         shutil.rmtree(tmp, ignore_errors=True)
@@ -142,8 +131,13 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     ply.write_points(out / "gt_points.ply", pts, nrm, label=lab.astype(np.uint8), instance=inst.astype(np.uint16))
     atomic.write_json(out / "scene.json", {**_scene_record(resolved, culvert, realism), "rendering": rendering})
     inspection = resolved.camera.trajectory == "inspection"
-    atomic.write_bytes(out / "README.md", (DATASET_README + (INSPECTION_README if inspection else "")).encode())
-    atomic.write_json(out / "transforms.json", _transforms(dataset, realism, K_video, names))
+    atomic.write_bytes(out / "README.md", (DATASET_README + (INSPECTION_README if inspection else "")
+                                           + camera.readme).encode())
+    transforms = _transforms(dataset, realism, K_video, names)
+    for i, entry in enumerate(transforms["frames"]):
+        entry.update(camera.frame_record(i))
+    transforms["video"].update(camera.video_record())
+    atomic.write_json(out / "transforms.json", transforms)
     notify(progress, "ground truth", 1, 1)
     return dataset
 
