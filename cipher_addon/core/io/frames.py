@@ -14,6 +14,7 @@ from typing import Iterator
 import numpy as np
 
 from ..base.errors import InputError
+from .interlace import deinterlace
 
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv"}
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
@@ -44,6 +45,8 @@ class FrameSource:
     fps: float | None = None
     count: int | None = None
     """Number of frames, as the container states it (a video's header may be off by a few)."""
+    field: int | None = None
+    """Interlaced input: every frame is rebuilt from this field (``interlace.deinterlace``); None: as decoded."""
 
     @property
     def kind(self) -> str:
@@ -54,7 +57,8 @@ class FrameSource:
         once."""
         import cv2
 
-        convert = (lambda bgr: cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)) if grey else (lambda bgr: bgr[..., ::-1])
+        colour = (lambda bgr: cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)) if grey else (lambda bgr: bgr[..., ::-1])
+        convert = lambda bgr: colour(self._deinterlaced(bgr))  # noqa: E731
         if self.video is not None:
             cap = cv2.VideoCapture(str(self.video))
             if not cap.isOpened():
@@ -90,7 +94,7 @@ class FrameSource:
         if self.images is not None:
             if wanted[-1] >= len(self.images):
                 raise InputError(f"{self.path}: frame {wanted[-1]} is past the last frame ({len(self.images) - 1})")
-            return {i: np.ascontiguousarray(_read_bgr(self.images[i])[..., ::-1]) for i in wanted}
+            return {i: np.ascontiguousarray(self._deinterlaced(_read_bgr(self.images[i]))[..., ::-1]) for i in wanted}
         out, frames = {}, self.frames()
         try:
             for index, rgb in frames:
@@ -104,6 +108,9 @@ class FrameSource:
         if missing:
             raise InputError(f"{self.path}: frame {missing[0]} is past the last frame")
         return out
+
+    def _deinterlaced(self, image: np.ndarray) -> np.ndarray:
+        return image if self.field is None else deinterlace(image, self.field)
 
     def frame_time(self, index: int) -> float | None:
         """Seconds from the start of the video, when the frame rate is known."""

@@ -98,6 +98,7 @@ def write_report(out: Path, metrics, selection, rec, cfg, evaluation) -> Path:
     parts = [f"<h1>CIPHER run</h1><p>Input <code>{html.escape(metrics.input)}</code>: frames {a} and {b} "
              f"chosen by <b>{html.escape(selection.method)}</b>"
              + (f", score {selection.score:.3f}" if selection.score is not None else "") + ".</p>"
+             + f"<p>{html.escape(selection.interlace.describe())}.</p>"
              + "".join(f"<p class=warn>Tried first, better ranked: frames {t['pair'][0]} and {t['pair'][1]}, which "
                        f"did not reconstruct: {html.escape(t['reason'])}</p>" for t in metrics.tried_first)]
     frames = sorted((out / "frames").glob("*.png"))

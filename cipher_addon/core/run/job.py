@@ -190,6 +190,7 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     dataset = Path(input_path) if (Path(input_path) / "transforms.json").is_file() else None
     clock = time.perf_counter()
     selection = select_pair(source, cfg.selection, progress)
+    source = selection.source_of(source)                                 # deinterlaced as the selection read it
     timings["selection"] = time.perf_counter() - clock
     atomic.write_json(out / "selection.json", selection.to_json())
     atomic.write_png(out / "score_plot.png", score_map(selection))
@@ -205,7 +206,8 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     a, b = selection.pair
     write_reconstruction(rec, out / "reconstruction", tuple(names), rgb,
                          {"reconstruction": asdict(recon_cfg), "intrinsics_source": rec.intrinsics_source,
-                          "source": str(input_path), "source_frames": [a, b]}, with_preview=torch_available())
+                          "source": str(input_path), "source_frames": [a, b],
+                          "interlace": selection.interlace.to_json()}, with_preview=torch_available())
     metrics = RunMetrics(str(input_path), (a, b), selection.score, selection.method, len(rec.gaussians),
                          rec.intrinsics_source, (rec.info.pose_rms_rotation_deg, rec.info.pose_rms_direction_deg),
                          rec.info.warnings, {}, tried_first=selection.tried)

@@ -35,6 +35,8 @@ import numpy as np
 
 from ..base.errors import CipherError, ConfigError, InputError
 from ..io.frames import FrameSource
+from ..io.interlace import MODES as interlace_modes
+from ..io.interlace import Interlace, check_source
 from ..geometry.matching import mutual_matches
 from ..base.progress import Progress, notify
 
@@ -98,9 +100,13 @@ class SelectionConfig:
     """Pixels whose grey level varies less than this over the video (std, 0-255) are a static overlay."""
     seed: int = 0
     """Seed of the random baseline."""
+    interlace: str = "auto"
+    """auto: frames of interlaced video (combing where the first frames move, ``io.interlace``) are rebuilt from
+    their top field, for the selection and the reconstruction; on: always; off: frames as decoded."""
 
     CHOICES: ClassVar[dict[str, tuple[str, ...]]] = {"method": METHODS, "features": ("orb", "sift"),
-                                                     "flow": ("lk", "dis"), "thresholds": ("fixed", "auto")}
+                                                     "flow": ("lk", "dis"), "thresholds": ("fixed", "auto"),
+                                                     "interlace": interlace_modes}
     """The allowed values of the fields that take a name."""
 
     def validate(self) -> None:
@@ -160,6 +166,9 @@ class Selection:
     """pairs ranked above the chosen one that were tried and failed: {"pair", "reason"} each"""
     refused: str | None = None
     """why no pair was chosen after all (every candidate tried failed)"""
+    interlace: Interlace | None = None
+    """what the input's combing said and whether its frames were rebuilt from one field (the frames of the pair
+    are read from ``source_of``)"""
     overlay: np.ndarray | None = field(default=None, repr=False, compare=False)
     """(h, w) bool at the analysis size, True on the burnt-in overlay found (text that stays put while the scene
     moves), or None when there is none; ``overlay_at`` scales it to the frames"""
@@ -169,6 +178,12 @@ class Selection:
         if self.overlay is None:
             return None
         return cv2.resize(self.overlay.astype(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST) > 0
+
+    def source_of(self, source: FrameSource) -> FrameSource:
+        """``source`` (opened as the selection's input was) as the selection read it: rebuilt from one field when
+        it was found interlaced."""
+        field_kept = None if self.interlace is None else self.interlace.field
+        return source if field_kept == source.field else dataclasses.replace(source, field=field_kept)
 
     def ranked(self, limit: int) -> list[Candidate]:
         """At most ``limit`` of the pairs that passed, best first (the first is ``select_pair``'s choice)."""
@@ -182,6 +197,7 @@ class Selection:
         return {"pair": None if self.pair is None else list(self.pair), **outcome, "method": self.method, "score": self.score, "times_s": list(self.times),
                 "frame_count": self.frame_count, "thresholds": self.thresholds,
                 "thresholds_mode": self.thresholds_mode, "selection": self.config,
+                **({} if self.interlace is None else {"interlace": self.interlace.to_json()}),
                 "skipped_frames": {str(k): v for k, v in self.skipped.items()}, "candidate_stride": self.stride,
                 "candidates": [c.to_dict() for c in self.candidates]}
 
@@ -365,6 +381,7 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
     frames are usable or no pair can be matched, ``Cancelled`` when ``progress`` returns False."""
     cfg = config or SelectionConfig()
     cfg.validate()
+    source, interlace = check_source(source, cfg.interlace)
     raw, skipped, count, shape = _decode(source, cfg, progress)
     usable = sorted(raw)
     if len(usable) < 2:
@@ -376,7 +393,7 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
     fixed = {k: getattr(cfg, k) for k in ("t_flow", "t_baseline", "alpha", "t_angle", "t_parallax",
                                           "t_parallax_ratio")}
     base = dict(frame_count=count, config=dataclasses.asdict(cfg), skipped=skipped, thresholds=fixed,
-                thresholds_mode="fixed")
+                thresholds_mode="fixed", interlace=interlace)
     mask = _static_mask([raw[k] for k in usable[:: max(1, len(usable) // 30)]], cfg)
     base["overlay"] = None if mask is None else mask == 0
     if cfg.method != "cipher":
