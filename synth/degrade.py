@@ -197,12 +197,13 @@ PRESETS = {
     # frames of a culvert are visibly grainy), mild barrel distortion of a wide lens, lamp hotspot + lens
     # vignetting, half-frame shutter, a few specks in the lamp beam, and ~1.5 Mbit/s at our small resolutions.
     "realistic": DegradeConfig(),
-    # An old CCTV sewer crawler: tiny noisy sensor at high gain, hunting AGC, strong fisheye-like barrel
-    # distortion, dark corners, long shutter (smeared motion), water on the dome and a murky beam, and heavy
-    # compression -- what archived sewer survey footage looks like.
+    # An old CCTV sewer crawler: tiny noisy sensor at high gain, hunting AGC (centre-weighted, lagging), strong
+    # fisheye-like barrel distortion, dark corners, long shutter (smeared motion), water on the dome and a murky
+    # beam, composite video's colour bleed and heavy compression -- what archived sewer survey footage looks like.
     "harsh": DegradeConfig(flicker=0.08, full_well_e=1500.0, read_noise_e=6.0, vignetting=0.55,
                            motion_blur_shutter=0.9, motion_blur_samples=12, k1=-0.22, k2=0.05, droplets=3,
-                           particles=12, video_bitrate_kbps=400.0),
+                           particles=12, video_bitrate_kbps=400.0, ae_centre_weight=0.5, ae_lag_s=0.5,
+                           chroma_blur_px=1.0),
     # A legacy CCTV sewer camera as archived survey footage shows it: a 4:3 PAL head (interlaced, composite
     # video's colour bleed) delivered stretched to 16:9 at a low bitrate, an AGC metering the centre with a lag
     # (the near wall clips orange-white as the head turns to it, then the far end goes black), the OSD
