@@ -296,7 +296,7 @@ def good_bytes():
 
 
 MALFORMED = {
-    "truncated": (good_bytes()[:-5], r"truncated PLY: 2 vertices need 112 bytes of data, the file holds 107"),
+    "truncated": (good_bytes()[:-5], r"truncated PLY: 2 vertex rows need 112 bytes of data, the file holds 107"),
     "header only": (header_ply(GAUSS_PROPS, 2), "truncated PLY"),
     "bad magic": (b"plx\n" + good_bytes()[4:], "not a PLY file"),
     "binary garbage": (bytes(range(256)) * 4, "not a PLY file"),
@@ -329,7 +329,7 @@ MALFORMED = {
     "ascii not a number": (header_ply(GAUSS_PROPS, 1, fmt="ascii") + b"1 2 3 x 0 0 0 0 0 0 1 0 0 0\n",
                            "not a number"),
     "ascii truncated": (header_ply(GAUSS_PROPS, 2, fmt="ascii") + b"1 2 3 0 0 0 0 0 0 0 1 0 0 0\n",
-                        "2 vertices declared, 1 data lines"),
+                        "2 vertex rows declared, 1 data lines"),
 }
 
 

@@ -12,9 +12,13 @@ there are features).
 Reading accepts files in the wild: properties in any order, any numeric PLY type (converted to float32),
 no normals, no ``f_rest`` (SH degree 0), ``red green blue`` colours instead of ``f_dc`` (integer types scaled by
 their maximum, 255 for uchar, float types taken as [0, 1]), unknown properties (kept in ``extra``), comments,
-ASCII and big-endian files, other elements (``face`` ...) as ``ply.read_vertices`` describes. Required:
-``x y z``, ``opacity``, ``scale_0..2``, ``rot_0..3`` and a colour (``f_dc_0..2`` or ``red green blue``).
-Anything else wrong raises ``InputError`` naming the problem. Write errors (folder not writable ...) propagate
+ASCII and big-endian files, other elements (``face`` ...) as ``ply.read_elements`` describes. Required:
+``x y z``, ``opacity``, ``scale_0..2``, ``rot_0..3`` and a colour (``f_dc_0..2`` or ``red green blue``);
+``f_rest_*`` and ``semantic_*`` numbered from 0 without gaps or leading zeros. Every value read must give a
+finite Gaussian (no NaN, no infinite position, colour, rotation or scale; an infinite opacity logit is opacity 0
+or 1). PlayCanvas's compressed PLY (``chunk`` and ``packed_*`` elements, as SuperSplat exports) is read too,
+decoded by ``compressed_ply`` into the properties above. Not read: ``.splat``, ``.spz``, ``.sog``, ``.ksplat``.
+Anything else wrong raises ``InputError`` naming the problem (never another exception, whatever the file). Write errors (folder not writable ...) propagate
 as ``OSError``, with the target untouched (the write is atomic); invalid in-memory Gaussians raise ``ValueError``.
 """
 from __future__ import annotations
@@ -24,7 +28,7 @@ import re
 
 import numpy as np
 
-from . import ply
+from . import compressed_ply, ply
 from ..base.errors import InputError
 from .gaussians import SH_C0, Gaussians
 
@@ -55,6 +59,9 @@ SCALE_MIN = 1e-12
 NORMALS = ("nx", "ny", "nz")
 RGB = ("red", "green", "blue")
 _RESERVED = re.compile(r"(x|y|z|opacity|(f_dc|f_rest|scale|rot|semantic)_\d+)\Z")
+"""Names an ``extra`` field may not have: the standard properties and their look-alikes."""
+_STANDARD = re.compile(r"(x|y|z|opacity|f_dc_[0-2]|scale_[0-2]|rot_[0-3]|(f_rest|semantic)_(0|[1-9][0-9]*))\Z")
+"""The standard properties themselves; a file's other look-alikes (``f_rest_00``, ``scale_3``) are refused."""
 
 
 def _logit(p: np.ndarray) -> np.ndarray:
@@ -96,6 +103,10 @@ def _from_file(data: np.ndarray, path) -> Gaussians:
     missing = [p for p in required + colour if p not in have]
     if missing:
         raise InputError(f"{path}: not a 3D Gaussian splat PLY: missing vertex properties {' '.join(missing)}")
+    misnamed = [name for name in names if _RESERVED.match(name) and not _STANDARD.match(name)]
+    if misnamed:
+        raise InputError(f"{path}: vertex property {misnamed[0]} is no 3DGS property (3DGS numbers f_rest_0, "
+                         f"f_rest_1 ... without leading zeros, f_dc_0..2, scale_0..2, rot_0..3)")
     rest = _numbered(names, "f_rest", path)
     if len(rest) % 3 or not _is_square(len(rest) // 3 + 1):
         raise InputError(f"{path}: {len(rest)} f_rest properties: expected 3 * ((degree + 1)^2 - 1) "
@@ -104,40 +115,57 @@ def _from_file(data: np.ndarray, path) -> Gaussians:
     f64 = lambda name: data[name].astype(np.float64)  # noqa: E731
     n, k = len(data), len(rest) // 3 + 1
 
-    sh = np.empty((n, k, 3), np.float32)
-    if colour == list(RGB):
-        for c, name in enumerate(RGB):
-            kind = data.dtype[name]
-            v = f64(name) / (np.iinfo(kind).max if kind.kind in "iu" else 1.0)
-            sh[:, 0, c] = (v - 0.5) / SH_C0
-    else:
+    with np.errstate(all="ignore"):  # values that overflow or give NaN are refused below, naming the vertex
+        sh = np.empty((n, k, 3), np.float32)
+        if colour == list(RGB):
+            for c, name in enumerate(RGB):
+                kind = data.dtype[name]
+                v = f64(name) / (np.iinfo(kind).max if kind.kind in "iu" else 1.0)
+                sh[:, 0, c] = (v - 0.5) / SH_C0
+        else:
+            for c in range(3):
+                sh[:, 0, c] = data[f"f_dc_{c}"]
         for c in range(3):
-            sh[:, 0, c] = data[f"f_dc_{c}"]
-    for c in range(3):
-        for j in range(1, k):
-            sh[:, j, c] = data[f"f_rest_{c * (k - 1) + j - 1}"]
+            for j in range(1, k):
+                sh[:, j, c] = data[rest[c * (k - 1) + j - 1]]
 
-    q = np.stack([f64(f"rot_{i}") for i in range(4)], axis=1)
-    norm = np.linalg.norm(q, axis=1, keepdims=True)
-    zero = norm[:, 0] == 0
-    q[zero], norm[zero] = (1.0, 0.0, 0.0, 0.0), 1.0
-    with np.errstate(over="ignore"):
+        q = np.stack([f64(f"rot_{i}") for i in range(4)], axis=1)
+        norm = np.linalg.norm(q, axis=1, keepdims=True)
+        zero = norm[:, 0] == 0
+        q[zero], norm[zero] = (1.0, 0.0, 0.0, 0.0), 1.0
         scales = np.exp(np.stack([f64(f"scale_{i}") for i in range(3)], axis=1))
 
-    used = set(required) | set(colour) | set(rest) | set(semantic)
-    if all(p in have for p in NORMALS) and not any(np.any(data[p] != 0) for p in NORMALS):
-        used |= set(NORMALS)  # zero normals, as 3DGS writes them: dropped
-    g = Gaussians(
-        means=np.stack([data[p] for p in "xyz"], axis=1).astype(np.float32),
-        scales=scales.astype(np.float32),
-        rotations=(q / norm).astype(np.float32),
-        opacities=_sigmoid(data["opacity"]).astype(np.float32),
-        sh=sh,
-        features=np.stack([data[p] for p in semantic], axis=1).astype(np.float32) if semantic else None,
-        extra={name: data[name].copy() for name in names if name not in used},
-    )
+        used = set(required) | set(colour) | set(rest) | set(semantic)
+        if all(p in have for p in NORMALS) and not any(np.any(data[p] != 0) for p in NORMALS):
+            used |= set(NORMALS)  # zero normals, as 3DGS writes them: dropped
+        g = Gaussians(
+            means=np.stack([data[p] for p in "xyz"], axis=1).astype(np.float32),
+            scales=scales.astype(np.float32),
+            rotations=(q / norm).astype(np.float32),
+            opacities=_sigmoid(data["opacity"]).astype(np.float32),
+            sh=sh,
+            features=np.stack([data[p] for p in semantic], axis=1).astype(np.float32) if semantic else None,
+            extra={name: data[name].copy() for name in names if name not in used},
+        )
     g.validate()
+    _check_finite(g, colour, path)
     return g
+
+
+def _check_finite(g: Gaussians, colour: list, path) -> None:
+    """InputError naming the first vertex and its properties where ``g`` holds NaN or infinity. The file's
+    opacity logits may be infinite (opacity 0 or 1) and its log scales -inf (scale 0); a log scale above 88
+    overflows float32 (an infinite scale)."""
+    sources = {"means": "x y z", "scales": "scale_0..2", "rotations": "rot_0..3", "opacities": "opacity",
+               "sh": f"{' '.join(colour)} or f_rest_*", "features": "semantic_*"}
+    for name, props in sources.items():
+        v = getattr(g, name)
+        if v is None:
+            continue
+        bad = ~np.isfinite(v).all(axis=tuple(range(1, v.ndim)))
+        if bad.any():
+            raise InputError(f"{path}: vertex {int(np.argmax(bad))} of {len(g)} holds a value in {props} that "
+                             f"is no finite number (NaN, infinity, or a log scale too large for exp)")
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -171,17 +199,21 @@ def write_gaussians(path: str | os.PathLike, g: Gaussians, file_values: dict | N
 def read_gaussians(path: str | os.PathLike) -> Gaussians:
     """Read a 3DGS PLY file into in-memory ``Gaussians`` (see the module docstring for what is accepted); raises
     ``InputError`` naming the problem when the file is not one. The inverse of ``write_gaussians``."""
-    data, _ = ply.read_vertices(path)
-    return _from_file(data, path)
+    tables, _ = ply.read_elements(path, optional=compressed_ply.ELEMENTS)
+    vertex = tables["vertex"]
+    if compressed_ply.is_compressed(vertex):
+        vertex = compressed_ply.decompress(tables, path)
+    return _from_file(vertex, path)
 
 
 def _numbered(names: list, prefix: str, path) -> list:
-    """Property names ``prefix_0 .. prefix_{M-1}`` in index order; InputError when the indices have gaps."""
-    found = {int(m.group(1)): name for name in names if (m := re.fullmatch(rf"{prefix}_(\d+)", name))}
-    if sorted(found) != list(range(len(found))):
-        gaps = sorted(set(range(max(found) + 1)) - set(found))
+    """Property names ``prefix_0 .. prefix_{M-1}`` in index order; InputError when the indices have gaps (the
+    work is bounded by the number of names, whatever the indices)."""
+    found = {int(m.group(1)): name for name in names if (m := re.fullmatch(rf"{prefix}_(0|[1-9][0-9]*)", name))}
+    gap = next((i for i in range(len(found)) if i not in found), None)
+    if gap is not None:
         raise InputError(f"{path}: {prefix}_* properties are not numbered 0..{len(found) - 1} "
-                         f"(missing {prefix}_{gaps[0]})")
+                         f"(missing {prefix}_{gap})")
     return [found[i] for i in range(len(found))]
 
 

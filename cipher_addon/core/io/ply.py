@@ -1,11 +1,12 @@
-"""PLY files: one header parser and one vertex reader/writer, shared by point files and Gaussian splats.
+"""PLY files: one header parser and one element reader/writer, shared by point files and Gaussian splats.
 
-Reading (``read_header``, ``read_vertices``) accepts ``binary_little_endian``, ``binary_big_endian`` and
-``ascii`` files, comments and ``obj_info`` lines, and the scalar types under both their old and new names
-(``float``/``float32``, ``uchar``/``uint8`` ...). Only the ``vertex`` element is read, and it may not hold list
-properties. Other elements (``face``, ``edge`` ...) are skipped wherever they are, with one limit: in a binary
-file an element *before* the vertices must have scalar properties only (its size is unknown otherwise).
-Anything malformed raises ``InputError`` naming the file and the problem.
+Reading (``read_header``, ``read_elements``, ``read_vertices``) accepts ``binary_little_endian``,
+``binary_big_endian`` and ``ascii`` files, comments and ``obj_info`` lines, and the scalar types under both their
+old and new names (``float``/``float32``, ``uchar``/``uint8`` ...). The elements asked for (usually ``vertex``)
+are read and may not hold list properties. Other elements (``face``, ``edge`` ...) are skipped wherever they
+are, with one limit: in a binary file an element *before* one that is read must have scalar properties only
+(its size is unknown otherwise). Anything malformed raises ``InputError`` naming the file and the problem, and
+no header, however large its counts, makes a read allocate more than the file holds.
 
 Writing (``write_vertices``) is always binary little-endian, vertices only, atomic (``atomic.write_bytes``).
 Gaussian splat PLYs (their property names and value conventions) live in ``gaussians_ply``.
@@ -13,6 +14,7 @@ Gaussian splat PLYs (their property names and value conventions) live in ``gauss
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -92,7 +94,7 @@ def read_header(f, path) -> PlyHeader:
                           f"binary_big_endian or ascii)")
             fmt = words[1]
         elif key == "element":
-            if len(words) != 3 or not words[2].isdigit():
+            if len(words) != 3 or not re.fullmatch(r"[0-9]{1,18}", words[2]):
                 raise bad(f"malformed PLY element line '{line}'")
             if any(e.name == words[1] for e in elements):
                 raise bad(f"PLY header declares element '{words[1]}' twice")
@@ -119,60 +121,111 @@ def read_header(f, path) -> PlyHeader:
     return PlyHeader(fmt, elements, comments, size)
 
 
-def read_vertices(path: str | os.PathLike) -> tuple[np.ndarray, PlyHeader]:
-    """The ``vertex`` element of a PLY file as a little-endian structured array (one field per property, in file
-    order, each with the file's type), and the parsed header."""
+def read_elements(path: str | os.PathLike, required: tuple[str, ...] = ("vertex",),
+                  optional: tuple[str, ...] = ()) -> tuple[dict[str, np.ndarray], PlyHeader]:
+    """The elements ``required`` and those of ``optional`` that the file holds -> ({name: little-endian
+    structured array, one field per property in file order with the file's type}, the parsed header). Reading
+    stops after the last of them; the elements before it are skipped. Every count is checked against the file's
+    size before anything is read, so no header makes a read allocate more than the file holds."""
     try:
         with open(path, "rb") as f:
             header = read_header(f, path)
-            vertex = header.element("vertex")
-            if vertex is None:
-                raise InputError(f"{path}: PLY file has no vertex element")
-            lists = [name for name, code in vertex.properties if code is None]
-            if lists:
-                raise InputError(f"{path}: unsupported list property '{lists[0]}' in the PLY vertex element")
-            before = header.elements[:header.elements.index(vertex)]
+            names = [e.name for e in header.elements]
+            missing = [name for name in required if name not in names]
+            if missing:
+                raise InputError(f"{path}: PLY file has no {missing[0]} element")
+            wanted = {*required, *optional}
+            last = max(i for i, name in enumerate(names) if name in wanted) if wanted & set(names) else -1
+            elements = header.elements[:last + 1]
+            for e in elements:
+                if e.name in wanted:
+                    _check_readable(e, path)
             if header.format == "ascii":
-                return _read_ascii(f, path, vertex, sum(e.count for e in before)), header
-            skip = 0
-            for e in before:
-                if e.has_lists:
-                    raise InputError(f"{path}: cannot skip PLY element '{e.name}' with list properties that comes "
-                                     f"before the vertex element in a binary file")
-                skip += e.count * e.dtype().itemsize
-            order = FORMATS[header.format]
-            dtype = vertex.dtype(order)
-            f.seek(header.size + skip)
-            need = vertex.count * dtype.itemsize
-            data = f.read(need)
+                return _read_ascii(f, path, elements, wanted), header
+            available = os.fstat(f.fileno()).st_size - header.size
+            return _read_binary(f, path, elements, wanted, FORMATS[header.format], available), header
     except OSError as e:
         raise InputError(f"{path}: cannot read PLY ({e.strerror or e})") from None
-    if len(data) < need:
-        raise InputError(f"{path}: truncated PLY: {vertex.count} vertices need {need} bytes of data, "
-                         f"the file holds {len(data)}")
-    arr = np.frombuffer(data, dtype=dtype, count=vertex.count)
-    return (arr if order == "<" else arr.astype(vertex.dtype("<"))), header
 
 
-def _read_ascii(f, path, vertex: PlyElement, skip_lines: int) -> np.ndarray:
+def read_vertices(path: str | os.PathLike) -> tuple[np.ndarray, PlyHeader]:
+    """The ``vertex`` element of a PLY file (as ``read_elements`` reads it) and the parsed header."""
+    tables, header = read_elements(path)
+    return tables["vertex"], header
+
+
+def _check_readable(e: PlyElement, path) -> None:
+    lists = [name for name, code in e.properties if code is None]
+    if lists:
+        raise InputError(f"{path}: unsupported list property '{lists[0]}' in the PLY {e.name} element")
+    if not e.properties:
+        raise InputError(f"{path}: the PLY {e.name} element has no properties")
+
+
+def _read_binary(f, path, elements: list, wanted: set, order: str, available: int) -> dict[str, np.ndarray]:
+    """The ``wanted`` ones of ``elements`` (the header's first elements, in order) from ``f``, positioned at the
+    data, of which ``available`` bytes follow."""
+    tables, offset = {}, 0
+    for e in elements:
+        if e.has_lists:
+            raise InputError(f"{path}: cannot skip PLY element '{e.name}' with list properties that comes "
+                             f"before the {' and '.join(sorted(wanted))} element in a binary file")
+        dtype = e.dtype(order)
+        need = e.count * dtype.itemsize
+        if offset + need > available:
+            raise InputError(f"{path}: truncated PLY: {e.count} {e.name} rows need {need} bytes of data, "
+                             f"the file holds {max(available - offset, 0)}")
+        if e.name in wanted:
+            data = f.read(need)
+            if len(data) < need:
+                raise InputError(f"{path}: truncated PLY: the file ended while its {e.name} element was read")
+            arr = np.frombuffer(data, dtype=dtype, count=e.count)
+            tables[e.name] = arr if order == "<" else arr.astype(e.dtype("<"))
+        else:
+            f.seek(need, os.SEEK_CUR)
+        offset += need
+    return tables
+
+
+def _read_ascii(f, path, elements: list, wanted: set) -> dict[str, np.ndarray]:
     try:
         text = f.read().decode("ascii")
     except UnicodeDecodeError:
         raise InputError(f"{path}: ASCII PLY data holds non-ASCII bytes") from None
-    lines = [ln for ln in text.splitlines() if ln.strip()][skip_lines:skip_lines + vertex.count]
-    if len(lines) < vertex.count:
-        raise InputError(f"{path}: truncated PLY: {vertex.count} vertices declared, {len(lines)} data lines found")
-    width = len(vertex.properties)
-    for i, ln in enumerate(lines):
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    tables, start = {}, 0
+    for e in elements:
+        rows = lines[start:start + e.count]
+        if len(rows) < e.count:
+            raise InputError(f"{path}: truncated PLY: {e.count} {e.name} rows declared, {len(rows)} data lines "
+                             f"found")
+        start += e.count
+        if e.name in wanted:
+            tables[e.name] = _ascii_table(rows, e, path)
+    return tables
+
+
+def _ascii_table(rows: list, e: PlyElement, path) -> np.ndarray:
+    """The data lines of element ``e`` -> its structured array; InputError for a value its type cannot hold."""
+    width = len(e.properties)
+    for i, ln in enumerate(rows):
         if len(ln.split()) != width:
-            raise InputError(f"{path}: ASCII PLY vertex {i} has {len(ln.split())} values, expected {width}")
+            raise InputError(f"{path}: ASCII PLY {e.name} {i} has {len(ln.split())} values, expected {width}")
     try:
-        values = np.array(" ".join(lines).split(), dtype=np.float64).reshape(vertex.count, width)
+        values = np.array(" ".join(rows).split(), dtype=np.float64).reshape(e.count, width)
     except ValueError:
-        raise InputError(f"{path}: ASCII PLY vertex data holds a value that is not a number") from None
-    out = np.empty(vertex.count, vertex.dtype("<"))
-    for j, (name, _) in enumerate(vertex.properties):
-        out[name] = values[:, j]
+        raise InputError(f"{path}: ASCII PLY {e.name} data holds a value that is not a number") from None
+    out = np.empty(e.count, e.dtype("<"))
+    for j, (name, code) in enumerate(e.properties):
+        column = values[:, j]
+        if code[0] in "iu":
+            info = np.iinfo(code)
+            bad = ~((column == np.round(column)) & (column >= info.min) & (column <= info.max))
+            if bad.any():
+                raise InputError(f"{path}: ASCII PLY {e.name} {int(np.argmax(bad))} holds {column[bad][0]!r} "
+                                 f"in property {name}, which its type ({code}) cannot hold")
+        with np.errstate(over="ignore"):
+            out[name] = column
     return out
 
 
