@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from cipher.cipher_addon.core.base.conventions import project
+from cipher.cipher_addon.core.base.conventions import blender_intrinsics, project
 from cipher.cipher_addon.core.base.errors import ConfigError
 from cipher.cipher_addon.core.io import ply
 from cipher.cipher_addon.core.io.cameras import read_cameras
@@ -85,6 +85,31 @@ def test_true_points_land_on_their_depth_and_labels_with_the_files_intrinsics(sw
             if name == "file":
                 assert on_surface.sum() > 1000 and hits[name] > 0.97 * on_surface.sum()
         assert hits["square"] < 0.5 * hits["file"]
+
+
+def test_the_delivered_pixels_see_along_the_rays_of_the_render_pixels_they_take():
+    """No render: the delivered K against the render's (Blender's square pixels): delivered pixel (u, v) and the
+    render pixel it is sampled from, (3 u + 1, 4 v + 2), have the same ray; a sensor pixel is the mean of the
+    render over its area, and the stretch puts delivered u on sensor 3 u / 4 - 1/8."""
+    cfg = degrade.preset("cctv")
+    size = degrade.render_grid(256, 144, cfg)
+    K_render = blender_intrinsics(30.0, 36.0, *size)
+    K = degrade.delivered_intrinsics(K_render, cfg)
+    assert size == (768, 577) and K[0, 0] / K[1, 1] == pytest.approx(4 / 3)
+    vv, uu = np.mgrid[0:144, 0:256].astype(float)
+    rays = np.linalg.inv(K) @ np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)])
+    taken = np.linalg.inv(K_render) @ np.stack([3 * uu.ravel() + 1, 4 * vv.ravel() + 2, np.ones(uu.size)])
+    np.testing.assert_allclose(rays, taken, atol=1e-12)
+    ramp = np.broadcast_to((np.arange(768.0)[None, :] + 1000 * np.arange(577.0)[:, None])[..., None],
+                           (577, 768, 3)).astype(np.float64)
+    sensor = degrade.sensor_pixels(ramp)
+    assert sensor.shape == (144, 192, 3)
+    centre = np.arange(192)[None, :] * 4 + 1.5 + 1000 * (np.arange(144)[:, None] * 4 + 2)
+    np.testing.assert_allclose(sensor[..., 0], centre, rtol=1e-6)
+    row = np.tile(np.arange(192, dtype=np.uint8)[None, :, None], (144, 1, 3))
+    delivered = degrade.deliver(row, dataclasses.replace(cfg, chroma_blur_px=0.0, osd="off"))
+    inner = slice(2, 250)
+    np.testing.assert_allclose(delivered[0, inner, 0], np.rint(3 * np.arange(256) / 4 - 1 / 8)[inner], atol=0.51)
 
 
 def test_an_anamorphic_camera_needs_a_16_9_frame():
