@@ -5,7 +5,8 @@ BIN := $(VENV)/bin
 export BLENDER_USER_RESOURCES ?= $(CURDIR)/.venv/blender-user
 export MESA_SHADER_CACHE_DIR ?= $(CURDIR)/.venv/mesa-cache
 
-.PHONY: setup demo test test-quick bench bench-select bench-reconstruct bench-import addon wheels clean
+.PHONY: setup demo test test-quick test-blender42 test-blender45 bench bench-select bench-reconstruct bench-import \
+	addon wheels clean
 
 $(BIN)/cipher: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -25,15 +26,21 @@ test: setup
 test-quick: setup
 	$(BIN)/python -m pytest -q -m "not slow"
 
-# The generator's tests again on Blender 4.5 LTS (the add-on declares 4.2+; 5.0 changed the compositor and more).
-VENV45 := .venv45
-$(VENV45)/bin/python:
-	$(PY) -m venv $(VENV45)
-	$(VENV45)/bin/pip install --quiet bpy==4.5.17 numpy==1.26.4 opencv-python-headless==4.11.0.86 av==18.1.1 pytest==9.2.0
-	$(VENV45)/bin/pip install --quiet --no-deps -e .
+# The generator's and the Blender layer's tests again on the LTS releases, each in its own venv (.venv42,
+# .venv45): 4.2, the oldest the add-on declares (blender_manifest.toml), and 4.5 (5.0 changed the compositor
+# and more). test-blender42 runs them on bpy 4.2.23, test-blender45 on 4.5.17.
+BPY_42 := 4.2.23
+BPY_45 := 4.5.17
+LTS_PYTHONS := .venv42/bin/python .venv45/bin/python
 
-test-blender45: $(VENV45)/bin/python
-	$(VENV45)/bin/python -m pytest -q tests/synth tests/blender
+$(LTS_PYTHONS): .venv%/bin/python:
+	$(PY) -m venv .venv$*
+	.venv$*/bin/pip install --quiet bpy==$(BPY_$*) numpy==1.26.4 opencv-python-headless==4.11.0.86 av==18.1.1 \
+		pytest==9.2.0
+	.venv$*/bin/pip install --quiet --no-deps -e .
+
+test-blender42 test-blender45: test-blender%: .venv%/bin/python
+	.venv$*/bin/python -m pytest -q tests/synth tests/blender
 
 bench: setup
 	$(BIN)/python bench/bench_synth.py
@@ -47,15 +54,17 @@ bench-reconstruct: setup
 bench-import: setup
 	$(BIN)/python bench/bench_import.py
 
-# The extension zip, dist/cipher-<version>.zip, built and validated by Blender's own extension builder (the one
-# inside the bpy wheel, so no Blender executable is needed), with the OpenCV wheels the manifest lists.
-# ADDON_PYTHON: any Python with bpy (the tests pass their own); ADDON_DIST: where the zip goes.
+# The extension zips, one a platform (dist/cipher-<version>-<platform>.zip, platform as linux_x64), each with
+# its OpenCV wheel, built (--split-platforms) and validated by Blender's own extension builder (the one inside
+# the bpy wheel, so no Blender executable is needed; 4.2's has the same options).
+# ADDON_PYTHON: any Python with bpy (the tests pass their own); ADDON_DIST: where the zips go.
 ADDON_PYTHON ?= $(BIN)/python
 ADDON_DIST ?= dist
 ADDON_VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' blender_manifest.toml)
 OPENCV := opencv-python-headless==4.11.0.86
 # pip platform tags for the manifest's platforms: linux-x64 windows-x64 macos-arm64 macos-x64.
 WHEEL_PLATFORMS := manylinux2014_x86_64 win_amd64 macosx_13_0_arm64 macosx_13_0_x86_64
+ADDON_PLATFORMS := $(shell sed -n 's/^platforms = \[\(.*\)\]/\1/p' blender_manifest.toml | tr -d '",' | tr - _)
 FIND_BUILDER := import glob, importlib.util as u; \
 	print(glob.glob(u.find_spec('bpy').submodule_search_locations[0] + '/*/scripts/addons_core/bl_pkg/cli/blender_ext.py')[0])
 
@@ -73,8 +82,10 @@ $(WHEELS_STAMP): | $(if $(filter $(BIN)/python,$(ADDON_PYTHON)),setup)
 addon: $(WHEELS_STAMP)
 	mkdir -p $(ADDON_DIST)
 	builder=$$($(ADDON_PYTHON) -c "$(FIND_BUILDER)") && \
-		$(ADDON_PYTHON) $$builder build --source-dir . --output-filepath $(ADDON_DIST)/cipher-$(ADDON_VERSION).zip && \
-		$(ADDON_PYTHON) $$builder validate $(ADDON_DIST)/cipher-$(ADDON_VERSION).zip
+		$(ADDON_PYTHON) $$builder build --split-platforms --source-dir . --output-dir $(ADDON_DIST) && \
+		for platform in $(ADDON_PLATFORMS); do \
+			$(ADDON_PYTHON) $$builder validate $(ADDON_DIST)/cipher-$(ADDON_VERSION)-$$platform.zip || exit 1; \
+		done
 
 clean:
-	rm -rf $(VENV) $(VENV45) out dist wheels *.egg-info
+	rm -rf $(VENV) .venv42 .venv45 out dist wheels *.egg-info

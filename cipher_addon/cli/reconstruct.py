@@ -33,11 +33,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if not args.overwrite and any((args.out / name).exists() for name in OUTPUTS):
         raise OutputExistsError(f"{args.out} already holds a reconstruction (use --overwrite to replace it)")
+    cfg = config_from_args(args).reconstruction
     if args.backend:
-        produced = run_backend(args.backend, args.image_a, args.image_b, args.out)
+        produced = run_backend(args.backend, args.image_a, args.image_b, args.out, cfg.backend_timeout or None)
         print(f"backend wrote {', '.join(produced)} into {args.out}")
         return 0
-    cfg = config_from_args(args).reconstruction
     rgb = [as_rgb(args.image_a), as_rgb(args.image_b)]
     if args.transforms:
         if getattr(args, "reconstruction.intrinsics") is not None:

@@ -140,17 +140,23 @@ def test_operator_menu_and_panel_are_registered():
 
 @pytest.mark.slow  # a few seconds once wheels/ is filled; a fresh machine first downloads 183 MB of OpenCV wheels
 def test_the_extension_zip_builds_installs_and_imports(tmp_path):
-    """`make addon` builds and validates the zip; a fresh Blender user folder installs and enables it (the
-    linux-x64 OpenCV wheel lands in the extensions' site-packages), and its operator imports a real file."""
+    """`make addon` builds and validates one zip a platform, each with its own OpenCV wheel; a fresh Blender
+    user folder installs and enables the linux-x64 one (the OpenCV wheel lands in the extensions'
+    site-packages), and its operator imports a real file."""
     subprocess.run(["make", "-s", "-C", str(ROOT), "addon", f"ADDON_PYTHON={sys.executable}",
                     f"ADDON_DIST={tmp_path}"], check=True, capture_output=True)
-    zip_path = tmp_path / "cipher-0.1.0.zip"
     import zipfile
 
-    names = zipfile.ZipFile(zip_path).namelist()
-    assert "__init__.py" in names and "cipher_addon/blender/import_gaussians.py" in names
-    assert not any(n.startswith(("tests/", "bench/", ".venv", "wheels/.")) for n in names)
-    assert sum(n.startswith("wheels/opencv_python_headless-4.11.0.86") for n in names) == 4
+    wheel_tags = {"linux_x64": "manylinux2014_x86_64", "windows_x64": "win_amd64",
+                  "macos_arm64": "macosx_13_0_arm64", "macos_x64": "macosx_13_0_x86_64"}
+    assert sorted(p.name for p in tmp_path.glob("*.zip")) == sorted(f"cipher-0.1.0-{p}.zip" for p in wheel_tags)
+    for platform, tag in wheel_tags.items():
+        names = zipfile.ZipFile(tmp_path / f"cipher-0.1.0-{platform}.zip").namelist()
+        assert "__init__.py" in names and "cipher_addon/blender/import_gaussians.py" in names
+        assert not any(n.startswith(("tests/", "bench/", ".venv", "wheels/.")) for n in names)
+        (wheel,) = (n for n in names if n.startswith("wheels/"))
+        assert wheel.startswith("wheels/opencv_python_headless-4.11.0.86") and wheel.endswith(f"{tag}.whl")
+    zip_path = tmp_path / "cipher-0.1.0-linux_x64.zip"
 
     child = f"""
 import json, os, sys

@@ -82,6 +82,9 @@ class ReconstructConfig:
     corrected by the verified pixels nearby (their confidence stays 0); no completion when the scene is no pipe"""
     complete_sigma: float = 0.06
     """reach of that correction, as a fraction of the image size"""
+    backend_timeout: float = 7200.0
+    """seconds an external --backend command (cipher reconstruct) may run before it is stopped and the
+    reconstruction fails (0: no limit)"""
     dense: dense.DenseConfig = field(default_factory=dense.DenseConfig)
 
     def validate(self) -> None:
@@ -97,6 +100,8 @@ class ReconstructConfig:
             raise ConfigError(f"pixel_aspect must be in [0.25, 4], got {self.pixel_aspect}")
         if self.max_size and self.max_size < 64:
             raise ConfigError(f"max_size must be 0 (as given) or at least 64 pixels, got {self.max_size}")
+        if not self.backend_timeout >= 0:
+            raise ConfigError(f"backend_timeout must be >= 0 seconds (0: no limit), got {self.backend_timeout}")
 
 
 def pose_warning(direction_rms_deg: float) -> str | None:
