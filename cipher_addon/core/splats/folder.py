@@ -14,7 +14,8 @@ Folder layout (written by ``write_reconstruction``; every file atomically):
 External command (``--backend "command ..."``): the placeholders ``{image_a}``, ``{image_b}`` and ``{out}`` are
 replaced by the two frames' paths and an empty folder; the command must exit with 0 after writing
 ``{out}/gaussians.ply`` and ``{out}/cameras.json`` as above (``cameras``: intrinsics with the image size ``w h``,
-two frames; other files are kept when present).
+two frames; other files are kept when present, but never replace a file of the output folder that is no part of
+a reconstruction) within ``ReconstructConfig.backend_timeout`` seconds.
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ from ..base import atomic
 from ..io.cameras import read_cameras
 from ..base.conventions import c2w_gl_to_w2c_cv, scale_intrinsics
 from ..base.errors import InputError
-from ..base.external import run_external
+from ..base.external import run_external, stops_as_interrupt
 from ..io.frames import frame_name
 from ..io.gaussians_ply import read_gaussians, write_gaussians
 from ..geometry.two_view import ReconstructionError
@@ -101,14 +102,18 @@ def write_reconstruction_with_frames(rec, out: str | Path, pair: tuple[int, int]
     return [*names, *write_reconstruction(rec, out, names, rgb, extra, with_preview=with_preview)]
 
 
-def run_backend(command: str, image_a: str | Path, image_b: str | Path, out: str | Path) -> list[str]:
+def run_backend(command: str, image_a: str | Path, image_b: str | Path, out: str | Path,
+                timeout_s: float | None = None) -> list[str]:
     """Run an external reconstruction command (the contract above) into a temporary folder, check its outputs,
-    then move them into ``out`` -> the names of the files it produced. ReconstructionError on failure."""
+    then move them into ``out`` -> the names of the files it produced. ReconstructionError on failure, and when
+    it ran longer than ``timeout_s`` seconds (None: no limit) or made a file other than ``OUTPUTS`` that ``out``
+    already holds (a user's own file is never replaced). The temporary folder goes on any failure, Ctrl-C or
+    SIGTERM included."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out, prefix=".backend-") as tmp:
+    with stops_as_interrupt(), tempfile.TemporaryDirectory(dir=out, prefix=".backend-") as tmp:
         run_external(command, {"image_a": str(image_a), "image_b": str(image_b), "out": tmp}, "the backend",
-                    ReconstructionError)
+                     ReconstructionError, timeout_s=timeout_s)
         tmp = Path(tmp)
         for name in ("gaussians.ply", "cameras.json"):
             if not (tmp / name).is_file():
@@ -122,6 +127,11 @@ def run_backend(command: str, image_a: str | Path, image_b: str | Path, out: str
         if len(poses) != 2:
             raise ReconstructionError(f"the backend's cameras.json has {len(poses)} frames, not 2 (A then B)")
         produced = sorted(p.name for p in tmp.iterdir() if p.is_file())
+        taken = [name for name in produced if name not in OUTPUTS and (out / name).exists()]
+        if taken:
+            raise ReconstructionError(f"the backend wrote {', '.join(taken)}, and {out} already holds a file of "
+                                      "that name that is no part of a reconstruction: nothing was moved (remove "
+                                      "it or choose another --out)")
         for name in produced:
             shutil.move(str(tmp / name), str(out / name))                 # same file system: a rename
     return produced
