@@ -231,13 +231,18 @@ def _select(obs: list) -> None:
 
 def show_colours(scene: bpy.types.Scene) -> int:
     """Switch every 3D view in Solid shading of the windows showing ``scene`` to Material Preview, where the
-    Gaussians' colours show (Solid cannot draw them: see the module docstring); returns how many switched."""
-    views = [space for window in bpy.context.window_manager.windows if window.scene == scene
-             for area in window.screen.areas if area.type == "VIEW_3D"
-             for space in area.spaces if space.type == "VIEW_3D" and space.shading.type == "SOLID"]
-    for space in views:
-        space.shading.type = "MATERIAL"
-    return len(views)
+    Gaussians' colours show (Solid cannot draw them: see the module docstring), where this Blender offers it (the
+    4.5 module without a GPU offers only Wireframe, Solid and Rendered); returns how many switched."""
+    switched = 0
+    for space in [space for window in bpy.context.window_manager.windows if window.scene == scene
+                  for area in window.screen.areas if area.type == "VIEW_3D"
+                  for space in area.spaces if space.type == "VIEW_3D" and space.shading.type == "SOLID"]:
+        try:
+            space.shading.type = "MATERIAL"
+        except TypeError:  # not offered here
+            continue
+        switched += 1
+    return switched
 
 
 def remove_imported(source: str) -> int:

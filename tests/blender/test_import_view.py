@@ -59,16 +59,25 @@ def test_the_import_is_active_and_selected_alone(tmp_path):
     assert [o.name for o in layer.objects if o.select_get()] == [ob.name]
 
 
+def material_preview_offered(space) -> bool:
+    """Whether this Blender offers Material Preview (the 4.5 module without a GPU does not)."""
+    try:
+        space.shading.type = "MATERIAL"
+    except TypeError:
+        return False
+    return True
+
+
 def test_solid_views_switch_to_material_preview_and_others_stay(tmp_path):
-    views = views_3d()
-    assert views, "the factory file has a 3D view"
-    for space in views:
-        space.shading.type = "SOLID"
-    views[0].shading.type = "WIREFRAME"                                  # the user's choice: left alone
+    (view,) = views_3d()                                                 # the factory file's one 3D view
+    offered = material_preview_offered(view)
+    view.shading.type = "WIREFRAME"                                      # the user's choice: left alone
     imp.import_gaussians(two_gaussians(tmp_path / "two.ply"))
-    assert views[0].shading.type == "WIREFRAME"
-    assert all(space.shading.type == "MATERIAL" for space in views[1:])
-    assert imp.show_colours(bpy.context.scene) == 0                      # nothing left in Solid
+    assert view.shading.type == "WIREFRAME"
+    view.shading.type = "SOLID"
+    imp.import_gaussians(tmp_path / "two.ply")
+    assert view.shading.type == ("MATERIAL" if offered else "SOLID")
+    assert imp.show_colours(bpy.context.scene) == 0                      # nothing left that can switch
 
 
 @pytest.mark.parametrize("display", ["ELLIPSOIDS", "POINTS"])
