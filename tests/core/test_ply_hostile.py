@@ -138,6 +138,9 @@ def test_hostile_files_are_refused_naming_the_problem_in_bounded_memory(tmp_path
         assert re.search(message, got["message"]), (name, got["message"])
         assert got["peak"] < PEAK_LIMIT, (name, got["peak"])
     assert all(r["outcome"] in ("ok", "CipherError") and r["peak"] < PEAK_LIMIT for r in results[1::2])
+    as_points = {name: got for name, got in zip(HOSTILE, results[1::2])}
+    assert re.search("vertex 1 of 3 has a position \\(x y z\\) that is no finite number",
+                     as_points["NaN position"]["message"]), as_points["NaN position"]
 
 
 def test_infinite_opacity_logits_and_minus_infinite_log_scales_are_limits_not_errors(tmp_path):

@@ -261,6 +261,12 @@ def write_points(path: str | os.PathLike, points: np.ndarray, normals: np.ndarra
 
 
 def read_points(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """A PLY file's vertex element -> {property name: (N,) array}."""
+    """A PLY file's vertex element -> {property name: (N,) array}; InputError naming the first vertex whose
+    position (``x y z``, where present) is NaN or infinite."""
     data, _ = read_vertices(path)
-    return {name: data[name].copy() for name in data.dtype.names}
+    points = {name: data[name].copy() for name in data.dtype.names}
+    bad = ~np.all([np.isfinite(points[p]) for p in "xyz" if p in points], axis=0)
+    if np.any(bad):
+        raise InputError(f"{path}: vertex {int(np.argmax(bad))} of {len(bad)} has a position (x y z) that is no "
+                         f"finite number")
+    return points
