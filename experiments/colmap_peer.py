@@ -42,7 +42,7 @@ import numpy as np
 from ..cipher_addon.core.base import atomic
 from ..cipher_addon.core.geometry.align import align_cameras, ate_rmse
 from ..cipher_addon.core.io.cameras import read_cameras, undistort, video_lens
-from ..cipher_addon.core.base.conventions import c2w_gl_to_w2c_cv, w2c_cv_to_c2w_gl
+from ..cipher_addon.core.base.conventions import c2w_gl_to_w2c_cv, principal_point_to_file, w2c_cv_to_c2w_gl
 from ..cipher_addon.core.base.errors import Cancelled, ConfigError, InputError
 from ..cipher_addon.core.io.frames import frame_name, open_source
 from ..cipher_addon.core.base.progress import Progress, notify
@@ -138,7 +138,7 @@ def _frames_for_colmap(dataset: Path, images: Path, progress: Progress | None) -
     """Write the frames COLMAP sees (module docstring) -> (file names in frame order, pinhole K (3, 3))."""
     transforms = json.loads((dataset / "transforms.json").read_text())
     K = read_cameras(dataset / "transforms.json")[0].K
-    lens = video_lens(transforms)
+    lens = video_lens(dataset / "transforms.json")
     source = open_source(dataset)
     total = source.count or len(transforms["frames"])
     names = []
@@ -248,7 +248,7 @@ def _options(cfg: ColmapConfig, K: np.ndarray) -> tuple:
 
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "PINHOLE"
-    reader.camera_params = ",".join(f"{v:.10g}" for v in (K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5))
+    reader.camera_params = ",".join(f"{v:.10g}" for v in (K[0, 0], K[1, 1], *principal_point_to_file(K[0, 2], K[1, 2])))
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = cfg.threads
     extraction.sift.max_num_features = cfg.max_features

@@ -36,6 +36,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, help="JSON of parameters (e.g. the 'config' of a scene.json); "
                                                     "flags override it")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
+    parser.add_argument("--truth-init-points", action="store_true",
+                        help="name gt_points.ply, the TRUE surface, as transforms.json's ply_file_path, where "
+                             "nerfstudio's splatfacto takes its initial points from: ground truth handed to the "
+                             "method trained on the dataset (off by default)")
     parser.add_argument("--scenes", type=int, default=None, help="generate M scenes, seeds SEED..SEED+M-1, "
                                                                  "in OUT/scene_0000 ...")
     parser.add_argument("--shard", default="0/1", help="I/N: with --scenes, make only the scenes k with "
@@ -81,7 +85,8 @@ def run(args: argparse.Namespace) -> int:
     validate(config)  # before anything is rendered
     progress = None if args.quiet else ProgressBar()
     if args.scenes is None:
-        ds = generate(config, args.out, overwrite=args.overwrite, progress=progress)
+        ds = generate(config, args.out, overwrite=args.overwrite, progress=progress,
+                      truth_init_points=args.truth_init_points)
         print(f"dataset: {ds.path} ({len(ds.poses)} frames)")
         return 0
     if args.scenes < 1:
@@ -91,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
         if k % shards != shard:
             continue
         scene_config = with_overrides(config, {"seed": config.seed + k})
-        ds = generate(scene_config, args.out / f"scene_{k:04d}", overwrite=args.overwrite, progress=progress)
+        ds = generate(scene_config, args.out / f"scene_{k:04d}", overwrite=args.overwrite, progress=progress,
+                      truth_init_points=args.truth_init_points)
         print(f"dataset {k + 1}/{args.scenes}: {ds.path}")
     return 0
 

@@ -18,6 +18,8 @@ import numpy as np
 
 from ..cipher_addon.core.base import atomic
 from ..cipher_addon.core.io import ply
+from ..cipher_addon.core.io.cameras import FORMAT_VERSION as CAMERAS_FORMAT_VERSION
+from ..cipher_addon.core.io.cameras import LENS_KEYS, intrinsics_json
 from ..cipher_addon.core.base.claim import claim_folder
 from ..cipher_addon.core.base.errors import InputError
 from ..cipher_addon.core.base.progress import Progress, notify
@@ -76,12 +78,15 @@ def remove_partial_writes(out: Path) -> int:
 
 
 def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
-             progress: Progress | None = None) -> Dataset:
-    """Generate (or resume, or find complete) the dataset of ``config`` in folder ``out``."""
+             progress: Progress | None = None, truth_init_points: bool = False) -> Dataset:
+    """Generate (or resume, or find complete) the dataset of ``config`` in folder ``out``. ``truth_init_points``:
+    name ``gt_points.ply``, the true surface, as ``transforms.json``'s ``ply_file_path`` (the points nerfstudio's
+    splatfacto starts from): ground truth handed to the method, so off by default."""
     out = Path(out)
     resolved, culvert, K, poses = plan(config)
     realism = resolved.camera_realism()
-    fingerprint = {"format_version": FORMAT_VERSION, "config": resolved.record()}
+    fingerprint = {"format_version": FORMAT_VERSION, "config": resolved.record(),
+                   **({"truth_init_points": True} if truth_init_points else {})}
     dataset = Dataset(out, resolved, K, poses)
     from .blender_scene import rendering_record
     rendering = rendering_record(resolved)  # what this Blender build renders with; one that cannot fails here
@@ -133,7 +138,7 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
     inspection = resolved.camera.trajectory == "inspection"
     atomic.write_bytes(out / "README.md", (DATASET_README + (INSPECTION_README if inspection else "")
                                            + camera.readme).encode())
-    transforms = _transforms(dataset, realism, K_video, names)
+    transforms = _transforms(dataset, realism, K_video, names, truth_init_points)
     for i, entry in enumerate(transforms["frames"]):
         entry.update(camera.frame_record(i))
     transforms["video"].update(camera.video_record())
@@ -159,20 +164,20 @@ def _read_rgb(path: Path) -> np.ndarray:
     return img[..., ::-1]
 
 
-def _transforms(dataset: Dataset, realism: degrade.DegradeConfig, Kv: np.ndarray, names: list[str]) -> dict:
+def _transforms(dataset: Dataset, realism: degrade.DegradeConfig, Kv: np.ndarray, names: list[str],
+                truth_init_points: bool) -> dict:
     cfg, K = dataset.config, dataset.K
     w, h = cfg.resolution_wh
     frames = [{"file_path": f"images/{nm}.png", "transform_matrix": dataset.poses[i].tolist(),
                "depth_file_path": f"depth/{nm}.npy", "mask_path": f"masks/{nm}.png",
                "instance_path": f"instances/{nm}.png", "time": i / cfg.camera.fps, "frame_index": i}
               for i, nm in enumerate(names)]
-    lens = {k: getattr(realism, k) for k in ("k1", "k2", "p1", "p2", "k3")}
+    lens = {k: getattr(realism, k) for k in LENS_KEYS}
     video = {"file_path": "video.mp4", "fps": cfg.camera.fps, "bitrate_kbps": realism.video_bitrate_kbps,
-             "camera_model": "OPENCV" if any(lens.values()) else "PINHOLE",
-             "fl_x": Kv[0, 0], "fl_y": Kv[1, 1], "cx": Kv[0, 2], "cy": Kv[1, 2], "w": w, "h": h, **lens}
-    return {"camera_model": "PINHOLE", "fl_x": K[0, 0], "fl_y": K[1, 1], "cx": K[0, 2], "cy": K[1, 2],
-            "w": w, "h": h, "depth_unit_scale_factor": 1.0, "fps": cfg.camera.fps, "video": video,
-            "ply_file_path": "gt_points.ply", "frames": frames}
+             "camera_model": "OPENCV" if any(lens.values()) else "PINHOLE", **intrinsics_json(Kv, w, h), **lens}
+    truth = {"ply_file_path": "gt_points.ply"} if truth_init_points else {}
+    return {"format_version": CAMERAS_FORMAT_VERSION, "camera_model": "PINHOLE", **intrinsics_json(K, w, h),
+            "depth_unit_scale_factor": 1.0, "fps": cfg.camera.fps, "video": video, **truth, "frames": frames}
 
 
 def software_versions() -> dict:
@@ -225,8 +230,9 @@ DATASET_README = """\
 Made by `cipher synth`. Everything is in metres; the world is +Z up, the culvert runs along +Y.
 
 - `transforms.json`: nerfstudio layout. `transform_matrix` is camera-to-world with OpenGL/Blender camera axes.
-  `images/`, `depth/`, `masks/` and `instances/` share one exact pinhole camera (PINHOLE, K from
-  `fl_x fl_y cx cy`, pixel centres at integer coordinates).
+  `images/`, `depth/`, `masks/` and `instances/` share one exact pinhole camera (PINHOLE, `fl_x fl_y cx cy`
+  with pixel centres at +0.5 as nerfstudio, instant-ngp and COLMAP read them: OpenCV's K has `cx - 0.5`,
+  `cy - 0.5`). `format_version` 2 (files without it, from before, held OpenCV's `cx cy`).
 - `images/frame_NNNNN.png`: 8-bit sRGB frames after the camera model (noise, motion blur, vignetting, exposure,
   particles ...), without lens distortion, pixel-aligned with the truth.
 - `video.mp4`: what a robot delivers: the same frames with the lens distortion of `transforms.json`'s
@@ -239,6 +245,8 @@ Made by `cipher synth`. Everything is in metres; the world is +Z up, the culvert
 - `scene.json`: every parameter and the seed, the label map, each defect with position, extent, distance
   along the axis and clock position, software versions.
 - `gt_points.ply`: samples of the true surface: x y z nx ny nz (normals into the culvert), label, instance.
+  Not named in `transforms.json` (a `ply_file_path` would start splatfacto from the truth) unless the dataset
+  was made with `--truth-init-points`.
 """
 
 INSPECTION_README = """\

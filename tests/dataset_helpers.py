@@ -5,7 +5,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cipher.cipher_addon.core.base.conventions import intrinsics, unproject
+from cipher.cipher_addon.core.base.conventions import intrinsics, principal_point_from_file, unproject
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate
 from cipher.synth.geometry import Culvert
@@ -25,7 +25,7 @@ def load(path: Path):
     """-> (transforms dict, scene dict, culvert rebuilt from scene.json, K)."""
     tf = json.loads((path / "transforms.json").read_text())
     scene = json.loads((path / "scene.json").read_text())
-    K = intrinsics(tf["fl_x"], tf["fl_y"], tf["cx"], tf["cy"])
+    K = intrinsics(tf["fl_x"], tf["fl_y"], *principal_point_from_file(tf["cx"], tf["cy"]))
     return tf, scene, Culvert(SceneConfig.from_dict(scene["config"])), K
 
 

@@ -73,12 +73,12 @@ def _scene_scores(model, path: Path) -> tuple[dict, dict | None, set[int]]:
     clock = time.perf_counter()
     seg = [segment(model, im) for im in rgb]
     try:
-        rec = reconstruct(rgb[0], rgb[1], ReconstructConfig(intrinsics=(tf["fl_x"], tf["fl_y"], tf["cx"], tf["cy"]),
-                                                            refine_steps=0),
+        cams = read_cameras(path / "transforms.json")
+        rec = reconstruct(rgb[0], rgb[1], ReconstructConfig(intrinsics=(cams[0].fl_x, cams[0].fl_y, cams[0].cx,
+                                                                        cams[0].cy), refine_steps=0),
                           features=tuple(np.concatenate(s, -1) for s in seg))
     except ReconstructionError as e:
         return {"scene": path.name, "pair": [a, b], "error": str(e)}, None, set()
-    cams = read_cameras(path / "transforms.json")
     sim = align_two_cameras(rec.c2w_gl[0], rec.c2w_gl[1], cams[a].c2w, cams[b].c2w)
     fused = fuse_views(rec, seg[0][0], seg[1][0])
     origins = rec.origins

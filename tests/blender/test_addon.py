@@ -296,10 +296,11 @@ def test_cameras_json_gives_cameras_that_project_like_the_intrinsics(tmp_path):
     rng = np.random.default_rng(4)
     write_gaussians(tmp_path / "splats.ply", small_gaussians())
     poses = [random_c2w(rng), random_c2w(rng)]
-    meta = {"fl_x": 500.0, "fl_y": 500.0, "cx": 319.5, "cy": 239.5, "w": 640, "h": 480,
+    # The file's principal point has pixel centres at +0.5 (nerfstudio's): K's is half a pixel less.
+    meta = {"fl_x": 500.0, "fl_y": 500.0, "cx": 320.0, "cy": 240.0, "w": 640, "h": 480,
             "frames": [{"file_path": "images/frame_00000.png", "transform_matrix": poses[0].tolist()},
                        {"file_path": "images/frame_00007.png", "transform_matrix": poses[1].tolist(),
-                        "fl_x": 610.0, "fl_y": 610.0, "cx": 300.25, "cy": 251.75}]}
+                        "fl_x": 610.0, "fl_y": 610.0, "cx": 300.75, "cy": 252.25}]}
     (tmp_path / "cameras.json").write_text(json.dumps(meta))
     result = imp.import_gaussians(tmp_path / "splats.ply")
     assert [c.name for c in result.cameras] == ["frame_00000", "frame_00007"]

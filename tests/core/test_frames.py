@@ -34,7 +34,9 @@ def dataset(tmp_path):
     for i, rgb in enumerate(frames):
         atomic.write_png(tmp_path / "images" / frame_name(i), rgb)
     write_video(tmp_path / "video.mp4", frames)
-    (tmp_path / "transforms.json").write_text(json.dumps({"fps": 7.5, "frames": []}))
+    (tmp_path / "transforms.json").write_text(json.dumps({
+        "fps": 7.5, "fl_x": 50.0, "cx": W / 2, "cy": H / 2, "w": W, "h": H,
+        "frames": [{"file_path": f"images/{frame_name(i)}", "transform_matrix": np.eye(4).tolist()} for i in range(N)]}))
     return tmp_path, frames
 
 

@@ -14,6 +14,8 @@ from cipher.cipher_addon.cli import main
 from cipher.cipher_addon.core.base import atomic
 from cipher.cipher_addon.core.base.conventions import unproject
 from cipher.cipher_addon.core.evaluation.evaluate import evaluate, held_out_frames
+from cipher.cipher_addon.core.io.cameras import FORMAT_VERSION as CAMERAS_FORMAT_VERSION
+from cipher.cipher_addon.core.io.cameras import intrinsics_json
 from cipher.cipher_addon.core.io.gaussians import SH_C0, Gaussians
 from cipher.cipher_addon.core.io.gaussians_ply import write_gaussians
 from cipher.synth.config import SceneConfig, with_overrides
@@ -62,8 +64,8 @@ def _truth_reconstruction(culvert, out, a, b, scale, R, t):
         means=means, scales=np.repeat(footprint[:, None], 3, 1).astype(np.float32),
         rotations=np.tile([1.0, 0, 0, 0], (n, 1)).astype(np.float32), opacities=np.full(n, 0.95, np.float32),
         sh=((np.concatenate(colours) - 0.5) / SH_C0)[:, None, :].astype(np.float32)))
-    atomic.write_json(out / "cameras.json", {"fl_x": K[0, 0], "fl_y": K[1, 1], "cx": K[0, 2], "cy": K[1, 2],
-                                             "w": 160, "h": 90, "frames": [
+    atomic.write_json(out / "cameras.json", {"format_version": CAMERAS_FORMAT_VERSION, **intrinsics_json(K, 160, 90),
+                                             "frames": [
                                                  {"file_path": f["file_path"], "transform_matrix": m}
                                                  for f, m in zip(frames, c2ws)]})
 

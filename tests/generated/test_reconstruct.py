@@ -11,6 +11,7 @@ import pytest
 from cipher.cipher_addon.cli import main
 from cipher.cipher_addon.core.geometry.align import align_two_cameras
 from cipher.cipher_addon.core.base.conventions import RECON_C2W_A_GL, c2w_gl_to_w2c_cv
+from cipher.cipher_addon.core.io.cameras import read_cameras
 from cipher.cipher_addon.core.io.gaussians_ply import read_gaussians
 from cipher.cipher_addon.core.evaluation.metrics import depth_metrics, geometry_metrics
 from cipher.cipher_addon.core.io.ply import read_points
@@ -186,7 +187,7 @@ def test_cli_writes_every_output(dolly, tmp_path, capsys):
     # The Gaussians project onto frame A where its depth map says.
     w2c = c2w_gl_to_w2c_cv(c2w[0])
     cam = g.means @ w2c[:3, :3].T + w2c[:3, 3]
-    K = np.array([[cams["fl_x"], 0, cams["cx"]], [0, cams["fl_y"], cams["cy"]], [0, 0, 1]])
+    K = read_cameras(out / "cameras.json")[0].K
     uv = cam[:, :2] / cam[:, 2:] * [K[0, 0], K[1, 1]] + K[:2, 2]
     depth_a = np.load(out / "depth_a.npy")
     u, v = np.rint(uv).astype(int).T

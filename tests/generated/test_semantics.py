@@ -30,11 +30,12 @@ def culvert_rec(tmp_path_factory):
     generate(with_overrides(SceneConfig(), dict(engine="workbench", degrade="clean", resolution="320x180", frames=17,
                                                 diameter=1.5, seed=4)), out)
     tf = json.loads((out / "transforms.json").read_text())
+    cams = read_cameras(out / "transforms.json")
     rec = reconstruct(out / tf["frames"][0]["file_path"], out / tf["frames"][16]["file_path"],
-                      ReconstructConfig(intrinsics=(tf["fl_x"], tf["fl_y"], tf["cx"], tf["cy"]), refine_steps=0))
+                      ReconstructConfig(intrinsics=(cams[0].fl_x, cams[0].fl_y, cams[0].cx, cams[0].cy),
+                                        refine_steps=0))
     masks = [cv2.imread(str(out / tf["frames"][i]["mask_path"]), cv2.IMREAD_UNCHANGED) for i in (0, 16)]
     inst = [cv2.imread(str(out / tf["frames"][i]["instance_path"]), cv2.IMREAD_UNCHANGED) for i in (0, 16)]
-    cams = read_cameras(out / "transforms.json")
     sim = align_two_cameras(rec.c2w_gl[0], rec.c2w_gl[1], cams[0].c2w, cams[16].c2w)
     return out, rec, masks, inst, sim, cams
 

@@ -5,6 +5,7 @@ import pytest
 
 from cipher.cipher_addon.core.io import ply
 from cipher.cipher_addon.core.base.conventions import project
+from cipher.cipher_addon.core.io.cameras import video_lens
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate, plan
 from cipher.cipher_addon.core.base.labels import LABEL_ID
@@ -132,8 +133,7 @@ def test_the_video_is_the_images_seen_through_the_recorded_lens(tmp_path):
     tf, _, _, K = load(tmp_path)
     v = tf["video"]
     assert v["camera_model"] == "OPENCV" and v["fl_x"] > tf["fl_x"]
-    Kv = np.array([[v["fl_x"], 0, v["cx"]], [0, v["fl_y"], v["cy"]], [0, 0, 1]])
-    dist = np.array([v[k] for k in ("k1", "k2", "p1", "p2", "k3")])
+    Kv, dist = video_lens(tmp_path / "transforms.json")
     frame = tf["frames"][1]
     cap = cv2.VideoCapture(str(tmp_path / "video.mp4"))
     cap.read()

@@ -14,6 +14,10 @@ Cameras:
   ``c2w_cv = c2w_gl @ diag(1, -1, -1, 1)``.
 - Intrinsics K (3x3) in the OpenCV pixel-centre convention: pixel (u, v) = (0, 0) is the centre of the
   top-left pixel.
+- Camera files (``transforms.json``, ``cameras.json``), nerfstudio, instant-ngp and COLMAP put the origin at the
+  top-left corner of the image instead: pixel centres at +0.5, so ``cx_file = cx_opencv + 0.5`` (a 256-wide
+  centred camera: 128.0 there, 127.5 in K). Only ``principal_point_to_file`` and ``principal_point_from_file``
+  convert.
 - Depth is z-depth along the optical axis (camera z in OpenCV axes), in metres; 0 marks "no surface".
 
 Two-view reconstructions (``reconstruct``) are defined up to scale. Their world is camera A turned into the
@@ -56,11 +60,26 @@ def intrinsics(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
+FILE_PIXEL_CENTRE = 0.5
+"""Where camera files (and COLMAP) put the centre of pixel 0: ``cx_file = cx_opencv + FILE_PIXEL_CENTRE``."""
+
+
+def principal_point_to_file(cx: float, cy: float) -> tuple[float, float]:
+    """Principal point in pixels, OpenCV convention (K) -> the convention of camera files and COLMAP."""
+    return float(cx) + FILE_PIXEL_CENTRE, float(cy) + FILE_PIXEL_CENTRE
+
+
+def principal_point_from_file(cx: float, cy: float) -> tuple[float, float]:
+    """Principal point in pixels as camera files and COLMAP write it -> the OpenCV convention (K)."""
+    return float(cx) - FILE_PIXEL_CENTRE, float(cy) - FILE_PIXEL_CENTRE
+
+
 def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
     """K (3, 3) of the same camera with its image resized by (sx, sy) (pixel-centre convention kept)."""
     out = np.array(K, float)
     out[0, 0], out[1, 1] = out[0, 0] * sx, out[1, 1] * sy
-    out[0, 2], out[1, 2] = (out[0, 2] + 0.5) * sx - 0.5, (out[1, 2] + 0.5) * sy - 0.5
+    cx, cy = principal_point_to_file(out[0, 2], out[1, 2])           # from the image's corner, resizing scales it
+    out[0, 2], out[1, 2] = principal_point_from_file(cx * sx, cy * sy)
     return out
 
 

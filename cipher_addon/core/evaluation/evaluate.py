@@ -20,7 +20,6 @@ What the dataset lacks (no depth, no gt_points.ply, no images) is listed in ``un
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,7 +28,8 @@ import numpy as np
 
 from . import lpips as lpips_module
 from ..geometry.align import Sim3, align_two_cameras
-from ..io.cameras import read_cameras
+from ..io.cameras import read_cameras, read_json_object
+from ..io.dataset import DatasetFolder, read_dataset
 from ..base.conventions import c2w_gl_to_w2c_cv
 from ..base.errors import InputError
 from ..io.gaussians_ply import read_gaussians
@@ -67,24 +67,18 @@ class Evaluation:
         return self.metrics["unavailable"]
 
 
-def _dataset_frames(dataset: Path) -> tuple[list, list[dict], dict]:
-    tf_path = dataset / "transforms.json"
-    if not tf_path.is_file():
-        raise InputError(f"{dataset} is no dataset: it has no transforms.json")
-    cams = read_cameras(tf_path)
-    raw = json.loads(tf_path.read_text())
-    scene = json.loads((dataset / "scene.json").read_text()) if (dataset / "scene.json").is_file() else {}
-    return cams, raw["frames"], scene
-
-
 def _pair_indices(recon: Path, names: list[str], dataset_names: list[str]) -> tuple[int, int]:
     """Dataset frame indices of A and B: ``reconstruction.json``'s ``source_frames`` when present, else the
     cameras' file names (``CameraFrame.name``, the stems) matched against the dataset's."""
     info = recon / "reconstruction.json"
     if info.is_file():
-        frames = json.loads(info.read_text()).get("source_frames")
+        frames = read_json_object(info).get("source_frames")
         if frames:
-            return int(frames[0]), int(frames[1])
+            if not (isinstance(frames, list) and len(frames) == 2 and all(
+                    isinstance(i, int) and not isinstance(i, bool) and 0 <= i < len(dataset_names) for i in frames)):
+                raise InputError(f"{info}: source_frames must be two frame indices of the dataset (0 to "
+                                 f"{len(dataset_names) - 1}), found {frames!r}")
+            return frames[0], frames[1]
     try:
         return tuple(dataset_names.index(n) for n in names)
     except ValueError:
@@ -96,8 +90,9 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
              min_parallax_deg: float = 1.0, progress: Progress | None = None) -> Evaluation:
     """Measure the reconstruction folder ``recon`` against the dataset folder ``dataset`` (see the module
     docstring). Raises ``InputError`` when either is missing or malformed."""
-    dataset, recon = Path(dataset), Path(recon)
-    cams, raw_frames, scene = _dataset_frames(dataset)
+    data = read_dataset(dataset)
+    dataset, recon = data.path, Path(recon)
+    cams, scene = [f.camera for f in data.frames], data.scene
     est = read_cameras(recon / "cameras.json")
     if len(est) != 2:
         raise InputError(f"{recon / 'cameras.json'} must hold two cameras (A then B), it holds {len(est)}")
@@ -115,16 +110,14 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
     m["camera_b_position_error_m"] = float(np.linalg.norm(sim.apply_c2w(est[1].c2w)[:3, 3] - true[1].c2w[:3, 3]))
 
     notify(progress, "evaluate", 1, 4)
-    truth_depth = []
-    for tag, frame in zip("ab", (raw_frames[a], raw_frames[b])):
-        path = dataset / frame.get("depth_file_path", "")
-        truth_depth.append(np.load(path) if "depth_file_path" in frame and path.is_file() else None)
+    truth_depth = [_load(data.frames[i].depth) for i in (a, b)]
     preds = [_load(recon / f"depth_{t}.npy") for t in "ab"]
     # A reconstruction at a working size below the dataset's (ReconstructConfig.max_size): truth at its size.
     truth_at = [t if t is None or p is None or t.shape == p.shape else
                 cv2.resize(t, p.shape[::-1], interpolation=cv2.INTER_NEAREST) for t, p in zip(truth_depth, preds)]
     confs = [_load(recon / f"confidence_{t}.npy") for t in "ab"]
-    if all(d is not None for d in truth_at) and all(p is not None for p in preds):
+    surface = sum(int(np.count_nonzero(np.nan_to_num(t) > 0)) for t in truth_at if t is not None)
+    if all(d is not None for d in truth_at) and all(p is not None for p in preds) and surface:
         verified = [c > 0 if c is not None else np.ones(p.shape, bool) for c, p in zip(confs, preds)]
         for suffix, masks in (("", verified), ("_all", [None, None])):
             per_view = [depth_metrics(p * sim.scale, t, mk) for p, t, mk in zip(preds, truth_at, masks)]
@@ -133,10 +126,14 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
                 vals = [(v[key], v["count"]) for v in per_view if v["count"]]
                 m[f"depth_{key}{suffix}"] = sum(x * c for x, c in vals) / count if count else None
             m[f"depth_pixels{suffix}"] = count
-        m["depth_verified_fraction"] = m["depth_pixels"] / sum(int((t > 0).sum()) for t in truth_at)
+        m["depth_verified_fraction"] = m["depth_pixels"] / surface
+    elif any(d is None for d in truth_depth):
+        m["unavailable"]["depth"] = "the dataset has no depth maps"
+    elif any(p is None for p in preds):
+        m["unavailable"]["depth"] = "the reconstruction has no depth_a.npy / depth_b.npy"
     else:
-        m["unavailable"]["depth"] = "the dataset has no depth maps" if any(d is None for d in truth_depth) \
-            else "the reconstruction has no depth_a.npy / depth_b.npy"
+        m["unavailable"]["depth"] = (f"the true depth maps of frames {a} and {b} show no surface (no finite "
+                                     "depth > 0)")
 
     notify(progress, "evaluate", 2, 4)
     errors = None
@@ -163,13 +160,24 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
             else "the reconstruction holds no Gaussians"
 
     notify(progress, "evaluate", 3, 4)
-    views = _novel_views(g, sim, cams, raw_frames, dataset, a, b, max_views, m, progress)
+    views = _novel_views(g, sim, data, a, b, max_views, m, progress)
     notify(progress, "evaluate", 4, 4)
     return Evaluation(m, sim, (a, b), errors, views)
 
 
-def _load(path: Path) -> np.ndarray | None:
-    return np.load(path) if path.is_file() else None
+def _load(path: Path | None) -> np.ndarray | None:
+    """An (H, W) map from the ``.npy`` file ``path`` (float); None when there is none. ``InputError`` naming the
+    file when it is no such array."""
+    if path is None or not path.is_file():
+        return None
+    try:
+        array = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as e:
+        raise InputError(f"{path}: not a NumPy .npy array ({e})") from None
+    if not isinstance(array, np.ndarray) or array.ndim != 2 or not np.issubdtype(array.dtype, np.number):
+        raise InputError(f"{path}: expected an (H, W) numeric map, found {getattr(array, 'shape', '?')} "
+                         f"{getattr(array, 'dtype', type(array).__name__)}")
+    return array.astype(np.float32)
 
 
 def _nearest_label(query: np.ndarray, points: np.ndarray, labels: np.ndarray) -> np.ndarray:
@@ -212,28 +220,29 @@ def held_out_frames(a: int, b: int, count: int, max_views: int) -> list[int]:
     return inner + outer
 
 
-def _novel_views(g, sim, cams, raw_frames, dataset, a, b, max_views, m, progress):
+def _novel_views(g, sim, data: DatasetFolder, a, b, max_views, m, progress):
     try:
         from ..splats.render import render_gaussians
     except ImportError:
         m["unavailable"]["novel_views"] = "torch is not installed (the renderer needs it)"
         return []
-    frames = held_out_frames(a, b, len(cams), max_views)
+    on_disk = {i for i, _ in data.images()}
+    frames = [i for i in held_out_frames(a, b, len(data.frames), max_views) if i in on_disk]
     if not frames:
-        m["unavailable"]["novel_views"] = "no frame lies between or next to the pair"
+        m["unavailable"]["novel_views"] = "no frame with an image lies between or next to the pair"
         return []
     ok_lpips, why = lpips_module.lpips_available()
     views, rows = [], []
     inverse = sim.inverse()
     for k, i in enumerate(frames):
         notify(progress, "novel views", k, len(frames))
-        path = dataset / raw_frames[i]["file_path"]
+        path = data.frames[i].image
         truth = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if truth is None:
             m["unavailable"]["novel_views"] = f"cannot read {path}"
             return []
         truth = truth[..., ::-1].astype(np.float32) / 255
-        cam = cams[i]
+        cam = data.frames[i].camera
         out = render_gaussians(g, cam.K, c2w_gl_to_w2c_cv(inverse.apply_c2w(cam.c2w)), cam.w, cam.h,
                                with_features=False)
         rgb = out["rgb"].clamp(0, 1).numpy()

@@ -1,11 +1,11 @@
 """Reading inspection footage: a video file, a folder of images, or a dataset made by ``cipher synth``.
 
-Frames are decoded once, in order, and handed out as uint8 RGB (H, W, 3) arrays with their 0-based index;
+Frames are decoded once, in order, and handed out as uint8 RGB (H, W, 3) arrays with their 0-based index (a
+dataset's images: the frame's index in the dataset, which stays the same when some of its images are missing);
 ``FrameSource.read`` picks a few of them.
 """
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +14,7 @@ from typing import Iterator
 import numpy as np
 
 from ..base.errors import InputError
+from .dataset import read_dataset
 from .interlace import deinterlace
 
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv"}
@@ -47,6 +48,11 @@ class FrameSource:
     """Number of frames, as the container states it (a video's header may be off by a few)."""
     field: int | None = None
     """Interlaced input: every frame is rebuilt from this field (``interlace.deinterlace``); None: as decoded."""
+    indices: list[int] | None = None
+    """The index of each of ``images`` (a dataset's frame indices); None: their places in the list."""
+
+    def _indexed_images(self) -> dict[int, Path]:
+        return dict(zip(self.indices if self.indices is not None else range(len(self.images)), self.images))
 
     @property
     def kind(self) -> str:
@@ -77,7 +83,7 @@ class FrameSource:
                 raise InputError(f"{self.video}: the video holds no readable frame")
             return
         shape = None
-        for index, path in enumerate(self.images):
+        for index, path in self._indexed_images().items():
             bgr = _read_bgr(path)
             if shape is not None and bgr.shape != shape:
                 raise InputError(f"{path}: size {bgr.shape[1]}x{bgr.shape[0]} differs from the first frame's "
@@ -92,9 +98,13 @@ class FrameSource:
         if not wanted:
             return {}
         if self.images is not None:
-            if wanted[-1] >= len(self.images):
-                raise InputError(f"{self.path}: frame {wanted[-1]} is past the last frame ({len(self.images) - 1})")
-            return {i: np.ascontiguousarray(self._deinterlaced(_read_bgr(self.images[i]))[..., ::-1]) for i in wanted}
+            images = self._indexed_images()
+            for i in wanted:
+                if i > max(images):
+                    raise InputError(f"{self.path}: frame {i} is past the last frame ({max(images)})")
+                if i not in images:
+                    raise InputError(f"{self.path}: frame {i} is missing (it has frames {_spans(list(images))})")
+            return {i: np.ascontiguousarray(self._deinterlaced(_read_bgr(images[i]))[..., ::-1]) for i in wanted}
         out, frames = {}, self.frames()
         try:
             for index, rgb in frames:
@@ -138,20 +148,30 @@ def open_source(path: str | Path, prefer_images: bool = False) -> FrameSource:
         cap.release()
         return FrameSource(path, video=path, fps=fps if fps and fps < 1000 else None, count=count)
     if is_dataset(path):
-        fps = None
-        try:
-            fps = json.loads((path / "transforms.json").read_text()).get("fps")
-        except (OSError, ValueError):
-            pass
+        dataset = read_dataset(path)
         has_images = (path / "images").is_dir()
         if (path / "video.mp4").exists() and not (prefer_images and has_images):
             video = open_source(path / "video.mp4")
-            return FrameSource(path, video=video.video, fps=fps or video.fps, count=video.count)
-        if has_images:
-            images = _images_in(path / "images")
-            return FrameSource(path, images=images, fps=fps, count=len(images))
+            return FrameSource(path, video=video.video, fps=dataset.fps or video.fps, count=video.count)
+        listed = dataset.images()
+        if not listed:
+            raise InputError(f"{path}: no images: none of those its transforms.json names is there")
+        return FrameSource(path, images=[p for _, p in listed], fps=dataset.fps, count=len(listed),
+                           indices=[i for i, _ in listed])
     images = _images_in(path)
     return FrameSource(path, images=images, count=len(images))
+
+
+def _spans(indices: list[int]) -> str:
+    """Sorted frame indices as ranges: ``0-5, 9-16``."""
+    spans, start = [], None
+    for k, i in enumerate(indices):
+        if start is None:
+            start = i
+        if k + 1 == len(indices) or indices[k + 1] != i + 1:
+            spans.append(f"{start}-{i}" if i > start else str(i))
+            start = None
+    return ", ".join(spans)
 
 
 def _images_in(folder: Path) -> list[Path]:

@@ -15,7 +15,6 @@ Output folder:
 """
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -23,10 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from ..base import atomic
-from ..io.cameras import read_cameras, undistort, video_lens
+from ..io.cameras import undistort
+from ..io.dataset import DatasetFolder, read_dataset
 from ..base.errors import ConfigError, OutputExistsError
 from ..base.optional import torch_available, torch_hint
-from ..io.frames import open_source
+from ..io.frames import is_dataset, open_source
 from ..base.progress import Progress
 from ..splats.folder import write_reconstruction
 from ..evaluation.evaluate import error_image, evaluate, headline
@@ -101,14 +101,12 @@ class RunResult:
     report: Path
 
 
-def _on_dataset_camera(dataset: Path, source, rgb: list[np.ndarray], ignore: np.ndarray | None,
+def _on_dataset_camera(dataset: DatasetFolder, source, rgb: list[np.ndarray], ignore: np.ndarray | None,
                        cfg: ReconstructConfig):
     """A dataset's frames, overlay mask and reconstruction settings: a video's two frames (and the mask)
     undistorted onto the dataset's pinhole camera, whose intrinsics the reconstruction takes unless it was given
     its own -> (rgb, ignore, cfg)."""
-    transforms = json.loads((dataset / "transforms.json").read_text())
-    pinhole = read_cameras(dataset / "transforms.json")[0]
-    lens = video_lens(transforms)
+    pinhole, lens = dataset.frames[0].camera, dataset.lens
     if source.kind == "video" and lens is not None:
         rgb = [undistort(im, lens[0], lens[1], pinhole.K) for im in rgb]
         if ignore is not None:
@@ -124,8 +122,8 @@ def _frame_names(pair: tuple[int, int]) -> list[str]:
     return [f"frames/frame_{tag}_{index:05d}.png" for tag, index in zip("ab", pair)]
 
 
-def _reconstruct_pair(pair: tuple[int, int], selection: Selection, source, dataset: Path | None, out: Path,
-                      cfg: RunConfig, progress: Progress | None):
+def _reconstruct_pair(pair: tuple[int, int], selection: Selection, source, dataset: DatasetFolder | None,
+                      out: Path, cfg: RunConfig, progress: Progress | None):
     """Read, save, segment and reconstruct the frames ``pair``, ignoring the overlay the selection found ->
     (rgb, their names in ``out``, the frames' semantics or None, the reconstruction, its settings, seconds); the
     frames stay in ``out/frames`` (the caller removes them when it tries another pair)."""
@@ -146,7 +144,7 @@ def _reconstruct_pair(pair: tuple[int, int], selection: Selection, source, datas
     return rgb, names, sem, rec, recon_cfg, time.perf_counter() - clock
 
 
-def _first_reconstructed(selection: Selection, source, dataset: Path | None, out: Path, cfg: RunConfig,
+def _first_reconstructed(selection: Selection, source, dataset: DatasetFolder | None, out: Path, cfg: RunConfig,
                          progress: Progress | None):
     """The best-ranked pair that reconstructs: the informative method tries up to ``cfg.attempts`` of the pairs
     that passed, a baseline its own pair -> (the selection with that pair chosen and the pairs tried before it,
@@ -175,7 +173,8 @@ def _first_reconstructed(selection: Selection, source, dataset: Path | None, out
 
 def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None, overwrite: bool = False,
         progress: Progress | None = None) -> RunResult:
-    """Select, reconstruct, evaluate and report ``input_path`` (video, image folder or dataset) into ``out``."""
+    """Select, reconstruct, evaluate and report ``input_path`` (video, image folder or dataset) into ``out``. The
+    inputs are checked before any work (a dataset as a whole: ``io.dataset.read_dataset``)."""
     cfg = config or RunConfig()
     cfg.validate()
     if cfg.reconstruction.refine_steps and not torch_available():
@@ -185,9 +184,9 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     if not overwrite and any((out / name).exists() for name in OUTPUTS):
         raise OutputExistsError(f"{out} already holds a run (use --overwrite to replace it)")
     timings = {}
+    dataset = read_dataset(input_path) if is_dataset(input_path) else None
     source = open_source(input_path)
     atomic.write_json(out / "config.json", cfg.to_json())
-    dataset = Path(input_path) if (Path(input_path) / "transforms.json").is_file() else None
     clock = time.perf_counter()
     selection = select_pair(source, cfg.selection, progress)
     source = selection.source_of(source)                                 # deinterlaced as the selection read it
@@ -214,7 +213,7 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     evaluation = None
     if dataset is not None and cfg.evaluate:
         clock = time.perf_counter()
-        evaluation = evaluate(dataset, out / "reconstruction", progress=progress)
+        evaluation = evaluate(dataset.path, out / "reconstruction", progress=progress)
         timings["evaluation"] = time.perf_counter() - clock
         for index, render, truth in evaluation.views:
             atomic.write_png(out / "evaluation" / f"view_{index:05d}.png", error_image(render, truth))
@@ -224,7 +223,8 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
             if dataset is None else "evaluation was switched off"
     if sem is not None:
         clock = time.perf_counter()
-        metrics.semantics = add_semantics(sem, rec, rgb, out, dataset, evaluation, (a, b))
+        metrics.semantics = add_semantics(sem, rec, rgb, out, None if dataset is None else dataset.path,
+                                          evaluation, (a, b))
         timings["semantics"] = sem.seconds + time.perf_counter() - clock
     metrics.timings_s = {**timings, "reconstruction_steps": rec.info.timings_s}
     atomic.write_json(out / "metrics.json", metrics.to_json())

@@ -12,7 +12,6 @@ segmenter cannot run, why.
 """
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +20,7 @@ import numpy as np
 
 from ..base import atomic
 from ..base.labels import CLASS_NAMES, NUM_CLASSES
+from ..io.dataset import DatasetFolder, read_dataset
 from ..semantics.segmenter import SegmentationError
 
 MIN_VISIBLE_PX = 20
@@ -90,18 +90,18 @@ def _crop(rgb: np.ndarray, uv: np.ndarray, pad: int = 6, min_size: int = 40, zoo
     return crop
 
 
-def _truth(dataset: Path, frames: tuple[int, int], shape: tuple[int, int]):
+def _truth(data: DatasetFolder, frames: tuple[int, int], shape: tuple[int, int]):
     """(labels, instances) of the dataset's frames a and b at (H, W) ``shape`` (the reconstruction's working size;
     nearest), or None where missing."""
     import cv2
 
-    tf = json.loads((dataset / "transforms.json").read_text())
+    files = data.frames
     out = []
-    for key in ("mask_path", "instance_path"):
+    for kind in ("mask", "instances"):
         maps = []
         for i in frames:
-            path = dataset / tf["frames"][i].get(key, "")
-            image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if key in tf["frames"][i] and path.is_file() else None
+            path = getattr(files[i], kind)
+            image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path is not None and path.is_file() else None
             if image is not None and image.shape[:2] != tuple(shape):
                 image = cv2.resize(image, tuple(shape)[::-1], interpolation=cv2.INTER_NEAREST)
             maps.append(image)
@@ -187,16 +187,16 @@ def add_semantics(sem: FrameSemantics, rec, rgb: list[np.ndarray], out: Path, da
 
     if evaluation is None or dataset is None:
         return result
-    masks, instances = _truth(dataset, tuple(evaluation.frames), labels2d[0].shape)
+    data = read_dataset(dataset)
+    masks, instances = _truth(data, tuple(evaluation.frames), labels2d[0].shape)
     if all(m is not None for m in masks):
         cm = sum(confusion(p, t) for p, t in zip(labels2d, masks))
         ious = iou_from_confusion(cm)
         present = [c for c in range(NUM_CLASSES) if cm[c].sum() > 0 and CLASS_NAMES[c] != "deformation"]
         result.miou_2d = float(np.mean([ious[c] or 0.0 for c in present])) if present else None
         result.iou_2d_per_class = {CLASS_NAMES[c]: ious[c] for c in range(NUM_CLASSES) if cm[c].sum() > 0}
-    scene_path = dataset / "scene.json"
-    if scene_path.is_file():
-        scene = json.loads(scene_path.read_text())
+    if data.scene:
+        scene = data.scene
         visible = None
         if all(m is not None for m in instances):
             ids, counts = np.unique(np.concatenate([m.ravel() for m in instances]), return_counts=True)

@@ -31,6 +31,8 @@ from ..geometry import dense, two_view
 from ..base.conventions import intrinsics as make_K
 from ..base.conventions import recon_w2c_cv, scale_intrinsics, w2c_cv_to_c2w_gl
 from ..base.errors import ConfigError, InputError
+from ..io.cameras import FORMAT_VERSION as CAMERAS_FORMAT_VERSION
+from ..io.cameras import intrinsics_json
 from ..io.gaussians import SH_C0, Gaussians, quaternions_from_matrices
 from ..base.progress import Progress, notify
 from ..geometry.two_view import ReconstructionError
@@ -216,8 +218,7 @@ class Reconstruction:
     def cameras_json(self, names: tuple[str, str]) -> dict:
         """``cameras.json``: the dataset's ``transforms.json`` convention (nerfstudio), frame A then B."""
         h, w = self.depth.shape[1:]
-        return {"camera_model": "PINHOLE", "fl_x": float(self.K[0, 0]), "fl_y": float(self.K[1, 1]),
-                "cx": float(self.K[0, 2]), "cy": float(self.K[1, 2]), "w": int(w), "h": int(h),
+        return {"format_version": CAMERAS_FORMAT_VERSION, "camera_model": "PINHOLE", **intrinsics_json(self.K, w, h),
                 "intrinsics_source": self.intrinsics_source,
                 "scale_note": "two-view reconstruction: defined up to scale; the unit of length is the distance "
                               "between the two cameras",
