@@ -35,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, help="dataset folder (with --scenes: parent folder)")
     parser.add_argument("--config", type=Path, help="JSON of parameters (e.g. the 'config' of a scene.json); "
                                                     "flags override it")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset of other settings "
+                                                                 "(never a folder that is not a dataset)")
     parser.add_argument("--truth-init-points", action="store_true",
                         help="name gt_points.ply, the TRUE surface, as transforms.json's ply_file_path, where "
                              "nerfstudio's splatfacto takes its initial points from: ground truth handed to the "

@@ -61,11 +61,14 @@ def plan(config: SceneConfig) -> tuple[SceneConfig, Culvert, np.ndarray, np.ndar
 
 
 def _claim(out: Path, fingerprint: dict, overwrite: bool) -> str:
-    """Prepare ``out``; -> 'fresh', 'resume' or 'complete'."""
-    if overwrite and out.is_dir():
+    """Prepare ``out``; -> 'fresh', 'resume' or 'complete'. ``overwrite`` replaces a dataset of ours (its marker
+    says so): its files (``OUTPUTS``) are removed, the marker last, and nothing else in the folder; a folder
+    without the marker is never written into unless it is empty."""
+    if overwrite and (out / MARKER).is_file():
         for name in OUTPUTS:
             p = out / name
-            shutil.rmtree(p) if p.is_dir() else p.unlink(missing_ok=True)
+            if name != MARKER:                      # kept until the claim replaces it: the folder stays ours
+                shutil.rmtree(p) if p.is_dir() else p.unlink(missing_ok=True)
     if claim_folder(out, MARKER, fingerprint, what="a dataset", overwrite=overwrite,
                     remedy="pass --overwrite to write this dataset there instead, or choose another folder"):
         return "complete" if (out / "transforms.json").exists() else "resume"
@@ -79,8 +82,9 @@ def remove_partial_writes(out: Path) -> int:
 
 def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
              progress: Progress | None = None, truth_init_points: bool = False) -> Dataset:
-    """Generate (or resume, or find complete) the dataset of ``config`` in folder ``out``. ``truth_init_points``:
-    name ``gt_points.ply``, the true surface, as ``transforms.json``'s ``ply_file_path`` (the points nerfstudio's
+    """Generate (or resume, or find complete) the dataset of ``config`` in folder ``out``. ``overwrite``: replace
+    a dataset of other settings there (never a folder that is not a dataset). ``truth_init_points``: name
+    ``gt_points.ply``, the true surface, as ``transforms.json``'s ``ply_file_path`` (the points nerfstudio's
     splatfacto starts from): ground truth handed to the method, so off by default."""
     out = Path(out)
     resolved, culvert, K, poses = plan(config)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import cv2
 
+from ..core.base.claim import refuse_overwriting_inputs
 from ..core.base.errors import ConfigError, InputError, OutputExistsError
 from ..core.base.progress import ProgressBar
 from ..core.splats.folder import OUTPUTS, intrinsics_from_transforms, run_backend, write_reconstruction
@@ -31,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    refuse_overwriting_inputs(args.out, OUTPUTS, [args.image_a, args.image_b, args.transforms, args.mask])
     if not args.overwrite and any((args.out / name).exists() for name in OUTPUTS):
         raise OutputExistsError(f"{args.out} already holds a reconstruction (use --overwrite to replace it)")
     cfg = config_from_args(args).reconstruction

@@ -38,9 +38,12 @@ def test_differences_descend_into_dicts_and_compare_the_rest_whole():
 
 def test_foreign_files_a_file_and_a_torn_marker_are_refused(tmp_path):
     (tmp_path / "notes.txt").write_text("mine")
-    with pytest.raises(OutputExistsError, match="is not empty and is not an experiment; use --elsewhere"):
-        claim_folder(tmp_path, "marker.json", PRINT, **WORDS)
-    assert claim_folder(tmp_path, "marker.json", PRINT, **WORDS, overwrite=True) is False
+    for overwrite in (False, True):          # someone else's folder: overwriting is never offered nor done
+        with pytest.raises(OutputExistsError, match=r"is not empty and is not an experiment \(it has no "
+                                                    r"marker.json\): nothing there is replaced; choose a new") as e:
+            claim_folder(tmp_path, "marker.json", PRINT, **WORDS, overwrite=overwrite)
+        assert "--elsewhere" not in str(e.value)
+        assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
     (tmp_path / "marker.json").write_text('{"format_ver')
     with pytest.raises(OutputExistsError, match=r"other settings; use"):       # unreadable: no detail to give
         claim_folder(tmp_path, "marker.json", PRINT, **WORDS)

@@ -65,7 +65,7 @@ def test_existing_datasets_are_not_overwritten(tmp_path):
     other.mkdir()
     (other / "notes.txt").write_text("mine")
     result = run_cli("--out", str(other), *TINY_FLAGS)
-    assert result.returncode == 2 and "--overwrite" in result.stderr
+    assert result.returncode == 2 and "is not a dataset" in result.stderr and "--overwrite" not in result.stderr
     assert sorted(p.name for p in other.iterdir()) == ["notes.txt"]
     generate(with_overrides(SceneConfig(), {**TINY, "seed": 4}), out, overwrite=True)
     assert json.loads((out / "scene.json").read_text())["seed"] == 4

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..base import atomic
+from ..base.claim import refuse_overwriting_inputs
 from ..io.cameras import undistort
 from ..io.dataset import DatasetFolder, read_dataset
 from ..base.errors import ConfigError, OutputExistsError
@@ -39,6 +40,9 @@ from .html_report import write_report
 from .semantic_step import SemanticsResult, add_semantics, segment_frames
 
 OUTPUTS = ("config.json", "metrics.json", "report.html", "selection.json", "reconstruction")
+"""The files of a finished run (one of them present: ``out`` holds a run)."""
+WRITES = (*OUTPUTS, "score_plot.png", "overlay.png", "frames", "evaluation", "semantics", "defects", "defects.json")
+"""Everything a run may write into its folder."""
 
 
 @dataclass
@@ -174,7 +178,8 @@ def _first_reconstructed(selection: Selection, source, dataset: DatasetFolder | 
 def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None, overwrite: bool = False,
         progress: Progress | None = None) -> RunResult:
     """Select, reconstruct, evaluate and report ``input_path`` (video, image folder or dataset) into ``out``. The
-    inputs are checked before any work (a dataset as a whole: ``io.dataset.read_dataset``)."""
+    inputs are checked before any work (a dataset as a whole: ``io.dataset.read_dataset``); ``out`` may not be
+    the input folder, and no output replaces an input."""
     cfg = config or RunConfig()
     cfg.validate()
     if cfg.reconstruction.refine_steps and not torch_available():
@@ -183,6 +188,7 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     out = Path(out)
     if not overwrite and any((out / name).exists() for name in OUTPUTS):
         raise OutputExistsError(f"{out} already holds a run (use --overwrite to replace it)")
+    refuse_overwriting_inputs(out, WRITES, [Path(input_path)])
     timings = {}
     dataset = read_dataset(input_path) if is_dataset(input_path) else None
     source = open_source(input_path)
