@@ -7,10 +7,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ...experiments.ablation.config import FULL, QUICK, AblationConfig
+from ...experiments.ablation.config import PATHS, AblationConfig
 from ...experiments.ablation.definitions import SUCCESS_DEFINITION
 from ...experiments.colmap_peer import SUCCESS_DEFINITION as COLMAP_SUCCESS_DEFINITION
 from ..core.base.errors import ConfigError
+from ..core.base.fields import field_docs
 from ..core.base.progress import ProgressBar
 from ..core.base.shard import SHARD_HELP, parse_shard
 
@@ -18,30 +19,31 @@ from ..core.base.shard import SHARD_HELP, parse_shard
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True,
                         help="output folder (the same arguments resume in it; other arguments are refused)")
-    parser.add_argument("--scenes", type=int, help=f"number of scenes (default {QUICK['scenes']} with --quick, "
-                                                   f"else {FULL['scenes']})")
-    parser.add_argument("--quick", action="store_true",
-                        help=f"small and fast: {QUICK['resolution']}, {QUICK['frames']} frames, no refinement, "
-                             f"COLMAP on the first scene only (default: {FULL['resolution']}, {FULL['frames']} "
-                             "frames, COLMAP on every scene)")
+    parser.add_argument("--scenes", type=int, help=_help("scenes"))
+    parser.add_argument("--quick", action="store_true", help=_help("quick"))
+    parser.add_argument("--paths", choices=PATHS, default="inspection", help=_help("paths"))
     parser.add_argument("--no-colmap", action="store_true", help="skip the COLMAP peer")
     parser.add_argument("--seed", type=int, default=0, help="scene k uses seed + k")
-    parser.add_argument("--resolution", help="WxH of the generated videos")
-    parser.add_argument("--frames", type=int, help="frames per scene")
-    parser.add_argument("--engine", choices=("workbench", "cycles"), default="workbench")
-    parser.add_argument("--degrade", default="realistic", help="camera preset of the scenes (clean, realistic, harsh)")
-    parser.add_argument("--refine-steps", type=int, help="Gaussian refinement steps per reconstruction")
-    parser.add_argument("--colmap-scenes", type=int, help="run COLMAP on the first N scenes (default: 1 with "
-                                                          "--quick, else all)")
+    parser.add_argument("--resolution", help=_help("resolution"))
+    parser.add_argument("--frames", type=int, help=_help("frames"))
+    parser.add_argument("--engine", choices=("workbench", "cycles"), default="workbench", help=_help("engine"))
+    parser.add_argument("--degrade", help=_help("degrade"))
+    parser.add_argument("--refine-steps", type=int, help=_help("refine_steps"))
+    parser.add_argument("--colmap-scenes", type=int, help=_help("colmap_scenes"))
     parser.add_argument("--shard", default="0/1", help=SHARD_HELP + "; each share into its own --out")
     parser.add_argument("--merge", type=Path, nargs="+", metavar="SHARE_DIR",
                         help="join the --out folders of every share of one ablation (all finished) into the "
                              "whole table in --out; the settings are the shares' own")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
-SETTINGS = ("scenes", "quick", "no_colmap", "seed", "resolution", "frames", "engine", "degrade", "refine_steps",
+SETTINGS = ("scenes", "quick", "paths", "no_colmap", "seed", "resolution", "frames", "engine", "degrade", "refine_steps",
             "colmap_scenes")
 """The flags that choose the ablation's settings (refused with --merge, which reads the shares')."""
+
+
+def _help(name: str) -> str:
+    """The help of ``AblationConfig.<name>``: its docstring (argparse-escaped)."""
+    return field_docs(AblationConfig)[name].replace("%", "%%")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"merged {len(args.merge)} shares: {len(result.scenes)} scenes, {result.reused} runs")
         return _report(result)
     shard = parse_shard(args.shard)
-    cfg = AblationConfig(scenes=args.scenes, quick=args.quick, seed=args.seed, resolution=args.resolution,
+    cfg = AblationConfig(scenes=args.scenes, quick=args.quick, paths=args.paths, seed=args.seed, resolution=args.resolution,
                          frames=args.frames, engine=args.engine, degrade=args.degrade,
                          refine_steps=args.refine_steps, colmap=not args.no_colmap,
                          colmap_scenes=args.colmap_scenes)

@@ -14,31 +14,42 @@ BASELINES = ("random", "first-last", "q1-q3")
 LABELS = {"random": "Random Selection", "first-last": "First and Last", "q1-q3": "Q1 and Q3",
           "cipher": "Ours (informative pair)"}
 SHAPES = ("circular", "box")
+MATERIALS = ("concrete", "steel")
 TRAJECTORIES = ("dolly", "pan", "tilt")
+PATHS = ("inspection", "simple")
+"""The scene recipes: ``inspection``, crawler runs (``--trajectory inspection``: drives, stops, head turns,
+reverses) through circular and box culverts of concrete and corrugated steel, filmed by the ``cctv`` camera;
+``simple``, the three simple paths (dolly, pan, tilt) through circular and box culverts (the secondary table)."""
 
-QUICK = {"scenes": 6, "resolution": "160x90", "frames": 24, "refine_steps": 0, "colmap_scenes": 1}
-FULL = {"scenes": 12, "resolution": "256x144", "frames": 32, "refine_steps": ReconstructConfig.refine_steps,
-        "colmap_scenes": None}
-"""Defaults of the fields left None, for ``quick`` and otherwise; ``colmap_scenes`` None means every scene."""
+QUICK = {"resolution": "160x90", "refine_steps": 0, "colmap_scenes": 1}
+FULL = {"resolution": "256x144", "refine_steps": ReconstructConfig.refine_steps, "colmap_scenes": None}
+RECIPE = {"inspection": {"scenes": 48, "frames": 300, "degrade": "cctv"},
+          "simple": {"scenes": 12, "frames": 32, "degrade": "realistic"}}
+QUICK_RECIPE = {"inspection": {"scenes": 4, "frames": 100}, "simple": {"scenes": 6, "frames": 24}}
+"""Defaults of the fields left None: ``QUICK`` or ``FULL``, then the recipe's (``QUICK_RECIPE`` over ``RECIPE`` when
+quick); ``colmap_scenes`` None means every scene."""
 
 
 @dataclass
 class AblationConfig:
-    """What the ablation runs; None fields take ``QUICK``'s or ``FULL``'s value (``resolved``)."""
+    """What the ablation runs; None fields take their value from ``QUICK``/``FULL`` and the recipe (``resolved``)."""
     scenes: int | None = None
-    """number of scenes (6 quick, 12 otherwise); scene k's shape, trajectory and seed follow from k"""
+    """number of scenes (inspection 48, 4 quick; simple 12, 6 quick); scene k's shape, material or path, and seed
+    follow from k"""
     quick: bool = False
-    """small and fast: 6 scenes at 160x90, 24 frames, no refinement, COLMAP on the first scene only"""
+    """small and fast: 160x90, fewer scenes and shorter videos, no refinement, COLMAP on the first scene only"""
+    paths: str = "inspection"
+    """scene recipe: inspection (crawler runs, the cctv camera) or simple (dolly, pan and tilt)"""
     seed: int = 0
     """scene k uses seed + k (also the seed of its random pair)"""
     resolution: str | None = None
     """WxH of the generated videos (160x90 quick, 256x144 otherwise)"""
     frames: int | None = None
-    """frames per scene (24 quick, 32 otherwise)"""
+    """frames per scene (inspection 300, 120 quick; simple 32, 24 quick)"""
     engine: str = "workbench"
     """workbench (fast, shaded from the truth) or cycles (path traced; slow on a CPU)"""
-    degrade: str = "realistic"
-    """camera preset of the scenes the four strategies see (synth/degrade.py)"""
+    degrade: str | None = None
+    """camera preset of the scenes the four strategies see (synth/degrade.py; inspection cctv, simple realistic)"""
     refine_steps: int | None = None
     """Gaussian refinement steps of the reconstruction (0 quick, ReconstructConfig's default otherwise)"""
     colmap: bool = True
@@ -51,7 +62,10 @@ class AblationConfig:
 
     def resolved(self) -> "AblationConfig":
         """A validated copy without None fields."""
-        preset = QUICK if self.quick else FULL
+        if self.paths not in PATHS:
+            raise ConfigError(f"ablation.paths must be one of {', '.join(PATHS)}, got {self.paths!r}")
+        preset = {**(QUICK if self.quick else FULL), **RECIPE[self.paths],
+                  **(QUICK_RECIPE[self.paths] if self.quick else {})}
         values = {k: (getattr(self, k) if getattr(self, k) is not None else v) for k, v in preset.items()}
         cfg = replace(self, **values, colmap_presets=tuple(self.colmap_presets))
         if cfg.colmap_scenes is None:
@@ -79,9 +93,15 @@ class AblationConfig:
 
 
 def scene_list(cfg: AblationConfig) -> list[dict]:
-    """The scenes of a resolved config: id, index, shape, trajectory, seed."""
-    return [{"id": f"scene_{k:04d}", "index": k, "shape": SHAPES[k % len(SHAPES)],
-             "trajectory": TRAJECTORIES[(k // len(SHAPES)) % len(TRAJECTORIES)], "seed": cfg.seed + k}
+    """The scenes of a resolved config: id, index, shape, trajectory, material (None: drawn from the seed), seed.
+    Scene k: ``SHAPES[k % 2]`` and, for crawler runs, ``MATERIALS[(k // 2) % 2]``, for the simple paths
+    ``TRAJECTORIES[(k // 2) % 3]``; so 4 crawler scenes, or 6 simple ones, cover the recipe once."""
+    def recipe(k: int) -> dict:
+        if cfg.paths == "inspection":
+            return {"trajectory": "inspection", "material": MATERIALS[(k // len(SHAPES)) % len(MATERIALS)]}
+        return {"trajectory": TRAJECTORIES[(k // len(SHAPES)) % len(TRAJECTORIES)], "material": None}
+
+    return [{"id": f"scene_{k:04d}", "index": k, "shape": SHAPES[k % len(SHAPES)], **recipe(k), "seed": cfg.seed + k}
             for k in range(cfg.scenes)]
 
 
@@ -90,5 +110,6 @@ def scene_config(cfg: AblationConfig, scene: dict, preset: str | None = None):
     from ...synth.config import SceneConfig, with_overrides
 
     return with_overrides(SceneConfig(), dict(shape=scene["shape"], trajectory=scene["trajectory"],
-                                              seed=scene["seed"], frames=cfg.frames, resolution=cfg.resolution,
-                                              engine=cfg.engine, degrade=preset or cfg.degrade))
+                                              material=scene.get("material"), seed=scene["seed"],
+                                              frames=cfg.frames, resolution=cfg.resolution, engine=cfg.engine,
+                                              degrade=preset or cfg.degrade))

@@ -24,7 +24,7 @@ from .paper_claim import check_claim
 from .plot import plot
 from .tables import table_csv, table_markdown
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 MARKER = "ablation.json"
 
 

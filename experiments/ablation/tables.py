@@ -8,7 +8,7 @@ import io
 from ..colmap_peer import SUCCESS_DEFINITION as COLMAP_SUCCESS_DEFINITION
 from ...cipher_addon.core.base.shard import Shard
 from .aggregate import BOOTSTRAP_DEFINITION
-from .config import SHAPES, TRAJECTORIES, AblationConfig
+from .config import MATERIALS, SHAPES, TRAJECTORIES, AblationConfig
 from .definitions import FAILURE_COUNTING, METRICS, SUCCESS_DEFINITION
 
 
@@ -90,8 +90,7 @@ def table_markdown(rows, claim, records, scenes, cfg: AblationConfig, common, ti
           "`cipher ablation --merge` joins the shares into the whole table.\n\n")
     w(f"{len(scenes)} generated scenes, {cfg.resolution}, {cfg.frames} frames, engine {cfg.engine}, camera "
       f"preset {cfg.degrade} (the video, undistorted onto the true pinhole camera), reconstruction refine steps "
-      f"{cfg.refine_steps}, true intrinsics given. Scene k: {'/'.join(SHAPES)}[k % 2] x "
-      f"{'/'.join(TRAJECTORIES)}[(k // 2) % 3], seed {cfg.seed} + k.\n\n")
+      f"{cfg.refine_steps}, true intrinsics given. Scene k: {_recipe(cfg)}, seed {cfg.seed} + k.\n\n")
     w("## Definitions\n\n")
     w(f"- {SUCCESS_DEFINITION}\n- {COLMAP_SUCCESS_DEFINITION}\n- {FAILURE_COUNTING}\n\n")
     w("## Table 2 layout, over each strategy's successful runs\n\n")
@@ -115,11 +114,11 @@ def table_markdown(rows, claim, records, scenes, cfg: AblationConfig, common, ti
         w(f"- {line['part']}: **{verdict(line['holds'])}** — {line['text']}\n")
     w("\n## Per scene\n\n")
     strategies = [r["strategy"] for r in rows]
-    w("| scene | shape | trajectory | seed | " + " | ".join(strategies) + " |\n|---|---|---|---:|"
+    w("| scene | shape | trajectory | material | seed | " + " | ".join(strategies) + " |\n|---|---|---|---|---:|"
       + "---|" * len(strategies) + "\n")
     cell = {(r["scene"], r["strategy"]): r for r in records}
     for s in scenes:
-        w(f"| {s['id']} | {s['shape']} | {s['trajectory']} | {s['seed']} | "
+        w(f"| {s['id']} | {s['shape']} | {s['trajectory']} | {s.get('material') or 'from seed'} | {s['seed']} | "
           + " | ".join(_scene_cell(cell.get((s["id"], k))) for k in strategies) + " |\n")
     w("\n## Timings\n\n")
     w(f"- this call: {timings['this_call_s']:.1f} s (reused results cost nothing); scene generation "
@@ -140,6 +139,14 @@ def table_markdown(rows, claim, records, scenes, cfg: AblationConfig, common, ti
       "`colmap_peer`).\n")
     w("- Nothing was tuned to make the claim hold; the thresholds above were fixed before the runs.\n")
     return out.getvalue()
+
+
+def _recipe(cfg: AblationConfig) -> str:
+    """Scene k's recipe in words."""
+    if cfg.paths == "inspection":
+        return f"a crawler's run (inspection path) through a {'/'.join(SHAPES)}[k % 2] culvert of " \
+               f"{'/'.join(MATERIALS)}[(k // 2) % 2]"
+    return f"{'/'.join(SHAPES)}[k % 2] x {'/'.join(TRAJECTORIES)}[(k // 2) % 3]"
 
 
 def verdict(holds: bool | None) -> str:

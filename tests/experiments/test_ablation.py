@@ -9,7 +9,7 @@ import pytest
 
 from cipher.cipher_addon.cli import main
 from cipher.experiments.ablation.aggregate import aggregate, bootstrap_ci
-from cipher.experiments.ablation.config import BASELINES, STRATEGIES, AblationConfig, scene_list
+from cipher.experiments.ablation.config import BASELINES, STRATEGIES, AblationConfig, scene_config, scene_list
 from cipher.experiments.ablation.definitions import judge
 from cipher.experiments.ablation.paper_claim import check_claim
 from cipher.experiments.ablation.plot import plot
@@ -40,20 +40,38 @@ def _claim(records, n):
 
 
 def test_scene_list_covers_every_shape_and_trajectory():
-    scenes = scene_list(AblationConfig(scenes=6, seed=10).resolved())
+    scenes = scene_list(AblationConfig(scenes=6, seed=10, paths="simple").resolved())
     assert {(s["shape"], s["trajectory"]) for s in scenes} == {(a, b) for a in ("circular", "box")
                                                                 for b in ("dolly", "pan", "tilt")}
     assert [s["seed"] for s in scenes] == list(range(10, 16))
     assert [s["id"] for s in scenes][:2] == ["scene_0000", "scene_0001"]
 
 
+def test_crawler_runs_are_the_default_scenes():
+    """The default recipe: crawler runs of 300 frames through circular and box culverts of concrete and steel,
+    filmed by the cctv camera, 48 of them; the simple paths are the secondary recipe."""
+    cfg = AblationConfig().resolved()
+    assert (cfg.scenes, cfg.frames, cfg.degrade, cfg.resolution) == (48, 300, "cctv", "256x144")
+    scenes = scene_list(cfg)
+    assert {(s["shape"], s["material"]) for s in scenes[:4]} == {(a, b) for a in ("circular", "box")
+                                                                  for b in ("concrete", "steel")}
+    scene = scene_config(cfg, scenes[3])
+    assert (scene.camera.trajectory, scene.culvert.material, scene.camera.frames, scene.degrade) == \
+        ("inspection", "steel", 300, "cctv")
+    simple = AblationConfig(paths="simple").resolved()
+    assert (simple.scenes, simple.frames, simple.degrade) == (12, 32, "realistic")
+    with pytest.raises(ConfigError, match="paths"):
+        AblationConfig(paths="spiral").resolved()
+
+
 def test_quick_fills_defaults_and_explicit_values_win():
-    cfg = AblationConfig(quick=True, frames=20).resolved()
+    cfg = AblationConfig(quick=True, frames=20, paths="simple").resolved()
     assert (cfg.scenes, cfg.resolution, cfg.frames, cfg.refine_steps, cfg.colmap_scenes) == (6, "160x90", 20, 0, 1)
+    assert (AblationConfig(quick=True).resolved().scenes, AblationConfig(quick=True).resolved().frames) == (4, 100)
     full = AblationConfig().resolved()
     assert full.colmap_scenes == full.scenes and full.resolution == "256x144"
     with pytest.raises(ConfigError):
-        AblationConfig(scenes=0).resolved()
+        AblationConfig(paths="simple", scenes=0).resolved()
     with pytest.raises(ConfigError):
         AblationConfig(degrade="foggy").resolved()
 
@@ -118,7 +136,7 @@ def test_csv_and_plot_from_rows():
 
 def test_other_settings_in_the_same_folder_are_refused(tmp_path):
     stop = lambda stage, done, total: False  # noqa: E731  (cancel right after claiming the folder)
-    cfg = AblationConfig(scenes=2, resolution="160x90", frames=12, colmap=False)
+    cfg = AblationConfig(paths="simple", scenes=2, resolution="160x90", frames=12, colmap=False)
     with pytest.raises(Cancelled):
         run_ablation(tmp_path / "a", cfg, stop)
     fingerprint = json.loads((tmp_path / "a" / "ablation.json").read_text())
@@ -126,7 +144,8 @@ def test_other_settings_in_the_same_folder_are_refused(tmp_path):
     with pytest.raises(Cancelled):                        # the same settings: accepted (it would resume)
         run_ablation(tmp_path / "a", cfg, stop)
     with pytest.raises(OutputExistsError, match="other settings.*frames"):
-        run_ablation(tmp_path / "a", AblationConfig(scenes=2, resolution="160x90", frames=16, colmap=False), stop)
+        run_ablation(tmp_path / "a", AblationConfig(paths="simple", scenes=2, resolution="160x90", frames=16,
+                                                    colmap=False), stop)
     (tmp_path / "b").mkdir()
     (tmp_path / "b" / "something.txt").write_text("not an ablation")
     with pytest.raises(OutputExistsError, match="not empty"):
@@ -150,7 +169,7 @@ def test_colmap_on_clean_dolly_registers_and_is_accurate(tmp_path):
 @pytest.mark.slow
 def test_tiny_ablation_runs_resumes_and_reuses(tmp_path):
     out = tmp_path / "abl"
-    cfg = AblationConfig(scenes=2, resolution="160x90", frames=16, degrade="clean", refine_steps=0,
+    cfg = AblationConfig(paths="simple", scenes=2, resolution="160x90", frames=16, degrade="clean", refine_steps=0,
                          colmap_presets=("clean",), colmap_scenes=1)
 
     def interrupt(stage, done, total):  # stops after the first scene and two of its runs
@@ -181,7 +200,7 @@ def test_tiny_ablation_runs_resumes_and_reuses(tmp_path):
     assert {p: p.stat().st_mtime_ns for p in out.glob("runs/*/*/result.json")} == mtimes
     assert again.rows == res.rows
     with pytest.raises(OutputExistsError):
-        run_ablation(out, AblationConfig(scenes=2, resolution="160x90", frames=16, degrade="realistic",
+        run_ablation(out, AblationConfig(paths="simple", scenes=2, resolution="160x90", frames=16, degrade="realistic",
                                          refine_steps=0, colmap_presets=("clean",), colmap_scenes=1))
 
 
@@ -189,7 +208,7 @@ def test_a_refused_selection_and_a_scene_that_cannot_be_generated_are_counted_fa
     """At 64x36 the informative selection refuses (too few features); a file where scene 1's folder belongs makes
     that scene impossible to generate. The ablation goes on and counts both as failures, with their reasons."""
     out = tmp_path / "abl"
-    cfg = AblationConfig(scenes=2, resolution="64x36", frames=6, degrade="clean", refine_steps=0,
+    cfg = AblationConfig(paths="simple", scenes=2, resolution="64x36", frames=6, degrade="clean", refine_steps=0,
                          colmap_presets=("clean",), colmap_scenes=2)
     with pytest.raises(Cancelled):                                      # claims the folder, runs nothing
         run_ablation(out, cfg, lambda stage, done, total: False)
@@ -210,7 +229,8 @@ def test_a_refused_selection_and_a_scene_that_cannot_be_generated_are_counted_fa
 def test_shards_merge_into_the_whole_ablation(tmp_path):
     """Two shares of a tiny ablation, run apart and merged, give the table of the same ablation run whole; a
     missing share, a share of other settings and an unfinished run are refused by name."""
-    cfg = AblationConfig(scenes=3, resolution="64x36", frames=6, degrade="clean", refine_steps=0, colmap=False)
+    cfg = AblationConfig(paths="simple", scenes=3, resolution="64x36", frames=6, degrade="clean", refine_steps=0,
+                         colmap=False)
     whole = run_ablation(tmp_path / "whole", cfg)
     parts = [run_ablation(tmp_path / f"share{i}", cfg, shard=Shard(i, 2)) for i in range(2)]
     assert [[s["id"] for s in p.scenes] for p in parts] == [["scene_0000", "scene_0002"], ["scene_0001"]]
@@ -228,8 +248,9 @@ def test_shards_merge_into_the_whole_ablation(tmp_path):
     keep = lambda rows: [{k: v for k, v in r.items() if "time" not in k} for r in rows]  # noqa: E731
     assert keep(merged.rows) == keep(whole.rows)
     assert "Share" not in merged.table_md.read_text()
-    other = run_ablation(tmp_path / "other", AblationConfig(scenes=3, resolution="64x36", frames=7, degrade="clean",
-                                                            refine_steps=0, colmap=False), shard=Shard(1, 2))
+    other = run_ablation(tmp_path / "other", AblationConfig(paths="simple", scenes=3, resolution="64x36", frames=7,
+                                                            degrade="clean", refine_steps=0, colmap=False),
+                         shard=Shard(1, 2))
     with pytest.raises(InputError, match="different settings"):
         merge_ablation(tmp_path / "m2", [tmp_path / "share0", other.out])
     (tmp_path / "share0" / "runs" / "scene_0002" / "q1-q3" / "result.json").unlink()
@@ -243,3 +264,18 @@ def test_bootstrap_interval_brackets_the_mean_and_narrows_with_more_scenes():
     assert few[0] <= 0.75 <= few[1] and many[0] <= 0.75 <= many[1]
     assert many[1] - many[0] < few[1] - few[0]
     assert bootstrap_ci([None, None]) is None and bootstrap_ci([2.0, None, 2.0]) == (2.0, 2.0)
+
+
+@pytest.mark.slow
+def test_a_crawler_run_ablation_runs_every_strategy(tmp_path):
+    """One short crawler run through the cctv camera (burnt-in OSD, interlaced, stretched 4:3): every strategy
+    runs to a record (a success or a named failure) and the tables name the recipe."""
+    assert main(["ablation", "--out", str(tmp_path / "abl"), "--scenes", "1", "--frames", "60", "--resolution",
+                 "160x90", "--refine-steps", "0", "--no-colmap", "--quiet"]) == 0
+    summary = json.loads((tmp_path / "abl" / "summary.json").read_text())
+    assert summary["config"]["degrade"] == "cctv" and summary["scenes"][0]["trajectory"] == "inspection"
+    records = [json.loads(p.read_text()) for p in sorted((tmp_path / "abl" / "runs").glob("*/*/result.json"))]
+    assert sorted(r["strategy"] for r in records) == sorted(STRATEGIES)
+    for r in records:
+        assert r["success"] or r["why_not"], r
+    assert "a crawler's run (inspection path)" in (tmp_path / "abl" / "table.md").read_text()
