@@ -10,7 +10,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 MEMORY_LIMIT = 2 << 30
 """The child's address space, bytes (numpy and the reader need about 0.5 GiB of it)."""
@@ -157,12 +156,11 @@ def test_infinite_opacity_logits_and_minus_infinite_log_scales_are_limits_not_er
 
 # ---------------------------------------------------------------------------------------------- seeded mutations
 
-def seeds() -> list[bytes]:
-    """Small valid files of each kind the reader accepts."""
+def seeds(folder: Path) -> list[bytes]:
+    """Small valid files of each kind the reader accepts (``folder``: where to write one)."""
     from cipher.cipher_addon.core.io.gaussians import Gaussians
     from cipher.cipher_addon.core.io.gaussians_ply import write_gaussians
-
-    import tempfile
+    from core.test_compressed_ply import compressed_file  # the compressed layout, by the tests' own packer
 
     out = [standard_file(), standard_file(fmt="ascii"), standard_file(fmt="binary_big_endian")]
     rng = np.random.default_rng(1)
@@ -172,11 +170,8 @@ def seeds() -> list[bytes]:
                   rotations=(q / np.linalg.norm(q, axis=1, keepdims=True)).astype(np.float32),
                   opacities=np.full(n, 0.5, np.float32), sh=rng.normal(size=(n, 4, 3)).astype(np.float32),
                   features=rng.normal(size=(n, 2)).astype(np.float32), extra={"label": np.arange(n, dtype=np.uint8)})
-    with tempfile.TemporaryDirectory() as tmp:
-        write_gaussians(Path(tmp) / "g.ply", g)
-        out.append((Path(tmp) / "g.ply").read_bytes())
-    from core.test_compressed_ply import compressed_file  # the compressed layout, by the tests' own packer
-
+    write_gaussians(folder / "seed.ply", g)
+    out.append((folder / "seed.ply").read_bytes())
     out.append(compressed_file(g, colour_ranges=True))
     return out
 
@@ -224,10 +219,11 @@ def mutate(blob: bytes, rng: np.random.Generator) -> bytes:
 
 def test_fuzzed_files_end_in_gaussians_or_the_projects_own_errors(tmp_path):
     rng = np.random.default_rng(18)
-    start = seeds()
+    start = seeds(tmp_path)
+    (tmp_path / "mutated").mkdir()
     for i in range(FUZZ_COUNT):
-        (tmp_path / f"{i:05d}.ply").write_bytes(mutate(start[i % len(start)], rng))
-    results = read_in_child(tmp_path)
+        (tmp_path / "mutated" / f"{i:05d}.ply").write_bytes(mutate(start[i % len(start)], rng))
+    results = read_in_child(tmp_path / "mutated")
     assert len(results) == 2 * FUZZ_COUNT
     unexpected = [r for r in results if r["outcome"] not in ("ok", "CipherError")]
     assert not unexpected, unexpected[:5]
