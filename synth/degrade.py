@@ -4,9 +4,9 @@ Input is Blender's linear scene-referred RGB (float32 (H, W, 3)) with its z-dept
 0 = no surface). Conventions are those of ``cipher_addon.core.base.conventions`` (c2w_gl poses, OpenCV K).
 Pure numpy + cv2; never imports bpy.
 
-Per frame, in physical order (``apply_camera``): motion blur from the camera's own motion, the second field
-of an interlaced frame (half a frame later), lens distortion, the sensor's pixels (a 4 x 4 mean of the render
-when the picture is delivered stretched), vignetting, lens droplets and floating particles, exposure (auto gain,
+Per frame, in physical order (``apply_camera``): the sensor's pixels (a 4 x 4 mean of the render when the
+picture is delivered stretched), motion blur from the camera's own motion, the second field of an interlaced
+frame (half a frame later), lens distortion, vignetting, lens droplets and floating particles, exposure (auto gain,
 with a lag when the gain is fed back from the delivered frames, and flicker), sensor noise, then clipping, the
 sRGB transfer function and 8-bit quantisation. Then ``deliver``: the burnt-in OSD (``synth.osd``), chroma bleed
 and the 4:3 picture stretched to 16:9. Every random draw comes from a generator seeded by (stream, seed,
@@ -368,6 +368,15 @@ def delivered_truth(render: np.ndarray, cfg: DegradeConfig) -> np.ndarray:
     return render[2::RENDER_STEP[1], 1::RENDER_STEP[0]] if cfg.anamorphic else render
 
 
+def sensor_intrinsics(K_render: np.ndarray) -> np.ndarray:
+    """(3, 3) square-pixel K of an anamorphic camera's 4:3 sensor (``sensor_pixels``) from its render's K: sensor
+    pixel (j, v) is centred on render pixel (4 j + 1.5, 4 v + 2)."""
+    K = np.array(K_render, float)
+    K[0] = [K[0, 0] / SENSOR_BIN, 0.0, (K[0, 2] - 1.5) / SENSOR_BIN]
+    K[1] = [0.0, K[1, 1] / SENSOR_BIN, (K[1, 2] - 2) / SENSOR_BIN]
+    return K
+
+
 def sensor_pixels(render: np.ndarray) -> np.ndarray:
     """An anamorphic render (4 H + 1, 4 S, C) -> the 4:3 sensor's (H, S, C): each square sensor pixel the mean of
     the render over its area (rows 4 v .. 4 v + 4 with half weight at both ends, columns 4 j .. 4 j + 3)."""
@@ -497,12 +506,18 @@ def apply_camera(linear_rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, c2w_p
     0 = none), K of that render, its c2w_gl pose and its neighbours' (None at the ends of a video) -> (uint8
     sRGB image: (H, W, 3), or the 4:3 sensor's (H_r // 4, W_r // 4, 3) for an anamorphic camera, before
     ``deliver``; {"gain", "flicker"}: the exposure gain (auto, fixed or the given ``gain`` of a feedback AGC)
-    and the flicker multiplier applied). ``maps``: ``distortion_maps(K, cfg, W, H)``, computed once per video
-    (None = no distortion)."""
+    and the flicker multiplier applied). An anamorphic camera takes its sensor's pixels first and works on them
+    from there (its depth the mean over each, ``sensor_intrinsics``). ``maps``: ``distortion_maps(K, cfg, W,
+    H)`` of the grid the camera works on, computed once per video (None = no distortion)."""
     img = np.clip(np.asarray(linear_rgb, np.float32), 0, None)
     h, w = depth.shape
     if img.shape != (h, w, 3):
         raise ValueError(f"linear_rgb must be (H, W, 3) = ({h}, {w}, 3) like depth, got {img.shape}")
+    if cfg.anamorphic:
+        seen = sensor_pixels((depth > 0)[..., None].astype(np.float32))[..., 0] == 1
+        depth = np.where(seen, sensor_pixels(np.asarray(depth, np.float32)[..., None])[..., 0], 0.0)
+        img, K = sensor_pixels(img), sensor_intrinsics(K)
+        h, w = depth.shape
     if cfg.motion_blur_shutter > 0:
         img = motion_blur(img, depth, K, c2w_prev, c2w, c2w_next, cfg.motion_blur_shutter, cfg.motion_blur_samples)
     fields = [img]
@@ -513,13 +528,9 @@ def apply_camera(linear_rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, c2w_p
         fields = [cv2.remap(f, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
                   for f in fields]
         valid = (maps[0] >= 0) & (maps[0] <= w - 1) & (maps[1] >= 0) & (maps[1] <= h - 1)
-    if cfg.anamorphic:
-        fields = [sensor_pixels(f) for f in fields]
-        valid = None if valid is None else sensor_pixels(valid[..., None].astype(np.float32))[..., 0] == 1
     img = fields[0]
     if cfg.interlace:
         img[1::2] = fields[1][1::2]
-    h, w = img.shape[:2]
     if cfg.vignetting > 0:
         img = img * vignette(cfg.vignetting, w, h)[..., None]
     if cfg.droplets:
