@@ -55,7 +55,7 @@ def decompress(tables: dict[str, np.ndarray], path) -> np.ndarray:
     def onto(t: np.ndarray, low: str, high: str) -> np.ndarray:
         return chunk[low].astype(np.float64)[rows] * (1 - t) + chunk[high].astype(np.float64)[rows] * t
 
-    names = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", *[f"f_rest_{i}" for i in range(_sh_count(sh))],
+    names = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", *(() if sh is None else sh.dtype.names),
              "opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
     out = np.empty(n, np.dtype([(name, "<f4") for name in names]))
     position, scale, colour = (vertex[name] for name in ("packed_position", "packed_scale", "packed_color"))
@@ -73,7 +73,7 @@ def decompress(tables: dict[str, np.ndarray], path) -> np.ndarray:
     rest = np.stack([(field(rotation, shift, 10) - 0.5) * np.sqrt(2) for shift in (20, 10, 0)], axis=1)
     largest = (rotation >> np.uint32(30)).astype(np.intp)
     q = np.empty((n, 4))
-    others = (np.arange(4)[None, :3] + (np.arange(3)[None, :] >= largest[:, None])).astype(np.intp)
+    others = np.arange(3)[None, :] + (np.arange(3)[None, :] >= largest[:, None])  # the indices but the largest
     q[np.arange(n)[:, None], others] = rest
     q[np.arange(n), largest] = np.sqrt(np.maximum(0.0, 1.0 - (rest ** 2).sum(axis=1)))
     for i in range(4):
@@ -84,10 +84,6 @@ def decompress(tables: dict[str, np.ndarray], path) -> np.ndarray:
             unit = np.where(v == 0, 0.0, np.where(v == 255, 1.0, (v + 0.5) / 256))
             out[name] = (unit - 0.5) * 8
     return out
-
-
-def _sh_count(sh: np.ndarray | None) -> int:
-    return 0 if sh is None else len(sh.dtype.names)
 
 
 def _check(vertex: np.ndarray, chunk: np.ndarray | None, sh: np.ndarray | None, n: int, path) -> None:
