@@ -204,8 +204,7 @@ def draw_defects(layout, context) -> None:
     layout.operator("cipher.load_defects", icon="VIEWZOOM")
     if state is None or not len(state.items):
         return
-    units = state.items[0].units
-    layout.label(text=f"Type, distance ({units or '?'}), clock (h), confidence")
+    layout.label(text="Type, distance, clock, confidence")  # each row gives its units and hours
     layout.template_list("CIPHER_UL_defects", "", state, "items", state, "active_index", rows=4)
 
 

@@ -47,7 +47,7 @@ CONFIG_KEY = "cipher_config"
 """Custom property on the culvert collection: the resolved configuration (JSON) it was built from."""
 EXTENSION_ROOT = Path(__file__).resolve().parents[2]
 SYNTH_CLI = EXTENSION_ROOT / "synth" / "cli.py"
-DEGRADE_PRESETS = ("clean", "realistic", "harsh")
+DEGRADE_PRESETS = ("clean", "realistic", "harsh", "cctv")
 """``synth.degrade.PRESETS`` (not imported here: it pulls in OpenCV, which registration must not)."""
 _ID_COLLECTIONS = ("objects", "meshes", "materials", "cameras", "lights", "actions", "node_groups", "images",
                    "textures", "worlds", "curves", "collections")
@@ -63,13 +63,15 @@ def scene_config(s: CIPHER_PG_settings):
     names a bad parameter."""
     from ...synth.config import SceneConfig, validate, with_overrides
 
-    size = lambda v: _number(v) if v > 0 else None  # noqa: E731
-    count = lambda v: int(v) if v >= 0 else None  # noqa: E731
+    def seeded(name: str, kind):  # None (drawn from the seed) where the parameter's Auto is on
+        return None if getattr(s, f"auto_{name}") else kind(getattr(s, name))
+
     box = s.shape == "box"
     config = with_overrides(SceneConfig(), {
-        "seed": int(s.seed), "shape": s.shape, "diameter": None if box else size(s.diameter),
-        "width": size(s.width) if box else None, "height": size(s.height) if box else None,
-        "length": _number(s.length), "corrosion_patches": count(s.corrosion_patches), "poles": count(s.poles),
+        "seed": int(s.seed), "shape": s.shape, "diameter": None if box else seeded("diameter", _number),
+        "width": seeded("width", _number) if box else None, "height": seeded("height", _number) if box else None,
+        "length": _number(s.length), "corrosion_patches": seeded("corrosion_patches", int),
+        "poles": seeded("poles", int),
         "lamp_power": _number(s.lamp_power), "uneven": _number(s.uneven), "extra_lights": int(s.extra_lights),
         "trajectory": s.trajectory, "frames": int(s.frames) or None, "fps": _number(s.fps),
         "resolution": f"{s.resolution_x}x{s.resolution_y}", "engine": s.engine, "degrade": s.degrade})

@@ -1,8 +1,9 @@
 """The add-on's settings and results, per scene: ``CIPHER_PG_settings`` (``scene.cipher``), and ``abspath`` for
 its path properties.
 
-The settings hold the generator's main parameters (defaults: ``synth.config.SceneConfig``'s; a size of 0 and a
-count of -1 mean "drawn from the seed", as ``None`` does in the config), the paths that the select, reconstruct
+The settings hold the generator's main parameters (defaults: ``synth.config.SceneConfig``'s; each parameter the
+seed can draw has an ``auto_<name>`` toggle, on by default, that means "drawn from the seed", as ``None`` does in
+the config), the paths that the select, reconstruct
 and compare operators (``analysis``) read, and the results they store (chosen pair, metrics). Registered first:
 the operators and the panel of the other modules read it. Changing ``distance_max`` updates the distance colours
 (``distance_colours``).
@@ -29,18 +30,23 @@ class CIPHER_PG_settings(bpy.types.PropertyGroup):
     # -- generator (defaults: synth.config.SceneConfig)
     shape: EnumProperty(name="Shape", default="circular", description="Cross-section of the culvert",
                         items=(("circular", "Circular", "A round pipe"), ("box", "Box", "A box culvert")))
-    diameter: FloatProperty(name="Diameter", default=0.0, min=0.0, max=5.0, unit="LENGTH",
-                            description="Inner diameter of a circular culvert, m (0: drawn from the seed, 0.9-2.4)")
-    width: FloatProperty(name="Width", default=0.0, min=0.0, max=6.0, unit="LENGTH",
-                         description="Inner width of a box culvert, m (0: drawn from the seed, 1.2-3.0)")
-    height: FloatProperty(name="Height", default=0.0, min=0.0, max=5.0, unit="LENGTH",
-                          description="Inner height of a box culvert, m (0: drawn from the seed, 0.9-2.4)")
+    diameter: FloatProperty(name="Diameter", default=1.2, min=0.3, max=5.0, unit="LENGTH",
+                            description="Inner diameter of a circular culvert, m")
+    auto_diameter: BoolProperty(name="Auto", default=True, description="Draw the diameter from the seed (0.9-2.4 m)")
+    width: FloatProperty(name="Width", default=2.0, min=0.3, max=6.0, unit="LENGTH",
+                         description="Inner width of a box culvert, m")
+    auto_width: BoolProperty(name="Auto", default=True, description="Draw the width from the seed (1.2-3.0 m)")
+    height: FloatProperty(name="Height", default=1.5, min=0.3, max=5.0, unit="LENGTH",
+                          description="Inner height of a box culvert, m")
+    auto_height: BoolProperty(name="Auto", default=True, description="Draw the height from the seed (0.9-2.4 m)")
     length: FloatProperty(name="Length", default=24.0, min=2.0, max=200.0, unit="LENGTH",
                           description="Length along the axis, m")
-    corrosion_patches: IntProperty(name="Corrosion Patches", default=-1, min=-1, max=50,
-                                   description="Number of corrosion patches (-1: drawn from the seed, 1-3)")
-    poles: IntProperty(name="Poles", default=-1, min=-1, max=50,
-                       description="Number of poles through the wall (-1: drawn from the seed, 1-2)")
+    corrosion_patches: IntProperty(name="Corrosion Patches", default=2, min=0, max=50,
+                                   description="Number of corrosion patches")
+    auto_corrosion_patches: BoolProperty(name="Auto", default=True,
+                                         description="Draw the number of corrosion patches from the seed (1-3)")
+    poles: IntProperty(name="Poles", default=1, min=0, max=50, description="Number of poles through the wall")
+    auto_poles: BoolProperty(name="Auto", default=True, description="Draw the number of poles from the seed (1-2)")
     lamp_power: FloatProperty(name="Lamp Power", default=40.0, min=0.0, max=1e5, unit="POWER",
                               description="Headlamp power, W")
     uneven: FloatProperty(name="Uneven Lighting", default=0.0, min=0.0, max=1.0, subtype="FACTOR",
@@ -71,7 +77,9 @@ class CIPHER_PG_settings(bpy.types.PropertyGroup):
     degrade: EnumProperty(name="Camera", default="realistic", description="Camera realism preset",
                           items=(("clean", "Clean", "A perfect camera (auto exposure only)"),
                                  ("realistic", "Realistic", "A consumer inspection camera"),
-                                 ("harsh", "Harsh", "An old CCTV sewer crawler")))
+                                 ("harsh", "Harsh", "An old CCTV sewer crawler"),
+                                 ("cctv", "CCTV", "A sewer CCTV survey's video: 4:3 stretched to 16:9, low bitrate, "
+                                                  "lagging auto gain, the distance and date burnt in")))
 
     # -- paths
     dataset_path: StringProperty(name="Dataset Folder", subtype="DIR_PATH", default="",

@@ -11,25 +11,57 @@ from __future__ import annotations
 
 import bpy
 
+LABEL_WIDTH = 180
+"""Pixels (at UI scale 1, Blender's 11 px UI font) of text a section's label shows uncut at the sidebar's default
+width; Blender cuts a longer label in its middle ("No torch in Blen...on: no refinement" in Blender 4.3)."""
+
 
 def _settings(context):
     return getattr(context.scene, "cipher", None)
+
+
+def text_lines(text: str, width: float = LABEL_WIDTH) -> list[str]:
+    """``text`` broken at spaces into lines of at most ``width`` px in Blender's UI font (a longer word stays
+    whole on its own line)."""
+    import blf
+
+    blf.size(0, 11)
+    lines: list[str] = []
+    for word in text.split():
+        if lines and blf.dimensions(0, f"{lines[-1]} {word}")[0] <= width:
+            lines[-1] = f"{lines[-1]} {word}"
+        else:
+            lines.append(word)
+    return lines
+
+
+def wrapped_label(layout, text: str, icon: str = "NONE") -> None:
+    """``text`` as labels of lines that fit ``LABEL_WIDTH`` (the icon before the first, the others indented)."""
+    col = layout.column(align=True)
+    for k, line in enumerate(text_lines(text, LABEL_WIDTH - (20 if icon != "NONE" else 0))):
+        col.label(text=line, icon=icon if k == 0 else ("BLANK1" if icon != "NONE" else "NONE"))
+
+
+def _seeded(layout, s, name: str) -> None:
+    """A parameter the seed can draw: its value, or its name alone while its Auto toggle is on."""
+    split = layout.split(factor=0.75, align=True)
+    if getattr(s, f"auto_{name}"):
+        split.label(text=s.bl_rna.properties[name].name)
+    else:
+        split.prop(s, name)
+    split.prop(s, f"auto_{name}", toggle=True)
 
 
 def draw_generate(layout, context) -> None:
     s = _settings(context)
     col = layout.column(align=True)
     col.prop(s, "shape", text="")
-    if s.shape == "circular":
-        col.prop(s, "diameter")
-    else:
-        col.prop(s, "width")
-        col.prop(s, "height")
+    for name in ("diameter",) if s.shape == "circular" else ("width", "height"):
+        _seeded(col, s, name)
     col.prop(s, "length")
-    col.label(text="0 size / -1 count: drawn from the seed")
     col = layout.column(align=True)
-    col.prop(s, "corrosion_patches")
-    col.prop(s, "poles")
+    _seeded(col, s, "corrosion_patches")
+    _seeded(col, s, "poles")
     col = layout.column(align=True)
     col.prop(s, "lamp_power")
     col.prop(s, "uneven")
@@ -66,7 +98,7 @@ def draw_select(layout, context) -> None:
     row.prop(s, "frame_a", text="A")
     row.prop(s, "frame_b", text="B")
     if s.selection_info:
-        layout.label(text=f"Pair {s.frame_a}, {s.frame_b}: {s.selection_info}")
+        wrapped_label(layout, f"Pair {s.frame_a}, {s.frame_b}: {s.selection_info}")
     images = frame_images()
     if images:
         row = layout.row()
@@ -89,9 +121,9 @@ def draw_reconstruct(layout, context) -> None:
     row.enabled = torch_available() and not s.config_path
     row.prop(s, "refine_steps")
     if not torch_available():
-        layout.label(text="No torch in Blender's Python: no refinement", icon="INFO")
+        wrapped_label(layout, "No refinement: Blender's Python has no torch", icon="INFO")
     elif s.config_path:
-        layout.label(text="Settings from the settings file", icon="INFO")
+        wrapped_label(layout, "Settings from the settings file", icon="INFO")
     layout.operator("cipher.reconstruct", icon="POINTCLOUD_DATA")
 
 

@@ -114,10 +114,11 @@ def test_default_settings_are_the_generators_defaults():
     from cipher.cipher_addon.core.splats.reconstruct import ReconstructConfig
 
     assert bpy.context.scene.cipher.refine_steps == ReconstructConfig().refine_steps
-    s = settings(diameter=1.2, corrosion_patches=0, poles=2, shape="circular")
+    s = settings(diameter=1.2, corrosion_patches=0, poles=2, shape="circular", auto_diameter=False,
+                 auto_corrosion_patches=False, auto_poles=False)
     config = gen.scene_config(s)
     assert (config.culvert.diameter, config.defects.corrosion_patches, config.defects.poles) == (1.2, 0, 2)
-    s = settings(shape="box", width=2.0, height=0.0)
+    s = settings(shape="box", width=2.0, auto_width=False)
     config = gen.scene_config(s)
     assert (config.culvert.diameter, config.culvert.width, config.culvert.height) == (None, 2.0, None)
 
@@ -156,7 +157,7 @@ def test_every_panel_section_draws():
 
 # ------------------------------------------------------------------------------------------------ culvert
 def test_generate_culvert_builds_the_culvert_and_keys_the_camera_on_every_frame():
-    s = settings(frames=12, diameter=1.3, extra_lights=1, uneven=0.5, seed=2)
+    s = settings(frames=12, diameter=1.3, auto_diameter=False, extra_lights=1, uneven=0.5, seed=2)
     assert bpy.ops.cipher.generate_culvert() == {"FINISHED"}
     scene = bpy.context.scene
     (collection,) = [c for c in scene.collection.children if c.get(gen.GENERATED_KEY)]
@@ -186,7 +187,7 @@ def test_generate_again_replaces_only_what_cipher_made():
     mine = bpy.data.objects.new("my cube", bpy.data.meshes.new("my cube"))
     bpy.context.scene.collection.objects.link(mine)
     material = bpy.data.materials.new("my material")
-    settings(frames=5, diameter=1.0)
+    settings(frames=5, diameter=1.0, auto_diameter=False)
     bpy.ops.cipher.generate_culvert()
     first = scene_counts()
     wall = bpy.data.objects["wall"]
