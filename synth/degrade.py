@@ -7,7 +7,7 @@ Pure numpy + cv2; never imports bpy.
 Per frame, in physical order (``apply_camera``): the sensor's pixels (a 4 x 4 mean of the render when the
 picture is delivered stretched), motion blur from the camera's own motion, the second field of an interlaced
 frame (half a frame later), lens distortion, vignetting, lens droplets and floating particles, exposure (auto gain,
-with a lag when the gain is fed back from the delivered frames, and flicker), sensor noise, then clipping, the
+with a lag when the gain is fed back from the frames before, and flicker), sensor noise, then clipping, the
 sRGB transfer function and 8-bit quantisation. Then ``deliver``: the burnt-in OSD (``synth.osd``), chroma bleed
 and the 4:3 picture stretched to 16:9. Every random draw comes from a generator seeded by (stream, seed,
 frame_index), so any frame is reproducible on its own; droplets use the seed alone, so they stay put over a
@@ -102,8 +102,8 @@ class DegradeConfig:
     ae_lag_s: float = 0.0
     """Auto-exposure lag, s: 0 = each frame's gain from its own render; > 0 = a feedback loop as a real AGC: the
     gain moves 1 - exp(-1 / (fps * ae_lag_s)) of the way (in log) toward the gain that would have brought the
-    previous delivered frame's metering to ``ae_target``, so it pumps when the view brightens or darkens (the
-    first frame starts settled)."""
+    previous frame's metering (off the sensor, before the OSD) to ``ae_target``, so it pumps when the view
+    brightens or darkens (the first frame starts settled)."""
     interlace: bool = False
     """Interlaced video: the odd rows (the second field) see the scene half a frame interval later than the even
     rows (the render warped through its depth to the pose half-way to the next frame), so edges comb under
@@ -294,7 +294,7 @@ def _view_from(linear: np.ndarray, depth: np.ndarray, K: np.ndarray, c2w: np.nda
                pose: np.ndarray) -> np.ndarray:
     """(H, W, 3) the render of camera ``c2w`` (z-depth ``depth``, metres) as seen from the nearby c2w_gl ``pose``
     with the same K: pixel (u, v) of that view samples the render where the point at the render's depth there
-    lands (exact for a fronto-parallel scene, close for small moves); pixels without depth stay put."""
+    lands (close for small moves); pixels without depth stay put."""
     c2w = np.asarray(c2w, float)
     (fx, fy), (cx, cy) = np.diag(K)[:2], K[:2, 2]
     h, w = depth.shape
