@@ -1,6 +1,6 @@
 """A dataset's frames from its renders, through the camera model (``synth.degrade``) frame after frame: the truth
 at the delivered pixels, the sensor's picture, the OSD and its mask, and the auto exposure that a feedback AGC
-carries from one frame to the next (resumable: it is read back from the frames already written).
+carries from one frame to the next (resumable: read back from the camera/ record of the frame before).
 
 Per frame it writes ``depth/``, ``masks/``, ``instances/``, with an OSD ``osd/`` (uint8 mask, 255 where the
 burnt-in text changed the frame), with a feedback AGC ``camera/`` (JSON: gain, flicker, and ``metered``: what the
