@@ -6,9 +6,14 @@ mode and from Python) and applies the result to the scene on the main thread.
   folder, or a dataset: a dataset's ``images/``, the exact pinhole frames of its ``transforms.json``, not its
   lens-distorted, compressed ``video.mp4``). Stores the pair in ``frame_a``/``frame_b`` (which the user may
   change) and the score, and loads both frames as images ``CIPHER frame A (i)`` / ``B (j)`` (packed into the
-  .blend file).
-- ``CIPHER_OT_reconstruct`` (``cipher.reconstruct``): ``splats.reconstruct.reconstruct`` on frames A and B, with the
-  intrinsics of a dataset's ``transforms.json``, into the reconstruction folder: the two frames as
+  .blend file). The scene keeps what Reconstruct needs of the selection (``SELECTION_KEY``): the best-ranked
+  pairs that passed (``run.attempts`` of them) and the burnt-in overlay it found.
+- ``CIPHER_OT_reconstruct`` (``cipher.reconstruct``): ``splats.reconstruct.reconstruct`` on frames A and B (read
+  as the selection reads the input: rebuilt from one field when interlaced), with the intrinsics of a dataset's
+  ``transforms.json`` and without the selection's overlay. When A and B are the selection's pair and do not
+  reconstruct, the next-best pairs are tried as ``cipher run`` tries them (``selection.pairs.first_reconstructed``),
+  and the report says which failed and why; frames the user set are tried alone. Into the reconstruction
+  folder: the two frames as
   ``frame_NNNNN.png`` (the dataset's names), and the folder of ``splats.folder`` with ``source_frames`` in
   ``reconstruction.json`` (``splats.folder.write_reconstruction_with_frames``); earlier files of that folder are
   replaced. Then the Gaussians and cameras are imported (``import_gaussians``). torch is not bundled with the
@@ -26,6 +31,7 @@ mode and from Python) and applies the result to the scene on the main thread.
 """
 from __future__ import annotations
 
+import base64
 import dataclasses
 import json
 from dataclasses import dataclass
@@ -49,6 +55,9 @@ IMAGE_KIND = "cipher_frame"
 COMPARE_COLLECTION = "CIPHER Compare"
 COMPARE_KEY = "cipher_compare"
 """Custom property on what ``compare_ground_truth`` made (true cameras): the reconstruction folder."""
+SELECTION_KEY = "cipher_selection"
+"""Custom property on the scene: JSON of the last selection's pair, its ``ranked`` pairs (best first) and its
+``overlay`` (a base64 PNG of the mask at the analysis size, or None)."""
 # ---------------------------------------------------------------------------------------------- helpers
 def _settings(context):
     return context.scene.cipher
@@ -114,6 +123,31 @@ def load_frame_image(slot: str, index: int, rgb: np.ndarray) -> bpy.types.Image:
     return image
 
 
+def remember_selection(scene, selection, attempts: int) -> None:
+    """Keep on ``scene`` (``SELECTION_KEY``) what Reconstruct needs of a ``Selection``."""
+    import cv2
+
+    overlay = None
+    if selection.overlay is not None:
+        overlay = base64.b64encode(cv2.imencode(".png", selection.overlay.astype(np.uint8) * 255)[1]).decode()
+    ranked = [[c.a, c.b] for c in selection.ranked(attempts)] or [list(selection.pair)]
+    scene[SELECTION_KEY] = json.dumps({"pair": list(selection.pair), "ranked": ranked, "overlay": overlay})
+
+
+def pairs_to_try(scene, pair: tuple[int, int]) -> tuple[list[tuple[int, int]], np.ndarray | None]:
+    """(the pairs Reconstruct tries, best first; the overlay mask at the analysis size or None): the last
+    selection's ranked pairs and overlay when ``pair`` is its choice, else ``pair`` alone (the user's frames)."""
+    import cv2
+
+    remembered = json.loads(scene.get(SELECTION_KEY, "null"))
+    if remembered is None or tuple(remembered["pair"]) != tuple(pair):
+        return [tuple(pair)], None
+    overlay = remembered["overlay"]
+    if overlay is not None:
+        overlay = cv2.imdecode(np.frombuffer(base64.b64decode(overlay), np.uint8), cv2.IMREAD_GRAYSCALE) > 0
+    return [tuple(p) for p in remembered["ranked"]], overlay
+
+
 def frame_images() -> dict:
     """{'A': image, 'B': image} of the last selection (those still in the file)."""
     return {im[IMAGE_KIND]: im for im in bpy.data.images if im.get(IMAGE_KIND) in ("A", "B")}
@@ -135,13 +169,14 @@ class CIPHER_OT_select_pair(JobOperator, bpy.types.Operator):
     def make_job(self, context):
         s = _settings(context)
         source = _frames(_input(s))
-        cfg = run_config(s).selection
+        cfg = run_config(s)
+        self._attempts = cfg.attempts
 
         def work(progress):
             from ..core.selection.pairs import select_pair
 
-            selection = select_pair(source, cfg, progress)
-            return SelectResult(selection, source.read(selection.pair))
+            selection = select_pair(source, cfg.selection, progress)
+            return SelectResult(selection, selection.source_of(source).read(selection.pair))
 
         return ThreadJob(work, label="Select pair")
 
@@ -152,6 +187,7 @@ class CIPHER_OT_select_pair(JobOperator, bpy.types.Operator):
         s.selection_score = sel.score if sel.score is not None else 0.0
         score = f", score {sel.score:.3f}" if sel.score is not None else ""
         s.selection_info = f"{sel.method}{score}, thresholds {sel.thresholds_mode}, {sel.frame_count} frames"
+        remember_selection(context.scene, sel, self._attempts)
         for slot, index in (("A", a), ("B", b)):
             image = load_frame_image(slot, index, result.frames[index])
             if not bpy.app.background:
@@ -169,11 +205,17 @@ class ReconResult:
     refined: bool
     warnings: list[str]
     """the reconstruction's (``Reconstruction.info``)"""
+    pair: tuple[int, int]
+    """the frames reconstructed"""
+    rgb: list
+    """their (H, W, 3) uint8 RGB"""
+    tried: list[dict]
+    """better-ranked pairs tried first that did not reconstruct: {"pair", "reason"} each"""
 
 
 class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
     """Reconstruct frames A and B of the input into 3D Gaussians and cameras (in the reconstruction folder),
-    and import them"""
+    and import them; when they are the selection's pair and do not reconstruct, the next-best pairs are tried"""
     bl_idname = "cipher.reconstruct"
     bl_label = "Reconstruct"
     bl_options = {"REGISTER", "UNDO"}
@@ -181,40 +223,58 @@ class CIPHER_OT_reconstruct(JobOperator, bpy.types.Operator):
     def make_job(self, context):
         s = _settings(context)
         path, out, pair = _input(s), _recon_folder(s), _pair(s)
-        source = _frames(path)
+        pairs, overlay = pairs_to_try(context.scene, pair)
         refine = torch_available()
-        base = run_config(s).reconstruction
+        cfg_run = run_config(s)
+        base = cfg_run.reconstruction
         self._wanted_steps = base.refine_steps
         if not refine:
             base.refine_steps = 0
 
         def work(progress):
+            from ..core.io.interlace import check_source
+            from ..core.selection.pairs import first_reconstructed, resized_mask
             from ..core.splats.folder import intrinsics_from_transforms, write_reconstruction_with_frames
             from ..core.splats.reconstruct import reconstruct
 
-            frames = source.read(pair)
-            rgb = [frames[pair[0]], frames[pair[1]]]
-            h, w = rgb[0].shape[:2]
-            # A dataset's images share the pinhole camera of its transforms.json (its video does not).
-            exact = is_dataset(path) and source.images is not None
-            k = intrinsics_from_transforms(path / "transforms.json", w, h) if exact else None
-            cfg = dataclasses.replace(base, intrinsics=base.intrinsics or k)
-            rec = reconstruct(rgb[0], rgb[1], cfg, progress)
+            source, interlace = check_source(_frames(path), cfg_run.selection.interlace)
+
+            def attempt(p):
+                frames = source.read(p)
+                rgb = [frames[p[0]], frames[p[1]]]
+                h, w = rgb[0].shape[:2]
+                # A dataset's images share the pinhole camera of its transforms.json (its video does not).
+                exact = is_dataset(path) and source.images is not None
+                k = intrinsics_from_transforms(path / "transforms.json", w, h) if exact else None
+                cfg = dataclasses.replace(base, intrinsics=base.intrinsics or k)
+                ignore = None if overlay is None else resized_mask(overlay, w, h)
+                return rgb, cfg, reconstruct(rgb[0], rgb[1], cfg, progress, ignore=ignore)
+
+            done, (rgb, cfg, rec), tried = first_reconstructed(pairs, attempt)
             extra = {"reconstruction": dataclasses.asdict(cfg), "intrinsics_source": rec.intrinsics_source,
-                     "source": str(path), "source_frames": list(pair)}
+                     "source": str(path), "source_frames": list(done), "interlace": interlace.to_json(),
+                     **({"tried_first": tried} if tried else {})}
             if not refine:
                 extra["skipped"] = "refinement and preview.png: torch is not installed"
-            write_reconstruction_with_frames(rec, out, pair, rgb, extra, with_preview=refine)
-            return ReconResult(out, len(rec.gaussians), rec.intrinsics_source, refine, rec.info.warnings)
+            write_reconstruction_with_frames(rec, out, done, rgb, extra, with_preview=refine)
+            return ReconResult(out, len(rec.gaussians), rec.intrinsics_source, refine, rec.info.warnings, done, rgb,
+                               tried)
 
         return ThreadJob(work, label="Reconstruct")
 
     def finish(self, context, result: ReconResult):
+        s = _settings(context)
+        for t in result.tried:
+            self.report({"WARNING"}, f"Frames {t['pair'][0]} and {t['pair'][1]} did not reconstruct: {t['reason']}")
+        if result.tried:                                                 # the next-best pair stands in
+            s.frame_a, s.frame_b = result.pair
+            for slot, index, rgb in zip("AB", result.pair, result.rgb):
+                load_frame_image(slot, index, rgb)
         imp.import_gaussians(result.folder / "gaussians.ply", imp.ImportOptions())
         note = "" if result.refined or not self._wanted_steps else (
             f"; no refinement and no preview.png: torch is not installed (install it: {torch_hint()})")
-        self.report({"INFO"}, f"Reconstructed {result.count:,} Gaussians (intrinsics {result.intrinsics_source}) "
-                              f"into {result.folder}{note}")
+        self.report({"INFO"}, f"Reconstructed {result.count:,} Gaussians from frames {result.pair[0]} and "
+                              f"{result.pair[1]} (intrinsics {result.intrinsics_source}) into {result.folder}{note}")
         for warning in result.warnings:
             self.report({"WARNING"}, warning[0].upper() + warning[1:])
         return {"FINISHED"}

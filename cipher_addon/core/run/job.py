@@ -32,7 +32,7 @@ from ..base.progress import Progress
 from ..splats.folder import write_reconstruction
 from ..evaluation.evaluate import error_image, evaluate, headline
 from ..geometry.two_view import ReconstructionError
-from ..selection.pairs import Selection, SelectionRefused, select_pair
+from ..selection.pairs import NoPairReconstructed, Selection, SelectionRefused, first_reconstructed, select_pair
 from ..selection.plot import score_map
 from ..splats.reconstruct import ReconstructConfig, reconstruct, working_size
 from .config import RunConfig
@@ -156,23 +156,25 @@ def _first_reconstructed(selection: Selection, source, dataset: DatasetFolder | 
     ``SelectionRefused`` says what was tried."""
     if selection.method != "cipher":
         return selection, _reconstruct_pair(selection.pair, selection, source, dataset, out, cfg, progress)
-    tried = []
-    for c in selection.ranked(cfg.attempts):
+
+    def attempt(pair):
         try:
-            result = _reconstruct_pair((c.a, c.b), selection, source, dataset, out, cfg, progress)
-        except ReconstructionError as e:
-            tried.append({"pair": [c.a, c.b], "reason": str(e)})
-            for name in _frame_names((c.a, c.b)):
+            return _reconstruct_pair(pair, selection, source, dataset, out, cfg, progress)
+        except ReconstructionError:
+            for name in _frame_names(pair):
                 (out / name).unlink(missing_ok=True)
-            continue
-        return replace(selection, pair=(c.a, c.b), score=c.score, tried=tried,
-                       times=(source.frame_time(c.a), source.frame_time(c.b))), result
-    reason = "no pair that passed could be reconstructed: " + "; ".join(
-        f"frames {t['pair'][0]} and {t['pair'][1]}: {t['reason']}" for t in tried)
-    refused = replace(selection, pair=None, score=None, times=(None, None), tried=tried, refused=reason)
-    atomic.write_json(out / "selection.json", refused.to_json())
-    atomic.write_png(out / "score_plot.png", score_map(refused))
-    raise SelectionRefused(f"{source.path}: {reason}")
+            raise
+
+    ranked = {(c.a, c.b): c for c in selection.ranked(cfg.attempts)}
+    try:
+        pair, result, tried = first_reconstructed(ranked, attempt)
+    except NoPairReconstructed as e:
+        refused = replace(selection, pair=None, score=None, times=(None, None), tried=e.tried, refused=str(e))
+        atomic.write_json(out / "selection.json", refused.to_json())
+        atomic.write_png(out / "score_plot.png", score_map(refused))
+        raise SelectionRefused(f"{source.path}: {e}") from None
+    return replace(selection, pair=pair, score=ranked[pair].score, tried=tried,
+                   times=(source.frame_time(pair[0]), source.frame_time(pair[1]))), result
 
 
 def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None, overwrite: bool = False,

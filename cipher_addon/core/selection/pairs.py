@@ -28,7 +28,7 @@ import os
 import random
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Callable, ClassVar, TypeVar
 
 import cv2
 import numpy as np
@@ -38,9 +38,11 @@ from ..io.frames import FrameSource
 from ..io.interlace import MODES as interlace_modes
 from ..io.interlace import Interlace, check_source
 from ..geometry.matching import mutual_matches
+from ..geometry.two_view import ReconstructionError
 from ..base.progress import Progress, notify
 
 METHODS = ("cipher", "random", "first-last", "q1-q3")
+T = TypeVar("T")
 
 
 @dataclass
@@ -175,9 +177,7 @@ class Selection:
 
     def overlay_at(self, width: int, height: int) -> np.ndarray | None:
         """The overlay as an (height, width) bool mask of the frames, or None."""
-        if self.overlay is None:
-            return None
-        return cv2.resize(self.overlay.astype(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST) > 0
+        return None if self.overlay is None else resized_mask(self.overlay, width, height)
 
     def source_of(self, source: FrameSource) -> FrameSource:
         """``source`` (opened as the selection's input was) as the selection read it: rebuilt from one field when
@@ -200,6 +200,34 @@ class Selection:
                 **({} if self.interlace is None else {"interlace": self.interlace.to_json()}),
                 "skipped_frames": {str(k): v for k, v in self.skipped.items()}, "candidate_stride": self.stride,
                 "candidates": [c.to_dict() for c in self.candidates]}
+
+
+def resized_mask(mask: np.ndarray, width: int, height: int) -> np.ndarray:
+    """An (h, w) bool mask as (height, width) bool (nearest pixel)."""
+    return cv2.resize(mask.astype(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST) > 0
+
+
+class NoPairReconstructed(CipherError):
+    """None of the pairs tried could be reconstructed; ``tried`` lists them: {"pair", "reason"} each."""
+
+    def __init__(self, message: str, tried: list[dict]):
+        super().__init__(message)
+        self.tried = tried
+
+
+def first_reconstructed(pairs, attempt: Callable[[tuple[int, int]], T]) -> tuple[tuple[int, int], T, list[dict]]:
+    """The first of ``pairs`` ((a, b) each, best first: ``Selection.ranked``) for which ``attempt(pair)`` does not
+    raise ``ReconstructionError`` -> (that pair, what ``attempt`` returned, the pairs tried before it: {"pair",
+    "reason"} each). ``NoPairReconstructed`` listing them when none does. ``cipher run`` and the add-on's
+    Reconstruct both try the next-best pairs through it."""
+    tried = []
+    for a, b in pairs:
+        try:
+            return (a, b), attempt((a, b)), tried
+        except ReconstructionError as e:
+            tried.append({"pair": [a, b], "reason": str(e)})
+    raise NoPairReconstructed("no pair that passed could be reconstructed: " + "; ".join(
+        f"frames {t['pair'][0]} and {t['pair'][1]}: {t['reason']}" for t in tried), tried)
 
 
 # ------------------------------------------------------------------------------------------------ frames
