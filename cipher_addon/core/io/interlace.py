@@ -21,8 +21,8 @@ import numpy as np
 MODES = ("auto", "on", "off")
 """auto: deinterlace when the first frames comb (``check``); on: always; off: frames as decoded."""
 COMBING_LIMIT = 1.5
-"""Combing ratio from which frames are interlaced. Measured: generated culverts woven from two renders a field
-apart 2.6-4.6 (the same frames progressive 0.35-0.5); see the README for the real clips."""
+"""Combing ratio from which frames are interlaced. Measured: a generated culvert's renders woven a field apart 2.8,
+the same renders progressive 0.33; the real CCTV clips in ``../shared/data/real/`` 0.43-0.54 (progressive)."""
 MOTION_LEVEL = 8
 """Grey levels (0-255) by which a pixel must change from the previous frame to count as moving."""
 CHECK_FRAMES = 32
