@@ -8,6 +8,8 @@ workbench --frames 21 --resolution 512x288 --seed 3 --diameter 1.5 --degrade cle
 
 Measured in one process, so that the ratios are fair on a shared machine (best of ``--repeat`` runs each):
 - ``reconstruct`` without refinement (intrinsics given), with its steps;
+- the pose uncertainty (``two_view.pose_uncertainty``) on the pair's inliers, against refining alone on bootstrap
+  resamples (what it did before it redid the robust fit);
 - the plain baseline the issue names: SIFT matches, essential matrix, then DIS optical flow both ways and
   linear triangulation of every forward-backward consistent pixel (no pipe prior, no sweep);
 - the renderer: 300k Gaussians (the reconstruction's, repeated with jitter) at 512x288, forward only;
@@ -61,6 +63,15 @@ def baseline(grey_a, grey_b, K):
     return X, int(ok.sum())
 
 
+def refined_only(pa, pb, K, R, t, resamples=24):
+    """What the pose uncertainty did before it redid the robust fit: ``refine_pose`` from (R, t) on bootstrap
+    resamples of the inliers."""
+    rng = np.random.default_rng(0)
+    for _ in range(resamples):
+        pick = rng.integers(0, len(pa), len(pa))
+        two_view.refine_pose(pa[pick], pb[pick], K, R, t)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=Path(tempfile.gettempdir()) / "cipher_bench_reconstruct")
@@ -83,6 +94,15 @@ def main() -> int:
           + ", ".join(f"{k} {v:.3f}" for k, v in rec.info.timings_s.items()) + ")")
     print(f"plain sparse + DIS flow baseline: {t_base:.3f} s ({n_base} consistent pixels); "
           f"ratio {t_rec / t_base:.2f}x")
+
+    pose = two_view.relative_pose(*two_view.match_features(*grey), K)
+    R, t = two_view.refine_pose(pose.points_a, pose.points_b, K, pose.R, pose.t)
+    inliers = (pose.points_a, pose.points_b, K, R, t)
+    t_unc, rms = best(lambda: two_view.pose_uncertainty(*inliers), args.repeat)
+    t_old, _ = best(lambda: refined_only(*inliers), args.repeat)
+    print(f"pose uncertainty ({len(pose.points_a)} inliers): {t_unc:.3f} s with the robust fit redone on 24 halves "
+          f"(+-{rms[0]:.2f} deg rotation, +-{rms[1]:.2f} deg direction); refining alone on 24 bootstrap resamples, as "
+          f"before: {t_old:.3f} s")
 
     g = rec.gaussians
     reps = int(np.ceil(300_000 / len(g)))
