@@ -8,6 +8,11 @@ process: ``read_gaussians`` alone, and ``import_gaussians`` for the ELLIPSOIDS a
 including one evaluation of the object (``evaluated_depsgraph_get`` + ``evaluated_get``: what the viewport
 needs before it can draw). The second import of the same file replaces the first, as re-import does, so the
 removal of the earlier object is in the second figure. Target: under 5 s for a million Gaussians.
+
+Then the export: an import with Keep File Values (``keep_sh``: every SH coefficient and the file's stored
+opacity, scale and rotation as attributes; timed, without evaluation), and ``export_gaussians`` of that object
+to a new PLY, every value bit for bit (checked against the source file after the timing). Target: at most 3 s
+for a million Gaussians at SH degree 3.
 """
 from __future__ import annotations
 
@@ -24,6 +29,7 @@ os.environ.setdefault("BLENDER_USER_RESOURCES", str(_TMP / "blender-user"))
 
 import numpy as np  # noqa: E402
 
+from cipher.cipher_addon.core.io import ply  # noqa: E402
 from cipher.cipher_addon.core.io.gaussians import Gaussians  # noqa: E402
 from cipher.cipher_addon.core.io.gaussians_ply import read_gaussians, write_gaussians  # noqa: E402
 
@@ -47,6 +53,7 @@ def main() -> None:
 
     import bpy
 
+    from cipher.cipher_addon.blender.export_gaussians import export_gaussians
     from cipher.cipher_addon.blender.import_gaussians import ImportOptions, import_gaussians
 
     try:
@@ -68,6 +75,17 @@ def main() -> None:
             total = time.perf_counter() - t
             print(f"  import {display:<10} + evaluation {total:6.2f} s  (import {t_import:.2f} s, evaluation "
                   f"{total - t_import:.2f} s)  {result.count / total / 1e6:.2f} M Gaussians/s")
+        t = time.perf_counter()
+        result = import_gaussians(path, ImportOptions(keep_sh=True))
+        print(f"  import keeping the file's values  {time.perf_counter() - t:6.2f} s  (no evaluation)")
+        t = time.perf_counter()
+        export_gaussians(result.object, _TMP / "exported.ply")
+        total = time.perf_counter() - t
+        print(f"  export_gaussians                {total:6.2f} s  {result.count / total / 1e6:.2f} M Gaussians/s  "
+              f"(target <= 3 s for 1M at SH degree 3)")
+        src, out = ply.read_vertices(path)[0], ply.read_vertices(_TMP / "exported.ply")[0]
+        exact = all(np.array_equal(src[name].view(np.uint32), out[name].view(np.uint32)) for name in src.dtype.names)
+        print(f"  exported file bit-identical to the source: {exact}")
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
         print(f"  peak memory (resident) {peak:.1f} GB")
     finally:

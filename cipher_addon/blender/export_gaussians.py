@@ -59,11 +59,12 @@ def export_gaussians(ob: bpy.types.Object, path: str | os.PathLike,
     ``OSError`` when the file cannot be written (an existing file is then left as it was)."""
     options = options or ExportOptions()
     g, file_values, warnings = object_gaussians(ob)
-    bpy.context.view_layer.update()  # matrix_world after a script's changes to location, rotation, scale
-    matrix = np.array(ob.matrix_world, np.float64)
-    if options.apply_transform and not np.array_equal(matrix, np.eye(4)):
-        g = transformed(g, matrix, ob.name)
-        file_values = {name: v for name, v in file_values.items() if not name.startswith(("scale_", "rot_"))}
+    if options.apply_transform:
+        bpy.context.view_layer.update()  # matrix_world after a script's changes to location, rotation, scale
+        matrix = np.array(ob.matrix_world, np.float64)
+        if not np.array_equal(matrix, np.eye(4)):
+            g = transformed(g, matrix, ob.name)
+            file_values = {name: v for name, v in file_values.items() if not name.startswith(("scale_", "rot_"))}
     write_gaussians(path, g, file_values)
     return ExportResult(len(g), g.sh_degree, warnings)
 
