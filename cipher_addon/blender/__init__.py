@@ -4,14 +4,16 @@ Modules, registered in this order by the extension's ``register()`` (and unregis
 - ``settings``: the settings ``CIPHER_PG_settings`` (``scene.cipher``), which the others read, and ``abspath``;
 - ``generate``: ``cipher.generate_culvert`` and ``cipher.render_dataset``;
 - ``analysis``: ``cipher.select_pair``, ``cipher.reconstruct`` and ``cipher.compare_ground_truth``;
-- ``operators``: ``CIPHER_OT_import_gaussians`` (``cipher.import_gaussians``) and its File > Import entry;
+- ``operators``: ``CIPHER_OT_import_gaussians`` (``cipher.import_gaussians``) and ``CIPHER_OT_export_gaussians``
+  (``cipher.export_gaussians``), with their File > Import and File > Export entries;
 - ``defects``: ``scene.cipher_defects``, ``cipher.load_defects``, ``cipher.frame_defect`` and the defect list;
 - ``ui``: the ``CIPHER_PT_main`` sidebar panel.
 Not registered (no classes): ``import_gaussians``, the Gaussian/camera import behind the operator (and the
-lookup of what an import made); ``distance_colours``, Compare's colouring of the Gaussians by their distance to
-the true surface; ``jobs``, the threaded / child-process job runner of the long operators; ``registration``.
-Imports point one way: ``import_gaussians`` < ``distance_colours`` < ``settings`` < the registered modules after
-it (``jobs`` and ``registration`` import no other module of this layer).
+lookup of what an import made); ``export_gaussians``, the 3DGS PLY export of imported Gaussians;
+``distance_colours``, Compare's colouring of the Gaussians by their distance to the true surface; ``jobs``, the
+threaded / child-process job runner of the long operators; ``registration``.
+Imports point one way: ``import_gaussians`` < ``export_gaussians``, ``distance_colours`` < ``settings`` < the
+registered modules after it (``jobs`` and ``registration`` import no other module of this layer).
 """
 from . import analysis, defects, generate, operators, settings, ui
 
