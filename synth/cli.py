@@ -26,6 +26,7 @@ if __package__ in (None, ""):  # run as a script (by a Blender executable): impo
 
 from ..cipher_addon.core.base.errors import ConfigError, run_cli_command  # noqa: E402
 from ..cipher_addon.core.base.progress import ProgressBar  # noqa: E402
+from ..cipher_addon.core.base.shard import SHARD_HELP, parse_shard  # noqa: E402
 from .config import SceneConfig, flat_fields, with_overrides  # noqa: E402
 
 ALIASES = {"corrosion_patches": ["--corrosion"], "trajectory": ["--path"]}
@@ -43,8 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "method trained on the dataset (off by default)")
     parser.add_argument("--scenes", type=int, default=None, help="generate M scenes, seeds SEED..SEED+M-1, "
                                                                  "in OUT/scene_0000 ...")
-    parser.add_argument("--shard", default="0/1", help="I/N: with --scenes, make only the scenes k with "
-                                                       "k %% N == I (0 <= I < N)")
+    parser.add_argument("--shard", default="0/1", help="with --scenes, " + SHARD_HELP)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     for section, name, f in flat_fields():
         typ = str(f.type)
@@ -68,16 +68,6 @@ def config_from_args(args: argparse.Namespace) -> SceneConfig:
     return with_overrides(base, {name: getattr(args, name) for _, name, _ in flat_fields()})
 
 
-def parse_shard(text: str) -> tuple[int, int]:
-    try:
-        i, n = (int(v) for v in text.split("/"))
-    except ValueError:
-        raise ConfigError(f"--shard must look like I/N, got {text!r}") from None
-    if not (n >= 1 and 0 <= i < n):
-        raise ConfigError(f"--shard I/N needs 0 <= I < N, got {text!r}")
-    return i, n
-
-
 def run(args: argparse.Namespace) -> int:
     from .dataset import generate
     from .config import validate
@@ -92,9 +82,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.scenes < 1:
         raise ConfigError(f"--scenes must be at least 1, got {args.scenes}")
-    shard, shards = parse_shard(args.shard)
+    shard = parse_shard(args.shard)
     for k in range(args.scenes):
-        if k % shards != shard:
+        if k not in shard:
             continue
         scene_config = with_overrides(config, {"seed": config.seed + k})
         ds = generate(scene_config, args.out / f"scene_{k:04d}", overwrite=args.overwrite, progress=progress,

@@ -20,8 +20,9 @@ TINY = dict(engine="workbench", frames=4, resolution="96x54", seed=3)
 TINY_FLAGS = ["--engine", "workbench", "--frames", "4", "--resolution", "96x54", "--seed", "3", "--quiet"]
 
 
-def run_cli(*args, cmd=CIPHER):
-    return subprocess.run([*cmd, *args], capture_output=True, text=True, timeout=300)
+def run_cli(*args, cmd=CIPHER, env=None):
+    return subprocess.run([*cmd, *args], capture_output=True, text=True, timeout=300,
+                          env=None if env is None else {**os.environ, **env})
 
 
 def digest(folder: Path) -> dict:
@@ -172,9 +173,13 @@ def test_scene_json_config_regenerates_the_same_plan(tmp_path):
 
 
 def test_shards_split_the_scenes(tmp_path):
-    for shard in ("0/2", "1/2"):
-        assert run_cli("--out", str(tmp_path), *TINY_FLAGS, "--frames", "2", "--scenes", "3",
-                       "--shard", shard).returncode == 0
+    """Share 0/2 by hand, share 1/2 as a SLURM array's second task would get it (--shard auto)."""
+    assert run_cli("--out", str(tmp_path), *TINY_FLAGS, "--frames", "2", "--scenes", "3",
+                   "--shard", "0/2").returncode == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene_0000", "scene_0002"]
+    slurm = {"SLURM_ARRAY_TASK_ID": "1", "SLURM_ARRAY_TASK_COUNT": "2"}
+    assert run_cli("--out", str(tmp_path), *TINY_FLAGS, "--frames", "2", "--scenes", "3", "--shard", "auto",
+                   env=slurm).returncode == 0
     seeds = [json.loads((tmp_path / f"scene_{k:04d}" / "scene.json").read_text())["seed"] for k in range(3)]
     assert seeds == [3, 4, 5]
 
