@@ -1,7 +1,8 @@
-"""Interlaced SD video from generated renders: each frame woven from two renders a field period apart (the
-generator's own interlaced video can replace them). The combing is found, the frames are rebuilt from their top
-field for the selection and the reconstruction, and the verified depth stays within 20 % of the progressive
-renders'."""
+"""Interlaced video, generated: the generator's own (``camera_model.interlace``: the bottom field half a frame
+later), and frames woven from two consecutive renders (a stronger combing). The combing is found, the frames are
+rebuilt from their top field for the selection and the reconstruction, and the verified depth stays within 20 %
+of the same scene's progressive frames'."""
+import dataclasses
 import json
 
 import cv2
@@ -9,16 +10,17 @@ import numpy as np
 import pytest
 
 from cipher.cipher_addon.core.io.frames import open_source
-from cipher.cipher_addon.core.io.interlace import deinterlace
+from cipher.cipher_addon.core.io.interlace import COMBING_LIMIT, check_source, deinterlace
 from cipher.cipher_addon.core.run.config import RunConfig
 from cipher.cipher_addon.core.run.job import run
 from cipher.cipher_addon.core.selection.pairs import select_pair
+from cipher.cipher_addon.core.splats.folder import intrinsics_from_transforms
 from cipher.cipher_addon.core.splats.reconstruct import ReconstructConfig, reconstruct
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate
 
 from core.test_interlace import weave
-from dataset_helpers import PAIR_SCENE, load
+from dataset_helpers import PAIR_SCENE, load, pair_scene
 
 
 @pytest.fixture(scope="module")
@@ -68,3 +70,24 @@ def test_a_run_on_interlaced_frames_reconstructs_the_rebuilt_frames_and_says_so(
     assert said["deinterlaced"] and said["field"] == 0
     assert json.loads((tmp_path / "run" / "selection.json").read_text())["interlace"] == said
     assert "deinterlaced (rebuilt from the top field)" in (tmp_path / "run" / "report.html").read_text()
+
+
+def test_the_generators_interlaced_video_is_found_and_keeps_the_verified_depth(tmp_path):
+    progressive = pair_scene(tmp_path / "progressive")
+    interlaced = tmp_path / "interlaced"
+    generate(dataclasses.replace(with_overrides(SceneConfig(), PAIR_SCENE), camera_model={"interlace": True}),
+             interlaced)
+    cfg = ReconstructConfig(intrinsics=intrinsics_from_transforms(progressive / "transforms.json", 320, 180),
+                            refine_steps=0)
+    verified = {}
+    for name, path in (("progressive", progressive), ("interlaced", interlaced)):
+        for prefer_images in (True, False):                               # its images and its video
+            source, found = check_source(open_source(path, prefer_images=prefer_images))
+            assert (found.field == 0) == (name == "interlaced"), (name, found)
+        source, _ = check_source(open_source(path, prefer_images=True))
+        frames = source.read([6, 14])
+        verified[name] = sum(reconstruct(frames[6], frames[14], cfg).info.verified_fraction)
+    # Measured: combing 1.80 interlaced, 0.33 progressive; verified depth 0.88 of the progressive frames' (0.82
+    # without the rebuild: at half a frame of dolly motion the combing is mild).
+    assert found.combing > COMBING_LIMIT
+    assert verified["interlaced"] >= 0.8 * verified["progressive"], verified

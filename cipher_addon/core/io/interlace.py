@@ -20,9 +20,10 @@ import numpy as np
 
 MODES = ("auto", "on", "off")
 """auto: deinterlace when the first frames comb (``check``); on: always; off: frames as decoded."""
-COMBING_LIMIT = 1.5
-"""Combing ratio from which frames are interlaced. Measured: a generated culvert's renders woven a field apart 2.8,
-the same renders progressive 0.33; the real CCTV clips in ``../shared/data/real/`` 0.43-0.54 (progressive)."""
+COMBING_LIMIT = 1.2
+"""Combing ratio from which frames are interlaced (noise alone gives 1). Measured: the generator's interlaced
+video (``camera_model.interlace``, a 17-frame dolly at 320x180) 1.80, the same scene progressive 0.33; renders woven
+a frame apart 2.8; the real CCTV clips in ``../shared/data/real/`` 0.43-0.54 (progressive)."""
 MOTION_LEVEL = 8
 """Grey levels (0-255) by which a pixel must change from the previous frame to count as moving."""
 CHECK_FRAMES = 32
