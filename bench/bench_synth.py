@@ -74,19 +74,20 @@ def stock_cycles(scene, samples: int | None = None) -> None:
 @contextlib.contextmanager
 def stock_appearance(samples: int | None):
     """While active, every ``CulvertScene`` renders its appearance with stock Cycles settings."""
-    from cipher.synth.blender_scene import CulvertScene
+    from cipher.synth import blender_scene
 
-    original = CulvertScene._setup_appearance
+    original = blender_scene.setup_appearance
 
-    def patched(self):
-        original(self)
-        stock_cycles(self.scene, samples)
+    def patched(scene, config):
+        record = original(scene, config)
+        stock_cycles(scene, samples)
+        return record
 
-    CulvertScene._setup_appearance = patched
+    blender_scene.setup_appearance = patched
     try:
         yield
     finally:
-        CulvertScene._setup_appearance = original
+        blender_scene.setup_appearance = original
 
 
 # --------------------------------------------------------------------------------------------- frame loop
@@ -161,7 +162,7 @@ class NoiseProbe:
         self._apply(settings, seed=seed, **cycles)
         self.cs.set_pose(self.poses[frame])
         t = time.perf_counter()
-        rgb = self.cs._render(self.cs.scene, self.cs.workdir / "probe.exr")["Combined"][..., :3]
+        rgb = self.cs.render_picture()
         return rgb, time.perf_counter() - t
 
     def reference(self, name: str, frame: int) -> np.ndarray:
@@ -237,11 +238,11 @@ class NoiseProbe:
         for i in range(n + 1):
             cs.set_pose(self.poses[i + 1])
             t0 = time.perf_counter()
-            truth = cs._render(cs.truth, cs.workdir / "t.exr")
+            truth = cs.render_truth()
             t1 = time.perf_counter()
-            look = cs._render(cs.scene, cs.workdir / "a.exr")
+            look = cs.render_picture()
             t2 = time.perf_counter()
-            degrade.apply_camera(look["Combined"][..., :3], truth["Depth"][..., 0], self.K, self.poses[i],
+            degrade.apply_camera(look, truth["Depth"][..., 0], self.K, self.poses[i],
                                  self.poses[i + 1], self.poses[i + 2], self.realism, 1, i + 1)
             t3 = time.perf_counter()
             if i:

@@ -379,15 +379,18 @@ class CulvertScene:
         labels = np.where(valid, ids[..., 0], LABEL_ID["background"]).astype(np.uint8)
         instances = np.where(valid, ids[..., 1] + 256 * ids[..., 2], 0).astype(np.uint16)
         depth = np.where(valid, truth["Depth"][..., 0], 0.0).astype(np.float32)
-        rgb = None
-        if self.config.render.engine != "workbench":
-            path = self.workdir / f"rgb_{index:05d}.exr"
-            self.scene.render.filepath = str(path)
-            with _quiet():
-                bpy.ops.render.render(write_still=True, scene=self.scene.name)
-            rgb = read_exr(path)[..., :3]
-            path.unlink()
+        rgb = self.render_picture() if self.config.render.engine != "workbench" else None
         return FrameRender(rgb, depth, labels, instances)
+
+    def render_picture(self) -> np.ndarray:
+        """Render the appearance scene at the current pose -> linear RGB (H, W, 3) float32."""
+        path = self.workdir / "picture.exr"
+        self.scene.render.filepath = str(path)
+        with _quiet():
+            bpy.ops.render.render(write_still=True, scene=self.scene.name)
+        rgb = read_exr(path)[..., :3]
+        path.unlink()
+        return rgb
 
 
 # ---------------------------------------------------------------------------------- build features, EXR I/O
