@@ -369,7 +369,7 @@ class CulvertScene:
             written[0].unlink()
         return passes
 
-    def render_frame(self, index: int) -> FrameRender:
+    def render_frame(self) -> FrameRender:
         """Render the truth and, with Cycles, the picture at the current camera pose (in the fast mode
         ``rgb`` is None: the picture is shaded from the truth by ``lighting.shade``, which needs no Blender)."""
         truth = self.render_truth()

@@ -119,7 +119,7 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
             for k, i in enumerate(todo):
                 notify(progress, "rendering", k, len(todo))
                 pose = scene.set_pose(poses[i])
-                frame = scene.render_frame(i)
+                frame = scene.render_frame()
                 if pending is not None:
                     pending.result()
                 pending = finisher.submit(camera.finish, i, frame, pose)
