@@ -31,8 +31,8 @@ def assert_bit_identical(got, want, names):
 
 
 def sh3_file(path, n=300, seed=3):
-    """A degree-3 splat PLY with features, normals, a uint8 label and a float32 field (written by CIPHER's writer,
-    unnormalised rotations and opacities across the whole logit range)."""
+    """A degree-3 splat PLY with features, normals, a uint8 label, an int32 field named like a display attribute
+    (``id``: shown as ``ply_id``) and a float32 field, unnormalised rotations (written by CIPHER's writer)."""
     rng = np.random.default_rng(seed)
     q = rng.normal(size=(n, 4)) * rng.uniform(0.2, 3.0, (n, 1))
     g = Gaussians(means=rng.normal(size=(n, 3)).astype(np.float32),
@@ -43,6 +43,7 @@ def sh3_file(path, n=300, seed=3):
                   extra={"nx": rng.normal(size=n).astype(np.float32), "ny": rng.normal(size=n).astype(np.float32),
                          "nz": rng.normal(size=n).astype(np.float32),
                          "semantic_label": rng.integers(0, 9, n).astype(np.uint8),
+                         "id": rng.integers(-10**6, 10**6, n).astype(np.int32),
                          "confidence": rng.uniform(0, 1, n).astype(np.float32)})
     write_gaussians(path, g)
     return path
@@ -86,6 +87,7 @@ def test_deleted_gaussians_are_gone_and_the_rest_are_bit_identical(tmp_path):
     assert len(out) == len(kept) == 200
     assert set(out.dtype.names) == set(src.dtype.names)
     assert_bit_identical(out, src[kept], src.dtype.names)                 # 45 f_rest, uint8 label, normals ...
+    assert "ply_id" in ob.data.attributes and "id" in out.dtype.names      # back under the file's own name
 
 
 def test_a_moved_point_is_exported_where_it_is_now(tmp_path):
@@ -119,7 +121,16 @@ def test_without_the_files_values_the_display_is_written_at_degree_0_with_a_warn
     q = np.column_stack([src[f"rot_{i}"] for i in range(4)]).astype(np.float64)
     np.testing.assert_allclose(np.column_stack([out[f"rot_{i}"] for i in range(4)]),
                                q / np.linalg.norm(q, axis=1, keepdims=True), atol=1e-6)
-    assert_bit_identical(out, src, ["x", "y", "z", "nx", "semantic_0", "semantic_3", "semantic_label", "confidence"])
+    assert_bit_identical(out, src, ["x", "y", "z", "nx", "semantic_0", "semantic_3", "semantic_label", "id",
+                                    "confidence"])
+
+
+def test_the_operator_reports_what_the_file_does_not_hold_exactly(tmp_path, capfd):
+    imp.import_gaussians(sh3_file(tmp_path / "sh3.ply", n=20))
+    assert bpy.ops.cipher.export_gaussians(filepath=str(tmp_path / "out.ply")) == {"FINISHED"}
+    out = capfd.readouterr()
+    text = out.out + out.err
+    assert "imported without Keep File Values" in text and "Exported 20 Gaussians (SH degree 0)" in text
 
 
 # -------------------------------------------------------------------------------------------- transform
