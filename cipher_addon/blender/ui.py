@@ -109,7 +109,7 @@ def draw_select(layout, context) -> None:
             col = row.column()
             if image.preview is not None:
                 col.template_icon(icon_value=image.preview.icon_id, scale=4.0)
-            col.label(text=image.name)
+            col.label(text=image.name.removeprefix("CIPHER frame "))  # "A (12)": half the width
 
 
 def draw_reconstruct(layout, context) -> None:

@@ -79,6 +79,7 @@ def test_every_label_fits_the_sidebars_default_width(tmp_path):
     too_wide = {text for text, icon in labels
                 if text_width(text) + (ICON if icon != "NONE" else 0) > ui.LABEL_WIDTH}
     assert any(text.startswith("Type, distance") for text, _ in labels)  # the defect list's header
+    assert ("A (3)", "NONE") in labels                                   # a frame's name, in half the width
     assert not too_wide
 
 
