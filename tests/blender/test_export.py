@@ -153,8 +153,10 @@ def test_apply_transform_moves_rotates_and_scales_the_gaussians(tmp_path):
     assert_bit_identical(local, src, src.dtype.names)                     # without the option: the file's own
     xyz = lambda t: np.column_stack([t[c] for c in "xyz"]).astype(np.float64)  # noqa: E731
     np.testing.assert_allclose(xyz(world), xyz(src) @ m[:3, :3].T + m[:3, 3], atol=1e-5)
-    cov = lambda t: covariances(np.exp(np.column_stack([t[f"scale_{i}"] for i in range(3)]).astype(np.float64)),  # noqa: E731
-                                np.column_stack([t[f"rot_{i}"] for i in range(4)]))
+    def cov(t):
+        return covariances(np.exp(np.column_stack([t[f"scale_{i}"] for i in range(3)]).astype(np.float64)),
+                           np.column_stack([t[f"rot_{i}"] for i in range(4)]))
+
     a = m[:3, :3]
     np.testing.assert_allclose(cov(world), a @ cov(src) @ a.T, atol=1e-6)  # the world covariance A S A^T
     assert_bit_identical(world, src, ["opacity", "f_dc_0", "f_dc_1", "f_dc_2"])
