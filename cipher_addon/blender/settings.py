@@ -3,7 +3,7 @@ its path properties.
 
 The settings hold the generator's main parameters (defaults: ``synth.config.SceneConfig``'s; each parameter the
 seed can draw has an ``auto_<name>`` toggle, on by default, that means "drawn from the seed", as ``None`` does in
-the config), the paths that the select, reconstruct
+the config; setting a value turns its Auto off), the paths that the select, reconstruct
 and compare operators (``analysis``) read, and the results they store (chosen pair, metrics). Registered first:
 the operators and the panel of the other modules read it. Changing ``distance_max`` updates the distance colours
 (``distance_colours``).
@@ -24,28 +24,37 @@ def _distance_range_changed(self, context):
     update_distance_range(self.distance_max)
 
 
+def _given(name: str):
+    """The update of a parameter the seed can draw: a value set (by a script: the panel shows it only with Auto
+    off) turns its Auto off, so that it is used."""
+    def update(self, context):
+        setattr(self, f"auto_{name}", False)
+    return update
+
+
 class CIPHER_PG_settings(bpy.types.PropertyGroup):
     """CIPHER's settings and results, per scene (``scene.cipher``)."""
 
     # -- generator (defaults: synth.config.SceneConfig)
     shape: EnumProperty(name="Shape", default="circular", description="Cross-section of the culvert",
                         items=(("circular", "Circular", "A round pipe"), ("box", "Box", "A box culvert")))
-    diameter: FloatProperty(name="Diameter", default=1.2, min=0.3, max=5.0, unit="LENGTH",
+    diameter: FloatProperty(name="Diameter", default=1.2, min=0.3, max=5.0, unit="LENGTH", update=_given("diameter"),
                             description="Inner diameter of a circular culvert, m")
     auto_diameter: BoolProperty(name="Auto", default=True, description="Draw the diameter from the seed (0.9-2.4 m)")
-    width: FloatProperty(name="Width", default=2.0, min=0.3, max=6.0, unit="LENGTH",
+    width: FloatProperty(name="Width", default=2.0, min=0.3, max=6.0, unit="LENGTH", update=_given("width"),
                          description="Inner width of a box culvert, m")
     auto_width: BoolProperty(name="Auto", default=True, description="Draw the width from the seed (1.2-3.0 m)")
-    height: FloatProperty(name="Height", default=1.5, min=0.3, max=5.0, unit="LENGTH",
+    height: FloatProperty(name="Height", default=1.5, min=0.3, max=5.0, unit="LENGTH", update=_given("height"),
                           description="Inner height of a box culvert, m")
     auto_height: BoolProperty(name="Auto", default=True, description="Draw the height from the seed (0.9-2.4 m)")
     length: FloatProperty(name="Length", default=24.0, min=2.0, max=200.0, unit="LENGTH",
                           description="Length along the axis, m")
     corrosion_patches: IntProperty(name="Corrosion Patches", default=2, min=0, max=50,
-                                   description="Number of corrosion patches")
+                                   update=_given("corrosion_patches"), description="Number of corrosion patches")
     auto_corrosion_patches: BoolProperty(name="Auto", default=True,
                                          description="Draw the number of corrosion patches from the seed (1-3)")
-    poles: IntProperty(name="Poles", default=1, min=0, max=50, description="Number of poles through the wall")
+    poles: IntProperty(name="Poles", default=1, min=0, max=50, update=_given("poles"),
+                       description="Number of poles through the wall")
     auto_poles: BoolProperty(name="Auto", default=True, description="Draw the number of poles from the seed (1-2)")
     lamp_power: FloatProperty(name="Lamp Power", default=40.0, min=0.0, max=1e5, unit="POWER",
                               description="Headlamp power, W")

@@ -110,6 +110,14 @@ def test_a_seeded_parameter_reads_auto_and_its_value_only_when_auto_is_off(name,
     assert ("prop", name, None) in drawn()
 
 
+def test_a_value_set_by_a_script_turns_its_auto_off():
+    s = bpy.context.scene.cipher
+    s.diameter, s.poles = 1.5, 0                                         # as a script sets a culvert's size
+    assert not s.auto_diameter and not s.auto_poles and s.auto_corrosion_patches
+    config = gen.scene_config(s)
+    assert (config.culvert.diameter, config.defects.poles, config.defects.corrosion_patches) == (1.5, 0, None)
+
+
 def test_a_box_culverts_sizes_have_their_own_auto():
     s = bpy.context.scene.cipher
     s.shape, s.auto_width, s.width = "box", False, 2.5
