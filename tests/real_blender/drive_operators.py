@@ -3,7 +3,7 @@
     blender -b --factory-startup --python-exit-code 1 --python drive_operators.py -- --work DIR
 
 Generate Culvert, Render Dataset (a child Blender), Select Pair, Reconstruct, Compare with Ground Truth, Import
-Gaussians, Load Defects and Frame Defect, each checked for what it made; an operator the extension registers that
+Gaussians, Export Gaussians, Load Defects and Frame Defect, each checked for what it made; an operator the extension registers that
 is not driven here fails the run. Writes into DIR: the dataset, the reconstruction, ``empty.blend`` (the factory
 scene, nothing of CIPHER's) and ``loaded.blend`` (everything the operators made) for the UI session
 (drive_ui.py), and ``operators.json`` (the seconds each operator took).
@@ -98,6 +98,23 @@ def import_gaussians(s, work: Path) -> str:
     return f"{ply.name} again as points: {len(ob.data.vertices):,}"
 
 
+def export_gaussians(s, work: Path) -> str:
+    import numpy as np
+
+    read_gaussians = module("cipher_addon.core.io.gaussians_ply").read_gaussians
+    (ob,) = kinds("gaussians")
+    bpy.context.view_layer.objects.active = ob
+    path = work / "recon" / "exported.ply"
+    bpy.ops.cipher.export_gaussians(filepath=str(path), apply_transform=True)  # Compare's alignment applied
+    local = np.empty(len(ob.data.vertices) * 3, np.float32)
+    ob.data.vertices.foreach_get("co", local)
+    world = local.reshape(-1, 3) @ np.array(ob.matrix_world)[:3, :3].T + np.array(ob.matrix_world)[:3, 3]
+    means = read_gaussians(path).means
+    worst = float(np.abs(means - world).max()) if len(means) == len(world) else float("inf")
+    check(worst < 1e-4, f"{len(means)} exported Gaussians of {len(world)}, positions off by {worst}")
+    return f"{len(means):,} Gaussians in world space to {path.name}"
+
+
 def load_defects(s, work: Path) -> str:
     from mathutils import Vector
 
@@ -123,7 +140,7 @@ def frame_defect(s, work: Path) -> str:
 
 
 DRIVEN = (generate_culvert, render_dataset, select_pair, reconstruct, compare_ground_truth, import_gaussians,
-          load_defects, frame_defect)
+          export_gaussians, load_defects, frame_defect)
 """In order: each needs what the ones before it made."""
 
 

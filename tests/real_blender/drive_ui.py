@@ -24,11 +24,13 @@ import bpy
 EXTENSION = "bl_ext.user_default.cipher"
 CATEGORY = "CIPHER"
 TICK_S = 0.3
-TIMEOUT_S = 90.0
+TIMEOUT_S = 480.0
+"""Software GL is slow: on the 2-core machine under load, 65 s for the factory scene and 285 s with the loaded
+scene (EEVEE compiling the Gaussians' shaders for Material Preview)."""
 TAB_STRIP_PX = 9
 """The middle of the sidebar's tab strip, pixels left of the sidebar's right edge."""
-TAB_STEP_PX = 12
-"""The tab strip is probed every this many pixels from its top (a tab is about 40 long)."""
+TAB_STEP_PX = 20
+"""The tab strip is probed every this many pixels from its top (the shortest tab, Item, is about 40 long)."""
 drawn: set = set()
 """What was drawn: CIPHER panels' idnames and the main panel's section titles."""
 
@@ -96,11 +98,19 @@ def screenshot(path: Path, window=None, region=None) -> None:
 class Drive:
     def __init__(self, args, wanted: set):
         self.args, self.wanted, self.start, self.probe, self.ready = args, wanted, time.monotonic(), 0, 0
+        self.tab_found = None
+
+    def say(self, what: str) -> float:
+        """Print ``what`` with the seconds since the start -> those seconds."""
+        seconds = time.monotonic() - self.start
+        print(f"drive_ui: {seconds:.1f} s: {what}", flush=True)
+        return seconds
 
     def finish(self, ok: bool, **what) -> None:
         if not ok:  # what the screen showed, for the one who reads the failure
             screenshot(self.args.shot)
-        result = {"ok": ok, "state": self.args.state, "drawn": sorted(drawn), **what}
+        result = {"ok": ok, "state": self.args.state, "seconds": round(time.monotonic() - self.start, 1),
+                  "drawn": sorted(drawn), **what}
         self.args.result.write_text(json.dumps(result, indent=1))
         print(f"drive_ui: {json.dumps(result)}")
         bpy.ops.wm.quit_blender()
@@ -119,6 +129,8 @@ class Drive:
             return None
         window, area, region = sidebar()
         if region.active_panel_category != CATEGORY:
+            if self.probe == 0:
+                self.say(f"the sidebar shows the {region.active_panel_category} tab")
             self.probe += TAB_STEP_PX
             if self.probe > region.height:
                 self.finish(False, error=f"no {CATEGORY} tab on the sidebar's tab strip")
@@ -126,6 +138,8 @@ class Drive:
             drawn.clear()
             xdotool(window, region, region.width - TAB_STRIP_PX, self.probe, "click", "1")
             return TICK_S
+        if self.tab_found is None:
+            self.tab_found = self.say(f"the {CATEGORY} tab is up (clicked {self.probe} px down the tab strip)")
         if not self.wanted <= drawn:
             region.tag_redraw()
             return TICK_S
