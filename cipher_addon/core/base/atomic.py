@@ -11,14 +11,17 @@ from pathlib import Path
 import numpy as np
 
 
-def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temporary file in the same folder, fsync, rename)."""
+def write_bytes(path: str | os.PathLike, data: bytes | list) -> Path:
+    """Write ``data`` (bytes, or a list of bytes-like parts written in order, so that a large array's buffer is
+    not copied into one bytes object first) to ``path`` atomically (temporary file in the same folder, fsync,
+    rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = _create_temporary(path)
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            for part in data if isinstance(data, list) else [data]:
+                f.write(part)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
