@@ -3,10 +3,10 @@
     blender -b --factory-startup --python-exit-code 1 --python drive_operators.py -- --work DIR
 
 Generate Culvert, Render Dataset (a child Blender), Select Pair, Reconstruct, Compare with Ground Truth, Import
-Gaussians, Export Gaussians, Load Defects and Frame Defect, each checked for what it made; an operator the extension registers that
-is not driven here fails the run. Writes into DIR: the dataset, the reconstruction, ``empty.blend`` (the factory
-scene, nothing of CIPHER's) and ``loaded.blend`` (everything the operators made) for the UI session
-(drive_ui.py), and ``operators.json`` (the seconds each operator took).
+Gaussians, Export Gaussians, Load Defects and Frame Defect, each checked for what it made; an operator the
+extension registers that is not driven here fails the run. Writes into DIR: the dataset, the reconstruction,
+``empty.blend`` (the factory scene, nothing of CIPHER's) and ``loaded.blend`` (everything the operators made) for
+the UI session (drive_ui.py), and ``operators.json`` (the seconds each operator took).
 """
 import argparse
 import importlib

@@ -4,12 +4,12 @@
 
 Checks that the extension is enabled at start-up (by the preferences ``extension install-file`` saved), opens the
 3D viewport's sidebar, brings up its CIPHER tab (xdotool clicks down the sidebar's tab strip until the tab is
-CIPHER: the active tab cannot be set from Python in 4.3), opens every CIPHER panel that starts closed, and waits until every panel and every
-section of the panel has been drawn. Then it writes the screenshot (``xwd -root | convert``: Blender's own
-screenshot is black on Xvfb; the screen is made tall enough for the whole panel) and the sidebar cut from it
-(SHOT-panel.png), writes ``{"ok": true, ...}`` to
-R.json and quits. Anything else writes ``"ok": false`` with the reason; a traceback raised while drawing is
-only printed by Blender, so .ci/real-blender fails on any traceback in the output.
+CIPHER: the active tab cannot be set from Python in 4.3), opens every CIPHER panel that starts closed, and waits
+until every CIPHER panel and every section of the main panel has been drawn. Then it writes the screenshot
+(``xwd -root | convert``: Blender's own screenshot is black on Xvfb; the screen is made tall enough for the whole
+panel) and the sidebar cut from it (SHOT-panel.png), writes ``{"ok": true, ...}`` to R.json and quits. Anything
+else writes ``"ok": false`` with the reason; a traceback raised while drawing is only printed by Blender, so
+.ci/real-blender fails on any traceback in the output.
 """
 import argparse
 import importlib
@@ -25,8 +25,8 @@ EXTENSION = "bl_ext.user_default.cipher"
 CATEGORY = "CIPHER"
 TICK_S = 0.3
 TIMEOUT_S = 480.0
-"""Software GL is slow: on the 2-core machine under load, 65 s for the factory scene and 285 s with the loaded
-scene (EEVEE compiling the Gaussians' shaders for Material Preview)."""
+"""Software GL is slow: on the 2-core machine (load 10-20) 23-65 s for the factory scene and 84-285 s for the
+loaded one (EEVEE compiling shaders for the Material Preview the Gaussian import switches to)."""
 TAB_STRIP_PX = 9
 """The middle of the sidebar's tab strip, pixels left of the sidebar's right edge."""
 TAB_STEP_PX = 20
