@@ -2,6 +2,10 @@
 
     .venv/bin/python bench/bench_select.py            # full run, about 4 minutes on 2 cores (+ 3-4 min for the data, once)
     .venv/bin/python bench/bench_select.py --quick    # about 1.5 minutes, rougher figures
+    .venv/bin/python bench/bench_select.py --long-only   # (e) alone: 4 minutes on 2 shared cores (load 11-15)
+
+(e) adds about 8 minutes to the full run on 2 shared cores (load 11-15), and its video took 30 minutes to make
+there, once.
 
 The data is made on first use and kept in ``--data`` (default /tmp/cipher_bench_select); a complete copy is
 reused:
@@ -9,6 +13,9 @@ reused:
   ``video.mp4`` (H.264, as a robot delivers it);
 - (b) a 1000-frame 1920x1080 H.264 video (PyAV, libx264, CRF 20, preset veryfast, yuv420p): (a)'s decoded
   frames upscaled with ``cv2.resize`` (bilinear), played forward, backward, forward... (0..299, 298..1, 0..).
+
+- (e) a 3000-frame 1920x1080 H.264 crawler run (same encoding): (a)'s frames upscaled and played as a crawler
+  drives (``crawler_schedule``: drives at 0.3-1.5 of (a)'s frame step, stops of 1-10 s, short reverses).
 
 What it measures, all in one run so that the ratios are fair on a shared machine:
 - (c) decoding alone: a full sequential decode of each video with ``cv2.VideoCapture`` in this process, against
@@ -23,7 +30,9 @@ What it measures, all in one run so that the ratios are fair on a shared machine
   same thresholds and score formula as ``select_pair`` (the thresholds ``select_pair`` used on the same frames).
   All 44,850 pairs of (a) take too long: a random sample is timed and the full time extrapolated. (d) also runs
   exhaustively on every ``--step``-th frame of (a) and its best pair is compared with ``select_pair``'s choice
-  on the same frames.
+  on the same frames;
+- (e) ``select_pair`` on the 3000-frame run against one decode of it with ``cv2.VideoCapture``, in this process
+  (the target: at most 2x), with the process's peak memory (``--long-only``: this row alone).
 """
 from __future__ import annotations
 
@@ -50,6 +59,7 @@ from cipher.cipher_addon.core.selection.pairs import SelectionConfig, _judge, se
 SYNTH_ARGS = ["--engine", "workbench", "--frames", "300", "--resolution", "512x288", "--seed", "1",
               "--trajectory", "dolly"]
 B_FRAMES, B_SIZE = 1000, (1920, 1080)
+E_FRAMES = 3000
 FB_TOL = 0.002        # forward-backward consistency, fraction of the diagonal
 MIN_CONSISTENT = 0.5  # reliable pairs have at least this fraction of consistent pixels
 GRID = 8              # pixel step of the correspondences handed to RANSAC
@@ -110,6 +120,72 @@ def ensure_b(data: Path, frames_a: list[np.ndarray], fps: float) -> Path:
     os.replace(tmp, out)
     print(f"  done in {time.perf_counter() - t:.0f} s", flush=True)
     return out
+
+
+def crawler_schedule(n_source: int, frames: int, fps: float, seed: int = 0) -> list[int]:
+    """Indices into ``n_source`` frames of a forward move played as a crawler's run of ``frames`` frames: drives at
+    0.3-1.5 source frames per frame for 2-8 s, stops of 1-10 s, a short reverse after one stop in four; it turns
+    back at either end."""
+    rng = random.Random(seed)
+    out, position, direction = [], 0.0, 1
+    while len(out) < frames:
+        speed = rng.uniform(0.3, 1.5) * direction
+        for _ in range(int(rng.uniform(2, 8) * fps)):
+            position += speed
+            if not 0 <= position <= n_source - 1:
+                direction, speed = -direction, -speed
+                position = min(max(position, 0), n_source - 1)
+            out.append(round(position))
+        out += [round(position)] * int(rng.uniform(1, 10) * fps)
+        if rng.random() < 0.25:
+            for _ in range(int(rng.uniform(1, 3) * fps)):
+                position = min(max(position - 0.5 * direction, 0), n_source - 1)
+                out.append(round(position))
+    return out[:frames]
+
+
+def ensure_e(data: Path, frames_a: list[np.ndarray], fps: float) -> Path:
+    """(e): the 3000-frame 1920x1080 crawler run made from (a), H.264 through PyAV."""
+    import av
+
+    out = data / f"e_{B_SIZE[0]}x{B_SIZE[1]}_{E_FRAMES}_crawler.mp4"
+    if out.exists():
+        return out
+    print(f"making (e) {out} (PyAV libx264; a few minutes) ...", flush=True)
+    t = time.perf_counter()
+    tmp = out.with_name(out.stem + ".partial.mp4")
+    with av.open(str(tmp), "w") as container:
+        stream = container.add_stream("libx264", rate=round(fps))
+        stream.width, stream.height, stream.pix_fmt = B_SIZE[0], B_SIZE[1], "yuv420p"
+        stream.options = {"crf": "20", "preset": "veryfast"}
+        for i in crawler_schedule(len(frames_a), E_FRAMES, fps):
+            big = cv2.resize(frames_a[i], B_SIZE, interpolation=cv2.INTER_LINEAR)
+            container.mux(stream.encode(av.VideoFrame.from_ndarray(big, format="rgb24")))
+        container.mux(stream.encode(None))
+    os.replace(tmp, out)
+    print(f"  done in {time.perf_counter() - t:.0f} s", flush=True)
+    return out
+
+
+def long_video_row(video: Path, reps: int) -> tuple[str, bool]:
+    """(e): ``select_pair`` on the long run against one decode of it, in this process, best of ``reps`` each,
+    interleaved -> (its line, whether selection took at most 2x the decode)."""
+    import resource
+
+    dec, sel = [], []
+    for _ in range(reps):
+        d, n = time_decode(video)
+        t = time.perf_counter()
+        chosen = select_pair(open_source(video), SelectionConfig())
+        sel.append(time.perf_counter() - t)
+        dec.append(d)
+        print(f"  (e) decode {d:6.2f} s ({n} frames), select_pair {sel[-1]:6.2f} s -> pair {chosen.pair}", flush=True)
+    ratio = min(sel) / min(dec)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    line = (f"(e) {B_SIZE[0]}x{B_SIZE[1]} crawler run, {n} frames: decode {min(dec):.2f} s, select_pair "
+            f"{min(sel):.2f} s in this process, {ratio:.2f}x decode (pair {chosen.pair}, {len(chosen.candidates)} "
+            f"candidates, stride {chosen.stride}); peak memory of this process {peak:.0f} MB")
+    return line, ratio <= 2.0
 
 
 # ----------------------------------------------------------------------------------------------- timings
@@ -231,6 +307,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sample", type=int, help="pairs of (a) timed with the dense baseline (300; quick 60)")
     ap.add_argument("--step", type=int, help="every step-th frame of (a) for the exhaustive comparison (5; quick 10)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the pair sample")
+    ap.add_argument("--long-only", action="store_true", help="only (e): selection on the 3000-frame 1080p run")
     args = ap.parse_args(argv)
     q = args.quick
     sample = args.sample or (60 if q else 300)
@@ -243,6 +320,13 @@ def main(argv=None) -> int:
     video_a = ensure_a(args.data)
     rgb_a = read_rgb(video_a)
     fps = open_source(video_a).fps or 30.0
+    video_e = ensure_e(args.data, rgb_a, fps)
+    print("timing (e): decode-only and select_pair on the 3000-frame 1080p run, in this process ...", flush=True)
+    long_line, long_met = long_video_row(video_e, 1 if q or args.long_only else 2)
+    if args.long_only:
+        print(long_line)
+        print(f"  [{'met' if long_met else 'NOT met'}] select_pair on (e) <= 2x decode-only")
+        return 0
     video_b = ensure_b(args.data, rgb_a, fps)
 
     # (c) decoding alone against the whole `cipher select` process, interleaved.
@@ -322,6 +406,7 @@ def main(argv=None) -> int:
               f"{r['select'] / r['decode']:13.2f}  {r['pair']}")
     print(f"(select s: whole `cipher select VIDEO --quiet` process, wall clock; decode s: cv2.VideoCapture in this "
           f"process; best of {reps_a} (a) / {reps_b} (b) runs)")
+    print(long_line)
     print(f"select_pair in-process on (a): {t_sel_a:.2f} s, pair {sel_a.pair}, score {sel_a.score:.3f}, "
           f"{len(sel_a.candidates)} candidate pairs measured, thresholds {sel_a.thresholds_mode}")
     print()
@@ -373,6 +458,7 @@ def main(argv=None) -> int:
     checks = [(f"`cipher select` on (a), whole process, <= 6x decode-only ({res['a']['select'] / res['a']['decode']:.2f}x)",
                res["a"]["select"] <= 6 * res["a"]["decode"]),
               (f"`cipher select` on (b) < 20 s ({res['b']['select']:.2f} s)", res["b"]["select"] < 20),
+              ("select_pair on (e), the 3000-frame 1080p run, <= 2x decode-only (in this process)", long_met),
               (f">= 50x faster than the dense baseline on (a) ({speedup:.0f}x, estimated)", speedup >= 50),
               (f"for information: same pair as the alternative dense scorer (beta over all pixels) on the subset, "
                f"or one of equal dense score (within {EQUAL_TOL}; "
