@@ -18,8 +18,10 @@ from typing import Iterable
 
 import numpy as np
 
+from ..base.errors import ConfigError
+
 MODES = ("auto", "on", "off")
-"""auto: deinterlace when the first frames comb (``check``); on: always; off: frames as decoded."""
+"""auto: deinterlace when the first frames comb (``check_source``); on: always; off: frames as decoded."""
 COMBING_LIMIT = 1.2
 """Combing ratio from which frames are interlaced (noise alone gives 1). Measured: the generator's interlaced
 video (``camera_model.interlace``, a 17-frame dolly at 320x180) 1.80, the same scene progressive 0.33; renders woven
@@ -89,7 +91,7 @@ def check_source(source, mode: str = "auto") -> tuple[object, Interlace]:
     """A ``FrameSource`` and the setting (``MODES``) -> (the source, rebuilt from its top field when it is
     interlaced, and what was found). auto reads the first ``CHECK_FRAMES`` frames."""
     if mode not in MODES:
-        raise ValueError(f"interlace mode must be one of {', '.join(MODES)}, got {mode!r}")
+        raise ConfigError(f"select.interlace must be one of {', '.join(MODES)}, got {mode!r}")
     if mode == "off":
         return source, Interlace(mode, None, 0.0, 0, None)
     ratio, moving, frames = None, 0.0, 0
