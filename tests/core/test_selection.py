@@ -29,6 +29,20 @@ def test_real_cctv_gives_a_pair_or_a_clear_refusal_and_drops_the_overlay():
     assert sum(c.static for c in selection.candidates) > 0
 
 
+@pytest.mark.parametrize("clip, band", [("sewer_cctv_pan", "bottom"), ("sewer_cctv_clips/1_16_left", "top"),
+                                        ("sewer_cctv_clips/4_3_right", "top"), ("sewer_cctv_clips/8_3_right", "top")])
+def test_the_burnt_in_text_of_real_clips_is_found(clip, band):
+    """Each real clip carries OSD text that compression and interlacing make flicker (std 11-19 grey levels where
+    the scene's is 47); in the band named (its sixth of the frame: the distance counter and date at the top, the
+    "From MH ... To MH" line at the bottom, seen in the frames) a line of it is found as overlay, and the overlay
+    stays a small part of the frame."""
+    overlay = select_pair(open_source(REAL / clip), SelectionConfig(method="first-last")).overlay
+    assert overlay is not None and overlay.mean() < 0.2
+    h, w = overlay.shape
+    rows = overlay[3:h // 6] if band == "top" else overlay[h - h // 6:h - 3]
+    assert rows[:, 3:-3].any(axis=0).sum() > 0.15 * w               # a line at least 15 % of the width long
+
+
 def _write_images(folder: Path, images) -> Path:
     for k, img in enumerate(images):
         cv2.imwrite(str(folder / f"{k}.png"), img)

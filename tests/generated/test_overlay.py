@@ -41,9 +41,9 @@ def test_the_overlay_is_found_and_no_gaussian_comes_from_it(osd, tmp_path):
     ignore = selection.overlay_at(320, 180)
     assert ignore is not None and ignore[text].mean() > 0.99
     rows, cols = np.nonzero(text)
-    box = np.zeros_like(text)
-    box[max(rows.min() - 10, 0):rows.max() + 11, max(cols.min() - 10, 0):cols.max() + 11] = True
-    assert ignore[~box].mean() < 0.01                                     # the mask is the text, not the scene
+    band = np.zeros_like(text)     # the text's rows: its lines are masked as boxes widened along them
+    band[max(rows.min() - 10, 0):rows.max() + 11] = True
+    assert ignore[~band].mean() < 0.01                                    # the mask is the text, not the scene
     frames = dict(open_source(folder).frames())
     a, b = (frames[i] for i in selection.pair)
     cfg = ReconstructConfig(refine_steps=0)

@@ -99,7 +99,15 @@ class SelectionConfig:
     max_candidates: int = 100
     """Longer videos are strided: every ceil(usable frames / max_candidates)-th usable frame is a candidate."""
     overlay_std: float = 2.0
-    """Pixels whose grey level varies less than this over the video (std, 0-255) are a static overlay."""
+    """Pixels on an edge of the video's mean image whose grey level varies less than this over the video (std,
+    0-255) are a static overlay."""
+    overlay_relative_std: float = 0.5
+    """... and so are pixels whose std is below this fraction of the frame's median std, that sit on an edge of
+    the mean image and on an edge in at least ``overlay_edge_persistence`` of the frames: burnt-in text that
+    compression and interlacing make flicker (on the real CCTV clips its std is 11-19, the scene's 47)."""
+    overlay_edge_persistence: float = 0.9
+    """Fraction of the frames in which a pixel must lie on an edge (Canny, within 1 px) to count as overlay by
+    ``overlay_relative_std``."""
     seed: int = 0
     """Seed of the random baseline."""
     interlace: str = "auto"
@@ -275,18 +283,45 @@ class _Detector:
         return np.array([k.pt for k in kps], np.float32), desc
 
 
+TEXT_LINE_JOIN = 0.1
+"""Still overlay pixels closer than this fraction of the frame's width along a row are one line of text."""
+TEXT_LINE_GROW = 2.2
+"""A line of text (a still region at least twice as wide as high) is masked as its bounding box widened by this
+many times its height on each side: the characters that change (a distance counter, a clock) are not still,
+but sit in the line of those that are. On generated CCTV runs (synth's cctv preset, 130 and 120 frames) the
+mask covers 100 % and 99.8 % of the true OSD pixels and 12 % of the others (the still pixels alone, dilated:
+91-95 % and 6-9 %), and no Gaussian of a reconstruction comes from the OSD (845 of 37k did)."""
+
+
 def _static_mask(raw_greys: list[np.ndarray], cfg: SelectionConfig) -> np.ndarray | None:
-    """uint8 detection mask (0 where a static overlay sits), or None when there is none."""
+    """uint8 detection mask (0 where a static overlay sits: pixels that stay put on an edge while the scene moves,
+    by ``overlay_std`` or ``overlay_relative_std``, and each line of text they form as its box, see
+    ``TEXT_LINE_GROW``), or None when there is none."""
     if len(raw_greys) < 3:
         return None
     stack = np.stack(raw_greys).astype(np.float32)
-    still = stack.std(axis=0) < cfg.overlay_std
-    edges = cv2.Canny(stack.mean(axis=0).astype(np.uint8), 40, 120) > 0
-    overlay = still & cv2.dilate(edges.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    std = stack.std(axis=0)
+    edges = cv2.Canny(stack.mean(axis=0).astype(np.uint8), 40, 120)
+    persistence = np.mean([cv2.dilate(cv2.Canny(g, 40, 120), _NEAR) > 0 for g in raw_greys], axis=0)
+    overlay = (std < cfg.overlay_std) & (cv2.dilate(edges, np.ones((5, 5), np.uint8)) > 0)
+    steady = ((std < cfg.overlay_relative_std * np.median(std)) & (cv2.dilate(edges, _NEAR) > 0)
+              & (persistence >= cfg.overlay_edge_persistence))    # counts only where it forms lines of text
+    inner = overlay | steady        # a still frame border is overlay, but no line of text
+    inner[:3], inner[-3:], inner[:, :3], inner[:, -3:] = False, False, False, False
+    join = np.ones((3, max(3, int(round(TEXT_LINE_JOIN * overlay.shape[1])) | 1)), np.uint8)
+    lines = cv2.morphologyEx(inner.astype(np.uint8), cv2.MORPH_CLOSE, join)
+    count, _, stats, _ = cv2.connectedComponentsWithStats(lines, connectivity=8)
+    for x, y, w, h, _ in stats[1:count]:
+        if w >= 2 * h and h >= 3:
+            grow = int(round(TEXT_LINE_GROW * h))
+            overlay[max(0, y - 1):y + h + 1, max(0, x - grow):x + w + grow] = True
     if overlay.mean() < 1e-3:
         return None
-    overlay = cv2.dilate(overlay.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    overlay = cv2.dilate(overlay.astype(np.uint8), _NEAR).astype(bool)
     return np.where(overlay, 0, 255).astype(np.uint8)
+
+
+_NEAR = np.ones((3, 3), np.uint8)
 
 
 # ------------------------------------------------------------------------------------------------ pairs
