@@ -98,22 +98,26 @@ def read_rgb(video: Path) -> list[np.ndarray]:
 
 def ensure_b(data: Path, frames_a: list[np.ndarray], fps: float) -> Path:
     """(b): 1000 frames of (a) upscaled to 1920x1080, forward and backward, H.264 through PyAV."""
+    n, period = len(frames_a), 2 * len(frames_a) - 2
+    order = [i if i < n else period - i for i in (k % period for k in range(B_FRAMES))]
+    return _upscaled_video(data / f"b_{B_SIZE[0]}x{B_SIZE[1]}_{B_FRAMES}.mp4", frames_a, order, fps)
+
+
+def _upscaled_video(out: Path, frames_a: list[np.ndarray], order: list[int], fps: float) -> Path:
+    """``out``: the frames ``frames_a[i]`` for i in ``order``, upscaled to ``B_SIZE``, H.264 through PyAV (made
+    once: an existing file is returned)."""
     import av
 
-    out = data / f"b_{B_SIZE[0]}x{B_SIZE[1]}_{B_FRAMES}.mp4"
     if out.exists():
         return out
-    print(f"making (b) {out} (PyAV libx264) ...", flush=True)
+    print(f"making {out} (PyAV libx264; a few minutes) ...", flush=True)
     t = time.perf_counter()
     tmp = out.with_name(out.stem + ".partial.mp4")
-    n, period = len(frames_a), 2 * len(frames_a) - 2
     with av.open(str(tmp), "w") as container:
         stream = container.add_stream("libx264", rate=round(fps))
         stream.width, stream.height, stream.pix_fmt = B_SIZE[0], B_SIZE[1], "yuv420p"
         stream.options = {"crf": "20", "preset": "veryfast"}
-        for k in range(B_FRAMES):
-            i = k % period
-            i = i if i < n else period - i
+        for i in order:
             big = cv2.resize(frames_a[i], B_SIZE, interpolation=cv2.INTER_LINEAR)
             container.mux(stream.encode(av.VideoFrame.from_ndarray(big, format="rgb24")))
         container.mux(stream.encode(None))
@@ -146,25 +150,8 @@ def crawler_schedule(n_source: int, frames: int, fps: float, seed: int = 0) -> l
 
 def ensure_e(data: Path, frames_a: list[np.ndarray], fps: float) -> Path:
     """(e): the 3000-frame 1920x1080 crawler run made from (a), H.264 through PyAV."""
-    import av
-
-    out = data / f"e_{B_SIZE[0]}x{B_SIZE[1]}_{E_FRAMES}_crawler.mp4"
-    if out.exists():
-        return out
-    print(f"making (e) {out} (PyAV libx264; a few minutes) ...", flush=True)
-    t = time.perf_counter()
-    tmp = out.with_name(out.stem + ".partial.mp4")
-    with av.open(str(tmp), "w") as container:
-        stream = container.add_stream("libx264", rate=round(fps))
-        stream.width, stream.height, stream.pix_fmt = B_SIZE[0], B_SIZE[1], "yuv420p"
-        stream.options = {"crf": "20", "preset": "veryfast"}
-        for i in crawler_schedule(len(frames_a), E_FRAMES, fps):
-            big = cv2.resize(frames_a[i], B_SIZE, interpolation=cv2.INTER_LINEAR)
-            container.mux(stream.encode(av.VideoFrame.from_ndarray(big, format="rgb24")))
-        container.mux(stream.encode(None))
-    os.replace(tmp, out)
-    print(f"  done in {time.perf_counter() - t:.0f} s", flush=True)
-    return out
+    return _upscaled_video(data / f"e_{B_SIZE[0]}x{B_SIZE[1]}_{E_FRAMES}_crawler.mp4", frames_a,
+                           crawler_schedule(len(frames_a), E_FRAMES, fps), fps)
 
 
 def long_video_row(video: Path, reps: int) -> tuple[str, bool]:
