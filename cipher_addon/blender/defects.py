@@ -187,13 +187,23 @@ class CIPHER_UL_defects(bpy.types.UIList):
 
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0, flt_flag=0):
         row = layout.row(align=True)
-        row.label(text=f"{index}: {item.name}", icon="ERROR")
-        units = {"baseline": " bl"}.get(item.units, f" {item.units}" if item.units else "")
-        row.label(text=f"{_fmt(item.distance, '.2f')}{units}")
-        row.label(text=f"{_fmt(item.clock, '.1f')} h")
-        row.label(text=f"{_fmt(item.confidence, '.2f')}")
+        split = row.split(factor=0.4, align=True)    # the type, then its numbers in one label: no cut text
+        split.label(text=item.name.replace("_", " "))
+        split.label(text=defect_numbers(item.distance, item.units, item.clock, item.confidence))
         op = row.operator("cipher.frame_defect", text="", icon="ZOOM_SELECTED", emboss=False)
         op.index = index
+
+
+def defect_numbers(distance, units: str, clock, confidence) -> str:
+    """A defect's distance (with its units: m, or bl for baselines), clock position (H:MM) and confidence as one
+    short label, e.g. '1.2 m 3:30 0.91'."""
+    unit = {"baseline": " bl"}.get(units, f" {units}" if units else "")
+    if not math.isfinite(clock):
+        position = "?"
+    else:
+        minutes = round(clock * 60) % 720
+        position = f"{minutes // 60 or 12}:{minutes % 60:02d}"
+    return f"{_fmt(distance, '.1f')}{unit} {position} {_fmt(confidence, '.2f')}"
 
 
 def draw_defects(layout, context) -> None:

@@ -128,7 +128,7 @@ def draw_reconstruct(layout, context) -> None:
 
 
 def draw_compare(layout, context) -> None:
-    from ..core.evaluation.summary import metric_rows
+    from ..core.evaluation.summary import main_rows, metric_rows
     from .analysis import metrics
     from .distance_colours import distance_ramp
 
@@ -138,10 +138,14 @@ def draw_compare(layout, context) -> None:
     found = metrics(context.scene)
     if found:
         col = layout.column(align=True)
-        for name, value in metric_rows(found):
+        rows = main_rows(found)
+        for name, value in rows:
             row = col.row()
             row.label(text=name)
             row.label(text=value)
+        more = len(metric_rows(found)) - len(rows)
+        if more:
+            wrapped_label(layout, f"{more} more in the comparison's metrics (scene.cipher.metrics_json)")
     ramp = distance_ramp()
     if ramp is not None:
         layout.label(text="Distance to the true surface")

@@ -244,7 +244,7 @@ def test_the_panel_lists_the_defects(tmp_path):
         def row(self, **_):
             return self
 
-        column = row
+        column = split = row
 
         def prop(self, *_, **__):
             pass
@@ -262,5 +262,5 @@ def test_the_panel_lists_the_defects(tmp_path):
         dfx.CIPHER_UL_defects.draw_item(None, bpy.context, Recorder(row_log), state, item, 0, state, "active_index",
                                         k)
         rows.append(row_log)
-    assert rows[0] == ["0: corrosion", "1.25 m", "3.5 h", "0.91"]
-    assert rows[1] == ["1: pole", "2.50 m", "12.0 h", "0.75"]
+    assert rows[0] == ["corrosion", "1.2 m 3:30 0.91"]
+    assert rows[1] == ["pole", "2.5 m 12:00 0.75"]

@@ -131,3 +131,24 @@ def test_the_gaussians_section_offers_import_and_export():
     log = drawn()
     assert ("operator", "cipher.import_gaussians", "Import Gaussians") in log
     assert ("operator", "cipher.export_gaussians", "Export Gaussians") in log
+
+
+def test_compare_rows_and_defect_rows_fit_their_share_of_the_width():
+    """A metric row is a name and a value side by side, a defect row its type beside its numbers (0.4 : 0.6):
+    each fits its share of the labels' width, for every main metric and for the longest defect type."""
+    from cipher.cipher_addon.blender.defects import defect_numbers
+    from cipher.cipher_addon.core.evaluation.summary import MAIN_LABELS, MAIN_METRICS
+    from cipher.cipher_addon.core.base.labels import DEFECT_CLASSES
+
+    s = bpy.context.scene.cipher
+    metrics = {k: 0.123456 for k in MAIN_METRICS} | {"depth_verified_fraction_all": 0.5, "count_pred": 75515}
+    s.metrics_json = json.dumps(metrics)
+    labels = [text for kind, text, _ in drawn() if kind == "label"]
+    assert all(MAIN_LABELS[k] in labels for k in MAIN_METRICS) and "depth_verified_fraction_all" not in labels
+    assert any(text.startswith("2 more") for text in labels)
+    assert max(text_width(MAIN_LABELS[k]) for k in MAIN_METRICS) <= ui.LABEL_WIDTH / 2
+    longest = max(DEFECT_CLASSES, key=lambda name: text_width(name.replace("_", " ")))
+    assert text_width(longest.replace("_", " ")) <= 0.4 * ui.LABEL_WIDTH
+    assert defect_numbers(123.45, "baseline", 11.5, 0.99) == "123.5 bl 11:30 0.99"
+    assert defect_numbers(1.0, "m", 11.999, float("nan")) == "1.0 m 12:00 ?"
+    assert text_width(defect_numbers(123.45, "baseline", 11.5, 0.99)) <= 0.6 * ui.LABEL_WIDTH

@@ -4,6 +4,12 @@ from __future__ import annotations
 MAIN_METRICS = ("psnr", "ssim", "lpips", "depth_abs_rel", "rotation_error_deg", "translation_error_deg",
                 "camera_b_position_error_m", "chamfer", "accuracy", "completeness", "fscore", "scale")
 """Metrics listed first, in this order (then any other number of the metrics)."""
+MAIN_LABELS = {"psnr": "PSNR (dB)", "ssim": "SSIM", "lpips": "LPIPS", "depth_abs_rel": "Depth AbsRel",
+               "rotation_error_deg": "Rotation err (°)", "translation_error_deg": "Direction err (°)",
+               "camera_b_position_error_m": "Camera B err (m)", "chamfer": "Chamfer (m)",
+               "accuracy": "Accuracy (m)", "completeness": "Complete (m)", "fscore": "F-score",
+               "scale": "Scale"}
+"""Short names of the ``MAIN_METRICS`` for a narrow display (the add-on's sidebar)."""
 
 
 def format_value(value, thousands: bool = True) -> str:
@@ -19,6 +25,11 @@ def format_value(value, thousands: bool = True) -> str:
     if isinstance(value, float):
         return f"{value:.4g}"
     return str(value)
+
+
+def main_rows(metrics: dict) -> list[tuple[str, str]]:
+    """(short name, formatted value) of the ``MAIN_METRICS`` an evaluation's ``metrics`` hold, in that order."""
+    return [(MAIN_LABELS[k], format_value(metrics[k])) for k in MAIN_METRICS if k in metrics]
 
 
 def metric_rows(metrics: dict) -> list[tuple[str, str]]:
