@@ -107,8 +107,8 @@ def _pair(s) -> tuple[int, int]:
 
 
 def load_frame_image(slot: str, index: int, rgb: np.ndarray) -> bpy.types.Image:
-    """An image ``CIPHER frame {slot} ({index})`` holding ``rgb`` (H, W, 3) uint8 (packed), replacing the
-    earlier image of that slot."""
+    """An image ``CIPHER frame {slot} ({index})`` holding ``rgb`` (H, W, 3) uint8 (packed, with a fake user: no
+    object uses it, and Blender saves no unused data), replacing the earlier image of that slot."""
     for old in [im for im in bpy.data.images if im.get(IMAGE_KIND) == slot]:
         bpy.data.images.remove(old)
     h, w = rgb.shape[:2]
@@ -118,6 +118,7 @@ def load_frame_image(slot: str, index: int, rgb: np.ndarray) -> bpy.types.Image:
     image.pixels.foreach_set(rgba.ravel())
     image.update()
     image.pack()
+    image.use_fake_user = True
     image[IMAGE_KIND] = slot
     image["cipher_frame_index"] = index
     return image
