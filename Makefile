@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export BLENDER_USER_RESOURCES ?= $(CURDIR)/.venv/blender-user
 export MESA_SHADER_CACHE_DIR ?= $(CURDIR)/.venv/mesa-cache
 
-.PHONY: setup demo test test-quick test-blender42 test-blender45 bench bench-select bench-reconstruct bench-import \
+.PHONY: setup demo test test-quick test-blender42 test-blender45 test-real-blender bench bench-select bench-reconstruct bench-import \
 	addon wheels clean
 
 $(BIN)/cipher: pyproject.toml
@@ -41,6 +41,13 @@ $(LTS_PYTHONS): .venv%/bin/python:
 
 test-blender42 test-blender45: test-blender%: .venv%/bin/python
 	.venv$*/bin/python -m pytest -q tests/synth tests/blender
+
+# Debian trixie's own Blender 4.3.2 (a distribution build: no OpenImageIO module, no OpenImageDenoise) in a
+# debootstrap root kept in CIPHER_TRIXIE_ROOT (default ~/.cache/cipher-trixie, 2.4 GB, built on the first run):
+# the README's blender commands against the bpy module, the extension's zip installed and every operator run,
+# the panel drawn under Xvfb (screenshots in out/real-blender). As root; the network on the first run.
+test-real-blender: setup
+	.ci/real-blender
 
 bench: setup
 	$(BIN)/python bench/bench_synth.py
@@ -79,10 +86,15 @@ $(WHEELS_STAMP): | $(if $(filter $(BIN)/python,$(ADDON_PYTHON)),setup)
 	done
 	touch $@
 
+# What the extension holds (built from a copy of these, so that whatever else lies in the checkout, such as the
+# README's outputs, stays out of the zips; the manifest's paths_exclude_pattern still drops caches).
+ADDON_FILES := __init__.py blender_manifest.toml README.md assets cipher_addon synth experiments wheels
+
 addon: $(WHEELS_STAMP)
 	mkdir -p $(ADDON_DIST)
+	stage=$$(mktemp -d) && trap 'rm -rf "$$stage"' EXIT && cp -r $(ADDON_FILES) "$$stage" && \
 	builder=$$($(ADDON_PYTHON) -c "$(FIND_BUILDER)") && \
-		$(ADDON_PYTHON) $$builder build --split-platforms --source-dir . --output-dir $(ADDON_DIST) && \
+		$(ADDON_PYTHON) $$builder build --split-platforms --source-dir "$$stage" --output-dir $(ADDON_DIST) && \
 		for platform in $(ADDON_PLATFORMS); do \
 			$(ADDON_PYTHON) $$builder validate $(ADDON_DIST)/cipher-$(ADDON_VERSION)-$$platform.zip || exit 1; \
 		done

@@ -154,6 +154,9 @@ def test_the_extension_zip_builds_installs_and_imports(tmp_path):
         names = zipfile.ZipFile(tmp_path / f"cipher-0.1.0-{platform}.zip").namelist()
         assert "__init__.py" in names and "cipher_addon/blender/import_gaussians.py" in names
         assert not any(n.startswith(("tests/", "bench/", ".venv", "wheels/.")) for n in names)
+        assert {n.split("/")[0] for n in names} == {"__init__.py", "blender_manifest.toml", "README.md", "assets",
+                                                   "cipher_addon", "synth", "experiments", "wheels"}  # nothing else
+        assert not any("__pycache__" in n for n in names)
         (wheel,) = (n for n in names if n.startswith("wheels/"))
         assert wheel.startswith("wheels/opencv_python_headless-4.11.0.86") and wheel.endswith(f"{tag}.whl")
     zip_path = tmp_path / "cipher-0.1.0-linux_x64.zip"
