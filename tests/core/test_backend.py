@@ -26,6 +26,11 @@ if mode == "hang":  # a child of its own (holding the output pipes) and then not
         f.write(f"{os.getpid()} {child.pid}")
     os.replace(os.path.join(os.path.dirname(template), "pids.tmp"), os.path.join(os.path.dirname(template), "pids"))
     time.sleep(600)
+if mode == "escape":  # a child in a session of its own, out of reach of the group kill, holding the pipes
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"], start_new_session=True)
+    with open(os.path.join(os.path.dirname(template), "escaped"), "w") as f:
+        f.write(str(child.pid))
+    time.sleep(600)
 if mode == "not utf-8":
     sys.stdout.buffer.write(b"progress \xff\xfe\x80 50%\n")
     sys.stdout.flush()
@@ -85,6 +90,20 @@ def test_a_hanging_backend_is_stopped_at_its_time_limit_with_what_it_started(bac
     assert all(wait_gone(int(pid)) for pid in (tmp_path / "pids").read_text().split()), "the backend lives on"
     assert main(args + ["--backend-timeout", "-1"]) == 2
     assert "backend_timeout must be >= 0" in capsys.readouterr().err
+
+
+def test_a_child_that_escaped_the_group_does_not_keep_cipher_waiting(backend, tmp_path, capsys):
+    """The backend's child left its process group and holds the output pipes: cipher still stops the backend
+    at its limit and returns (after at most KILL_GRACE_S on the pipes), naming the limit."""
+    out = tmp_path / "out"
+    try:
+        assert main(["reconstruct", "a.png", "b.png", "--out", str(out), "--backend", backend("escape"),
+                     "--backend-timeout", "1"]) == 2
+        assert "its time limit, and was stopped" in capsys.readouterr().err
+        assert leftovers(out) == []
+    finally:
+        if (tmp_path / "escaped").exists():
+            os.kill(int((tmp_path / "escaped").read_text()), signal.SIGKILL)
 
 
 @pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])

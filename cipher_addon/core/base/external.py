@@ -69,11 +69,22 @@ def run_external(command: str, placeholders: dict[str, str], what: str, error: t
         raise error(f"{what} exited with status {process.returncode}: {tail}")
 
 
+KILL_GRACE_S = 5.0
+"""How long a killed command's output pipes are read to their end before they are closed unread (a process it
+started outside its group may hold them open)."""
+
+
 def _kill(process: subprocess.Popen) -> None:
-    """Kill ``process`` and its process group (POSIX; elsewhere the process alone), and reap it."""
+    """Kill ``process`` and its process group (POSIX; elsewhere the process alone), and reap it, never waiting
+    more than ``KILL_GRACE_S`` on its pipes."""
     if hasattr(os, "killpg"):
         with contextlib.suppress(ProcessLookupError):
             os.killpg(process.pid, signal.SIGKILL)
     else:
         process.kill()
-    process.communicate()
+    try:
+        process.communicate(timeout=KILL_GRACE_S)
+    except subprocess.TimeoutExpired:
+        for pipe in (process.stdout, process.stderr):
+            pipe.close()
+        process.wait()
