@@ -109,9 +109,12 @@ def test_a_child_that_escaped_the_group_does_not_keep_cipher_waiting(backend, tm
 @pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_a_signal_removes_the_temporary_folder_and_ends_the_backend(backend, tmp_path, stop):
     out = tmp_path / "out"
+    # As from a terminal: a test run started in the background (nohup ... &) ignores SIGINT, and a child
+    # inherits an ignored signal, so cipher's Ctrl-C handling is given SIGINT's default back.
     cipher = subprocess.Popen([sys.executable, "-m", "cipher.cipher_addon.cli", "reconstruct", "a.png", "b.png",
                                "--out", str(out), "--backend", backend("hang")],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     end = time.monotonic() + 60
     while not (tmp_path / "pids").exists():
         assert time.monotonic() < end and cipher.poll() is None, cipher.communicate()
