@@ -14,7 +14,7 @@ from ...cipher_addon.core.base import atomic
 from ...cipher_addon.core.base.claim import claim_folder, read_json
 from ...cipher_addon.core.base.errors import Cancelled, CipherError, InputError
 from ...cipher_addon.core.base.progress import Progress, notify
-from ...cipher_addon.core.base.shard import Shard
+from ...cipher_addon.core.base.shard import Shard, parse_shard
 from ...cipher_addon.core.selection.pairs import SelectionConfig
 from ...cipher_addon.core.splats.reconstruct import ReconstructConfig
 from .aggregate import aggregate, lpips_note, mean
@@ -85,12 +85,12 @@ def merge_ablation(out: str | Path, shards: list[str | Path]) -> AblationResult:
         prints.append((folder, fingerprint))
     first_folder, first = prints[0]
     for folder, fingerprint in prints[1:]:
-        if {k: v for k, v in fingerprint.items() if k != "shard"} != {k: v for k, v in first.items() if k != "shard"}:
+        if _settings_of(fingerprint) != _settings_of(first):
             raise InputError(f"{folder} and {first_folder} are shares of ablations with different settings")
-    count = Shard(*map(int, first.get("shard", "0/1").split("/"))).count
+    count = _share_of(first).count
     held = {}
     for folder, fingerprint in prints:
-        shard = Shard(*map(int, fingerprint.get("shard", "0/1").split("/")))
+        shard = _share_of(fingerprint)
         if shard.count != count:
             raise InputError(f"{folder} holds share {shard} and {first_folder} one of {count}: not one split")
         if shard.index in held:
@@ -115,6 +115,16 @@ def merge_ablation(out: str | Path, shards: list[str | Path]) -> AblationResult:
     claim_folder(out, MARKER, {**first, "shard": None, "merged": count}, what="an ablation",
                  remedy="choose a new or empty --out folder for the merged table")
     return _write_results(out, cfg, scenes, _judged(records), where, 0, len(records), started)
+
+
+def _share_of(fingerprint: dict) -> Shard:
+    """The share a folder's fingerprint records (a whole ablation's records none: 0/1)."""
+    return parse_shard(fingerprint.get("shard", "0/1"), environ={})
+
+
+def _settings_of(fingerprint: dict) -> dict:
+    """A fingerprint without its share: what the shares of one ablation have in common."""
+    return {k: v for k, v in fingerprint.items() if k != "shard"}
 
 
 def _judged(records: list[dict]) -> list[dict]:
