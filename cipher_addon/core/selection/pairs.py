@@ -288,9 +288,10 @@ TEXT_LINE_JOIN = 0.1
 TEXT_LINE_GROW = 2.2
 """A line of text (a still region at least twice as wide as high) is masked as its bounding box widened by this
 many times its height on each side: the characters that change (a distance counter, a clock) are not still,
-but sit in the line of those that are. On generated CCTV runs (synth's cctv preset, 130 and 120 frames) the
-mask covers 100 % and 99.8 % of the true OSD pixels and 12 % of the others (the still pixels alone, dilated:
-91-95 % and 6-9 %), and no Gaussian of a reconstruction comes from the OSD (845 of 37k did)."""
+but sit in the line of those that are. On a generated 130-frame CCTV run (synth's cctv preset) the mask
+covers 100 % of the true OSD pixels and 11 % of the others (the still pixels alone, dilated: 91 % and 6 %), and
+no Gaussian of a reconstruction comes from the OSD (0 of 33k; 845 of 37k did)."""
+_NEAR = np.ones((3, 3), np.uint8)
 
 
 def _static_mask(raw_greys: list[np.ndarray], cfg: SelectionConfig) -> np.ndarray | None:
@@ -319,9 +320,6 @@ def _static_mask(raw_greys: list[np.ndarray], cfg: SelectionConfig) -> np.ndarra
         return None
     overlay = cv2.dilate(overlay.astype(np.uint8), _NEAR).astype(bool)
     return np.where(overlay, 0, 255).astype(np.uint8)
-
-
-_NEAR = np.ones((3, 3), np.uint8)
 
 
 # ------------------------------------------------------------------------------------------------ pairs
