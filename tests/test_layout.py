@@ -3,7 +3,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-CORE_LAYERS = ("base", "io", "geometry", "selection", "splats", "evaluation", "semantics", "run")
+CORE_LAYERS = ("base", "io", "geometry", "selection", "splats", "evaluation", "semantics", "run", "mapping")
 """The core's packages, lowest first: each may import only from itself and those before it."""
 MAY_IMPORT = {
     "core": {"core"},

@@ -16,6 +16,7 @@ COMMANDS = (
     ("evaluate", "measure a reconstruction against a generated dataset's ground truth", ".run",
      "add_evaluate_arguments", "evaluate"),
     ("run", "the whole job: select, reconstruct, evaluate, report.html", ".run", "add_run_arguments", "run"),
+    ("map", "the whole culvert: a chain of informative pairs joined into one map", ".map", "add_arguments", "run"),
     ("demo", "the built-in default job on a small generated culvert", "...synth.demo", "add_arguments", "run"),
     ("ablation", "pair selection strategies vs each other and COLMAP (paper Table 2)", ".ablation",
      "add_arguments", "run"),

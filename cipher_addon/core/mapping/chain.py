@@ -1,0 +1,187 @@
+"""A chain of informative pairs along the video: each stretch of frames (starting at the previous pair's second
+frame) gives its informative pair (``selection.pairs``), reconstructed by the two-view method and joined to the
+previous pair (``link.join``); a stretch whose pairs fail grows, and the chain ends where none can be found."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Callable, Iterator
+
+import cv2
+import numpy as np
+
+from ..base.errors import InputError
+from ..base.progress import Progress, notify
+from ..geometry.align import Sim3
+from ..geometry.two_view import ReconstructionError
+from ..io.frames import FrameSource
+from ..selection.pairs import NoPairReconstructed, SelectionRefused, first_reconstructed, select_pair
+from ..splats.reconstruct import Reconstruction, reconstruct
+from .config import MapConfig
+from .link import Features, Link, detect, join
+
+IDENTITY = Sim3(1.0, np.eye(3), np.zeros(3))
+
+
+@dataclass
+class HeldFrames(FrameSource):
+    """Frames of a stretch held in memory ({index: (H, W, 3) uint8 RGB}), as a ``FrameSource`` for the selection."""
+    held: dict = field(default_factory=dict)
+
+    def frames(self, grey: bool = False) -> Iterator[tuple[int, np.ndarray]]:
+        for index in sorted(self.held):
+            image = self.held[index]
+            yield index, cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if grey else image
+
+    def read(self, indices) -> dict[int, np.ndarray]:
+        missing = [i for i in indices if i not in self.held]
+        if missing:
+            raise InputError(f"{self.path}: frame {missing[0]} is not in the stretch")
+        return {int(i): self.held[i] for i in indices}
+
+
+class FrameStream:
+    """The input's frames decoded once, in order, each passed through ``prepare`` (onto the map's camera);
+    only the frames from the current stretch on are held."""
+
+    def __init__(self, source: FrameSource, prepare: Callable[[np.ndarray], np.ndarray]):
+        self.source, self.prepare = source, prepare
+        self._frames = source.frames()
+        self.held: dict[int, np.ndarray] = {}
+        self.ended = False
+
+    def until(self, end: int) -> None:
+        """Decode up to frame ``end`` (excluded) or the end of the input."""
+        while not self.ended and (not self.held or max(self.held) < end - 1):
+            try:
+                index, rgb = next(self._frames)
+            except StopIteration:
+                self.ended = True
+                return
+            self.held[index] = self.prepare(rgb)
+
+    def stretch(self, start: int, end: int) -> HeldFrames:
+        self.until(end)
+        for index in [i for i in self.held if i < start]:
+            del self.held[index]
+        held = {i: im for i, im in self.held.items() if i < end}
+        return HeldFrames(self.source.path, fps=self.source.fps, count=len(held), held=held)
+
+
+@dataclass
+class ChainPair:
+    """A pair of the chain: its frames, its stretch (first frame, frame after the last), its selection score,
+    reconstruction, the link to the previous pair (None for the first), its place in the first pair's world
+    (``to_first``) and the pairs of its stretch tried before it ({"pair", "reason"} each)."""
+    frames: tuple[int, int]
+    stretch: tuple[int, int]
+    score: float | None
+    rec: Reconstruction
+    link: Link | None
+    to_first: Sim3
+    tried: list[dict]
+
+    def to_json(self) -> dict:
+        info = self.rec.info
+        return {"frames": list(self.frames), "stretch": list(self.stretch), "selection_score": self.score,
+                "gaussians": len(self.rec.gaussians), "verified_fraction": list(info.verified_fraction),
+                "pipe": info.pipe, "warnings": info.warnings,
+                **({"tried_first": self.tried} if self.tried else {}),
+                **({} if self.link is None else {"link": self.link.to_json()})}
+
+
+@dataclass
+class Chain:
+    """The pairs in order, the chosen frames' features and images ({frame: ...}), the intrinsics every pair used
+    ((3, 3), 'given' / 'estimated' / 'default'), why the chain ended where it did (None: at the end of the input)
+    and the stretches given up on the way ({"stretch", "reason"} each)."""
+    pairs: list[ChainPair]
+    features: dict[int, Features]
+    images: dict[int, np.ndarray]
+    K: np.ndarray
+    intrinsics_source: str
+    ended: str | None
+    skipped: list[dict] = field(default_factory=list)
+
+
+def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progress: Progress | None) -> Chain:
+    """The chain along ``stream`` (``cfg``'s stretches, attempts and links); ``K`` the map's intrinsics at the
+    frames' size, or None to take the first pair's (estimated or default) for all. ``InputError`` when not even a
+    first pair is found."""
+    pairs: list[ChainPair] = []
+    features: dict[int, Features] = {}
+    images: dict[int, np.ndarray] = {}
+    intrinsics = {"K": K, "source": "given" if K is not None else None}
+    total = stream.source.count or 1
+    start, ended, skipped = 0, None, []
+
+    def attempt(stretch: HeldFrames, ignore, score_of, span):
+        def one(pair):
+            rgb = [stretch.held[i] for i in pair]
+            recon_cfg = cfg.reconstruction if intrinsics["K"] is None else _with_intrinsics(cfg.reconstruction,
+                                                                                            intrinsics["K"])
+            rec = reconstruct(rgb[0], rgb[1], recon_cfg, None, ignore=ignore)
+            for i, im in zip(pair, rgb):
+                if i not in features:
+                    features[i] = detect(im, cfg.features_per_frame, ignore)
+            link, to_first = None, IDENTITY
+            if pairs:
+                prev = pairs[-1]
+                link = join((prev.frames, prev.rec), (pair, rec), features, cfg.link_min_points, cfg.link_tolerance)
+                to_first = compose(prev.to_first, link.sim3)
+            return ChainPair(pair, span, score_of[pair], rec, link, to_first, []), rgb
+        return one
+
+    while True:
+        length = cfg.stretch_frames
+        while True:
+            notify(progress, "chain", min(start, total), total)
+            stretch = stream.stretch(start, start + length)
+            reaches_end = stream.ended and (not stream.held or start + length > max(stream.held))
+            span = (start, start + min(length, len(stretch.held)))
+            reason = None
+            if len(stretch.held) < 2:
+                reason = "fewer than two frames left"
+            else:
+                try:
+                    selection = select_pair(stretch, cfg.selection)
+                    ranked = selection.ranked(cfg.attempts)
+                    score_of = {(c.a, c.b): c.score for c in ranked}
+                    ignore = selection.overlay_at(*next(iter(stretch.held.values())).shape[1::-1])
+                    _, (chain_pair, rgb), tried = first_reconstructed(score_of, attempt(stretch, ignore, score_of,
+                                                                                           span))
+                    chain_pair.tried = tried
+                except (SelectionRefused, NoPairReconstructed, InputError, ReconstructionError) as e:
+                    reason = str(e)
+            if reason is None:
+                break
+            if reaches_end or length >= cfg.max_stretch_frames:
+                if not reaches_end:
+                    ended = f"frames {start}-{start + length - 1}: {reason}"
+                elif pairs:
+                    skipped.append({"stretch": list(span), "reason": reason})
+                break
+            length = min(2 * length, cfg.max_stretch_frames)
+        if reason is not None:
+            break
+        if intrinsics["K"] is None:
+            intrinsics["K"], intrinsics["source"] = chain_pair.rec.K, chain_pair.rec.intrinsics_source
+        pairs.append(chain_pair)
+        for i, im in zip(chain_pair.frames, rgb):
+            images[i] = im
+        start = chain_pair.frames[1]
+    if not pairs:
+        raise InputError(f"{stream.source.path}: no pair of frames could be chosen and reconstructed at the start "
+                         f"({ended or reason})")
+    notify(progress, "chain", total, total)
+    return Chain(pairs, {i: features[i] for i in images}, images, intrinsics["K"], intrinsics["source"], ended,
+                 skipped)
+
+
+def _with_intrinsics(recon_cfg, K: np.ndarray):
+    """``recon_cfg`` with the intrinsics of (3, 3) ``K``."""
+    return replace(recon_cfg, intrinsics=(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])))
+
+
+def compose(outer: Sim3, inner: Sim3) -> Sim3:
+    """x -> outer(inner(x))."""
+    return Sim3(outer.scale * inner.scale, outer.R @ inner.R, outer.apply(inner.t[None])[0])

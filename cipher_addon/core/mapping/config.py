@@ -1,0 +1,73 @@
+"""The settings of ``cipher map``: the map's own, and the selection and reconstruction it runs per stretch."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ..base.errors import ConfigError
+from ..selection.pairs import SelectionConfig
+from ..splats.reconstruct import ReconstructConfig
+
+
+@dataclass
+class MapConfig:
+    """Everything ``cipher map`` does; the map's lengths are in its unit (metres with a nominal size, else the
+    first pair's baseline)."""
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
+    reconstruction: ReconstructConfig = field(default_factory=ReconstructConfig)
+    diameter: float | None = None
+    """nominal inner diameter of a round culvert, metres: the map is scaled to it (the pipe fits give the radius in
+    the map's units); unset (and no width/height): the unit is the first pair's baseline"""
+    width: float | None = None
+    """nominal inner width of a box culvert, metres (with ``height``)"""
+    height: float | None = None
+    """nominal inner height of a box culvert, metres (with ``width``)"""
+    stretch_frames: int = 24
+    """frames per stretch: each stretch starts at the previous pair's second frame and gives one informative pair,
+    so consecutive pairs overlap in view (at 10 fps and 0.3 m/s, 24 frames are 0.7 m)"""
+    max_stretch_frames: int = 192
+    """a stretch whose pairs do not pass, reconstruct or join (a stop, a turn of the head) is doubled up to this
+    many frames; beyond it the map ends there and says so"""
+    attempts: int = 3
+    """pairs of a stretch tried, best first, until one reconstructs and joins the previous pair"""
+    link_min_points: int = 30
+    """points seen by both pairs (verified depth in both) that must agree with one similarity to join them"""
+    link_tolerance: float = 0.03
+    """a common point agrees with a link's similarity within this fraction of its distance from the camera"""
+    features_per_frame: int = 2000
+    """SIFT features per chosen frame for the links and the bundle adjustment's tracks"""
+    track_window: int = 4
+    """each chosen frame is matched with this many following chosen frames to build the tracks"""
+    ba_max_error_px: float = 3.0
+    """after a first bundle adjustment, observations reprojected farther than this are dropped and it is rerun"""
+    dedup_voxel: float = 0.02
+    """where pairs overlap, space is cut into cubes of this fraction of the pipe's radius and each cube keeps the
+    Gaussians of the pair whose Gaussians there are best verified (mean confidence)"""
+
+    def validate(self) -> None:
+        self.selection.validate()
+        self.reconstruction.validate()
+        if self.diameter is not None and (self.width is not None or self.height is not None):
+            raise ConfigError("give either map.diameter (a round culvert) or map.width and map.height (a box), "
+                              "not both")
+        if (self.width is None) != (self.height is None):
+            raise ConfigError("map.width and map.height go together (a box culvert's inner size)")
+        for name in ("diameter", "width", "height"):
+            value = getattr(self, name)
+            if value is not None and not 0.1 <= value <= 20:
+                raise ConfigError(f"map.{name} must be between 0.1 and 20 metres, got {value}")
+        for name in ("stretch_frames", "attempts", "link_min_points", "features_per_frame", "track_window"):
+            if getattr(self, name) < (3 if name == "stretch_frames" else 1):
+                raise ConfigError(f"map.{name} is too small: {getattr(self, name)}")
+        if self.max_stretch_frames < self.stretch_frames:
+            raise ConfigError(f"map.max_stretch_frames ({self.max_stretch_frames}) must be at least "
+                              f"map.stretch_frames ({self.stretch_frames})")
+        for name in ("link_tolerance", "ba_max_error_px", "dedup_voxel"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"map.{name} must be positive, got {getattr(self, name)}")
+
+    @property
+    def nominal(self) -> str | None:
+        """The nominal size given, in words, or None."""
+        if self.diameter is not None:
+            return f"diameter {self.diameter:g} m"
+        return None if self.width is None else f"width {self.width:g} m, height {self.height:g} m"

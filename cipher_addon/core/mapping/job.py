@@ -1,0 +1,211 @@
+"""The whole culvert from one video (``cipher map``): the chain of pairs (``chain``), the joint refinement of all
+the chosen cameras (``bundle``), metric scale from the nominal size, one fused model (``fuse``) and, on a generated
+dataset, the figures against the truth (``measure``).
+
+Output folder:
+- ``map.ply``: the fused 3D Gaussians (3DGS PLY), in the map's unit;
+- ``cameras.json``: every chosen frame's camera (the ``transforms.json`` convention of ``io.cameras``), with
+  ``unit`` and ``scale_note`` saying what the unit of length is;
+- ``frames/``: the chosen frames as the map saw them (a dataset's video undistorted onto its pinhole camera);
+- ``map.json``: the settings (``config``), the pairs, the links and what each measured, the bundle adjustment,
+  the scale, the fusion, timings and (on a dataset) ``evaluation``.
+The map's world is the first pair's (camera A of the first pair at the origin looking along +Y, image up +Z); its
+unit is the metre when a nominal size was given and a pipe fitted, else the first pair's baseline.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..base import atomic
+from ..base.claim import refuse_overwriting_inputs
+from ..base.conventions import intrinsics as make_K
+from ..base.conventions import scale_intrinsics
+from ..base.errors import OutputExistsError
+from ..base.progress import Progress, notify
+from ..geometry.align import Sim3, align_two_cameras
+from ..io.cameras import FORMAT_VERSION as CAMERAS_FORMAT_VERSION
+from ..io.cameras import intrinsics_json, undistort
+from ..io.dataset import read_dataset
+from ..io.frames import frame_name, is_dataset, open_source
+from ..io.gaussians_ply import write_gaussians
+from ..io.interlace import check_source
+from .bundle import bundle_adjust
+from .chain import Chain, FrameStream, build_chain, compose
+from .config import MapConfig
+from .fuse import confidence, fuse, moved
+from .measure import against_truth
+
+OUTPUTS = ("map.ply", "cameras.json", "map.json")
+"""The files of a finished map (one of them present: ``out`` holds a map)."""
+WRITES = (*OUTPUTS, "frames")
+"""Everything a map may write into its folder."""
+BASELINE_UNIT = "the first pair's baseline (the distance between its two cameras)"
+
+
+@dataclass
+class MapResult:
+    """Where the map went, and ``record``: ``map.json``'s content."""
+    out: Path
+    record: dict
+
+    @property
+    def warnings(self) -> list[str]:
+        return self.record["warnings"]
+
+
+def _camera_of(dataset, source, cfg: MapConfig):
+    """-> (a function taking a decoded frame onto the map's camera and working size, the map's K at that size or
+    None (to be estimated), its source). A dataset's video frames are undistorted onto its pinhole camera."""
+    given = cfg.reconstruction.intrinsics
+    pinhole = None if dataset is None else dataset.frames[0].camera
+    K = make_K(*given) if given is not None else (pinhole.K if pinhole is not None else None)
+    lens = dataset.lens if dataset is not None and source.kind == "video" else None
+    state = {"K": K}
+
+    def prepare(rgb: np.ndarray) -> np.ndarray:
+        import cv2
+
+        if lens is not None:
+            rgb = undistort(rgb, lens[0], lens[1], pinhole.K)
+        h, w = rgb.shape[:2]
+        limit = cfg.reconstruction.max_size
+        if limit and max(h, w) > limit:
+            s = limit / max(h, w)
+            size = (max(1, round(w * s)), max(1, round(h * s)))
+            if "scaled" not in state and state["K"] is not None:
+                state["K"] = scale_intrinsics(state["K"], size[0] / w, size[1] / h)
+            state["scaled"] = True
+            rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+        return np.ascontiguousarray(rgb)
+
+    return prepare, state
+
+
+def _initial_cameras(chain: Chain, frames: list[int]) -> np.ndarray:
+    """(N, 4, 4) c2w_gl of the chosen frames in the first pair's world, from the chain's links (a frame two pairs
+    hold: the earlier pair's)."""
+    c2w = {}
+    for p in chain.pairs:
+        for view, frame in enumerate(p.frames):
+            c2w.setdefault(frame, p.to_first.apply_c2w(p.rec.c2w_gl[view]))
+    return np.stack([c2w[f] for f in frames])
+
+
+def _nominal_scale(cfg: MapConfig, chain: Chain, to_map: list[Sim3]) -> tuple[float | None, dict]:
+    """Metres per map unit from the nominal size and every pair's pipe fit (the median over the pairs' estimates),
+    or None when no size was given or no pair fitted a pipe of that shape -> (it, what was measured)."""
+    per_pair = []
+    for p, sim3 in zip(chain.pairs, to_map):
+        pipe = p.rec.info.pipe
+        if pipe is None:
+            continue
+        if cfg.diameter is not None and pipe["shape"] == "cylinder":
+            per_pair.append(cfg.diameter / 2 / (pipe["radius"] * sim3.scale))
+        elif cfg.width is not None and pipe["shape"] == "box":
+            across = sim3.R @ np.asarray(pipe["across"], float)
+            horizontal = abs(across[2]) < abs(np.cross([0.0, 0.0, 1.0], across)).max()
+            half_w, half_h = (pipe["half_width"], pipe["half_height"])[:: 1 if horizontal else -1]
+            per_pair += [cfg.width / 2 / (half_w * sim3.scale), cfg.height / 2 / (half_h * sim3.scale)]
+    measured = {"nominal": cfg.nominal, "estimates": len(per_pair)}
+    if cfg.nominal is None or not per_pair:
+        return None, measured
+    values = np.array(per_pair)
+    median = float(np.median(values))
+    spread = np.percentile(values, [25, 75]) / median - 1
+    measured.update(metres_per_unit=median, quartiles_pct=[float(100 * s) for s in spread])
+    return median, measured
+
+
+def _pipe_size(pipe: dict) -> float:
+    """A pipe fit's radius (a box: its smaller half side), in its reconstruction's unit."""
+    return pipe["radius"] if pipe["shape"] == "cylinder" else min(pipe["half_width"], pipe["half_height"])
+
+
+def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = None, overwrite: bool = False,
+            progress: Progress | None = None) -> MapResult:
+    """Map ``input_path`` (video, image folder or dataset) into ``out`` (module docstring). Inputs are checked
+    before any work; ``out`` may not be the input folder, and no output replaces an input."""
+    cfg = config or MapConfig()
+    cfg.validate()
+    out = Path(out)
+    if not overwrite and any((out / name).exists() for name in OUTPUTS):
+        raise OutputExistsError(f"{out} already holds a map (use --overwrite to replace it)")
+    refuse_overwriting_inputs(out, WRITES, [Path(input_path)])
+    timings, warnings, clock = {}, [], time.perf_counter()
+    dataset = read_dataset(input_path) if is_dataset(input_path) else None
+    source, interlace = check_source(open_source(input_path), cfg.selection.interlace)
+    prepare, camera = _camera_of(dataset, source, cfg)
+    stream = FrameStream(source, prepare)
+    stream.until(1)                                                        # the working size's K, before the chain
+    stretch_cfg = replace(cfg, selection=replace(cfg.selection, interlace="off"))
+    chain = build_chain(stream, stretch_cfg, camera["K"], progress)
+    timings["chain"] = time.perf_counter() - clock
+    if chain.ended:
+        warnings.append(f"the map ends early, at {chain.ended}")
+
+    clock = time.perf_counter()
+    frames = sorted(chain.images)
+    h, w = chain.images[frames[0]].shape[:2]
+    initial = _initial_cameras(chain, frames)
+    notify(progress, "bundle adjustment", 0, 1)
+    adjusted = bundle_adjust([chain.features[f] for f in frames], chain.K, (w, h), initial, cfg.track_window,
+                             cfg.ba_max_error_px)
+    notify(progress, "bundle adjustment", 1, 1)
+    timings["bundle_adjustment"] = time.perf_counter() - clock
+    if "skipped" in adjusted.report:
+        warnings.append(f"no bundle adjustment: {adjusted.report['skipped']}")
+    position = {f: i for i, f in enumerate(frames)}
+    first = chain.pairs[0].frames
+    baseline = np.linalg.norm(adjusted.c2w[position[first[1]], :3, 3] - adjusted.c2w[position[first[0]], :3, 3])
+    to_map = [align_two_cameras(*p.rec.c2w_gl, *adjusted.c2w[[position[f] for f in p.frames]]) for p in chain.pairs]
+    metres, scale = _nominal_scale(cfg, chain, to_map)
+    if cfg.nominal is not None and metres is None:
+        warnings.append(f"the {cfg.nominal} given could not be applied (no pair fitted a pipe of that shape): the "
+                        "unit is the first pair's baseline")
+    unit = Sim3(metres if metres is not None else 1.0 / baseline, np.eye(3), np.zeros(3))
+    cameras = unit.apply_c2w(adjusted.c2w)
+
+    clock = time.perf_counter()
+    notify(progress, "fuse", 0, 1)
+    parts = [(moved(p.rec.gaussians, compose(unit, s)), confidence(p.rec)) for p, s in zip(chain.pairs, to_map)]
+    radii = [s.scale * unit.scale * _pipe_size(p.rec.info.pipe) for p, s in zip(chain.pairs, to_map)
+             if p.rec.info.pipe is not None]
+    size = float(np.median(radii)) if radii else unit.scale * baseline
+    gaussians, fusion = fuse(parts, cfg.dedup_voxel * size)
+    notify(progress, "fuse", 1, 1)
+    timings["fuse"] = time.perf_counter() - clock
+
+    unit_text = "metre" if metres is not None else BASELINE_UNIT
+    scale_note = (f"metric: scaled to the nominal {cfg.nominal} by the pipe fits" if metres is not None else
+                  "defined up to scale: the unit of length is " + BASELINE_UNIT)
+    names = [f"frames/{frame_name(f)}" for f in frames]
+    for name, f in zip(names, frames):
+        atomic.write_png(out / name, chain.images[f])
+    write_gaussians(out / "map.ply", gaussians)
+    atomic.write_json(out / "cameras.json", {
+        "format_version": CAMERAS_FORMAT_VERSION, "camera_model": "PINHOLE", **intrinsics_json(chain.K, w, h),
+        "intrinsics_source": chain.intrinsics_source, "unit": unit_text, "scale_note": scale_note,
+        "frames": [{"file_path": n, "transform_matrix": m, "source_frame": f}
+                   for n, m, f in zip(names, cameras, frames)]})
+    duration = source.count / source.fps if source.fps and source.count else None
+    record = {"input": str(input_path), "unit": unit_text, "scale_note": scale_note,
+              "metres_per_unit": None if metres is None else 1.0, "config": dataclasses.asdict(cfg),
+              "interlace": interlace.to_json(), "intrinsics_source": chain.intrinsics_source,
+              "frames": frames, "pairs": [p.to_json() for p in chain.pairs], "ended_early": chain.ended,
+              "stretches_given_up": chain.skipped, "bundle_adjustment": adjusted.report, "scale": scale,
+              "fusion": fusion, "gaussians": len(gaussians), "warnings": warnings, "video_duration_s": duration}
+    if dataset is not None:
+        truth = np.stack([dataset.frames[f].camera.c2w for f in frames])
+        record["evaluation"] = against_truth(cameras, truth, metres is not None)
+        record["evaluation_before_bundle_adjustment"] = against_truth(initial, truth, False)
+    else:
+        record["unavailable"] = {"ground_truth": "the input is not a generated dataset: nothing to compare with"}
+    record["timings_s"] = {**timings, "total": sum(timings.values())}
+    atomic.write_json(out / "map.json", record)
+    return MapResult(out, record)
+

@@ -1,0 +1,137 @@
+"""Joining two reconstructed pairs: the similarity that carries the later pair's frame into the earlier one's,
+from the points both pairs give a verified depth (3D-3D, RANSAC over Umeyama fits), and the per-frame features
+it and the bundle adjustment match with."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..base.conventions import unproject
+from ..base.errors import InputError
+from ..geometry.align import Sim3, umeyama
+from ..geometry.matching import mutual_matches
+from ..geometry.two_view import ReconstructionError
+from ..splats.reconstruct import Reconstruction
+
+RANSAC_ROUNDS = 300
+"""random three-point fits tried per link"""
+SAME_FRAME_STEP = 4
+"""a frame both pairs hold is sampled every this many pixels (its pixels are their own correspondences)"""
+
+
+@dataclass
+class Features:
+    """A chosen frame's SIFT keypoints ``points`` (N, 2) float64 pixels (OpenCV convention) and ``descriptors``
+    (N, 128) float32."""
+    points: np.ndarray
+    descriptors: np.ndarray
+
+
+def detect(rgb: np.ndarray, count: int, ignore: np.ndarray | None = None) -> Features:
+    """SIFT features of an (H, W, 3) uint8 frame, CLAHE-normalised as the reconstruction matches them, none on the
+    (H, W) bool ``ignore`` pixels."""
+    grey = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8)).apply(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+    mask = None if ignore is None else np.where(ignore, 0, 255).astype(np.uint8)
+    keypoints, descriptors = cv2.SIFT_create(nfeatures=count, contrastThreshold=0.01).detectAndCompute(grey, mask)
+    if descriptors is None:
+        return Features(np.zeros((0, 2)), np.zeros((0, 128), np.float32))
+    return Features(np.array([k.pt for k in keypoints], float).reshape(-1, 2), descriptors)
+
+
+def verified_matches(a: Features, b: Features, threshold_px: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (ia, ib) of mutual ratio-tested matches a -> b that agree with one fundamental matrix (MAGSAC)."""
+    ia, ib = mutual_matches(a.descriptors, b.descriptors, cv2.NORM_L2, 0.8)
+    if len(ia) < 15:
+        return np.zeros(0, int), np.zeros(0, int)
+    try:
+        F, inliers = cv2.findFundamentalMat(a.points[ia], b.points[ib], cv2.USAC_MAGSAC, threshold_px, 0.999, 2000)
+    except cv2.error:
+        return np.zeros(0, int), np.zeros(0, int)
+    if F is None or inliers is None:
+        return np.zeros(0, int), np.zeros(0, int)
+    keep = inliers.ravel() > 0
+    return ia[keep], ib[keep]
+
+
+@dataclass
+class Link:
+    """How a pair was joined to the previous one: ``sim3`` maps its reconstruction's world into the previous
+    pair's; ``common`` correspondences of which ``inliers`` agree, with their median disagreement
+    ``residual`` (fraction of the distance from the camera); ``shared_frame`` the frame both pairs hold, or None."""
+    sim3: Sim3
+    common: int
+    inliers: int
+    residual: float
+    shared_frame: int | None
+
+    def to_json(self) -> dict:
+        return {"scale": self.sim3.scale, "common_points": self.common, "inliers": self.inliers,
+                "median_residual": self.residual, "shared_frame": self.shared_frame}
+
+
+def _points_at(rec: Reconstruction, view: int, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) pixels of a view -> ((N, 3) points in the reconstruction's world, (N,) bool: verified depth)."""
+    h, w = rec.depth.shape[1:]
+    uv = np.clip(np.rint(pixels).astype(int), 0, [w - 1, h - 1])
+    depth = rec.depth[view][uv[:, 1], uv[:, 0]]
+    ok = (depth > 0) & (rec.confidence[view][uv[:, 1], uv[:, 0]] > 0)
+    return unproject(depth, rec.K, rec.c2w_gl[view], uv.astype(float)), ok
+
+
+def correspondences(earlier: tuple[tuple[int, int], Reconstruction], later: tuple[tuple[int, int], Reconstruction],
+                    features: dict[int, Features]) -> tuple[np.ndarray, np.ndarray, np.ndarray, int | None]:
+    """Points both pairs place, over every frame of one matched with every frame of the other (a frame both hold:
+    its own verified pixels) -> ((N, 3) in the later pair's world, (N, 3) in the earlier's, (N,) their distances
+    from the earlier pair's camera, the shared frame or None)."""
+    src, dst, reach, shared = [], [], [], None
+    (frames_e, rec_e), (frames_l, rec_l) = earlier, later
+    for ve, fe in enumerate(frames_e):
+        for vl, fl in enumerate(frames_l):
+            if fe == fl:
+                shared = fe
+                h, w = rec_e.depth.shape[1:]
+                v, u = np.mgrid[0:h:SAME_FRAME_STEP, 0:w:SAME_FRAME_STEP]
+                pe = pl = np.stack([u.ravel(), v.ravel()], 1).astype(float)
+            else:
+                ie, il = verified_matches(features[fe], features[fl])
+                pe, pl = features[fe].points[ie], features[fl].points[il]
+            xe, ok_e = _points_at(rec_e, ve, pe)
+            xl, ok_l = _points_at(rec_l, vl, pl)
+            ok = ok_e & ok_l
+            src.append(xl[ok])
+            dst.append(xe[ok])
+            reach.append(np.linalg.norm(xe[ok] - rec_e.c2w_gl[ve][:3, 3], axis=1))
+    return np.concatenate(src), np.concatenate(dst), np.concatenate(reach), shared
+
+
+def join(earlier, later, features: dict[int, Features], min_points: int, tolerance: float) -> Link:
+    """The ``Link`` of the pair ``later`` ((frames, reconstruction)) to ``earlier``: RANSAC over three-point
+    Umeyama fits of ``correspondences``, refitted on the inliers of the best. ``ReconstructionError`` when fewer
+    than ``min_points`` agree: the pairs share too little view."""
+    src, dst, reach, shared = correspondences(earlier, later, features)
+    refuse = ReconstructionError(f"frames {later[0][0]} and {later[0][1]} share too little view with the previous "
+                                 f"pair (frames {earlier[0][0]} and {earlier[0][1]}): {len(src)} points both place")
+    if len(src) < min_points:
+        raise refuse
+    rng = np.random.default_rng(0)
+    best = np.zeros(len(src), bool)
+    for _ in range(RANSAC_ROUNDS):
+        pick = rng.choice(len(src), 3, replace=False)
+        try:
+            fit = umeyama(src[pick], dst[pick])
+        except InputError:
+            continue
+        agree = np.linalg.norm(fit.apply(src) - dst, axis=1) < tolerance * reach
+        if agree.sum() > best.sum():
+            best = agree
+    if best.sum() < min_points:
+        raise refuse
+    for _ in range(3):                                                   # refit on the inliers until they settle
+        fit = umeyama(src[best], dst[best])
+        error = np.linalg.norm(fit.apply(src) - dst, axis=1) / reach
+        best = error < tolerance
+        if best.sum() < min_points:
+            raise refuse
+    return Link(fit, len(src), int(best.sum()), float(np.median(error[best])), shared)
