@@ -91,3 +91,4 @@ def test_a_model_check_that_could_not_run_is_said():
     assert ReconstructionInfo(two_view_model="CALIBRATED", **info).warnings == []
     assert "pycolmap is not installed" in ReconstructionInfo(two_view_model=None, **info).warnings[0]
     assert "homography" in ReconstructionInfo(two_view_model="PLANAR_OR_PANORAMIC", **info).warnings[0]
+    assert "focal length is likely wrong" in ReconstructionInfo(two_view_model="UNCALIBRATED", **info).warnings[0]

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..base.conventions import FILE_PIXEL_CENTRE, principal_point_to_file
 from ..base.errors import CipherError
-from .matching import mutual_matches
+from .matching import NORMS, detect_features, mutual_matches
 
 
 class ReconstructionError(CipherError):
@@ -28,44 +28,84 @@ class RelativePose:
     points_b: np.ndarray
 
 
+MIN_SIFT_MATCHES = 100
+"""Below this many SIFT matches ``match_features`` adds the matches of the pair selection's ORB detector (its FAST
+threshold lowered until ``max_features`` are found): on dark, low-resolution CCTV frames SIFT finds few
+features, FAST corners many (the real 320x240 sewer clips' selected pairs: 62-84 SIFT matches, 35-66 of them
+agreeing with one motion, where ORB adds 230-420 and 90-180). Generated 320x180 culverts give 148-811 SIFT
+matches and the TUM pair 1259: they are matched by SIFT alone, as before (ORB's matches are coarser: added to
+them, the direction of travel came out 0.2-0.5 degrees better on some generated pairs, 0.2-0.4 worse on others)."""
+
+
 def match_features(grey_a: np.ndarray, grey_b: np.ndarray, max_features: int = 4000, ratio: float = 0.8,
-                   ignore: np.ndarray | None = None):
+                   ignore: np.ndarray | None = None, min_matches: int = MIN_SIFT_MATCHES):
     """SIFT matches between two uint8 grey images (contrast normalised with CLAHE first), ratio test plus
-    cross-check, no feature on the (H, W) bool ``ignore`` pixels -> ((M, 2), (M, 2)) float64 pixel coordinates."""
+    cross-check, no feature on the (H, W) bool ``ignore`` pixels; fewer than ``min_matches`` of them and ORB's
+    (``MIN_SIFT_MATCHES``) are added, except those within 2 pixels of a SIFT match in a -> ((M, 2), (M, 2))
+    float64 pixel coordinates."""
     clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
-    sift = cv2.SIFT_create(nfeatures=max_features, contrastThreshold=0.01)
     mask = None if ignore is None else np.where(ignore, 0, 255).astype(np.uint8)
-    ka, da = sift.detectAndCompute(clahe.apply(grey_a), mask)
-    kb, db = sift.detectAndCompute(clahe.apply(grey_b), mask)
-    if len(ka) < 8 or len(kb) < 8:
+    grey = [clahe.apply(grey_a), clahe.apply(grey_b)]
+    sift = cv2.SIFT_create(nfeatures=max_features, contrastThreshold=0.01)
+    found = [sift.detectAndCompute(g, mask) for g in grey]
+    features = [(np.array([k.pt for k in kps], float).reshape(-1, 2), desc) for kps, desc in found]
+    pa, pb = _matched(*features, NORMS["sift"], ratio)
+    if len(pa) >= min_matches:
+        return pa, pb
+    qa, qb = _matched(*[detect_features(g, mask, "orb", max_features, max_features) for g in grey],
+                      NORMS["orb"], ratio)
+    if len(pa) and len(qa):
+        new = np.min(np.linalg.norm(qa[:, None] - pa[None], axis=2), axis=1) > 2.0
+        qa, qb = qa[new], qb[new]
+    return np.vstack([pa, qa]), np.vstack([pb, qb])
+
+
+def _matched(features_a, features_b, norm: int, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """((N, 2) positions, descriptors) of two images -> their ``mutual_matches`` as ((M, 2), (M, 2)) float64."""
+    (points_a, desc_a), (points_b, desc_b) = features_a, features_b
+    if len(points_a) < 8 or len(points_b) < 8:
         return np.zeros((0, 2)), np.zeros((0, 2))
-    ia, ib = mutual_matches(da, db, cv2.NORM_L2, ratio)
-    return (np.array([ka[i].pt for i in ia], float).reshape(-1, 2),
-            np.array([kb[i].pt for i in ib], float).reshape(-1, 2))
+    ia, ib = mutual_matches(desc_a, desc_b, norm, ratio)
+    return (np.asarray(points_a, float)[ia].reshape(-1, 2), np.asarray(points_b, float)[ib].reshape(-1, 2))
 
 
 def relative_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, threshold_px: float = 1.0,
                   min_inliers: int = 30) -> RelativePose:
     """Essential matrix by MAGSAC++ on (M, 2) pixel matches, then the cheirality-checked decomposition.
-    Raises ``ReconstructionError`` naming the problem instead of OpenCV's exceptions."""
+    Raises ``ReconstructionError`` naming the problem instead of OpenCV's exceptions: too few matches agree with
+    the essential matrix, or too few of those triangulate in front of both cameras (a turn without travel puts
+    its points at random depths; a wrong focal length bends the rays)."""
     if len(points_a) < max(min_inliers, 5):
         raise ReconstructionError(f"only {len(points_a)} matches between the two frames (need {min_inliers})")
     try:
         E, mask = cv2.findEssentialMat(points_a, points_b, K, cv2.USAC_MAGSAC, 0.9999, threshold_px)
         if E is None or E.shape != (3, 3):
             raise ReconstructionError("no essential matrix fits the matches (degenerate motion or scene)")
+        epipolar = int(np.count_nonzero(mask))
         inliers, R, t, mask = cv2.recoverPose(E, points_a, points_b, K, mask=mask)
     except cv2.error as e:
         raise ReconstructionError(f"pose estimation failed: {e.err}") from None
     mask = mask.ravel() > 0
+    if epipolar < min_inliers:
+        raise ReconstructionError(f"only {epipolar} of {len(points_a)} matches agree with one camera motion "
+                                  f"(need {min_inliers})")
     if inliers < min_inliers:
-        raise ReconstructionError(f"only {inliers} matches agree with one camera motion (need {min_inliers})")
+        raise ReconstructionError(
+            f"{epipolar} of {len(points_a)} matches agree with one camera motion, but only {inliers} of them lie "
+            f"in front of both cameras (need {min_inliers}): the motion is (close to) a turn without travel, or "
+            "the focal length is wrong")
     return RelativePose(R, t.ravel() / np.linalg.norm(t), points_a[mask], points_b[mask])
 
 
 HOMOGRAPHY_MODELS = ("PLANAR", "PANORAMIC", "PLANAR_OR_PANORAMIC")
 """COLMAP's two-view configurations in which a homography explains the matches about as well as an essential
 matrix: a planar scene, a turn without travel, or too little parallax to tell."""
+WRONG_INTRINSICS_MODEL = "UNCALIBRATED"
+"""COLMAP's configuration in which a fundamental matrix explains clearly more matches (over 5 %) than the essential
+matrix of the camera given: its intrinsics (most often the focal length) are wrong. On the pairs that selection
+passes in the real CCTV clips of ``../shared/data/real/sewer_cctv_clips`` (turns of the camera head), at 1 pixel
+and the default 80 degree field of view, it is 2 of the 3; there the essential matrix takes most of the turn for
+a sideways travel."""
 
 
 def two_view_model(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, width: int, height: int,
@@ -245,5 +285,5 @@ def estimate_focal(points_a: np.ndarray, points_b: np.ndarray, width: int, heigh
         m1, m2 = b - 0.618 * (b - a), a + 0.618 * (b - a)
         a, b = (a, m2) if cost(m1) < cost(m2) else (m1, b)
     f = (a + b) / 2
-    within = grid[costs <= 2 * cost(f) + 1e-9]
+    within = np.append(grid[costs <= 2 * cost(f) + 1e-9], f)      # f too: a minimum sharper than the grid
     return float(f), float(within.max() / within.min())

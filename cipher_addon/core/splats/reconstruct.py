@@ -134,7 +134,8 @@ class ReconstructionInfo:
     two_view_model: str | None
     """COLMAP's model selection on the matches (``two_view.two_view_model``, inliers within 6 times the median
     Sampson distance, at least the pose threshold): CALIBRATED for a general motion; one of
-    ``two_view.HOMOGRAPHY_MODELS`` is warned about; None when pycolmap is not installed (said in ``warnings``)"""
+    ``two_view.HOMOGRAPHY_MODELS`` and ``two_view.WRONG_INTRINSICS_MODEL`` are warned about; None when pycolmap is
+    not installed (said in ``warnings``)"""
     prior: str
     """the shape the dense search started from: cylinder, box or plane"""
     verified_fraction: tuple[float, float] = (0.0, 0.0)
@@ -169,6 +170,10 @@ class ReconstructionInfo:
                          f"(COLMAP's model selection: {self.two_view_model}): a flat scene, a turn without travel "
                          "or too little parallax, where the pose can land in a wrong solution; the depth may be "
                          "wrong")
+        elif self.two_view_model == two_view.WRONG_INTRINSICS_MODEL:
+            found.append("the matches fit a general two-view geometry clearly better than a camera motion with these "
+                         f"intrinsics (COLMAP's model selection: {self.two_view_model}): the focal length is likely "
+                         "wrong, and the pose and the depth with it; give the camera's intrinsics (--intrinsics)")
         return [w for w in found if w]
 
     def pipe_axis(self) -> tuple[np.ndarray, np.ndarray] | None:
