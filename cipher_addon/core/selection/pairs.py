@@ -37,7 +37,7 @@ from ..base.errors import CipherError, ConfigError, InputError
 from ..io.frames import FrameSource
 from ..io.interlace import MODES as interlace_modes
 from ..io.interlace import Interlace, check_source
-from ..geometry.matching import mutual_matches
+from ..geometry.matching import detect_features, mutual_matches
 from ..geometry.two_view import ReconstructionError
 from ..base.progress import Progress, notify
 
@@ -260,27 +260,14 @@ def _quality(grey_raw: np.ndarray) -> tuple[str | None, float]:
 
 
 class _Detector:
-    """ORB or SIFT whose threshold is lowered until enough features are found."""
+    """ORB or SIFT whose threshold is lowered until enough features are found (``matching.detect_features``)."""
 
     def __init__(self, cfg: SelectionConfig):
         self.cfg = cfg
 
     def __call__(self, grey: np.ndarray, mask: np.ndarray | None):
         cfg = self.cfg
-        if cfg.features == "orb":
-            levels = (20, 12, 7, 4, 2)
-            make = lambda t: cv2.ORB_create(nfeatures=cfg.max_features, fastThreshold=t, edgeThreshold=15,
-                                            patchSize=15)
-        else:
-            levels = (0.04, 0.02, 0.01, 0.005, 0.0025)
-            make = lambda t: cv2.SIFT_create(nfeatures=cfg.max_features, contrastThreshold=t)
-        for t in levels:
-            kps, desc = make(t).detectAndCompute(grey, mask)
-            if len(kps) >= cfg.min_features:
-                break
-        if desc is None:
-            return np.zeros((0, 2), np.float32), None
-        return np.array([k.pt for k in kps], np.float32), desc
+        return detect_features(grey, mask, cfg.features, cfg.max_features, cfg.min_features)
 
 
 TEXT_LINE_JOIN = 0.1
