@@ -2,7 +2,7 @@
 
 Modules, in the data's order: ``config`` (``TrainConfig``), ``scenes`` (the scene recipe, generation, loading),
 ``step`` (augmentation, class weights, the loss, one optimisation step), ``scoring`` (predictions, the 2D
-scores, the logit calibration), ``defects_3d`` (the 3D defect scores on reconstructed pairs), ``training``
+scores, the logit calibration), ``real_boxes`` (boxes found on real stills), ``defects_3d`` (the 3D defect scores on reconstructed pairs), ``training``
 (``train``: the whole job, resumable) and ``card`` (the model card).
 
 Data: scenes made by the generator (``synth``), realistic camera preset, pinhole images and their exact label
@@ -19,8 +19,12 @@ below), so a scene is the same wherever it is generated:
   camera height, pitch ...);
 - frames 1/3 s apart (``fps`` 3) so one scene gives views that differ, with the shutter shortened to 0.15 of the
   frame time so the exposure and therefore the motion blur are the realistic preset's at its 10 fps (50 ms).
+Crawler runs (split ``crawler``, seeds 60000+k, ``scenes._crawler_overrides``) are trained on as well: a CCTV
+crawler's ``inspection`` run of 2-3.5 m filmed at 0.5 fps by the ``cctv`` camera (exposure 28 ms, progressive),
+joints 3-10 cm wide, 2-6 debris rocks; ``crawler_frames`` of each, evenly spaced; their OSD pixels are ignored by
+the loss (``scenes.IGNORE``).
 
-Splits (seed ranges): ``train`` 10000+k; ``val`` 50000+k (the training recipe, other seeds: the per-class logit
+Splits (seed ranges): ``train`` 10000+k; ``crawler`` 60000+k (above); ``val`` 50000+k (the training recipe, other seeds: the per-class logit
 offsets are calibrated on it); ``heldout`` 20000+k (other seeds, hence other sizes, materials, defect
 layouts and lighting, and shape-path pairs in another order); ``cycles`` 30000+k (the held-out recipe rendered by
 Cycles, to measure the gap between the render engines); ``defects3d`` 40000+k: 17-frame dolly or tilt videos at
@@ -31,7 +35,9 @@ Training: cross-entropy weighted per class by ``class_weights`` (the class's pix
 the power -``weight_power``, normalised to a mean weight of 1 over the pixels, clipped to [0.05, 30]) plus
 ``jaccard`` x ``soft_jaccard_loss``; AdamW with a one-cycle schedule; augmentations: horizontal flips, gamma,
 brightness, per-channel gain, Gaussian noise, occasional blur, and a random crop of ``crop_width`` columns (full
-height: the floor stays at the bottom). Reproducible: ``torch.manual_seed(seed)`` before the weights are made, and
+height: the floor stays at the bottom); with ``appearance`` the wide randomisation for real footage too (zoom,
+real pipes' colours, each class its own colour, an off-centre lamp, exposure clipping, chroma bleed, JPEG: see
+``step.augment``). ``init``: weights to start from (fine-tuning) instead of a random initialisation. Reproducible: ``torch.manual_seed(seed)`` before the weights are made, and
 the order and augmentations of epoch e from ``numpy.random.default_rng([seed, e])``. After every epoch (and on
 Ctrl-C) the state is saved atomically in ``checkpoint.pt``; the same command resumes from it. Afterwards
 ``scoring.calibrate_offsets`` picks per-class logit offsets that maximise the validation mIoU (a loss weighted for
@@ -44,5 +50,6 @@ only see it through shading; its IoU is reported on its own and in ``miou_all`` 
 recall: a true defect instance with at least ``MIN_INSTANCE_PX`` pixels in a frame counts as found when at least a
 third of its pixels are predicted as its class. ``defects_3d.evaluate_3d``: the defect list of
 ``semantics.fusion.defects`` on the reconstructed pairs against the scene's defects
-(``semantics.fusion.defect_scores``: 0.3 m along the axis, 1 h).
+(``semantics.fusion.defect_scores``: 0.3 m along the axis, 1 h). ``real_boxes``: the share of the real sewer
+stills' joint and obstacle boxes found (a test set: nothing is chosen on it).
 """

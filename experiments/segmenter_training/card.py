@@ -3,12 +3,13 @@ its held-out scores in 2D and 3D, and its limitations."""
 from __future__ import annotations
 
 from ...cipher_addon.core.base.labels import CLASS_NAMES
-from .scenes import SEED_BASE
+from .real_boxes import MATCHING, MIN_SHARE
+from .scenes import CRAWLER_FPS, SEED_BASE
 from .scoring import MIN_INSTANCE_PX
 
 LIMITATIONS = ["## Limitations", "",
-               "- Trained on generated culverts only. On real footage the domain gap is **unmeasured** (no ground "
-               "truth): `cipher segment` shows what it does on real frames, nothing more.",
+               "- Trained on generated culverts only. On real footage the only measure is the share of boxes found "
+               "on 8 real stills (above): boxes, not pixel labels, and few of them.",
                "- Workbench frames have flat, label-coloured albedo; a quarter of the training scenes are path "
                "traced, and the Cycles column measures what remains of the gap between the engines.",
                "- Joints are grooves 3 cm wide: 1-3 pixels near the camera at 256x144, less than a pixel (and a dotted "
@@ -18,8 +19,8 @@ LIMITATIONS = ["## Limitations", "",
 
 def model_card(record: dict) -> str:
     """The model card (markdown) of a training record (``training.json``)."""
-    return "\n".join([*_training_lines(record), "", *_heldout_lines(record), *_defects_3d_lines(record), "",
-                      *LIMITATIONS])
+    return "\n".join([*_training_lines(record), "", *_heldout_lines(record), *_real_boxes_lines(record),
+                      *_defects_3d_lines(record), "", *LIMITATIONS])
 
 
 def _f(v, digits=3) -> str:
@@ -28,13 +29,49 @@ def _f(v, digits=3) -> str:
 
 def _calibration_lines(calibration: dict | None, cfg: dict) -> list[str]:
     if not calibration:
-        return ["- No logit calibration."]
+        return ["- No logit calibration" + (" of its own (the offsets of the weights it started from are in their "
+                                            "head's bias, and were trained on)." if cfg.get("init") else ".")]
     return [f"- Calibration: per-class offsets added to the logits (folded into the head's bias), chosen by "
             f"coordinate ascent on the mIoU of {cfg['val_scenes']} validation scenes x {cfg['val_frames']} frames of "
             f"the training recipe (seeds {SEED_BASE['val']}+, one in four Cycles; not the held-out scenes): "
             + ", ".join(f"{n} {o:+.2f}" for n, o in zip(CLASS_NAMES, calibration["offsets"]))
             + f"; validation mIoU {calibration['val_miou_before']:.3f} before, {calibration['val_miou_after']:.3f} "
               "after."]
+
+
+_APPEARANCE = ("; and, for real footage, the appearance randomised widely: zoom 1-2x in half the samples, in four "
+               "in five the wall tinted as a real pipe (orange clay, brown, grey, blue-grey, green liner, cream; "
+               "x 0.67-1.5) and each other surface class its own brightness (x 0.4-3) and tint, an off-centre lamp "
+               "(hotspot up to 2.5x) in half, exposure up to 1.8x clipped, chroma blur (sigma 1-3 px) and JPEG "
+               "(quality 15-70) each in half.")
+
+
+def _crawler_lines(cfg: dict) -> list[str]:
+    """The crawler runs of the training set (none without them)."""
+    n = cfg.get("crawler_scenes", 0)
+    if not n:
+        return []
+    return [f"- And {n} CCTV crawler runs (seeds {SEED_BASE['crawler']}-{SEED_BASE['crawler'] + n - 1}, "
+            f"{cfg['crawler_frames']} frames of each, evenly spaced): the `inspection` path (drives, stops at "
+            "joints and defects with the head turned toward them, reverses) over 2-3.5 m, filmed at "
+            f"{CRAWLER_FPS:g} fps with the `cctv` camera (4:3 head stretched to 16:9, AGC pumping, chroma bleed, "
+            "600 kbit/s, burnt-in OSD, its pixels ignored by the loss; progressive, 28 ms exposure), Workbench, "
+            "circular / box alternating, joints 3-10 cm wide, 2-6 debris rocks, 0-2 poles, 0-3 corrosion patches."]
+
+
+def _real_boxes_lines(record: dict) -> list[str]:
+    """The share of the real stills' boxes found (none without the stills)."""
+    r = record["metrics"].get("real_boxes")
+    if not r:
+        return []
+    rows = [f"| {k} ({' or '.join(MATCHING[k])}) | {r[k]['found']} of {r[k]['boxes']} | {_f(r[k]['share'], 2)} |"
+            for k in MATCHING]
+    return ["", "## Real footage: boxes on 8 sewer stills", "",
+            "The 8 real CCTV stills (352x288) with boxes in `../shared/data/real/sewer_stills/` (Co-UDlabs "
+            "sewer_defects, `coudlabs/data/coudlab_example`; see its LICENSE), segmented at their own size: a box "
+            f"counts as found when at least {MIN_SHARE:.0%} of its pixels carry a matching class "
+            "(`experiments/segmenter_training/real_boxes.py`). A test set only: nothing in the recipe was chosen "
+            "on these boxes.", "", "| box class | found | share |", "|---|---|---|", *rows]
 
 
 def _training_lines(record: dict) -> list[str]:
@@ -54,11 +91,15 @@ def _training_lines(record: dict) -> list[str]:
              "alternating, dolly / pan / tilt cycling, 2-4 corrosion patches and 1-3 poles (none in one scene of "
              "eight each), 0-2 dents, 0-3 debris, start 1-12 m, lamp 25-80 W, uneven light in half, 0-2 hanging "
              "lights, open ends in a fifth; frames 1/3 s apart with the realistic 50 ms exposure.",
+             *_crawler_lines(cfg),
              "", "## Settings", "",
              f"- {cfg['epochs']} epochs, batch {cfg['batch']}, AdamW (lr {cfg['lr']}, weight decay "
              f"{cfg['weight_decay']}) with a one-cycle schedule, seed {cfg['seed']}; crops of "
              f"{cfg['crop_width'] or 'all'} columns at full height; augmentations: horizontal flip, gamma 0.7-1.4, "
-             "brightness 0.6-1.5, per-channel gain 0.92-1.08, Gaussian noise up to 0.03, blur in a fifth.",
+             "brightness 0.6-1.5, per-channel gain 0.92-1.08, Gaussian noise up to 0.03, blur in a fifth"
+             + (_APPEARANCE if cfg.get("appearance") else ".")
+             + (f" Initialised from `{cfg['init']}` (weights trained before, by the recipe they record), not at "
+                "random." if cfg.get("init") else ""),
              f"- Loss: cross-entropy with class weights (pixel frequency to the power -{cfg['weight_power']}, "
              "normalised, clipped to [0.05, 30]): " + ", ".join(
                  f"{n} {w:.2f}" for n, w in zip(CLASS_NAMES, record["class_weights"])) +

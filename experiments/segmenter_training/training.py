@@ -14,10 +14,11 @@ import numpy as np
 from ...cipher_addon.core.base import atomic
 from ...cipher_addon.core.base.claim import claim_folder
 from ...cipher_addon.core.base.progress import Progress, notify
-from ...cipher_addon.core.semantics.segmenter import SegmenterNet, parameter_count, save_weights
+from ...cipher_addon.core.semantics.segmenter import SegmenterNet, load_segmenter, parameter_count, save_weights
 from .card import model_card
 from .config import TrainConfig
 from .defects_3d import evaluate_3d
+from .real_boxes import REAL_STILLS, evaluate_real_boxes
 from .scenes import generate_scenes, load_frames, scene_overrides
 from .scoring import calibrate_offsets, evaluate_2d, predict, predict_logits, scores_2d
 from .step import augment, batch_tensors, class_weights, train_step
@@ -69,7 +70,7 @@ def train(out: str | Path, cfg: TrainConfig | None = None, progress: Progress | 
 
 def _fingerprint(cfg: TrainConfig) -> dict:
     keep = ("scenes", "frames", "epochs", "seed", "resolution", "batch", "lr", "weight_decay", "crop_width",
-            "weight_power", "jaccard")
+            "weight_power", "jaccard", "crawler_scenes", "crawler_frames", "appearance", "init")
     return {k: getattr(cfg, k) for k in keep}
 
 
@@ -94,9 +95,13 @@ def _training_frames(cfg: TrainConfig, data: Path, timings: dict, progress: Prog
     clock = time.perf_counter()
     made: list = []
     paths = generate_scenes(data, "train", cfg.scenes, cfg.resolution, cfg.frames, progress, made)
+    runs = generate_scenes(data, "crawler", cfg.crawler_scenes, cfg.resolution, cfg.crawler_frames, progress, made)
     if made:
         timings["generate_train_s"] = timings.get("generate_train_s", 0.0) + time.perf_counter() - clock
     images, labels, _ = load_frames(paths)
+    if runs:
+        run_images, run_labels, _ = load_frames(runs, most=cfg.crawler_frames)
+        images, labels = np.concatenate([images, run_images]), np.concatenate([labels, run_labels])
     return images, labels
 
 
@@ -109,6 +114,8 @@ def _seeded_model(cfg: TrainConfig, steps_per_epoch: int):
     np.random.seed(cfg.seed % 2**32)
     torch.use_deterministic_algorithms(True, warn_only=True)
     model = SegmenterNet()
+    if cfg.init:
+        model.load_state_dict(load_segmenter(cfg.init).state_dict())
     optimiser = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     scheduler = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=cfg.lr, total_steps=cfg.epochs * steps_per_epoch,
                                                     pct_start=0.15)
@@ -143,7 +150,7 @@ def _fit(ckpt_path: Path, cfg: TrainConfig, images: np.ndarray, labels: np.ndarr
         for s in range(steps_per_epoch):
             notify(progress, f"epoch {epoch + 1}/{cfg.epochs}", s, steps_per_epoch)
             idx = order[s * cfg.batch:(s + 1) * cfg.batch]
-            samples = [augment(images[i], labels[i], rng, cfg.crop_width) for i in idx]
+            samples = [augment(images[i], labels[i], rng, cfg.crop_width, cfg.appearance) for i in idx]
             x, y = batch_tensors([a for a, _ in samples], [b for _, b in samples])
             losses.append(train_step(model, optimiser, x, y, w, cfg.jaccard))
             scheduler.step()
@@ -186,6 +193,7 @@ def _evaluate(model, cfg: TrainConfig, data: Path, images: np.ndarray, labels: n
     metrics["heldout_cycles"] = evaluate_2d(model, cycles) if cycles else None
     metrics["training_frames"] = scores_2d(predict(model, images[::max(1, len(images) // 64)]),
                                            labels[::max(1, len(images) // 64)])
+    metrics["real_boxes"] = evaluate_real_boxes(model) if REAL_STILLS.is_dir() else None
     timings["evaluate_2d_s"] = time.perf_counter() - clock
     clock = time.perf_counter()
     d3 = generate_scenes(data, "defects3d", cfg.defect_scenes, cfg.resolution, 17, progress)
@@ -204,6 +212,7 @@ def _record(cfg: TrainConfig, model, weights: np.ndarray, calibration: dict | No
             "timings_s": timings, "metrics": metrics, "software": _software(),
             "scenes": {split: [scene_overrides(split, k, cfg.resolution, n) for k in range(count)]
                        for split, count, n in (("train", cfg.scenes, cfg.frames),
+                                               ("crawler", cfg.crawler_scenes, cfg.crawler_frames),
                                                ("val", cfg.val_scenes, cfg.val_frames),
                                                ("heldout", cfg.heldout_scenes, cfg.heldout_frames),
                                                ("cycles", cfg.cycles_scenes, cfg.cycles_frames),
