@@ -173,7 +173,7 @@ class ReconstructionInfo:
         elif self.two_view_model == two_view.WRONG_INTRINSICS_MODEL:
             found.append("the matches fit a general two-view geometry clearly better than a camera motion with these "
                          f"intrinsics (COLMAP's model selection: {self.two_view_model}): the focal length is likely "
-                         "wrong, and the pose and the depth with it; give the camera's intrinsics (--intrinsics)")
+                         "wrong, and the pose and the depth with it; give the camera's true intrinsics (--intrinsics)")
         return [w for w in found if w]
 
     def pipe_axis(self) -> tuple[np.ndarray, np.ndarray] | None:
