@@ -129,3 +129,27 @@ def test_box_fit_recovers_a_known_box_and_bounds_its_unseen_side():
     assert np.all(on[seen] < 0.02), np.sort(on[seen])[-5:]
     unseen, seen_col = (-1, 0) if across[0] > 0 else (0, -1)           # image columns towards +across, -across
     assert (depth[:, unseen] == 0).mean() > 0.5 and (depth[:, seen_col] > 0).all()
+
+
+def test_refinement_adam_matches_torch_adam():
+    """The refinement's written-out Adam against torch.optim.Adam: three parameters with their own learning
+    rates, gradients that change sign and scale over 6 steps."""
+    import torch
+
+    from cipher.cipher_addon.core.splats.reconstruct import _Adam
+
+    rng = np.random.default_rng(4)
+    start = [rng.normal(size=s) for s in ((50, 3), (50,), (50, 3))]
+    grads = [[torch.tensor(rng.normal(size=p.shape) * 10.0 ** rng.uniform(-3, 1)) for p in start] for _ in range(6)]
+    lrs = [0.003, 0.015, 0.00015]
+    ours = [torch.tensor(p) for p in start]
+    theirs = [torch.tensor(p, requires_grad=True) for p in start]
+    adam, reference = _Adam(ours, lrs), torch.optim.Adam([{"params": [p], "lr": lr} for p, lr in zip(theirs, lrs)])
+    for step in grads:
+        adam.step(step)
+        for p, g in zip(theirs, step):
+            p.grad = g.clone()
+        reference.step()
+    for a, b, s, lr in zip(ours, theirs, start, lrs):
+        assert np.abs(b.detach().numpy() - s).max() > 3 * lr               # it moved (Adam: about lr a step)
+        np.testing.assert_allclose(a.numpy(), b.detach().numpy(), rtol=1e-12, atol=1e-14)

@@ -136,7 +136,8 @@ def test_matches_brute_force_reference(seed):
     ref = reference(s, K, w2c, 24, 16, background=bg)
     assert ref["alpha"].max() > 0.999 and (ref["alpha"] == 0).any()   # opaque and empty pixels both occur
     t = _torch(s)
-    for kw in ({}, {"tile": 16, "chunk": 3, "budget": 256 * 3 * 2}, {"fused": False}):  # + other tiles, chunks
+    for kw in ({}, {"tile": 16, "chunk": 3, "budget": 256 * 3 * 2}, {"fused": False},  # + other tiles, chunks
+               {"workers": 1}, {"workers": 3, "tile": 4}):                            # + tiles dealt to threads
         out = _render(t, K, w2c, 24, 16, background=bg, **kw)
         for key in ("rgb", "depth", "alpha", "features"):
             assert out[key].shape == ref[key].shape
@@ -159,14 +160,15 @@ def test_fused_backward_matches_autograd():
     wts = {"rgb": rng.normal(size=(16, 24, 3)), "depth": rng.normal(size=(16, 24)),
            "alpha": rng.normal(size=(16, 24)), "features": rng.normal(size=(16, 24, 2))}
     grads = []
-    for kw in ({"fused": False}, {"chunk": 4, "budget": 256 * 4 * 2}):
+    for kw in ({"fused": False}, {"chunk": 4, "budget": 256 * 4 * 2}, {"chunk": 4, "workers": 3, "tile": 4}):
         t = _torch(s, requires_grad=True)
         out = _render(t, K, w2c, 24, 16, background=(0.5, 0.2, 0.1), **kw)
         sum((out[k] * torch.tensor(w)).sum() for k, w in wts.items()).backward()
         grads.append({k: v.grad.numpy() for k, v in t.items()})
     for k in s:
         assert np.abs(grads[0][k]).max() > 0, k
-        np.testing.assert_allclose(grads[1][k], grads[0][k], rtol=1e-9, atol=1e-11, err_msg=k)
+        for fused in grads[1:]:
+            np.testing.assert_allclose(fused[k], grads[0][k], rtol=1e-9, atol=1e-11, err_msg=k)
 
 
 def test_without_early_termination():

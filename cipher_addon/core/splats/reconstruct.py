@@ -20,6 +20,7 @@ The world is the reconstruction frame of ``conventions`` (camera A at the origin
 """
 from __future__ import annotations
 
+import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -589,12 +590,38 @@ def _surface_normals(points: np.ndarray, valid: np.ndarray, step: int = 1) -> tu
     return n / np.maximum(norm, 1e-12), ok
 
 
+class _Adam:
+    """Adam (Kingma and Ba; torch.optim.Adam's defaults and arithmetic: betas 0.9, 0.999, eps 1e-8, bias
+    corrected) on a list of tensors, each with its own learning rate. Written out because constructing
+    torch.optim.Adam imports torch._dynamo and sympy: 1.75 s of CPU time (5 s wall on the loaded 2-core machine),
+as much as the refinement's budget."""
+
+    def __init__(self, params, lrs, betas=(0.9, 0.999), eps=1e-8):
+        import torch
+
+        self.params, self.lrs, self.betas, self.eps, self.steps = params, lrs, betas, eps, 0
+        self.moments = [(torch.zeros_like(p), torch.zeros_like(p)) for p in params]
+
+    def step(self, grads) -> None:
+        """One update from ``grads`` (one tensor per parameter), in place."""
+        import torch
+
+        (b1, b2), self.steps = self.betas, self.steps + 1
+        correction1, correction2_sqrt = 1 - b1 ** self.steps, math.sqrt(1 - b2 ** self.steps)
+        with torch.no_grad():
+            for p, g, lr, (m, v) in zip(self.params, grads, self.lrs, self.moments):
+                m.lerp_(g, 1 - b1)
+                v.mul_(b2).addcmul_(g, g, value=1 - b2)
+                p.addcdiv_(m, (v.sqrt() / correction2_sqrt).add_(self.eps), value=-lr / correction1)
+
+
 def refine(g: Gaussians, rgb, K, w2c, cfg: ReconstructConfig, progress: Progress | None = None) -> list[float]:
     """Adam on colours, opacities and positions against both frames (rendered at ``cfg.refine_scale`` of their
-    size), in place -> loss per step (mean L1 on RGB over the pixels the Gaussians cover)."""
+    size), in place -> loss per step (mean L1 on RGB over the pixels the Gaussians cover, summed over the views).
+    The two views are rendered and differentiated in two threads, torch single-threaded (``render.single_threaded``)."""
     import torch
 
-    from .render import render
+    from .render import render, single_threaded
 
     f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
     means = f(g.means).requires_grad_()
@@ -604,21 +631,23 @@ def refine(g: Gaussians, rgb, K, w2c, cfg: ReconstructConfig, progress: Progress
     h, w = (int(round(n * cfg.refine_scale)) for n in rgb[0].shape[:2])
     targets = [f(cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) / 255.0) for im in rgb]
     K = scale_intrinsics(K, w / rgb[0].shape[1], h / rgb[0].shape[0])
-    opt = torch.optim.Adam([{"params": [colour], "lr": cfg.refine_lr},
-                            {"params": [logit], "lr": 5 * cfg.refine_lr},
-                            {"params": [means], "lr": 0.05 * cfg.refine_lr}])
+    params = [colour, logit, means]
+    adam = _Adam(params, [cfg.refine_lr, 5 * cfg.refine_lr, 0.05 * cfg.refine_lr])
+
+    def view_loss(view):
+        """(this view's loss, its gradients of ``params``)."""
+        out = render(means, scales, rots, torch.sigmoid(logit), colour.clamp(0, 1), K, w2c[view], w, h, workers=1)
+        covered = (out["alpha"].detach() > 0.5).float()[..., None]       # holes cannot be fixed by colour
+        loss = ((out["rgb"] - targets[view]).abs() * covered).sum() / (2 * 3 * covered.sum().clamp_min(1))
+        return loss.detach(), torch.autograd.grad(loss, params)
+
     losses = []
-    for step in range(cfg.refine_steps):
-        notify(progress, "refine", step, cfg.refine_steps)
-        opt.zero_grad()
-        loss = 0.0
-        for view in (0, 1):
-            out = render(means, scales, rots, torch.sigmoid(logit), colour.clamp(0, 1), K, w2c[view], w, h)
-            covered = (out["alpha"].detach() > 0.5).float()[..., None]   # holes cannot be fixed by colour
-            loss = loss + ((out["rgb"] - targets[view]).abs() * covered).sum() / (2 * 3 * covered.sum().clamp_min(1))
-        loss.backward()
-        opt.step()
-        losses.append(float(loss.detach()))
+    with single_threaded(), ThreadPoolExecutor(2) as pool:
+        for step in range(cfg.refine_steps):
+            notify(progress, "refine", step, cfg.refine_steps)
+            (loss_a, grads_a), (loss_b, grads_b) = pool.map(view_loss, (0, 1))
+            adam.step([a + b for a, b in zip(grads_a, grads_b)])
+            losses.append(float(loss_a + loss_b))
     notify(progress, "refine", cfg.refine_steps, cfg.refine_steps)
     with torch.no_grad():
         g.means = means.numpy().astype(np.float32)

@@ -41,10 +41,17 @@ with per-Gaussian coefficients), the transmittance with ``cumprod`` and the comp
 carrying the transmittance to the next chunk. Tiles drop out when their list is used up or all their pixels have
 terminated. The backward is written by hand (``_Composite``) and recomputes the alphas, so memory stays
 O(pairs), not O(pixels x pairs); ``fused=False`` runs the same maths through plain autograd instead.
+
+Threads: the tiles are dealt to ``workers`` Python threads (every other busy tile to each), and torch runs
+single-threaded meanwhile (``single_threaded``). Tiles are independent, so the result is the same for any number
+of workers. torch's own OpenMP threads wait for each other by spinning: on this project's 2-core machine, loaded by
+other processes, a 128x72 render of 44k Gaussians took 14 s with torch's 2 threads against 0.7 s with 1.
 """
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import torch
@@ -220,8 +227,22 @@ def _quadratic(ml, conic):
     return torch.stack([-0.5 * a, -b, -0.5 * c, lx, ly, -0.5 * (mx * lx + my * ly)], -1)
 
 
+@contextmanager
+def single_threaded():
+    """torch single-threaded within (its thread count restored after; nothing changes when it is 1 already, so
+    threads started inside may use it too)."""
+    before = torch.get_num_threads()
+    if before > 1:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if before > 1:
+            torch.set_num_threads(before)
+
+
 def render(means, scales, rotations, opacities, colours, K, w2c, width, height, features=None, background=None,
-           near=0.01, t_min=1e-4, tile=8, chunk=32, budget=1 << 22, fused=True):
+           near=0.01, t_min=1e-4, tile=8, chunk=32, budget=1 << 22, fused=True, workers=2):
     """Render Gaussians into an image (see the module docstring for the exact method and outputs).
 
     means (N, 3), scales (N, 3) linear std devs, rotations (N, 4) (w, x, y, z), opacities (N,) in [0, 1], colours
@@ -232,7 +253,8 @@ def render(means, scales, rotations, opacities, colours, K, w2c, width, height, 
     Tuning: ``tile`` px square tiles; each tile's depth-sorted list is taken ``chunk`` Gaussians at a time, all
     tiles together (at most ``budget`` pixel-Gaussian entries per step); tiles whose pixels are all done (early
     termination) or whose list is used up drop out. ``fused=False`` uses plain autograd instead of the
-    hand-written backward (same numbers, far more memory)."""
+    hand-written backward (same numbers, far more memory). ``workers``: threads the tiles are dealt to (the
+    module docstring's Threads; the backward runs in the caller's thread)."""
     dtype, dev = means.dtype, means.device
     K = torch.as_tensor(K, dtype=dtype, device=dev)
     w2c = torch.as_tensor(w2c, dtype=dtype, device=dev)
@@ -251,8 +273,20 @@ def render(means, scales, rotations, opacities, colours, K, w2c, width, height, 
     conic = torch.stack([c, -b, a], -1) / det_safe[:, None]
     lists = _tile_lists(uv, z, cov, det, opacities, W, H, int(tile), near)
     attrs = torch.cat([colours, z[:, None]] + ([features] if features is not None else []), dim=1)[lists.vid]
-    done = _composite_tiles(lists, uv[lists.vid], conic[lists.vid], opacities[lists.vid], attrs, W, H, t_min,
-                            chunk, budget, _Composite.apply if fused else _composite_plain)
+    per_visible = uv[lists.vid], conic[lists.vid], opacities[lists.vid], attrs
+
+    def composite(tiles):
+        return _composite_tiles(lists, tiles, *per_visible, W, H, t_min, chunk, budget,
+                                _Composite.apply if fused else _composite_plain)
+
+    n = max(1, int(workers))
+    groups = [g for g in (lists.busy[k::n] for k in range(n)) if len(g)]
+    if len(groups) > 1:
+        with single_threaded(), ThreadPoolExecutor(len(groups)) as pool:
+            parts = list(pool.map(composite, groups))
+    else:
+        parts = [composite(g) for g in groups]
+    done = tuple([x for part in parts for x in part[k]] for k in range(3))
     if not done[0]:  # nothing visible: keep the outputs connected to the inputs (zero gradients)
         anchor = sum((x.sum() * 0 for x in (means, scales, rotations, opacities, colours) + (
             (features,) if features is not None else ())))
@@ -327,12 +361,12 @@ def _tile_lists(uv, z, cov, det, opacities, W: int, H: int, ts: int, near: float
                       phi6=phi6, tile=ts, ntx=ntx, nty=nty)
 
 
-def _composite_tiles(lists: _TileLists, uv_v, conic_v, op_v, attrs_v, W: int, H: int, t_min: float, chunk: int,
-                     budget: int, composite):
-    """Composite every busy tile's list front to back, ``chunk`` Gaussians at a time for all tiles together
-    (``budget`` pixel-Gaussian entries per call) -> (tile ids, their (tiles, P, channels) composites, their
-    (tiles, P) final transmittance), as lists of the tiles that finished at each step."""
-    ts, ntx, busy, px, py = lists.tile, lists.ntx, lists.busy, lists.px, lists.py
+def _composite_tiles(lists: _TileLists, busy, uv_v, conic_v, op_v, attrs_v, W: int, H: int, t_min: float,
+                     chunk: int, budget: int, composite):
+    """Composite the lists of the tiles ``busy`` (ids with work) front to back, ``chunk`` Gaussians at a time for
+    all of them together (``budget`` pixel-Gaussian entries per call) -> (tile ids, their (tiles, P, channels)
+    composites, their (tiles, P) final transmittance), as lists of the tiles that finished at each step."""
+    ts, ntx, px, py = lists.tile, lists.ntx, lists.px, lists.py
     dtype, dev = uv_v.dtype, uv_v.device
     P = ts * ts
     # Waves: step c takes Gaussians [c chunk, (c + 1) chunk) of every tile still active.
