@@ -6,8 +6,8 @@ import torch
 
 from cipher.cipher_addon.core.evaluation import lpips as lp
 from cipher.cipher_addon.core.base.errors import InputError
-from cipher.cipher_addon.core.evaluation.metrics import (depth_metrics, geometry_metrics, nearest_distances, psnr,
-    ssim, ssim_map)
+from cipher.cipher_addon.core.evaluation.metrics import (depth_metrics, geometry_metrics, nearest_distances,
+    nearest_neighbours, psnr, ssim, ssim_map)
 
 
 def test_depth_metrics_by_hand():
@@ -80,12 +80,42 @@ def test_ssim_matches_the_per_pixel_definition():
     assert ssim(img, ref) < 0.99
 
 
-def brute_nearest(q: np.ndarray, p: np.ndarray) -> np.ndarray:
+def brute_d2(q: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(N, M) squared distances."""
     d2 = np.zeros((len(q), len(p)))
     for a in range(3):  # the same operations, in the same order, as the k-d tree: the result is bit-equal
         g = p[None, :, a] - q[:, None, a]
         d2 += g * g
-    return np.sqrt(d2.min(axis=1))
+    return d2
+
+
+def brute_nearest(q: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return np.sqrt(brute_d2(q, p).min(axis=1))
+
+
+def brute_nearest_key(q: np.ndarray, p: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """The smallest key among the points at each query's nearest squared distance."""
+    d2 = brute_d2(q, p)
+    return np.where(d2 == d2.min(axis=1, keepdims=True), keys[None, :], np.iinfo(keys.dtype).max).min(axis=1)
+
+
+def slow_geometry_metrics(pred, true, threshold, pred_labels, true_labels, seen) -> dict:
+    """geometry_metrics written out: brute-force distances of every subset it measures."""
+    def pair(p, t, s):
+        d_pred = brute_nearest(p, t) if len(p) and len(t) else None
+        d_true = brute_nearest(t[s], p) if len(p) and s.any() else None
+        acc = float(d_pred.mean()) if d_pred is not None else None
+        comp = float(d_true.mean()) if d_true is not None else None
+        prec = float(np.mean(d_pred < threshold)) if d_pred is not None else (0.0 if len(p) else None)
+        rec = float(np.mean(d_true < threshold)) if d_true is not None else (0.0 if s.any() else None)
+        pr, rc = prec or 0.0, rec or 0.0
+        return dict(accuracy=acc, completeness=comp, chamfer=None if acc is None or comp is None else (acc + comp) / 2,
+                    precision=prec, recall=rec, fscore=0.0 if pr + rc == 0 else 2 * pr * rc / (pr + rc),
+                    threshold=float(threshold), count_pred=len(p), count_true=int(s.sum()))
+    out = pair(pred, true, seen)
+    out["per_label"] = {int(k): pair(pred[pred_labels == k], true[true_labels == k], seen[true_labels == k])
+                        for k in np.union1d(pred_labels, true_labels[seen])}
+    return out
 
 
 def point_sets():
@@ -107,6 +137,35 @@ def point_sets():
 @pytest.mark.parametrize("name, query, points", list(point_sets()), ids=[s[0] for s in point_sets()])
 def test_nearest_distances_equal_brute_force(name, query, points):
     assert np.array_equal(nearest_distances(query, points), brute_nearest(query, points))
+
+
+@pytest.mark.parametrize("name, query, points", list(point_sets()), ids=[s[0] for s in point_sets()])
+def test_nearest_neighbours_keys_equal_brute_force(name, query, points):
+    keys = np.random.default_rng(2).integers(0, 6, len(points)).astype(np.uint8)
+    distances, nearest_keys = nearest_neighbours(query, points, keys)
+    assert np.array_equal(distances, brute_nearest(query, points))
+    assert np.array_equal(nearest_keys, brute_nearest_key(query, points, keys))
+    assert nearest_neighbours(query, points)[1] is None
+
+
+def test_nearest_neighbours_ties_go_to_the_smallest_key():
+    points = np.array([[0.0, 0, 0], [0.0, 0, 0], [2.0, 0, 0]])  # a duplicate point with two labels
+    query = np.array([[0.1, 0, 0], [1.0, 0, 0], [1.9, 0, 0]])   # the middle one halfway to both sides
+    assert nearest_neighbours(query, points, np.array([5, 3, 4]))[1].tolist() == [3, 3, 4]
+    assert nearest_neighbours(query, points, np.array([5, 3, 1]))[1].tolist() == [3, 1, 1]
+
+
+@pytest.mark.parametrize("name, query, points", list(point_sets())[:5], ids=[s[0] for s in point_sets()][:5])
+def test_geometry_metrics_equal_the_slow_reference(name, query, points):
+    rng = np.random.default_rng(3)
+    true_labels = rng.integers(0, 4, len(points))
+    seen = rng.random(len(points)) < 0.7
+    for pred_labels in (nearest_neighbours(query, points, true_labels)[1],     # as the evaluation labels them
+                        rng.integers(1, 6, len(query))):                       # any labels (5: none true)
+        expect = slow_geometry_metrics(query, points, 0.05, pred_labels, true_labels, seen)
+        assert geometry_metrics(query, points, 0.05, pred_labels, true_labels, true_seen=seen) == expect
+        given = nearest_neighbours(query, points, true_labels)
+        assert geometry_metrics(query, points, 0.05, pred_labels, true_labels, seen, pred_nearest=given) == expect
 
 
 def test_nearest_distances_input():

@@ -33,7 +33,7 @@ from ..io.dataset import DatasetFolder, read_dataset
 from ..base.conventions import c2w_gl_to_w2c_cv
 from ..base.errors import InputError
 from ..io.gaussians_ply import read_gaussians
-from .metrics import depth_metrics, geometry_metrics, nearest_distances, psnr, ssim
+from .metrics import depth_metrics, geometry_metrics, nearest_neighbours, psnr, ssim
 from ..io.ply import read_points
 from ..base.progress import Progress, notify
 from ..geometry.two_view import direction_error_deg, relative_from_poses, rotation_error_deg
@@ -53,12 +53,14 @@ def headline(metrics: dict) -> list[tuple[str, float]]:
 class Evaluation:
     """``metrics`` (what ``metrics.json`` holds); ``sim3`` maps the reconstruction's world into the dataset's;
     ``frames`` the dataset frame indices of A and B; ``point_errors`` (N,) distance of each Gaussian (file order,
-    aligned) to the nearest true surface point, metres (None without ``gt_points.ply``); ``views`` per held-out
-    frame (index, rendered RGB (H, W, 3) float, true RGB) for pictures."""
+    aligned) to the nearest true surface point, metres (None without ``gt_points.ply``); ``point_labels`` (N,) that
+    point's label (the smallest where several lie at that distance; None without labelled true points); ``views``
+    per held-out frame (index, rendered RGB (H, W, 3) float, true RGB) for pictures."""
     metrics: dict
     sim3: Sim3
     frames: tuple[int, int]
     point_errors: np.ndarray | None
+    point_labels: np.ndarray | None
     views: list = field(default_factory=list)
 
     @property
@@ -136,18 +138,18 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
                                      "depth > 0)")
 
     notify(progress, "evaluate", 2, 4)
-    errors = None
+    errors = point_labels = None
     gt_path = dataset / "gt_points.ply"
     if gt_path.is_file() and len(g):
         gt = read_points(gt_path)
         xyz = np.column_stack([gt["x"], gt["y"], gt["z"]]).astype(float)
         labels = gt.get("label")
         means = sim.apply(g.means.astype(float))
-        errors = nearest_distances(means, xyz)
+        errors, point_labels = nearest_neighbours(means, xyz, labels)
         seen = _visible(xyz, true, truth_depth, min_parallax_deg)
         if seen.any():
-            pred_labels = _nearest_label(means, xyz, labels) if labels is not None else None
-            geo = geometry_metrics(means, xyz, threshold, pred_labels, labels, true_seen=seen)
+            geo = geometry_metrics(means, xyz, threshold, point_labels, labels, true_seen=seen,
+                                   pred_nearest=(errors, point_labels))
             names = scene.get("labels", {})
             if "per_label" in geo:
                 geo["per_label"] = {names.get(str(k), str(k)): v for k, v in geo["per_label"].items()}
@@ -162,7 +164,7 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
     notify(progress, "evaluate", 3, 4)
     views = _novel_views(g, sim, data, a, b, max_views, m, progress)
     notify(progress, "evaluate", 4, 4)
-    return Evaluation(m, sim, (a, b), errors, views)
+    return Evaluation(m, sim, (a, b), errors, point_labels, views)
 
 
 def _load(path: Path | None) -> np.ndarray | None:
@@ -178,14 +180,6 @@ def _load(path: Path | None) -> np.ndarray | None:
         raise InputError(f"{path}: expected an (H, W) numeric map, found {getattr(array, 'shape', '?')} "
                          f"{getattr(array, 'dtype', type(array).__name__)}")
     return array.astype(np.float32)
-
-
-def _nearest_label(query: np.ndarray, points: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """(N,) label of the nearest of the (M, 3) labelled ``points`` to each (N, 3) query (exact: the nearest
-    point of each label, then the nearest label)."""
-    kinds = np.unique(labels)
-    d = np.stack([nearest_distances(query, points[labels == k]) for k in kinds])
-    return kinds[np.argmin(d, axis=0)]
 
 
 def _visible(xyz: np.ndarray, cams, depths, min_parallax_deg: float, tolerance: float = 0.02) -> np.ndarray:

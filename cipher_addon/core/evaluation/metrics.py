@@ -88,18 +88,30 @@ def ssim(img: np.ndarray, ref: np.ndarray, mask: np.ndarray | None = None) -> fl
 def nearest_distances(query: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Exact Euclidean distance from each (N, 3) query point to its nearest of the (M, 3) points, M >= 1 ->
     (N,) float64, in the points' unit. See the module docstring for the method."""
+    return nearest_neighbours(query, points)[0]
+
+
+def nearest_neighbours(query: np.ndarray, points: np.ndarray,
+                       keys: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """``nearest_distances`` and, with (M,) integer ``keys`` (labels, say), the key of each query's nearest
+    point, the smallest key where points of several keys lie at exactly the nearest distance -> ((N,) float64,
+    (N,) keys or None)."""
     q = points3(query, "query")
     p = points3(points, "points")
     if len(p) == 0:
         raise InputError("nearest_distances: the point set is empty")
+    if keys is not None:
+        keys = _labels(keys, len(p), "keys")
     if len(q) == 0:
-        return np.zeros(0)
-    return np.sqrt(_KDTree(p).nearest_d2(q))
+        return np.zeros(0), None if keys is None else keys[:0]
+    d2, key = _KDTree(p, keys).nearest_d2(q)
+    return np.sqrt(d2), key
 
 
 def geometry_metrics(pred_points: np.ndarray, true_points: np.ndarray, threshold: float,
                      pred_labels: np.ndarray | None = None, true_labels: np.ndarray | None = None,
-                     true_seen: np.ndarray | None = None) -> dict:
+                     true_seen: np.ndarray | None = None,
+                     pred_nearest: tuple[np.ndarray, np.ndarray | None] | None = None) -> dict:
     """Reconstructed (N, 3) vs true (M, 3) points, metres -> {accuracy: mean distance pred -> nearest true,
     completeness: mean true -> nearest pred, chamfer: their mean, precision: fraction of pred within
     ``threshold`` (distance < threshold) of a true point, recall: the same for true points, fscore: their harmonic
@@ -112,7 +124,10 @@ def geometry_metrics(pred_points: np.ndarray, true_points: np.ndarray, threshold
     With (N,) and (M,) integer ``pred_labels`` and ``true_labels`` the result also holds ``per_label``:
     {label: the same dict for the pred and true points of that label}, for every label on either side. A label
     missing on one side gets None for the distances and the fraction that is undefined, 0 for the other fraction
-    and for fscore."""
+    and for fscore.
+
+    ``pred_nearest``: ``nearest_neighbours(pred_points, true_points, true_labels)`` when the caller has it
+    already (it is not searched again)."""
     pred, true = points3(pred_points, "pred_points"), points3(true_points, "true_points")
     if len(pred) == 0 or len(true) == 0:
         raise InputError(f"geometry_metrics needs points on both sides, got {len(pred)} predicted and "
@@ -120,36 +135,63 @@ def geometry_metrics(pred_points: np.ndarray, true_points: np.ndarray, threshold
     if not (np.isfinite(threshold) and threshold > 0):
         raise InputError(f"threshold must be a positive distance in metres, got {threshold}")
     seen = np.ones(len(true), bool) if true_seen is None else _mask(true_seen, (len(true),))
-    out = _pair_metrics(pred, true, seen, threshold)
     if (pred_labels is None) != (true_labels is None):
         raise InputError("give both pred_labels and true_labels, or neither")
     if pred_labels is not None:
         lp, lt = _labels(pred_labels, len(pred), "pred_labels"), _labels(true_labels, len(true), "true_labels")
-        out["per_label"] = {int(k): _pair_metrics(pred[lp == k], true[lt == k], seen[lt == k], threshold)
-                            for k in np.union1d(lp, lt[seen])}
+    else:
+        lp = lt = None
+    # Each side's nearest point on the other, with its label: a point whose nearest neighbour has its own label
+    # has the same nearest distance within its label; only the others are searched again (per_label).
+    d_pred, near_pred = pred_nearest if pred_nearest is not None else nearest_neighbours(pred, true, lt)
+    d_true, near_true = nearest_neighbours(true[seen], pred, lp)
+    out = _pair_metrics(d_pred, d_true, len(pred), len(d_true), threshold)
+    if lp is not None:
+        true_seen_points, lt_seen = true[seen], lt[seen]
+        out["per_label"] = {}
+        for k in np.union1d(lp, lt_seen):
+            pk, tk = lp == k, lt_seen == k
+            dp = _within_label(pred[pk], d_pred[pk], near_pred[pk], true[lt == k], k)
+            dt = _within_label(true_seen_points[tk], d_true[tk], near_true[tk], pred[pk], k)
+            out["per_label"][int(k)] = _pair_metrics(dp, dt, int(pk.sum()), int(tk.sum()), threshold)
     return out
 
 
-def _pair_metrics(pred: np.ndarray, true: np.ndarray, seen: np.ndarray, threshold: float) -> dict:
-    """``geometry_metrics``'s dict for (N, 3) and (M, 3) points, either of which may be empty, and the (M,)
-    ``seen`` mask of the true points that completeness and recall use."""
-    d_pred = nearest_distances(pred, true) if len(pred) and len(true) else None
-    d_true = nearest_distances(true[seen], pred) if len(pred) and seen.any() else None
+def _within_label(query: np.ndarray, nearest_d: np.ndarray, nearest_label: np.ndarray, points: np.ndarray,
+                  label) -> np.ndarray | None:
+    """(K,) distance of the (K, 3) queries of one label to their nearest of that label's (M, 3) ``points``,
+    given their (K,) distance and label of the nearest point of any label; None when ``points`` is empty."""
+    if len(points) == 0:
+        return None
+    d = nearest_d.copy()
+    other = nearest_label != label
+    if other.any():
+        d[other] = nearest_distances(query[other], points)
+    return d
+
+
+def _pair_metrics(d_pred: np.ndarray | None, d_true: np.ndarray | None, n_pred: int, n_true: int,
+                  threshold: float) -> dict:
+    """``geometry_metrics``'s dict for ``n_pred`` predicted and ``n_true`` seen true points from their (n_pred,)
+    and (n_true,) distances to the nearest point of the other side (None where that side holds no point)."""
+    d_pred = d_pred if n_pred and d_pred is not None else None
+    d_true = d_true if n_true and d_true is not None else None
     acc = float(d_pred.mean()) if d_pred is not None else None
     comp = float(d_true.mean()) if d_true is not None else None
-    precision = float(np.mean(d_pred < threshold)) if d_pred is not None else (0.0 if len(pred) else None)
-    recall = float(np.mean(d_true < threshold)) if d_true is not None else (0.0 if seen.any() else None)
+    precision = float(np.mean(d_pred < threshold)) if d_pred is not None else (0.0 if n_pred else None)
+    recall = float(np.mean(d_true < threshold)) if d_true is not None else (0.0 if n_true else None)
     p, r = precision or 0.0, recall or 0.0
     return dict(accuracy=acc, completeness=comp, chamfer=None if acc is None or comp is None else (acc + comp) / 2,
                 precision=precision, recall=recall, fscore=0.0 if p + r == 0 else 2 * p * r / (p + r),
-                threshold=float(threshold), count_pred=len(pred), count_true=int(seen.sum()))
+                threshold=float(threshold), count_pred=n_pred, count_true=n_true)
 
 
 class _KDTree:
     """Balanced k-d tree over (M, 3) points, stored implicitly: node j of level l holds the sorted points
-    [b_l[j], b_l[j + 1]) with b_l[j] = j * M >> l, so every node of every level is non-empty."""
+    [b_l[j], b_l[j + 1]) with b_l[j] = j * M >> l, so every node of every level is non-empty. With (M,) integer
+    ``keys``, a search also gives the smallest key among the points at the nearest distance."""
 
-    def __init__(self, points: np.ndarray):
+    def __init__(self, points: np.ndarray, keys: np.ndarray | None = None):
         m = len(points)
         self.depth = int(np.ceil(np.log2(m / LEAF_SIZE))) if m > LEAF_SIZE else 0
         order = np.arange(m)
@@ -167,9 +209,11 @@ class _KDTree:
         self.start, self.end = bounds[:-1], bounds[1:]
         self.leaf_max = int(np.max(self.end - self.start))
         self.p = np.ascontiguousarray(points[order].T)
+        self.keys = None if keys is None else keys[order]
 
-    def nearest_d2(self, q: np.ndarray) -> np.ndarray:
-        """(N, 3) queries -> (N,) squared distance to the nearest point."""
+    def nearest_d2(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """(N, 3) queries -> ((N,) squared distance to the nearest point, (N,) its key or None). With keys, nodes
+        at exactly the current bound are searched too (a point there may tie with a smaller key)."""
         node = np.zeros(len(q), int)
         qt = q.T
         for level in range(1, self.depth + 1):  # greedy descent to a leaf
@@ -178,18 +222,30 @@ class _KDTree:
             node = left + right_nearer
         order = np.argsort(node, kind="stable")  # neighbours in space become neighbours in memory
         qt = np.ascontiguousarray(qt[:, order])
-        best = self._leaf_d2(qt, node[order])
+        best, best_key = self._leaf_d2(qt, node[order])
+        prune = np.less if self.keys is None else np.less_equal
         stack = [(0, np.arange(len(q)), np.zeros(len(q), int))]
         while stack:
             level, qi, node = stack.pop()
-            keep = self._box_d2(qt[:, qi], level, node) < best[qi]
+            keep = prune(self._box_d2(qt[:, qi], level, node), best[qi])
             qi, node = qi[keep], node[keep]
             if len(qi) == 0:
                 continue
             if level == self.depth:
                 first = np.flatnonzero(np.r_[True, qi[1:] != qi[:-1]])
-                d2 = np.minimum.reduceat(self._leaf_d2(qt[:, qi], node), first)
-                best[qi[first]] = np.minimum(best[qi[first]], d2)
+                d2, key = self._leaf_d2(qt[:, qi], node)
+                owner = qi[first]
+                if key is not None:  # each query's smallest (d2, key) over its leaves, then against the best
+                    d2_min = np.minimum.reduceat(d2, first)
+                    key = np.minimum.reduceat(np.where(d2 == np.repeat(d2_min, np.diff(np.r_[first, len(qi)])),
+                                                       key, self._no_key), first)
+                    d2 = d2_min
+                    tie = d2 == best[owner]
+                    best_key[owner] = np.where(d2 < best[owner], key,
+                                               np.where(tie, np.minimum(key, best_key[owner]), best_key[owner]))
+                    best[owner] = np.minimum(best[owner], d2)
+                else:
+                    best[owner] = np.minimum(best[owner], np.minimum.reduceat(d2, first))
                 continue
             qi, node = np.repeat(qi, 2), np.repeat(2 * node, 2)
             node[1::2] += 1
@@ -197,7 +253,16 @@ class _KDTree:
                 stack.append((level + 1, qi[s:s + BLOCK], node[s:s + BLOCK]))
         out = np.empty(len(q))
         out[order] = best
-        return out
+        if best_key is None:
+            return out, None
+        keys = np.empty(len(q), best_key.dtype)
+        keys[order] = best_key
+        return out, keys
+
+    @property
+    def _no_key(self):
+        """A key larger than every key of the tree's points."""
+        return np.iinfo(self.keys.dtype).max
 
     def _box_d2(self, qt: np.ndarray, level: int, node: np.ndarray) -> np.ndarray:
         """Squared distance from (3, K) queries to the boxes of K nodes of one level (0 inside)."""
@@ -207,14 +272,18 @@ class _KDTree:
             d2 += g * g
         return d2
 
-    def _leaf_d2(self, qt: np.ndarray, leaf: np.ndarray) -> np.ndarray:
-        """Squared distance from (3, K) queries to the nearest point of K leaves."""
+    def _leaf_d2(self, qt: np.ndarray, leaf: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Squared distance from (3, K) queries to the nearest point of K leaves, and that point's key (the
+        smallest at that distance; None without keys)."""
         idx = np.minimum(self.start[leaf, None] + np.arange(self.leaf_max), self.end[leaf, None] - 1)
         d2 = np.zeros(idx.shape)
         for a in range(3):
             g = self.p[a][idx] - qt[a][:, None]
             d2 += g * g
-        return d2.min(axis=1)
+        nearest = d2.min(axis=1)
+        if self.keys is None:
+            return nearest, None
+        return nearest, np.where(d2 == nearest[:, None], self.keys[idx], self._no_key).min(axis=1)
 
 
 def _blur(a: np.ndarray) -> np.ndarray:

@@ -58,9 +58,8 @@ def segment_frames(rgb: list[np.ndarray], command: str | None, paths: list[Path]
             probs = [segment_with_command(command, p) for p in paths]
             result = FrameSemantics(probs, [None, None], f"command: {command}")
         else:
-            from ..semantics.segmenter import WEIGHTS_PATH, load_segmenter, segment
-            model = load_segmenter(weights)
-            out = [segment(model, im) for im in rgb]
+            from ..semantics.segmenter import WEIGHTS_PATH, load_segmenter, segment_all
+            out = segment_all(load_segmenter(weights), rgb)
             result = FrameSemantics([o[0] for o in out], [o[1] for o in out],
                                     f"shipped segmenter ({Path(weights or WEIGHTS_PATH).name})")
     except SegmentationError as e:
@@ -126,8 +125,8 @@ class SemanticsResult:
     defect_recall: float | None = None
     defect_scores: dict | None = None
     """per type, the tolerances and what recall counts (``semantics.fusion.defect_scores``)"""
-    label_accuracy_3d: dict | None = None
-    """the Gaussians' labels against the nearest true surface labels (``semantics.fusion.label_accuracy_3d``)"""
+    label_accuracy_3d: float | None = None
+    """the Gaussians' labels against the nearest true surface labels (``semantics.fusion.label_accuracy``)"""
 
     def to_json(self) -> dict:
         if self.source is None:
@@ -151,7 +150,7 @@ def add_semantics(sem: FrameSemantics, rec, rgb: list[np.ndarray], out: Path, da
     from ..semantics.segmenter import labels_from_probs, overlay
     from ..semantics.defect_file import DEFECTS_JSON, write_defects
     from ..semantics.fusion import (confusion, defect_scores, defects, fuse_views, iou_from_confusion,
-                                    label_accuracy_3d)
+                                    label_accuracy)
 
     if not sem.ok:
         return SemanticsResult(unavailable=sem.reason)
@@ -208,12 +207,6 @@ def add_semantics(sem: FrameSemantics, rec, rgb: list[np.ndarray], out: Path, da
         matched = {m["found"] for m in scores["matches"]}
         for k, d in enumerate(result.defects):
             d["matches_truth"] = k in matched
-    gt_path = dataset / "gt_points.ply"
-    if gt_path.is_file() and len(rec.gaussians):
-        from ..io.ply import read_points
-        gt = read_points(gt_path)
-        if "label" in gt:
-            result.label_accuracy_3d = label_accuracy_3d(
-                fused.argmax(1), evaluation.sim3.apply(rec.gaussians.means),
-                np.column_stack([gt["x"], gt["y"], gt["z"]]), gt["label"])
+    if evaluation.point_labels is not None and len(rec.gaussians):
+        result.label_accuracy_3d = label_accuracy(fused.argmax(1), evaluation.point_labels)
     return result

@@ -41,7 +41,7 @@ import numpy as np
 
 from ..base.conventions import clock_deg_from_xz, clock_hours
 from ..base.errors import InputError
-from ..evaluation.metrics import nearest_distances
+from ..evaluation.metrics import nearest_neighbours
 from ..base.labels import CLASS_NAMES, DEFECT_CLASSES, NUM_CLASSES
 
 DEPTH_AGREEMENT = 0.05
@@ -390,36 +390,22 @@ def defect_scores(found: list[dict], scene_defects, sim3, axis_tolerance_m: floa
                            "rule": "within the tolerance of the true defect's extent (centre +- half extent)"}}
 
 
-def nearest_labels(points: np.ndarray, gt_xyz: np.ndarray, gt_labels: np.ndarray, margin: float = 0.5) -> np.ndarray:
-    """(N,) label of the true point nearest to each of the (N, 3) points (exact; the true points further than
-    ``margin`` outside the points' bounding box are left out, and points whose nearest kept one is further than
-    ``margin`` are looked up again among all)."""
-    points, gt_xyz, gt_labels = np.asarray(points, float), np.asarray(gt_xyz, float), np.asarray(gt_labels)
-    lo, hi = points.min(0) - margin, points.max(0) + margin
-    near = np.all((gt_xyz >= lo) & (gt_xyz <= hi), axis=1)
-    if near.sum() < len(np.unique(gt_labels)):
-        near[:] = True
-    xyz, lab = gt_xyz[near], gt_labels[near]
-    kinds = np.unique(lab)
-    d = np.stack([nearest_distances(points, xyz[lab == k]) for k in kinds])
-    best = kinds[np.argmin(d, axis=0)]
-    if not near.all():                                                   # a skipped point could be nearer
-        far = np.min(d, axis=0) > margin
-        if far.any():
-            best[far] = nearest_labels(points[far], gt_xyz, gt_labels, margin=np.inf)
-    return best
+def label_accuracy(gaussian_labels: np.ndarray, truth_labels: np.ndarray) -> float:
+    """Fraction of the (N,) Gaussian labels equal to the (N,) labels of the true surface points nearest to them
+    (``evaluation.evaluate.Evaluation.point_labels``); NaN for no Gaussian."""
+    gaussian_labels, truth_labels = np.asarray(gaussian_labels), np.asarray(truth_labels)
+    if len(gaussian_labels) != len(truth_labels):
+        raise InputError(f"{len(gaussian_labels)} labels for {len(truth_labels)} Gaussians")
+    if len(gaussian_labels) == 0:
+        return float("nan")
+    return float(np.mean(truth_labels == gaussian_labels))
 
 
 def label_accuracy_3d(gaussian_labels: np.ndarray, aligned_means: np.ndarray, gt_xyz: np.ndarray,
                       gt_labels: np.ndarray) -> float:
-    """Fraction of Gaussians whose label (N,) equals the label of the true surface point (``gt_points.ply``,
-    (M, 3) metres and (M,) labels) nearest to its aligned centre (N, 3) metres."""
-    gaussian_labels = np.asarray(gaussian_labels)
-    if len(gaussian_labels) != len(aligned_means):
-        raise InputError(f"{len(gaussian_labels)} labels for {len(aligned_means)} Gaussians")
-    if len(gaussian_labels) == 0:
-        return float("nan")
-    return float(np.mean(nearest_labels(aligned_means, gt_xyz, gt_labels) == gaussian_labels))
+    """``label_accuracy`` against the label of the true surface point (``gt_points.ply``, (M, 3) metres and (M,)
+    labels) nearest to each aligned centre (N, 3) metres (the smallest label at a tie)."""
+    return label_accuracy(gaussian_labels, nearest_neighbours(aligned_means, gt_xyz, np.asarray(gt_labels))[1])
 
 
 def confusion(pred: np.ndarray, true: np.ndarray, n: int = NUM_CLASSES) -> np.ndarray:
