@@ -144,8 +144,9 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
             else:
                 try:
                     selection = select_pair(stretch, cfg.selection)
-                    ranked = selection.ranked(cfg.attempts)
-                    score_of = {(c.a, c.b): c.score for c in ranked}
+                    passed = selection.ranked(len(selection.candidates))
+                    ranked = passed[:1] + sorted(passed[1:], key=lambda c: (c.a, -c.score))
+                    score_of = {(c.a, c.b): c.score for c in ranked[:cfg.attempts]}
                     ignore = selection.overlay_at(*next(iter(stretch.held.values())).shape[1::-1])
                     _, (chain_pair, rgb), tried = first_reconstructed(score_of, attempt(stretch, ignore, score_of,
                                                                                            span))
@@ -155,10 +156,10 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
             if reason is None:
                 break
             if reaches_end or length >= cfg.max_stretch_frames:
-                if not reaches_end:
-                    ended = f"frames {start}-{start + length - 1}: {reason}"
-                elif pairs:
+                if reaches_end and span[1] - span[0] < cfg.stretch_frames:        # the video's last few frames
                     skipped.append({"stretch": list(span), "reason": reason})
+                else:
+                    ended = f"frames {span[0]}-{span[1] - 1}: {reason}"
                 break
             length = min(2 * length, cfg.max_stretch_frames)
         if reason is not None:

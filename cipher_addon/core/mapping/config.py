@@ -28,9 +28,11 @@ class MapConfig:
     """a stretch whose pairs do not pass, reconstruct or join (a stop, a turn of the head) is doubled up to this
     many frames; beyond it the map ends there and says so"""
     attempts: int = 3
-    """pairs of a stretch tried, best first, until one reconstructs and joins the previous pair"""
+    """pairs of a stretch tried until one reconstructs and joins the previous pair: the stretch's informative pair,
+    then the others that passed from the one nearest the stretch's start (a grown stretch's best pairs may lie
+    beyond the previous pair's view)"""
     link_min_points: int = 30
-    """points seen by both pairs (verified depth in both) that must agree with one similarity to join them"""
+    """points both pairs place (a depth in both) that must agree with one similarity to join them"""
     link_tolerance: float = 0.03
     """a common point agrees with a link's similarity within this fraction of its distance from the camera"""
     features_per_frame: int = 2000

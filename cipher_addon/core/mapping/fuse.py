@@ -40,7 +40,9 @@ def fuse(parts: list[tuple[Gaussians, np.ndarray]], voxel: float) -> tuple[Gauss
     conf = np.concatenate([c for _, c in parts]).astype(np.float64)
     pair = np.repeat(np.arange(len(parts)), [len(g) for g, _ in parts])
     cell = np.floor(means / voxel).astype(np.int64)
-    _, cube = np.unique(cell, axis=0, return_inverse=True)
+    cell -= cell.min(axis=0)
+    span = cell.max(axis=0) + 1
+    _, cube = np.unique((cell[:, 0] * span[1] + cell[:, 1]) * span[2] + cell[:, 2], return_inverse=True)
     cube = cube.ravel()
     groups, group = np.unique(cube * len(parts) + pair, return_inverse=True)
     group = group.ravel()

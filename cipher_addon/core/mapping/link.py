@@ -1,5 +1,5 @@
 """Joining two reconstructed pairs: the similarity that carries the later pair's frame into the earlier one's,
-from the points both pairs give a verified depth (3D-3D, RANSAC over Umeyama fits), and the per-frame features
+from the points both pairs give a depth (3D-3D, RANSAC over Umeyama fits), and the per-frame features
 it and the bundle adjustment match with."""
 from __future__ import annotations
 
@@ -72,18 +72,19 @@ class Link:
 
 
 def _points_at(rec: Reconstruction, view: int, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 2) pixels of a view -> ((N, 3) points in the reconstruction's world, (N,) bool: verified depth)."""
+    """(N, 2) pixels of a view -> ((N, 3) points in the reconstruction's world, (N,) bool: with a depth, verified or
+    completed from the pipe: the RANSAC sorts out the completions that are off)."""
     h, w = rec.depth.shape[1:]
     uv = np.clip(np.rint(pixels).astype(int), 0, [w - 1, h - 1])
     depth = rec.depth[view][uv[:, 1], uv[:, 0]]
-    ok = (depth > 0) & (rec.confidence[view][uv[:, 1], uv[:, 0]] > 0)
+    ok = depth > 0
     return unproject(depth, rec.K, rec.c2w_gl[view], uv.astype(float)), ok
 
 
 def correspondences(earlier: tuple[tuple[int, int], Reconstruction], later: tuple[tuple[int, int], Reconstruction],
                     features: dict[int, Features]) -> tuple[np.ndarray, np.ndarray, np.ndarray, int | None]:
     """Points both pairs place, over every frame of one matched with every frame of the other (a frame both hold:
-    its own verified pixels) -> ((N, 3) in the later pair's world, (N, 3) in the earlier's, (N,) their distances
+    its own pixels) -> ((N, 3) in the later pair's world, (N, 3) in the earlier's, (N,) their distances
     from the earlier pair's camera, the shared frame or None)."""
     src, dst, reach, shared = [], [], [], None
     (frames_e, rec_e), (frames_l, rec_l) = earlier, later

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry.align import ate_rmse, umeyama
+from ..base.errors import InputError
+from ..geometry.align import align_cameras, ate_rmse, umeyama
 
 DRIFT_STRETCH_M = 10.0
 """the path length over which drift is measured (the whole path when shorter)"""
@@ -36,13 +37,17 @@ def against_truth(est_c2w: np.ndarray, true_c2w: np.ndarray, metric: bool) -> di
     """Trajectory error, drift and (when ``metric``: the map is in metres) scale error of the estimated cameras
     (N, 4, 4) c2w_gl against the true ones (N, 4, 4); lengths in metres."""
     est, true = est_c2w[:, :3, 3], true_c2w[:, :3, 3]
-    sim3 = umeyama(est, true)
+    note = "Sim(3) by Umeyama over all chosen camera centres"
+    try:
+        sim3 = umeyama(est, true)
+    except InputError:                                                   # centres on one line: the roll is free
+        sim3, note = align_cameras(est_c2w, true_c2w), "Sim(3) from the first and last cameras (centres collinear)"
     ate = ate_rmse(est_c2w, true_c2w, sim3)
     length = float(path_length(true)[-1])
     out = {"cameras": int(len(est)), "path_length_m": length, "trajectory_rmse_m": ate,
            "trajectory_error_pct_of_path": 100 * ate / length,
            "drift_m_per_10m": drift_per_stretch(est, true, sim3), "alignment_scale": sim3.scale,
-           "alignment_note": "Sim(3) by Umeyama over all chosen camera centres"}
+           "alignment_note": note}
     if metric:
         out["scale_error_pct"] = 100 * abs(1.0 / sim3.scale - 1.0)
     return out

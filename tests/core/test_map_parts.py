@@ -1,0 +1,138 @@
+"""The parts of cipher map on constructed inputs with known answers: the bundle adjustment (pycolmap) on a scene
+whose cameras were disturbed, the fusion's deduplication, Gaussians carried by a similarity, the truth's figures,
+and bad settings refused in one line."""
+import cv2
+import numpy as np
+import pytest
+
+from cipher.cipher_addon.cli import main
+from cipher.cipher_addon.core.base.conventions import c2w_gl_to_w2c_cv, project
+from cipher.cipher_addon.core.base.errors import ConfigError
+from cipher.cipher_addon.core.geometry.align import Sim3, umeyama
+from cipher.cipher_addon.core.io.gaussians import SH_C0, Gaussians
+from cipher.cipher_addon.core.mapping.bundle import bundle_adjust
+from cipher.cipher_addon.core.mapping.config import MapConfig
+from cipher.cipher_addon.core.mapping.fuse import fuse, moved
+from cipher.cipher_addon.core.mapping.link import Features
+from cipher.cipher_addon.core.mapping.measure import against_truth, drift_per_stretch
+
+K = np.array([[120.0, 0, 79.5], [0, 120.0, 44.5], [0, 0, 1]])
+SIZE = (160, 90)
+
+
+def _camera(y: float, yaw_deg: float = 0.0) -> np.ndarray:
+    """c2w_gl of a camera at (0, y, 0.7) looking along +Y (turned by yaw about +Z), image up +Z."""
+    look = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])                 # columns: right, up, back
+    turn = cv2.Rodrigues(np.array([0, 0, np.radians(yaw_deg)]))[0]
+    c2w = np.eye(4)
+    c2w[:3, :3], c2w[:3, 3] = turn @ look, [0, y, 0.7]
+    return c2w
+
+
+def _tube(n: int, rng) -> np.ndarray:
+    """(n, 3) points on the wall of a 1.4 m pipe along +Y between y = 1 and 6."""
+    angle, y = rng.uniform(0, 2 * np.pi, n), rng.uniform(1.0, 6.0, n)
+    return np.stack([0.7 * np.sin(angle), y, 0.7 + 0.7 * np.cos(angle)], 1)
+
+
+def test_bundle_adjustment_recovers_disturbed_cameras():
+    rng = np.random.default_rng(1)
+    points = _tube(3000, rng)
+    descriptors = rng.uniform(0, 100, (len(points), 128)).astype(np.float32)   # one per point, seen alike
+    truth = np.stack([_camera(0.15 * i, 2.0 * np.sin(i)) for i in range(8)])
+    truth[:, 0, 3] = 0.02 * np.cos(np.arange(8))                         # a vehicle's sway
+    features = []
+    for c2w in truth:
+        uv, z = project(points, K, c2w)
+        seen = (z > 0.2) & (uv[:, 0] > 0) & (uv[:, 0] < SIZE[0] - 1) & (uv[:, 1] > 0) & (uv[:, 1] < SIZE[1] - 1)
+        features.append(Features(uv[seen] + rng.normal(0, 0.3, (seen.sum(), 2)),
+                                 descriptors[seen] + rng.normal(0, 1, (seen.sum(), 128)).astype(np.float32)))
+    disturbed = truth.copy()
+    for i in range(2, len(truth)):                                       # the gauge's two cameras stay
+        turn = cv2.Rodrigues(rng.normal(0, np.radians(1.0), 3))[0]
+        disturbed[i, :3, :3] = turn @ truth[i, :3, :3]
+        disturbed[i, :3, 3] += rng.normal(0, 0.03, 3)
+    before = against_truth(disturbed, truth, metric=False)["trajectory_rmse_m"]
+    adjusted = bundle_adjust(features, K, SIZE, disturbed, window=3, max_error_px=3.0)
+    after = against_truth(adjusted.c2w, truth, metric=False)["trajectory_rmse_m"]
+    assert adjusted.report["reprojection_px_after"]["median"] < 0.5 < adjusted.report["reprojection_px_before"][
+        "median"]
+    assert after < 0.1 * before and after < 0.003
+    rotation = [np.degrees(np.arccos(np.clip((np.trace(a[:3, :3].T @ t[:3, :3]) - 1) / 2, -1, 1)))
+                for a, t in zip(adjusted.c2w, truth)]
+    assert max(rotation) < 0.1
+
+
+def _gaussians(means, colour):
+    n = len(means)
+    return Gaussians(means=np.asarray(means, np.float32), scales=np.full((n, 3), 0.001, np.float32),
+                     rotations=np.tile([1.0, 0, 0, 0], (n, 1)).astype(np.float32),
+                     opacities=np.full(n, 0.8, np.float32),
+                     sh=np.full((n, 1, 3), (colour - 0.5) / SH_C0, np.float32))
+
+
+def test_fusion_keeps_the_better_verified_pair_where_they_overlap():
+    rng = np.random.default_rng(2)
+    a = rng.uniform([0, 0, 0], [1.0, 0.1, 0.1], (4000, 3))               # pair 0: x in [0, 1]
+    b = rng.uniform([0.5, 0, 0], [1.5, 0.1, 0.1], (4000, 3))             # pair 1: x in [0.5, 1.5]
+    conf_a = np.where(a[:, 0] > 0.5, 0.2, 0.9)                           # pair 0 is weak in the overlap
+    conf_b = np.full(len(b), 0.7)
+    fused, record = fuse([(_gaussians(a, 0.2), conf_a), (_gaussians(b, 0.8), conf_b)], voxel=0.05)
+    x, from_b = fused.means[:, 0], fused.colours[:, 0] > 0.5
+    inner = (x > 0.55) & (x < 0.95)                                      # cubes wholly inside the overlap
+    assert from_b[inner].all()
+    assert (~from_b[x < 0.5]).all() and from_b[x > 1.0].all()
+    assert (~from_b[x < 0.5]).sum() == (a[:, 0] < 0.5).sum()              # a pair's own are never thinned
+    assert record["before"] == 8000 and record["after"] == len(fused)
+
+
+def test_moved_gaussians_carry_their_shape():
+    rng = np.random.default_rng(3)
+    g = _gaussians(rng.normal(size=(5, 3)), 0.5)
+    q = rng.normal(size=(5, 4))
+    g.rotations = (q / np.linalg.norm(q, axis=1, keepdims=True)).astype(np.float32)
+    g.scales = rng.uniform(0.01, 0.1, (5, 3)).astype(np.float32)
+    R = cv2.Rodrigues(np.array([0.3, -0.5, 1.1]))[0]
+    sim3 = Sim3(2.5, R, np.array([1.0, 2.0, 3.0]))
+    out = moved(g, sim3)
+
+    def covariance(gs):
+        w, x, y, z = gs.rotations.astype(float).T
+        rot = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1).reshape(-1, 3, 3)
+        return rot @ np.apply_along_axis(np.diag, 1, gs.scales.astype(float) ** 2) @ rot.transpose(0, 2, 1)
+
+    assert np.allclose(out.means, sim3.apply(g.means), atol=1e-5)
+    assert np.allclose(covariance(out), 2.5 ** 2 * R @ covariance(g) @ R.T, atol=1e-6)
+
+
+def test_figures_against_the_truth():
+    truth = np.stack([_camera(0.5 * i) for i in range(41)])              # 20 m straight
+    truth[:, 0, 3] = 0.05 * np.sin(np.arange(41))                        # not collinear
+    sim3 = Sim3(0.37, cv2.Rodrigues(np.array([0.2, 0.1, -0.4]))[0], np.array([3.0, -1.0, 2.0]))
+    est = sim3.inverse().apply_c2w(truth)
+    exact = against_truth(est, truth, metric=False)
+    assert exact["trajectory_rmse_m"] < 1e-9 and abs(exact["alignment_scale"] - 0.37) < 1e-9
+    assert abs(exact["path_length_m"] - np.sum(np.linalg.norm(np.diff(truth[:, :3, 3], axis=0), axis=1))) < 1e-9
+    assert "scale_error_pct" not in exact
+    metric = against_truth(Sim3(1.02, np.eye(3), np.zeros(3)).apply_c2w(truth), truth, metric=True)
+    assert abs(metric["scale_error_pct"] - 2.0) < 1e-6
+    centres = truth[:, :3, 3]
+    bent = centres + np.outer(np.linspace(0, 1, 41), [0.0, 0.0, 0.4])    # 0.4 m up over 20 m: 0.2 m per 10 m
+    identity = Sim3(1.0, np.eye(3), np.zeros(3))
+    assert abs(drift_per_stretch(bent, centres, identity) - 0.2) < 0.01
+
+
+@pytest.mark.parametrize("settings, named", [(dict(diameter=1.5, width=2.0, height=1.0), "either"),
+                                             (dict(width=2.0), "go together"), (dict(diameter=50.0), "diameter"),
+                                             (dict(stretch_frames=48, max_stretch_frames=24), "max_stretch")])
+def test_bad_map_settings_are_refused(settings, named):
+    with pytest.raises(ConfigError, match=named):
+        MapConfig(**settings).validate()
+
+
+def test_cli_refuses_a_width_without_a_height(tmp_path, capsys):
+    assert main(["map", str(tmp_path), "--out", str(tmp_path / "m"), "--width", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "width and map.height go together" in err and "Traceback" not in err

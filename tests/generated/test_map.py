@@ -1,0 +1,95 @@
+"""cipher map on a generated dolly run: the chained, jointly refined cameras against the truth, the metric scale
+from the diameter, the files it writes; without a nominal size or ground truth, what it says instead; cancelling."""
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from cipher.cipher_addon.cli import main
+from cipher.cipher_addon.core.base.errors import Cancelled
+from cipher.cipher_addon.core.io.cameras import read_cameras
+from cipher.cipher_addon.core.io.gaussians_ply import read_gaussians
+from cipher.cipher_addon.core.mapping.config import MapConfig
+from cipher.cipher_addon.core.mapping.job import run_map
+from cipher.cipher_addon.core.splats.reconstruct import ReconstructConfig
+from cipher.synth.config import SceneConfig, with_overrides
+from cipher.synth.dataset import generate
+
+RUN = dict(trajectory="dolly", frames=100, speed=0.8, resolution="256x144", engine="workbench", seed=5,
+           diameter=1.4, length=10.0, start=0.5, degrade="clean")
+"""An 8 m dolly run at 8 cm a frame (100 frames)."""
+STRETCH = 10
+"""frames per stretch for it (0.8 m)"""
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dolly")
+    generate(with_overrides(SceneConfig(), RUN), out)
+    return out
+
+
+def _config(**map_settings) -> MapConfig:
+    return MapConfig(reconstruction=ReconstructConfig(refine_steps=0), stretch_frames=STRETCH, **map_settings)
+
+
+@pytest.mark.slow
+def test_map_of_a_dolly_run_against_the_truth(run, tmp_path):
+    stages = []
+    result = run_map(run, tmp_path, _config(diameter=1.4), progress=lambda s, d, t: stages.append(s))
+    r = result.record
+    assert {"chain", "bundle adjustment", "fuse"} <= set(stages)
+    ev = r["evaluation"]
+    assert ev["path_length_m"] > 6.5                                      # the chain reached the end of the run
+    assert r["ended_early"] is None and not r["warnings"]
+    assert ev["trajectory_error_pct_of_path"] < 1.0                      # the issue's target
+    assert ev["scale_error_pct"] < 2.0                                   # the issue's target, with the diameter
+    before = r["evaluation_before_bundle_adjustment"]["trajectory_error_pct_of_path"]
+    assert ev["trajectory_error_pct_of_path"] < before                   # the bundle adjustment helped
+    assert r["unit"] == "metre" and r["metres_per_unit"] == 1.0
+    frames = {f for p in r["pairs"] for f in p["frames"]}
+    assert sorted(frames) == r["frames"]
+    cameras = read_cameras(tmp_path / "cameras.json")
+    assert [int(c.name.split("_")[1]) for c in cameras] == r["frames"]
+    assert all((tmp_path / "frames" / f"{c.name}.png").is_file() for c in cameras)
+    truth = json.loads((run / "transforms.json").read_text())["frames"]
+    first, last = cameras[0], cameras[-1]
+    true_span = np.linalg.norm(np.array(truth[r["frames"][-1]]["transform_matrix"])[:3, 3]
+                               - np.array(truth[r["frames"][0]]["transform_matrix"])[:3, 3])
+    assert abs(np.linalg.norm(last.c2w[:3, 3] - first.c2w[:3, 3]) / true_span - 1) < 0.03   # metres in the file
+    g = read_gaussians(tmp_path / "map.ply")
+    assert len(g) == r["gaussians"] == r["fusion"]["after"] < r["fusion"]["before"]
+    axis = g.means - first.c2w[:3, 3]                                    # the wall lies at the pipe's radius
+    along = last.c2w[:3, 3] - first.c2w[:3, 3]
+    along /= np.linalg.norm(along)
+    radial = np.linalg.norm(axis - np.outer(axis @ along, along), axis=1)
+    assert 0.4 < np.median(radial) < 1.1
+
+
+@pytest.mark.slow
+def test_map_without_a_size_or_truth_says_its_unit(run, tmp_path, capsys):
+    frames = tmp_path / "frames_in"
+    frames.mkdir()
+    for k in range(30):                                                  # 2.4 m as a folder of images
+        shutil.copy(run / "images" / f"frame_{k:05d}.png", frames / f"frame_{k:05d}.png")
+    out = tmp_path / "map"
+    assert main(["map", str(frames), "--out", str(out), "--refine-steps", "0", "--map-stretch-frames", str(STRETCH),
+                 "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "unit: the first pair's baseline" in printed and "not measured: ground_truth" in printed
+    r = json.loads((out / "map.json").read_text())
+    assert r["metres_per_unit"] is None and "evaluation" not in r and r["intrinsics_source"] in ("estimated",
+                                                                                                  "default")
+    cameras = {int(c.name.split("_")[1]): c for c in read_cameras(out / "cameras.json")}
+    a, b = r["pairs"][0]["frames"]
+    assert abs(np.linalg.norm(cameras[b].c2w[:3, 3] - cameras[a].c2w[:3, 3]) - 1.0) < 1e-6
+    assert "first pair's baseline" in json.loads((out / "cameras.json").read_text())["scale_note"]
+    assert main(["map", str(frames), "--out", str(out), "--quiet"]) == 2      # no silent overwrite
+    assert "already holds a map" in capsys.readouterr().err
+
+
+def test_a_cancelled_map_writes_nothing(run, tmp_path):
+    with pytest.raises(Cancelled):
+        run_map(run, tmp_path / "map", _config(), progress=lambda stage, done, total: stage != "chain")
+    assert not (tmp_path / "map").exists() or not any((tmp_path / "map").iterdir())
