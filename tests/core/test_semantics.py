@@ -37,6 +37,21 @@ def test_network_shapes_and_size():
         seg.segment(model, rgb.astype(np.float32))
 
 
+def test_segment_all_in_threads_equals_one_frame_at_a_time():
+    torch.manual_seed(2)
+    model = seg.SegmenterNet()                                   # left in training mode: segment_all restores it
+    rng = np.random.default_rng(2)
+    frames = [rng.integers(0, 256, (40, 70, 3), dtype=np.uint8) for _ in range(3)]
+    out = seg.segment_all(model, frames)
+    assert model.training
+    model.eval()
+    for rgb, (probs, feat) in zip(frames, out):                  # the plain forward, torch's own threads
+        with torch.no_grad():
+            logits, ref_feat = model(seg.to_input(rgb)[0])
+        np.testing.assert_allclose(probs, torch.softmax(logits[0, :, :40, :70], 0).permute(1, 2, 0), atol=1e-6)
+        np.testing.assert_allclose(feat, ref_feat[0, :, :40, :70].permute(1, 2, 0), atol=1e-5)
+
+
 def test_weights_round_trip(tmp_path):
     torch.manual_seed(1)
     model = seg.SegmenterNet().eval()

@@ -20,6 +20,8 @@ What the dataset lacks (no depth, no gt_points.ply, no images) is listed in ``un
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -215,8 +217,12 @@ def held_out_frames(a: int, b: int, count: int, max_views: int) -> list[int]:
 
 
 def _novel_views(g, sim, data: DatasetFolder, a, b, max_views, m, progress):
+    """Render and measure the held-out frames (the module docstring's novel views) into ``m`` -> [(frame, rendered
+    RGB, true RGB)]. The views are rendered in threads of their own (one per core), torch single-threaded and each
+    render in one thread: torch's OpenMP threads spin while they wait for each other, and on a loaded 2-core
+    machine that cost more than the second core gave (the renderer's own threads: ``splats.render``'s Threads)."""
     try:
-        from ..splats.render import render_gaussians
+        from ..splats.render import render_gaussians, single_threaded
     except ImportError:
         m["unavailable"]["novel_views"] = "torch is not installed (the renderer needs it)"
         return []
@@ -225,29 +231,36 @@ def _novel_views(g, sim, data: DatasetFolder, a, b, max_views, m, progress):
     if not frames:
         m["unavailable"]["novel_views"] = "no frame with an image lies between or next to the pair"
         return []
-    ok_lpips, why = lpips_module.lpips_available()
-    views, rows = [], []
-    inverse = sim.inverse()
-    for k, i in enumerate(frames):
-        notify(progress, "novel views", k, len(frames))
+    truths = []
+    for i in frames:
         path = data.frames[i].image
         truth = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if truth is None:
             m["unavailable"]["novel_views"] = f"cannot read {path}"
             return []
-        truth = truth[..., ::-1].astype(np.float32) / 255
+        truths.append(truth[..., ::-1].astype(np.float32) / 255)
+    ok_lpips, why = lpips_module.lpips_available()
+    inverse = sim.inverse()
+
+    def measure(i, truth):
         cam = data.frames[i].camera
         out = render_gaussians(g, cam.K, c2w_gl_to_w2c_cv(inverse.apply_c2w(cam.c2w)), cam.w, cam.h,
-                               with_features=False)
+                               with_features=False, workers=1)
         rgb = out["rgb"].clamp(0, 1).numpy()
         covered = out["alpha"].numpy() > 0.5
         row = {"frame": i, "between": a < i < b, "psnr": psnr(rgb, truth), "ssim": ssim(rgb, truth),
                "coverage": float(covered.mean()),
                "psnr_covered": psnr(rgb, truth, covered) if covered.any() else None,
                "lpips": lpips_module.lpips(rgb, truth) if ok_lpips else None}
-        rows.append(row)
-        views.append((i, rgb, truth))
-    notify(progress, "novel views", len(frames), len(frames))
+        return row, (i, rgb, truth)
+
+    views, rows = [], []
+    notify(progress, "novel views", 0, len(frames))
+    with single_threaded(), ThreadPoolExecutor(max(1, min(len(frames), os.cpu_count() or 1))) as pool:
+        for k, (row, view) in enumerate(pool.map(measure, frames, truths)):
+            rows.append(row)
+            views.append(view)
+            notify(progress, "novel views", k + 1, len(frames))
     between = [r for r in rows if r["between"]] or rows
     for key in ("psnr", "ssim", "lpips", "coverage", "psnr_covered"):
         vals = [r[key] for r in between if r[key] is not None and np.isfinite(r[key])]

@@ -23,6 +23,7 @@ order above, H, W the image's size, every value finite and >= 0, each pixel's pr
 """
 from __future__ import annotations
 
+import os
 import tempfile
 from pathlib import Path
 
@@ -170,21 +171,39 @@ def segment(model, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One frame -> (probs (H, W, 9) float32 summing to 1 per pixel, features (H, W, F) float32).
 
     ``rgb`` (H, W, 3) uint8 RGB, at least 16 pixels a side."""
+    return segment_all(model, [rgb])[0]
+
+
+def segment_all(model, images: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``segment`` of each frame, each in a thread of its own with torch single-threaded (its OpenMP threads spin
+    while they wait for each other: the two frames of a run at 512x288 took 2.9 s with torch's 2 threads on this
+    project's loaded 2-core machine, 0.85 s with 1); the results do not depend on the threads."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ..splats.render import single_threaded
     torch = _torch()
-    rgb = np.asarray(rgb)
-    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-        raise InputError(f"segment needs an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
-    if min(rgb.shape[:2]) < 16:
-        raise InputError(f"an image of {rgb.shape[1]}x{rgb.shape[0]} pixels is too small to segment")
-    x, (h, w) = to_input(rgb)
+    for rgb in images:
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise InputError(f"segment needs an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
+        if min(rgb.shape[:2]) < 16:
+            raise InputError(f"an image of {rgb.shape[1]}x{rgb.shape[0]} pixels is too small to segment")
+
+    def infer(rgb):
+        x, (h, w) = to_input(np.asarray(rgb))
+        with torch.inference_mode():
+            logits, feat = model(x)
+        probs = torch.softmax(logits[0, :, :h, :w], 0).permute(1, 2, 0).numpy().astype(np.float32)
+        features = feat[0, :, :h, :w].permute(1, 2, 0).numpy().astype(np.float32)
+        return np.ascontiguousarray(probs), np.ascontiguousarray(features)
+
     was_training = model.training
     model.eval()
-    with torch.inference_mode():
-        logits, feat = model(x)
-    model.train(was_training)
-    probs = torch.softmax(logits[0, :, :h, :w], 0).permute(1, 2, 0).numpy().astype(np.float32)
-    features = feat[0, :, :h, :w].permute(1, 2, 0).numpy().astype(np.float32)
-    return np.ascontiguousarray(probs), np.ascontiguousarray(features)
+    try:
+        with single_threaded(), ThreadPoolExecutor(max(1, min(len(images), os.cpu_count() or 1))) as pool:
+            return list(pool.map(infer, images))
+    finally:
+        model.train(was_training)
 
 
 def labels_from_probs(probs: np.ndarray) -> np.ndarray:
