@@ -32,14 +32,15 @@ Gaussian's mean), i.e. *normalised* by the accumulated alpha where alpha > 0 and
 ``depth_acc`` (H, W) = ``sum_i w_i z_i`` un-normalised; ``features`` (H, W, F) = ``sum_i w_i f_i`` (no background)
 when features are given; ``visible`` (N,) bool, the Gaussians that survived culling.
 
-Implementation: the image is cut into ``tile`` x ``tile`` pixel tiles (8 by default: measured 2.2x faster than 16
-for the small splats of a reconstruction, while 4 is slower for close-ups); every (tile, Gaussian) pair whose
-cut-off bounding box overlaps the tile is listed, sorted by tile then depth. The lists are consumed ``chunk``
-Gaussians at a time for all tiles together (at most ``budget`` pixel-Gaussian entries per call): each call
-computes a dense (tiles, pixels, chunk) block of alphas (the Mahalanobis form as one matmul of per-pixel monomials
-with per-Gaussian coefficients), the transmittance with ``cumprod`` and the composite with a batched matmul,
-carrying the transmittance to the next chunk. Tiles drop out when their list is used up or all their pixels have
-terminated. The backward is written by hand (``_Composite``) and recomputes the alphas, so memory stays
+Implementation: the image is cut into ``tile`` x ``tile`` pixel tiles (4 by default; CPU seconds against 8,
+one thread, on the loaded 2-core machine: 300k Gaussians at 512x288 forward 1.4 -> 1.0, a refinement view of the
+demo at 128x72 forward and backward 0.35-0.45 -> 0.21, the same at 4x the pixels 0.93-1.05 -> 0.58-0.68); every
+(tile, Gaussian) pair whose cut-off bounding box overlaps the tile is listed, sorted by tile then depth. The lists
+are consumed ``chunk`` Gaussians at a time for all tiles together (at most ``budget`` pixel-Gaussian entries per
+call; 2^20, a few MB a block, was about 10 % faster than 2^22): each call computes a dense (tiles, pixels, chunk)
+block of alphas (the Mahalanobis form as one matmul of per-pixel monomials with per-Gaussian coefficients), the
+transmittance with ``cumprod`` and the composite with a batched matmul, carrying the transmittance to the next
+chunk. Tiles drop out when their list is used up or all their pixels have terminated. The backward is written by hand (``_Composite``) and recomputes the alphas, so memory stays
 O(pairs), not O(pixels x pairs); ``fused=False`` runs the same maths through plain autograd instead.
 
 Threads: the tiles are dealt to ``workers`` Python threads (every other busy tile to each), and torch runs
@@ -242,7 +243,7 @@ def single_threaded():
 
 
 def render(means, scales, rotations, opacities, colours, K, w2c, width, height, features=None, background=None,
-           near=0.01, t_min=1e-4, tile=8, chunk=32, budget=1 << 22, fused=True, workers=2):
+           near=0.01, t_min=1e-4, tile=4, chunk=32, budget=1 << 20, fused=True, workers=2):
     """Render Gaussians into an image (see the module docstring for the exact method and outputs).
 
     means (N, 3), scales (N, 3) linear std devs, rotations (N, 4) (w, x, y, z), opacities (N,) in [0, 1], colours
