@@ -2,6 +2,7 @@
 box fits on shapes known exactly."""
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from cipher.cipher_addon.core.geometry import dense
@@ -153,3 +154,78 @@ def test_refinement_adam_matches_torch_adam():
     for a, b, s, lr in zip(ours, theirs, start, lrs):
         assert np.abs(b.detach().numpy() - s).max() > 3 * lr               # it moved (Adam: about lr a step)
         np.testing.assert_allclose(a.numpy(), b.detach().numpy(), rtol=1e-12, atol=1e-14)
+
+
+def _fit_pipe_reference(points, hints):
+    """``dense.fit_pipe`` as first written: one direction at a time, each circle by ``np.linalg.lstsq``."""
+    def circle(q):
+        w, A, b = np.ones(len(q)), np.column_stack([q, np.ones(len(q))]), -(q ** 2).sum(1)
+        for _ in range(4):
+            sol, *_ = np.linalg.lstsq(A * w[:, None], b * w, rcond=None)
+            c = -sol[:2] / 2
+            if c @ c - sol[2] <= 0:
+                return c, 0.0, np.inf
+            r = np.sqrt(c @ c - sol[2])
+            res = np.abs(np.linalg.norm(q - c, axis=1) - r) / r
+            w = 1.0 / np.maximum(res, 0.02)
+        return c, r, float(np.median(res))
+
+    def basis(a):
+        e1 = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+        e1 /= np.linalg.norm(e1)
+        return e1, np.cross(a, e1)
+
+    best = None
+    for centre, half in [(np.asarray(h, float) / np.linalg.norm(h), 24.0) for h in hints] + [(None, 4.0)]:
+        if centre is None:
+            if best is None:
+                return None
+            centre = best[1]
+        f1, f2 = basis(centre)
+        for x in np.linspace(-half, half, 9):
+            for y in np.linspace(-half, half, 9):
+                a = centre + np.tan(np.radians(x)) * f1 + np.tan(np.radians(y)) * f2
+                a /= np.linalg.norm(a)
+                e1, e2 = basis(a)
+                c, r, cost = circle(np.column_stack([points @ e1, points @ e2]))
+                if r > 0 and np.linalg.norm(c) < r and (best is None or cost < best[0]):
+                    best = (cost, a, c[0] * e1 + c[1] * e2, r)
+    _, a, p, r = best
+    rel = np.abs(np.linalg.norm(points - p - np.outer(points @ a - p @ a, a), axis=1) - r) / r
+    inl = rel < 0.1
+    return dense.Pipe(p, a, float(r), float(np.median(rel[inl])) if inl.any() else 1.0, float(inl.mean()))
+
+
+def test_pipe_fit_all_directions_at_once_matches_one_at_a_time():
+    """The batched cylinder search against the loop it replaced: a noisy pipe seen over part of its walls with
+    outliers, points that are no pipe (a box, the real TUM room's Kinect depth) and too few points."""
+    rng = np.random.default_rng(3)
+    axis = np.array([-0.2, 0.1, 1.0]) / np.linalg.norm([-0.2, 0.1, 1.0])
+    e1, e2 = dense._basis(axis)
+    ang, along = rng.uniform(0.3, 4.5, 3000), rng.uniform(0.5, 6, 3000)  # the floor out of view
+    pipe = np.outer(along, axis) + 0.9 * (np.outer(np.cos(ang), e1) + np.outer(np.sin(ang), e2)) + [0.1, 0.2, 0]
+    pipe += rng.normal(0, 0.01, pipe.shape)
+    pipe[:300] = rng.uniform(-0.5, 0.5, (300, 3)) + [0, 0, 2]
+    box = np.column_stack([rng.choice([-1.0, 1.0], 2000) * 1.2, rng.uniform(-0.8, 0.8, 2000), rng.uniform(1, 8, 2000)])
+    kinect = cv2.imread(str(TUM / "dep_prev.png"), cv2.IMREAD_UNCHANGED).astype(float) / 5000
+    room = (dense.pixel_rays(np.loadtxt(TUM / "kinect_params.txt"), kinect.shape) * kinect[..., None])[kinect > 0]
+    room = room[rng.choice(len(room), 3000, replace=False)]
+    hints = [np.array([0.0, 0.0, 1.0]), np.array([0.1, -0.2, 1.0])]
+    for points in (pipe, box, room, pipe[:19]):
+        fast, slow = dense.fit_pipe(points, hints), _fit_pipe_reference(points, hints) if len(points) >= 20 else None
+        assert (fast is None) == (slow is None)
+        if fast is not None:
+            np.testing.assert_allclose(fast.direction, slow.direction, atol=1e-9)
+            np.testing.assert_allclose([fast.radius, fast.residual, fast.inliers],
+                                       [slow.radius, slow.residual, slow.inliers], rtol=1e-7)
+            np.testing.assert_allclose(fast.point, slow.point, atol=1e-7)
+    assert dense.fit_pipe(pipe, hints).inliers > 0.8
+
+
+def test_percentiles_match_numpy():
+    """``dense.percentiles`` (one partial sort) against np.percentile: odd and even lengths, ties, one value."""
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 5, 6, 1500, 1501):
+        for x in (rng.normal(size=n), rng.integers(0, 4, n).astype(float)):
+            q = [0, 2, 5, 50, 95, 98, 100]
+            np.testing.assert_allclose(dense.percentiles(x, q), np.percentile(x, q), rtol=1e-15, atol=1e-15)

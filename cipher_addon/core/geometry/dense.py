@@ -15,6 +15,7 @@ baseline; z-depth, 0 = no depth.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -145,58 +146,79 @@ def pixel_rays(K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)], axis=-1)
 
 
-def _basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    e1 = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
-    e1 /= np.linalg.norm(e1)
+def _bases(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(D, 3) unit axes -> two (D, 3) unit vectors completing each to a right-handed orthonormal basis."""
+    ref = np.where(np.abs(a[:, :1]) < 0.9, [1.0, 0, 0], [0, 1.0, 0])
+    e1 = np.cross(a, ref)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
     return e1, np.cross(a, e1)
 
 
-def _fit_circle(q: np.ndarray, iterations: int = 4) -> tuple[np.ndarray, float, float]:
-    """Robust circle through (M, 2) points (algebraic fit, reweighted) -> (centre (2,), radius, cost)."""
-    w = np.ones(len(q))
-    A = np.column_stack([q, np.ones(len(q))])
-    b = -(q ** 2).sum(1)
+def _basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``_bases`` of one (3,) axis."""
+    e1, e2 = _bases(np.asarray(a, float)[None])
+    return e1[0], e2[0]
+
+
+def _fit_circles(q: np.ndarray, iterations: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Robust circles through D sets of M points at once, (D, M, 2) (algebraic fit, reweighted towards an L1 fit;
+    each set's weighted least squares solved by its 3x3 normal equations) -> (centres (D, 2), radii (D,), costs
+    (D,): the median relative residual; radius 0 and cost inf where a fit has no real circle)."""
+    A = np.concatenate([q, np.ones(q.shape[:2] + (1,))], axis=2)
+    b = -(q ** 2).sum(2)
+    w = np.ones(q.shape[:2])
+    failed = np.zeros(len(q), bool)
     for _ in range(iterations):
-        sol, *_ = np.linalg.lstsq(A * w[:, None], b * w, rcond=None)
-        c = -sol[:2] / 2
-        r2 = c @ c - sol[2]
-        if r2 <= 0:
-            return c, 0.0, np.inf
-        r = np.sqrt(r2)
-        res = np.abs(np.linalg.norm(q - c, axis=1) - r) / r
-        w = 1.0 / np.maximum(res, 0.02)                                   # IRLS towards an L1 fit
-    return c, r, float(np.median(res))
+        Aw = A * w[..., None]
+        normal, rhs = np.einsum("dmk,dml->dkl", Aw, Aw), np.einsum("dmk,dm->dk", Aw, b * w)
+        try:
+            sol = np.linalg.solve(normal, rhs[..., None])[..., 0]
+        except np.linalg.LinAlgError:                                    # a degenerate set (collinear points)
+            sol = (np.linalg.pinv(normal) @ rhs[..., None])[..., 0]
+        c = -sol[:, :2] / 2
+        r2 = np.einsum("dk,dk->d", c, c) - sol[:, 2]
+        failed |= ~(r2 > 0)
+        r = np.sqrt(np.where(failed, 1.0, r2))
+        res = np.abs(np.linalg.norm(q - c[:, None], axis=2) - r[:, None]) / r[:, None]
+        w = 1.0 / np.maximum(res, 0.02)
+    return c, np.where(failed, 0.0, r), np.where(failed, np.inf, np.median(res, axis=1))
+
+
+def _cone(axis: np.ndarray, half_deg: float, steps: int) -> np.ndarray:
+    """(steps^2, 3) unit directions on a square grid of tilts within ``half_deg`` of the unit ``axis``."""
+    e1, e2 = _basis(axis)
+    tilt = np.tan(np.radians(np.linspace(-half_deg, half_deg, steps)))
+    x, y = (g.reshape(-1, 1) for g in np.meshgrid(tilt, tilt, indexing="ij"))
+    d = axis + x * e1 + y * e2
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
 def fit_pipe(points: np.ndarray, hints: list[np.ndarray]) -> Pipe | None:
     """Fit a cylinder to (M, 3) points in a camera's frame, searching axis directions within 24 degrees of each
-    hint (e.g. the direction of travel and the optical axis). None if no cylinder surrounds the camera."""
+    hint (e.g. the direction of travel and the optical axis), then within 4 degrees of the best: per direction a
+    robust circle through the points projected along it (``_fit_circles``, the directions in two threads), the lowest
+    median residual with the camera inside winning (the first of equals). None if no cylinder surrounds the
+    camera."""
     if len(points) < 20:
         return None
-    best = None
 
-    def try_dir(a):
-        nonlocal best
-        e1, e2 = _basis(a)
-        q = np.column_stack([points @ e1, points @ e2])
-        c, r, cost = _fit_circle(q)
-        if r > 0 and np.linalg.norm(c) < r and (best is None or cost < best[0]):  # the camera is inside
-            best = (cost, a, c[0] * e1 + c[1] * e2, r)
+    def fits(directions):
+        e1, e2 = _bases(directions)
+        c, r, cost = _fit_circles(np.stack([e1 @ points.T, e2 @ points.T], axis=2))
+        cost = np.where((r > 0) & (np.linalg.norm(c, axis=1) < r), cost, np.inf)   # the camera is inside
+        return cost, c[:, :1] * e1 + c[:, 1:] * e2, r
 
-    def cone(axis, half_deg, steps):
-        e1, e2 = _basis(axis)
-        for x in np.linspace(-half_deg, half_deg, steps):
-            for y in np.linspace(-half_deg, half_deg, steps):
-                d = axis + np.tan(np.radians(x)) * e1 + np.tan(np.radians(y)) * e2
-                try_dir(d / np.linalg.norm(d))
+    def best_of(directions):
+        with ThreadPoolExecutor(2) as pool:                              # numpy releases the GIL
+            cost, centre, r = (np.concatenate(x) for x in zip(*pool.map(fits, np.array_split(directions, 2))))
+        k = int(np.argmin(cost))
+        return cost[k], directions[k], centre[k], r[k]
 
-    for h in hints:
-        cone(np.asarray(h, float) / np.linalg.norm(h), 24.0, 9)
-    if best is None:
+    best = best_of(np.concatenate([_cone(np.asarray(h, float) / np.linalg.norm(h), 24.0, 9) for h in hints]))
+    if not np.isfinite(best[0]):
         return None
-    cone(best[1], 4.0, 9)
-    _, a, p, r = best
-    e1, e2 = _basis(a)
+    finer = best_of(_cone(best[1], 4.0, 9))
+    _, a, p, r = finer if finer[0] < best[0] else best
     rel = np.abs(np.linalg.norm(points - p - np.outer(points @ a - p @ a, a), axis=1) - r) / r
     inl = rel < 0.1
     return Pipe(p, a, float(r), float(np.median(rel[inl])) if inl.any() else 1.0, float(inl.mean()))
@@ -205,6 +227,17 @@ def fit_pipe(points: np.ndarray, hints: list[np.ndarray]) -> Pipe | None:
 def _side_distances(x: np.ndarray, y: np.ndarray, sides: np.ndarray) -> np.ndarray:
     """(4, M) distances of the points (x, y) to the lines x = x_lo, x = x_hi, y = y_lo, y = y_hi."""
     return np.abs(np.stack([x - sides[0], x - sides[1], y - sides[2], y - sides[3]]))
+
+
+def percentiles(x: np.ndarray, q) -> np.ndarray:
+    """``np.percentile(x, q)`` (linear interpolation) of a non-empty 1-D array for a list of percentiles ``q``, by
+    one partial sort: np.percentile's overhead was most of ``fit_box``'s time (it runs on ~1500 points 125 times)."""
+    pos = np.asarray(q, float) / 100 * (len(x) - 1)
+    lo = np.floor(pos).astype(int)
+    hi = np.minimum(lo + 1, len(x) - 1)
+    part = np.partition(x, np.union1d(lo, hi))
+    a, b, t = part[lo], part[hi], pos - lo
+    return np.where(t >= 0.5, b - (b - a) * (1 - t), a + (b - a) * t)
 
 
 def _fit_rectangle(x: np.ndarray, y: np.ndarray, iterations: int = 3, min_points: int = 10,
@@ -216,14 +249,14 @@ def _fit_rectangle(x: np.ndarray, y: np.ndarray, iterations: int = 3, min_points
     middle). -> (sides (x_lo, x_hi, y_lo, y_hi), (M,) distances to the nearest observed side, size
     sqrt(half_width * half_height) (0 when fewer than two sides were observed or the origin is outside), (4,)
     observed flags, the worst observed side's median distance of its points: how straight the walls are)."""
-    sides = np.array([np.percentile(x, 2), np.percentile(x, 98), np.percentile(y, 2), np.percentile(y, 98)])
+    sides = np.concatenate([percentiles(x, [2, 98]), percentiles(y, [2, 98])])
     coord, other = (x, x, y, y), (y, y, x, x)
     for _ in range(iterations):
         nearest = np.argmin(_side_distances(x, y, sides), axis=0)
         for k in range(4):
             mine = nearest == k
             if mine.sum() >= 5:
-                sides[k] = np.median(coord[k][mine])
+                sides[k] = percentiles(coord[k][mine], [50])[0]
     dist = _side_distances(x, y, sides)
     nearest = np.argmin(dist, axis=0)
     observed, spread_out = np.zeros(4, bool), 0.0
@@ -231,10 +264,11 @@ def _fit_rectangle(x: np.ndarray, y: np.ndarray, iterations: int = 3, min_points
         mine = (nearest == k) & (dist[k] < 0.1 * np.abs(sides[k]) + 1e-9)
         length = abs(sides[3] - sides[2]) if k < 2 else abs(sides[1] - sides[0])
         if mine.sum() >= max(min_points, 0.02 * len(x)):
-            spread = np.percentile(other[k][mine], 95) - np.percentile(other[k][mine], 5)
+            low, high = percentiles(other[k][mine], [5, 95])
+            spread = high - low
             observed[k] = spread >= min_span * length
             if observed[k]:
-                spread_out = max(spread_out, float(np.median(dist[k][nearest == k])))
+                spread_out = max(spread_out, float(percentiles(dist[k][nearest == k], [50])[0]))
     for k, sign in enumerate((-1, 1, -1, 1)):
         if not observed[k]:
             reach = np.max(sign * coord[k])

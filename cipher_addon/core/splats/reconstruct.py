@@ -449,9 +449,9 @@ def _fit_culvert(points, hints, normals=None):
     """The cylinder (``dense.fit_pipe``) or, given the points' normals, the box (``dense.fit_box``) that fits
     (M, 3) points closer, if either fits (half of them within 10 % of its size, median residual at most 10 %);
     else None."""
-    fits = [dense.fit_pipe(points, hints)]
-    if normals is not None:
-        fits.append(dense.fit_box(points, normals, hints[0]))
+    with ThreadPoolExecutor(1) as pool:                                  # the box beside the cylinder
+        box = None if normals is None else pool.submit(dense.fit_box, points, normals, hints[0])
+        fits = [dense.fit_pipe(points, hints)] + ([] if box is None else [box.result()])
     fits = [f for f in fits if f is not None and f.inliers >= 0.5 and f.residual <= 0.1]
     return min(fits, key=lambda f: f.residual) if fits else None
 
