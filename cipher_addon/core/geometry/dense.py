@@ -160,28 +160,34 @@ def _basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1[0], e2[0]
 
 
-def _fit_circles(q: np.ndarray, iterations: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Robust circles through D sets of M points at once, (D, M, 2) (algebraic fit, reweighted towards an L1 fit;
-    each set's weighted least squares solved by its 3x3 normal equations) -> (centres (D, 2), radii (D,), costs
-    (D,): the median relative residual; radius 0 and cost inf where a fit has no real circle)."""
-    A = np.concatenate([q, np.ones(q.shape[:2] + (1,))], axis=2)
-    b = -(q ** 2).sum(2)
-    w = np.ones(q.shape[:2])
-    failed = np.zeros(len(q), bool)
+def _fit_circles(x: np.ndarray, y: np.ndarray, iterations: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Robust circles through D sets of M points at once, coordinates ``x``, ``y`` (D, M): the algebraic fit
+    x^2 + y^2 + s0 x + s1 y + s2 = 0 by weighted least squares (each set's 3x3 normal equations), reweighted
+    towards an L1 fit -> (centres (D, 2), radii (D,), costs (D,): the median relative residual; radius 0 and
+    cost inf where a fit has no real circle)."""
+    b = -(x * x + y * y)
+    monomials = np.stack([x * x, x * y, x, y * y, y, np.ones_like(x), x * b, y * b, b], axis=1)   # (D, 9, M)
+    w = np.ones_like(x)
+    failed = np.zeros(len(x), bool)
     for _ in range(iterations):
-        Aw = A * w[..., None]
-        normal, rhs = np.einsum("dmk,dml->dkl", Aw, Aw), np.einsum("dmk,dm->dk", Aw, b * w)
+        sums = (monomials @ (w * w)[..., None])[..., 0]                  # (D, 9) weighted sums
+        xx, xy, x1, yy, y1, n1, xb, yb, b1 = sums.T
+        normal = np.stack([xx, xy, x1, xy, yy, y1, x1, y1, n1], axis=1).reshape(-1, 3, 3)
+        rhs = np.stack([xb, yb, b1], axis=1)[..., None]
         try:
-            sol = np.linalg.solve(normal, rhs[..., None])[..., 0]
+            sol = np.linalg.solve(normal, rhs)[..., 0]
         except np.linalg.LinAlgError:                                    # a degenerate set (collinear points)
-            sol = (np.linalg.pinv(normal) @ rhs[..., None])[..., 0]
+            sol = (np.linalg.pinv(normal) @ rhs)[..., 0]
         c = -sol[:, :2] / 2
         r2 = np.einsum("dk,dk->d", c, c) - sol[:, 2]
         failed |= ~(r2 > 0)
-        r = np.sqrt(np.where(failed, 1.0, r2))
-        res = np.abs(np.linalg.norm(q - c[:, None], axis=2) - r[:, None]) / r[:, None]
+        r = np.sqrt(np.where(failed, 1.0, r2))[:, None]
+        res = np.hypot(x - c[:, :1], y - c[:, 1:])
+        res -= r
+        np.abs(res, out=res)
+        res /= r
         w = 1.0 / np.maximum(res, 0.02)
-    return c, np.where(failed, 0.0, r), np.where(failed, np.inf, np.median(res, axis=1))
+    return c, np.where(failed, 0.0, r[:, 0]), np.where(failed, np.inf, np.median(res, axis=1))
 
 
 def _cone(axis: np.ndarray, half_deg: float, steps: int) -> np.ndarray:
@@ -204,7 +210,7 @@ def fit_pipe(points: np.ndarray, hints: list[np.ndarray]) -> Pipe | None:
 
     def fits(directions):
         e1, e2 = _bases(directions)
-        c, r, cost = _fit_circles(np.stack([e1 @ points.T, e2 @ points.T], axis=2))
+        c, r, cost = _fit_circles(e1 @ points.T, e2 @ points.T)
         cost = np.where((r > 0) & (np.linalg.norm(c, axis=1) < r), cost, np.inf)   # the camera is inside
         return cost, c[:, :1] * e1 + c[:, 1:] * e2, r
 
