@@ -546,7 +546,7 @@ def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig,
         side = np.cross(n, slope)
         footprint = d[sel] / K[0, 0] * cfg.splat_sigma
         c2w = np.linalg.inv(w2c[i])
-        basis = np.einsum("ij,njk->nik", c2w[:3, :3], np.stack([slope, side, n], axis=2))
+        basis = np.stack([slope @ c2w[:3, :3].T, side @ c2w[:3, :3].T, n @ c2w[:3, :3].T], axis=2)   # to world
         return dict(
             means=pts[sel] @ c2w[:3, :3].T + c2w[:3, 3],
             scales=np.column_stack([footprint / cos, footprint, footprint * cfg.thickness]),
