@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from ..base import atomic
@@ -68,8 +69,6 @@ def _camera_of(dataset, source, cfg: MapConfig):
     state = {"K": K}
 
     def prepare(rgb: np.ndarray) -> np.ndarray:
-        import cv2
-
         if lens is not None:
             rgb = undistort(rgb, lens[0], lens[1], pinhole.K)
         h, w = rgb.shape[:2]
