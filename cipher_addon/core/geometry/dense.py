@@ -390,25 +390,28 @@ def sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: n
     h, w = ref.shape
     rays = pixel_rays(K, (h, w))
     a = (rays @ (K @ R).T).astype(np.float32)                          # pixel of depth z: (z a + b) / (z a + b)_z
-    b = (K @ t).astype(np.float32)
+    ax, ay, az = (np.ascontiguousarray(a[..., i]) for i in range(3))
+    bx, by, bz = (K @ t).astype(np.float32)
     mu_r = _box(ref, window)
     var_r = np.maximum(_box(ref * ref, window) - mu_r ** 2, 0)
     offsets = np.broadcast_to(offsets, (len(offsets), h, w))
     scores = np.full((len(offsets), h, w), -1.0, np.float32)
     for k, off in enumerate(offsets):
-        z = (prior * np.exp(off)).astype(np.float32)
-        p = z[..., None] * a + b
-        ok = p[..., 2] > 1e-6
+        z = (prior * np.exp(off)).astype(np.float32, copy=False)
+        pz = z * az + bz
+        ok = pz > 1e-6
         with np.errstate(divide="ignore", invalid="ignore"):
-            mx = np.where(ok, p[..., 0] / p[..., 2], -1e4).astype(np.float32)
-            my = np.where(ok, p[..., 1] / p[..., 2], -1e4).astype(np.float32)
+            mx, my = (z * ax + bx) / pz, (z * ay + by) / pz
+        mx[~ok] = my[~ok] = -1e4
         ok &= (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1)
         warped = cv2.remap(other, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         mu_w = _box(warped, window)
         var_w = np.maximum(_box(warped * warped, window) - mu_w ** 2, 0)
         cov = _box(ref * warped, window) - mu_r * mu_w
-        ncc = cov / np.sqrt(var_r * var_w + 1e-6)
-        scores[k] = np.where(ok, ncc, -1.0)
+        var_w *= var_r
+        var_w += 1e-6
+        np.divide(cov, np.sqrt(var_w, out=var_w), out=scores[k])       # ZNCC
+        scores[k][~ok] = -1.0
     best = np.argmax(scores, axis=0)
     s = len(offsets)
     rows, cols = np.mgrid[0:h, 0:w]
