@@ -154,15 +154,16 @@ def _composite_plain(Psi, op, attrs, T0, R0, phi6, t_min):
     return torch.bmm(w, attrs), T0 * trans[..., -1], raw[..., -1]
 
 
-def _alphas(Psi, op, R0, phi6, t_min):
+def _alphas(Psi, op, R0, phi6, t_min, for_backward=True):
     """Forward of ``_Composite`` up to the weights (no autograd): (e, a_raw, grad mask, alpha, 1 - alpha,
-    inclusive transmittance, R)."""
+    inclusive transmittance, R); without ``for_backward`` only what the forward needs (the first three None; the
+    same alphas, computed in place)."""
     power = torch.matmul(phi6, Psi.transpose(1, 2))
     ok = power >= -0.5 * CUTOFF_SIGMA2
     e = power.clamp_(min=-0.5 * CUTOFF_SIGMA2 - 1.0).exp_()     # masked beyond; no slow denormals
-    a_raw = e * op[:, None, :]
+    a_raw = e * op[:, None, :] if for_backward else e.mul_(op[:, None, :])
     ok &= a_raw >= ALPHA_MIN
-    alpha = a_raw.clamp(max=ALPHA_MAX).mul_(ok)
+    alpha = (a_raw.clamp(max=ALPHA_MAX) if for_backward else a_raw.clamp_(max=ALPHA_MAX)).mul_(ok)
     om = 1.0 - alpha
     trans = torch.cumprod(om, dim=-1)
     R = trans[..., -1] * R0
@@ -172,7 +173,9 @@ def _alphas(Psi, op, R0, phi6, t_min):
             ok &= keep
             alpha.mul_(keep)
             om = 1.0 - alpha
-        trans = torch.cumprod(om, dim=-1)
+            trans = torch.cumprod(om, dim=-1)
+    if not for_backward:
+        return None, None, None, alpha, om, trans, R
     ok &= a_raw < ALPHA_MAX                                       # the clamp passes no gradient
     return e, a_raw, ok, alpha, om, trans, R
 
@@ -182,7 +185,7 @@ class _Composite(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, Psi, op, attrs, T0, R0, phi6, t_min):
-        e, a_raw, ok, alpha, om, trans, R = _alphas(Psi, op, R0, phi6, t_min)
+        *_, alpha, _, trans, R = _alphas(Psi, op, R0, phi6, t_min, for_backward=False)
         last = trans[..., -1].clone()
         excl = torch.cat([torch.ones_like(trans[..., :1]), trans[..., :-1]], dim=-1)
         u = excl.mul_(alpha)                                      # alpha_i prod_{j<i} (1 - alpha_j)
@@ -273,8 +276,8 @@ def render(means, scales, rotations, opacities, colours, K, w2c, width, height, 
     det_safe = torch.where(det > 1e-12, det, torch.ones_like(det))
     conic = torch.stack([c, -b, a], -1) / det_safe[:, None]
     lists = _tile_lists(uv, z, cov, det, opacities, W, H, int(tile), near)
-    attrs = torch.cat([colours, z[:, None]] + ([features] if features is not None else []), dim=1)[lists.vid]
-    per_visible = uv[lists.vid], conic[lists.vid], opacities[lists.vid], attrs
+    attrs = _rows(torch.cat([colours, z[:, None]] + ([features] if features is not None else []), dim=1), lists.vid)
+    per_visible = _rows(uv, lists.vid), _rows(conic, lists.vid), _rows(opacities, lists.vid), attrs
 
     def composite(tiles):
         return _composite_tiles(lists, tiles, *per_visible, W, H, t_min, chunk, budget,
@@ -303,6 +306,12 @@ def render(means, scales, rotations, opacities, colours, K, w2c, width, height, 
     if features is not None:
         out["features"] = img[..., 4:4 + features.shape[1]]
     return out
+
+
+def _rows(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``x[index]`` for an integer ``index`` of any shape (rows of ``x``) by ``index_select``: the same values,
+    several times faster on the CPU than advanced indexing, which took a third of a render."""
+    return x.index_select(0, index.reshape(-1)).reshape(index.shape + x.shape[1:])
 
 
 @dataclass
@@ -341,17 +350,18 @@ def _tile_lists(uv, z, cov, det, opacities, W: int, H: int, ts: int, near: float
     vis = (z.detach() > near) & (m2 >= 0) & (x0 <= x1) & (y0 <= y1) & (det.detach() > 0)
     vis &= torch.isfinite(u) & torch.isfinite(v)
     vid = torch.nonzero(vis).squeeze(1)
-    vid = vid[torch.sort(z.detach()[vid], stable=True).indices]  # front to back
-    tx0, tx1 = (x0[vid] // ts).long(), (x1[vid] // ts).long()
-    ty0, ty1 = (y0[vid] // ts).long(), (y1[vid] // ts).long()
+    vid = _rows(vid, torch.sort(_rows(z.detach(), vid), stable=True).indices)  # front to back
+    tx0, tx1 = (_rows(x0, vid) // ts).long(), (_rows(x1, vid) // ts).long()
+    ty0, ty1 = (_rows(y0, vid) // ts).long(), (_rows(y1, vid) // ts).long()
     nx, ny = tx1 - tx0 + 1, ty1 - ty0 + 1
     cnt = nx * ny
     gid = torch.repeat_interleave(torch.arange(len(vid), device=dev), cnt)
     start = torch.cumsum(cnt, 0) - cnt
-    k = torch.arange(len(gid), device=dev) - start[gid]
-    tid = (ty0[gid] + k // nx[gid]) * ntx + tx0[gid] + k % nx[gid]
+    k = torch.arange(len(gid), device=dev) - _rows(start, gid)
+    nx_g = _rows(nx, gid)
+    tid = (_rows(ty0, gid) + k // nx_g) * ntx + _rows(tx0, gid) + k % nx_g
     tid, order = torch.sort(tid, stable=True)                 # by tile, then depth
-    gid = gid[order]
+    gid = _rows(gid, order)
     counts = torch.bincount(tid, minlength=ntx * nty)
     offsets = torch.cumsum(counts, 0) - counts
     busy = torch.nonzero(counts).squeeze(1)                   # tiles with work, in raster order
@@ -372,7 +382,7 @@ def _composite_tiles(lists: _TileLists, busy, uv_v, conic_v, op_v, attrs_v, W: i
     P = ts * ts
     # Waves: step c takes Gaussians [c chunk, (c + 1) chunk) of every tile still active.
     act = busy                                                   # active tile ids
-    cnt_act, off_act = lists.counts[busy], lists.offsets[busy]
+    cnt_act, off_act = _rows(lists.counts, busy), _rows(lists.offsets, busy)
     centre_act = torch.stack([(busy % ntx) * ts, (busy // ntx) * ts], -1).to(dtype) + (ts - 1) / 2.0
     T_act = torch.ones(len(busy), P, dtype=dtype, device=dev)
     with torch.no_grad():                                         # pixels past the image edge start done
@@ -389,10 +399,11 @@ def _composite_tiles(lists: _TileLists, busy, uv_v, conic_v, op_v, attrs_v, W: i
             sl = slice(s0, s0 + step)
             valid = ar[None, :] < cnt_act[sl, None]
             pos = torch.where(valid, off_act[sl, None] + ar[None, :], torch.zeros_like(ar)[None, :])
-            sel = lists.gid[pos]                                  # (G, chunk) indices into vid
-            Psi = _quadratic(uv_v[sel] - centre_act[sl, None, :], conic_v[sel])
-            op = torch.where(valid, op_v[sel], torch.zeros_like(op_v[sel]))
-            part, T1, R1 = composite(Psi, op, attrs_v[sel], T_act[sl], R_act[sl], lists.phi6, t_min)
+            sel = _rows(lists.gid, pos)                           # (G, chunk) indices into vid
+            Psi = _quadratic(_rows(uv_v, sel) - centre_act[sl, None, :], _rows(conic_v, sel))
+            op = _rows(op_v, sel)
+            op = torch.where(valid, op, torch.zeros_like(op))
+            part, T1, R1 = composite(Psi, op, _rows(attrs_v, sel), T_act[sl], R_act[sl], lists.phi6, t_min)
             parts.append(part)
             Ts.append(T1)
             Rs.append(R1)
@@ -405,12 +416,12 @@ def _composite_tiles(lists: _TileLists, busy, uv_v, conic_v, op_v, attrs_v, W: i
             if t_min > 0:
                 more &= (R_act >= t_min).any(dim=1)
         if not bool(more.all()):
-            fin = ~more
-            done_ids.append(act[fin])
-            done_acc.append(acc_act[fin])
-            done_T.append(T_act[fin])
-            act, cnt_act, off_act, centre_act = act[more], cnt_act[more], off_act[more], centre_act[more]
-            acc_act, T_act, R_act = acc_act[more], T_act[more], R_act[more]
+            fin, more = torch.nonzero(~more).squeeze(1), torch.nonzero(more).squeeze(1)
+            done_ids.append(_rows(act, fin))
+            done_acc.append(_rows(acc_act, fin))
+            done_T.append(_rows(T_act, fin))
+            act, cnt_act, off_act, centre_act = (_rows(x, more) for x in (act, cnt_act, off_act, centre_act))
+            acc_act, T_act, R_act = (_rows(x, more) for x in (acc_act, T_act, R_act))
     return done_ids, done_acc, done_T
 
 
