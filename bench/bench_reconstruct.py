@@ -12,8 +12,12 @@ Measured in one process, so that the ratios are fair on a shared machine (best o
   resamples (what it did before it redid the robust fit);
 - the plain baseline the issue names: SIFT matches, essential matrix, then DIS optical flow both ways and
   linear triangulation of every forward-backward consistent pixel (no pipe prior, no sweep);
-- the renderer: 300k Gaussians (the reconstruction's, repeated with jitter) at 512x288, forward only;
+- the renderer: 300k Gaussians (the reconstruction's, repeated with jitter) at 512x288, forward only, against the
+  renderer as it was before issue 19 (8-pixel tiles, 2^22-entry blocks, one thread of its own with torch's OpenMP
+  threads as they are);
 - refinement: optimisation steps per second on the reconstruction (both views, rendered at half size).
+Each row gives wall seconds and the process's CPU seconds (less sensitive to other processes on a shared machine;
+on an idle 2-core machine the wall time of work spread over both cores approaches half its CPU time).
 """
 from __future__ import annotations
 
@@ -25,6 +29,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
@@ -37,12 +42,13 @@ from cipher.synth.dataset import generate  # noqa: E402
 
 
 def best(fn, repeat):
+    """(best wall seconds, the CPU seconds of that run, the last result) of ``repeat`` runs of ``fn``."""
     times = []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         out = fn()
-        times.append(time.perf_counter() - t)
-    return min(times), out
+        times.append((time.perf_counter() - t, time.process_time() - cpu))
+    return (*min(times), out)
 
 
 def baseline(grey_a, grey_b, K):
@@ -88,18 +94,18 @@ def main() -> int:
     rc = ReconstructConfig(intrinsics=(K[0, 0], K[1, 1], K[0, 2], K[1, 2]), refine_steps=0)
 
     reconstruct(*rgb, rc)                                                # warm-up (imports, caches)
-    t_rec, rec = best(lambda: reconstruct(*rgb, rc), args.repeat)
-    t_base, (_, n_base) = best(lambda: baseline(*grey, K), args.repeat)
-    print(f"512x288 pair, no refinement: reconstruct {t_rec:.3f} s ({len(rec.gaussians)} Gaussians; steps "
-          + ", ".join(f"{k} {v:.3f}" for k, v in rec.info.timings_s.items()) + ")")
-    print(f"plain sparse + DIS flow baseline: {t_base:.3f} s ({n_base} consistent pixels); "
+    t_rec, cpu_rec, rec = best(lambda: reconstruct(*rgb, rc), args.repeat)
+    t_base, cpu_base, (_, n_base) = best(lambda: baseline(*grey, K), args.repeat)
+    print(f"512x288 pair, no refinement: reconstruct {t_rec:.3f} s, CPU {cpu_rec:.3f} s ({len(rec.gaussians)} "
+          "Gaussians; steps " + ", ".join(f"{k} {v:.3f}" for k, v in rec.info.timings_s.items()) + ")")
+    print(f"plain sparse + DIS flow baseline: {t_base:.3f} s, CPU {cpu_base:.3f} s ({n_base} consistent pixels); "
           f"ratio {t_rec / t_base:.2f}x")
 
     pose = two_view.relative_pose(*two_view.match_features(*grey), K)
     R, t = two_view.refine_pose(pose.points_a, pose.points_b, K, pose.R, pose.t)
     inliers = (pose.points_a, pose.points_b, K, R, t)
-    t_unc, rms = best(lambda: two_view.pose_uncertainty(*inliers), args.repeat)
-    t_old, _ = best(lambda: refined_only(*inliers), args.repeat)
+    t_unc, _, rms = best(lambda: two_view.pose_uncertainty(*inliers), args.repeat)
+    t_old, _, _ = best(lambda: refined_only(*inliers), args.repeat)
     print(f"pose uncertainty ({len(pose.points_a)} inliers): {t_unc:.3f} s with the robust fit redone on 24 halves "
           f"(+-{rms[0]:.2f} deg rotation, +-{rms[1]:.2f} deg direction); refining alone on 24 bootstrap resamples, as "
           f"before: {t_old:.3f} s")
@@ -111,15 +117,20 @@ def main() -> int:
     big = Gaussians(means=np.tile(g.means, (reps, 1))[:300_000] + rng.normal(0, 0.002, (300_000, 3)).astype(np.float32),
                     scales=np.tile(g.scales, (reps, 1))[:300_000], rotations=np.tile(g.rotations, (reps, 1))[:300_000],
                     opacities=np.tile(g.opacities, reps)[:300_000], sh=np.tile(g.sh, (reps, 1, 1))[:300_000])
-    t_render, _ = best(lambda: render_gaussians(big, rec.K, rec.w2c[0], 512, 288, with_features=False), args.repeat)
-    print(f"render 300,000 Gaussians at 512x288: {t_render:.3f} s")
+    t_render, cpu_render, new = best(lambda: render_gaussians(big, rec.K, rec.w2c[0], 512, 288, with_features=False),
+                                     args.repeat)
+    t_before, cpu_before, old = best(lambda: render_gaussians(big, rec.K, rec.w2c[0], 512, 288, with_features=False,
+                                                              tile=8, budget=1 << 22, workers=1), args.repeat)
+    print(f"render 300,000 Gaussians at 512x288: {t_render:.3f} s, CPU {cpu_render:.3f} s; as before issue 19 "
+          f"{t_before:.3f} s, CPU {cpu_before:.3f} s: {t_before / t_render:.2f}x (torch threads: "
+          f"{torch.get_num_threads()}; largest pixel difference {float((new['rgb'] - old['rgb']).abs().max()):.1e})")
 
     rc_refine = ReconstructConfig(intrinsics=rc.intrinsics, refine_steps=args.refine_steps)
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     losses = refine(rec.gaussians, rgb, rec.K, rec.w2c, rc_refine)
-    t = time.perf_counter() - t
-    print(f"refinement: {args.refine_steps / t:.2f} steps/s ({len(rec.gaussians)} Gaussians, both views, rendered at "
-          f"{rc_refine.refine_scale:g} x 512x288); loss {losses[0]:.4f} -> {losses[-1]:.4f}")
+    t, cpu = time.perf_counter() - t, time.process_time() - cpu
+    print(f"refinement: {args.refine_steps} steps in {t:.3f} s, CPU {cpu:.3f} s ({len(rec.gaussians)} Gaussians, both "
+          f"views, rendered at {rc_refine.refine_scale:g} x 512x288); loss {losses[0]:.4f} -> {losses[-1]:.4f}")
     return 0
 
 
