@@ -32,17 +32,26 @@ the core: ``splats.display.point_attributes``, the Label and Features colours by
   The object's custom property ``cipher_ply_fields`` maps the attributes of the file's other fields to their PLY
   names and numpy dtypes ({attribute: [name, dtype]}), for the export.
 
-A Geometry Nodes modifier (node group ``CIPHER Gaussians``, reused while its version tag matches) displays
-them: ELLIPSOIDS instances a 20-face ico sphere on each point, rotated by ``rotation`` and scaled by
-``scale * scale_factor``; POINTS converts the points to a point cloud with radius ``mean(scale) *
-scale_factor``. Both inputs stay on the modifier (``Points``, ``Scale Factor``) to change later. The materials
-read ``colour`` with an Attribute node (instancer attribute for the instances, geometry attribute for the point
-cloud) into an Emission shader (the colours are baked radiance), for Cycles and EEVEE (Rendered and Material
-Preview shading). Workbench (Solid shading) cannot show them: whatever its colour type (Material, Attribute,
-Object), it draws instances and point clouds in one colour per material (measured in Blender 4.5 and 5.0: its
-*Attribute* colour reads a mesh's own colour attribute, which instances and point clouds do not carry). So an
-import switches every 3D view of the scene's windows that is in Solid shading to Material Preview
-(``show_colours``), where EEVEE draws the colours. The mesh's active colour attribute is ``colour`` all the same.
+A Geometry Nodes modifier (node group ``CIPHER Gaussians``, one for every import, reused while its version tag
+matches) displays them: ELLIPSOIDS instances a 20-face ico sphere on each point, rotated by ``rotation`` and scaled
+by ``scale * scale_factor``; POINTS converts the points to point clouds with radius ``mean(scale) *
+scale_factor``. Both inputs stay on the modifier (``Points``, ``Scale Factor``) to change later.
+
+Colour in every shading: Workbench (Solid shading, and its colour type *Material* is the default) draws one
+colour per material, its Viewport Display colour (``diffuse_color``); it cannot read a per-instance or per-point
+attribute (its *Attribute* colour reads a mesh's own colour attribute only; measured in Blender 4.5 and 5.0). So
+the import quantises the shown colours to a palette of at most ``PALETTE_SIZE`` (``colour_palette``: k-means in
+Oklab over a histogram of the colours; on the real donut splat a mean Oklab error of 0.031, about three
+just-noticeable differences, against 0.074 for the 64 colours of a 4x4x4 sRGB grid) and makes one material per
+entry (``palette_materials``, tagged with the PLY's path: a re-import recolours them, another file gets its own).
+Each Gaussian's entry is the hidden INT attribute ``.cipher_palette``; the modifier's closed panel *Solid Colours*
+holds the materials; ellipsoids pick the ico sphere of their entry's material (Pick Instance), points make one
+point cloud per entry. Every palette material's node tree emits the exact ``colour`` (an Attribute node, the
+instancer's for ellipsoids plus the geometry's for points: the other reads 0) as radiance, so EEVEE (Material
+Preview, Rendered) and Cycles show each Gaussian's own colour; Solid shows its entry's (lit by Solid's studio
+light, as any material). The views' shading is left as the user set it (earlier imports switched Solid views to
+Material Preview, the only place the colours showed then). The mesh's active colour attribute is ``colour``.
+
 The Gaussians become the active object, selected with the cameras, everything else deselected, as Blender's own
 importers leave it.
 
@@ -70,7 +79,7 @@ from ..core.base.errors import ConfigError
 from ..core.io import ply
 from ..core.io.cameras import CameraFrame, read_cameras
 from ..core.io.gaussians_ply import read_gaussians
-from ..core.splats.display import point_attributes, select_gaussians
+from ..core.splats.display import point_attributes, select_gaussians, srgb_to_linear
 
 COLLECTION = "CIPHER Gaussians"
 SOURCE_KEY = "cipher_source"
@@ -84,11 +93,16 @@ DISPLAYS = ("ELLIPSOIDS", "POINTS")
 COLOUR_MODES = ("RGB", "LABEL", "FEATURES")
 
 NODE_GROUP = "CIPHER Gaussians"
-NODE_GROUP_VERSION = 1
+NODE_GROUP_VERSION = 2
 """Bump when the node group or its materials change: older groups in a file are then left alone, not reused."""
 TAG_KEY = "cipher_tag"
 INPUT_POINTS = "Points"
 INPUT_SCALE = "Scale Factor"
+PALETTE_PANEL = "Solid Colours"
+PALETTE_ATTRIBUTE = ".cipher_palette"
+"""INT point attribute: each Gaussian's palette entry (hidden: a display detail, not the file's data)."""
+PALETTE_KEY = "cipher_palette_entry"
+"""Custom property of a palette material: its entry."""
 
 
 # ------------------------------------------------------------------------------------------------- options
@@ -139,7 +153,7 @@ class ImportResult:
 
 
 # ------------------------------------------------------------------------------------------------- import
-VALUE_KEY = {"FLOAT": "value", "FLOAT_VECTOR": "vector", "FLOAT_COLOR": "color", "QUATERNION": "value"}
+VALUE_KEY = {"FLOAT": "value", "FLOAT_VECTOR": "vector", "FLOAT_COLOR": "color", "QUATERNION": "value", "INT": "value"}
 
 
 def supports_quaternion_attributes() -> bool:
@@ -170,6 +184,8 @@ def import_gaussians(path: str | os.PathLike, options: ImportOptions | None = No
                       ([name, np.asarray(v).dtype.str] for name, v in g.extra.items())))
     if options.keep_sh:
         attrs += _stored_values(path, index)
+    palette, entries = colour_palette(g.colours[index] if shown is None else shown)
+    attrs.append((PALETTE_ATTRIBUTE, "INT", entries))
 
     source = str(path)
     remove_imported(source)
@@ -193,6 +209,8 @@ def import_gaussians(path: str | os.PathLike, options: ImportOptions | None = No
     modifier.node_group = group
     modifier[group.interface.items_tree[INPUT_POINTS].identifier] = options.display == "POINTS"
     modifier[group.interface.items_tree[INPUT_SCALE].identifier] = float(options.scale_factor)
+    for k, mat in enumerate(palette_materials(source, palette)):
+        modifier[group.interface.items_tree[palette_input(k)].identifier] = mat
 
     made = [_camera(frame, source, collection) for frame in frames]
     if made:
@@ -200,7 +218,6 @@ def import_gaussians(path: str | os.PathLike, options: ImportOptions | None = No
         if bpy.context.scene.camera is None:
             bpy.context.scene.camera = made[0]
     _select([ob, *made])
-    show_colours(bpy.context.scene)
     return ImportResult(ob, made, len(index), len(g) - len(index))
 
 
@@ -227,22 +244,6 @@ def _select(obs: list) -> None:
     for ob in obs:
         ob.select_set(True)
     bpy.context.view_layer.objects.active = obs[0]
-
-
-def show_colours(scene: bpy.types.Scene) -> int:
-    """Switch every 3D view in Solid shading of the windows showing ``scene`` to Material Preview, where the
-    Gaussians' colours show (Solid cannot draw them: see the module docstring), where this Blender offers it (the
-    4.5 module without a GPU offers only Wireframe, Solid and Rendered); returns how many switched."""
-    switched = 0
-    for space in [space for window in bpy.context.window_manager.windows if window.scene == scene
-                  for area in window.screen.areas if area.type == "VIEW_3D"
-                  for space in area.spaces if space.type == "VIEW_3D" and space.shading.type == "SOLID"]:
-        try:
-            space.shading.type = "MATERIAL"
-        except TypeError:  # not offered here
-            continue
-        switched += 1
-    return switched
 
 
 def remove_imported(source: str) -> int:
@@ -300,10 +301,79 @@ def _render_settings(scene, frame: CameraFrame) -> None:
     r.pixel_aspect_x, r.pixel_aspect_y = settings["pixel_aspect_x"], settings["pixel_aspect_y"]
 
 
+# ------------------------------------------------------------------------------------------------- palette
+PALETTE_SIZE = 32
+"""Most materials an import makes for Solid shading: the Gaussians' display colours are quantised to this many."""
+PALETTE_GRID = 32
+"""Levels per sRGB channel of the colour histogram the palette is fitted to (its quantisation: 1/64 at most)."""
+PALETTE_ITERATIONS = 16
+PALETTE_SEED = 0
+
+_LMS_FROM_LINEAR = np.array([[0.4122214708, 0.5363325363, 0.0514459929],
+                             [0.2119034982, 0.6806995451, 0.1073969566],
+                             [0.0883024619, 0.2817188376, 0.6299787005]])
+_OKLAB_FROM_LMS = np.array([[0.2104542553, 0.7936177850, -0.0040720468],
+                            [1.9779984951, -2.4285922050, 0.4505937099],
+                            [0.0259040371, 0.7827717662, -0.8086757660]])
+
+
+def oklab_from_linear(linear: np.ndarray) -> np.ndarray:
+    """(..., 3) linear sRGB -> (..., 3) Oklab (L in [0, 1]; a Euclidean distance of 0.01 is about one
+    just-noticeable difference)."""
+    return np.cbrt(np.asarray(linear, np.float64) @ _LMS_FROM_LINEAR.T) @ _OKLAB_FROM_LMS.T
+
+
+def linear_from_oklab(lab: np.ndarray) -> np.ndarray:
+    """(..., 3) Oklab -> (..., 3) linear sRGB, clipped to [0, 1]."""
+    lms = (np.asarray(lab, np.float64) @ np.linalg.inv(_OKLAB_FROM_LMS).T) ** 3
+    return np.clip(lms @ np.linalg.inv(_LMS_FROM_LINEAR).T, 0.0, 1.0)
+
+
+def colour_palette(srgb: np.ndarray, size: int = PALETTE_SIZE) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 3) display (sRGB-encoded) colours in [0, 1] -> ((P, 3) float32 linear palette, P <= ``size``;
+    (M,) int32 index into it). Weighted k-means (seeded k-means++, ``PALETTE_ITERATIONS`` rounds) in Oklab over the
+    occupied cells of a ``PALETTE_GRID``^3 histogram of the colours, each cell at the mean of its colours; a palette
+    colour is the mean (in Oklab) of its Gaussians' cells. Fewer distinct cells than ``size``: one entry each."""
+    cell_of = np.clip((np.asarray(srgb, np.float32) * PALETTE_GRID).astype(np.int32), 0, PALETTE_GRID - 1)
+    cell_of = (cell_of[:, 0] * PALETTE_GRID + cell_of[:, 1]) * PALETTE_GRID + cell_of[:, 2]
+    cells, cell_of = np.unique(cell_of, return_inverse=True)
+    weight = np.bincount(cell_of, minlength=len(cells)).astype(np.float64)
+    cell_srgb = np.stack([np.bincount(cell_of, srgb[:, c], len(cells)) for c in range(3)], 1) / weight[:, None]
+    lab = oklab_from_linear(srgb_to_linear(cell_srgb))
+    centres = _kmeans_plus_plus(lab, weight, min(size, len(cells)))
+    for _ in range(PALETTE_ITERATIONS):
+        nearest = _nearest(lab, centres)
+        total = np.bincount(nearest, weight, len(centres))
+        used = total > 0
+        centres = np.stack([np.bincount(nearest, weight * lab[:, c], len(centres)) for c in range(3)], 1)[used] \
+            / total[used, None]
+    nearest = _nearest(lab, centres)
+    used, nearest = np.unique(nearest, return_inverse=True)
+    return linear_from_oklab(centres[used]).astype(np.float32), nearest[cell_of].astype(np.int32)
+
+
+def _nearest(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """(C, 3), (K, 3) -> (C,) index of each point's nearest centre."""
+    return np.argmin((centres ** 2).sum(1) - 2.0 * points @ centres.T, axis=1)  # |p - c|^2 less |p|^2
+
+
+def _kmeans_plus_plus(points: np.ndarray, weight: np.ndarray, k: int) -> np.ndarray:
+    """k of the (C, 3) ``points`` as starting centres, each drawn with probability weight x squared distance to
+    the centres drawn before (the first: the heaviest point)."""
+    rng = np.random.default_rng(PALETTE_SEED)
+    chosen = [int(np.argmax(weight))]
+    d2 = ((points - points[chosen[0]]) ** 2).sum(1)
+    for _ in range(1, k):
+        p = weight * d2
+        chosen.append(int(rng.choice(len(points), p=p / p.sum())) if p.sum() > 0 else int(np.argmax(d2)))
+        d2 = np.minimum(d2, ((points - points[chosen[-1]]) ** 2).sum(1))
+    return points[chosen]
+
+
 # -------------------------------------------------------------------------------------- display node group
 def display_node_group() -> bpy.types.NodeTree:
     """The Geometry Nodes group that displays imported Gaussians: the one in the file with CIPHER's name and
-    the current version tag, else a new one (with its two materials)."""
+    the current version tag, else a new one."""
     quaternions = supports_quaternion_attributes()
     tag = _tag(quaternions)
     for ng in bpy.data.node_groups:
@@ -317,21 +387,53 @@ def _tag(quaternions: bool) -> str:
     return f"gaussians-display/{NODE_GROUP_VERSION}/{'quaternion' if quaternions else 'euler'}"
 
 
-def _material(name: str, attribute_type: str, tag: str) -> bpy.types.Material:
+def palette_input(k: int) -> str:
+    """The name of the node group's material input of palette entry ``k``."""
+    return f"Colour {k:02d}"
+
+
+def palette_materials(source: str, palette: np.ndarray) -> list[bpy.types.Material]:
+    """One material per (P, 3) linear ``palette`` colour for the import of ``source``: the ones an earlier import
+    of it made (recoloured), else new; those of an earlier, larger palette go when nothing uses them."""
+    tag = _tag(supports_quaternion_attributes())
+    earlier = {mat[PALETTE_KEY]: mat for mat in bpy.data.materials
+               if mat.get(SOURCE_KEY) == source and mat.get(TAG_KEY) == tag}
+    made = []
+    for k, colour in enumerate(palette):
+        mat = earlier.pop(k, None) or _material(f"{Path(source).stem} {palette_input(k).lower()}", source, k, tag)
+        mat.diffuse_color = (*colour.tolist(), 1.0)
+        made.append(mat)
+    for mat in earlier.values():
+        if mat.users == 0:
+            bpy.data.materials.remove(mat)
+    return made
+
+
+def _material(name: str, source: str, k: int, tag: str) -> bpy.types.Material:
+    """A palette material: its Viewport Display colour is Solid shading's; its node tree emits the exact
+    ``colour`` attribute (EEVEE, Cycles), read from the instancer (ellipsoids) plus the geometry (points): the
+    other of the two reads nothing, 0."""
     mat = bpy.data.materials.new(name)
-    mat[TAG_KEY] = tag
+    mat[TAG_KEY], mat[SOURCE_KEY], mat[PALETTE_KEY] = tag, source, k
     if mat.node_tree is None:  # Blender 4.x; 5.0 gives every new material a node tree (use_nodes is deprecated)
         mat.use_nodes = True
     nodes, links = mat.node_tree.nodes, mat.node_tree.links
     nodes.clear()
-    attr = nodes.new("ShaderNodeAttribute")
-    attr.attribute_type, attr.attribute_name = attribute_type, "colour"
+    reads = []
+    for i, attribute_type in enumerate(("INSTANCER", "GEOMETRY")):
+        attr = nodes.new("ShaderNodeAttribute")
+        attr.attribute_type, attr.attribute_name, attr.location = attribute_type, "colour", (-650, 150 - 300 * i)
+        reads.append(attr.outputs["Color"])
+    both = nodes.new("ShaderNodeVectorMath")
+    both.operation, both.location = "ADD", (-400, 0)
     emit = nodes.new("ShaderNodeEmission")
     emit.inputs["Strength"].default_value = 1.0
     out = nodes.new("ShaderNodeOutputMaterial")
-    links.new(attr.outputs["Color"], emit.inputs["Color"])
+    links.new(reads[0], both.inputs[0])
+    links.new(reads[1], both.inputs[1])
+    links.new(both.outputs["Vector"], emit.inputs["Color"])
     links.new(emit.outputs["Emission"], out.inputs["Surface"])
-    attr.location, emit.location, out.location = (-400, 0), (-150, 0), (100, 0)
+    emit.location, out.location = (-150, 0), (100, 0)
     return mat
 
 
@@ -346,6 +448,11 @@ def _build_node_group(quaternions: bool) -> bpy.types.NodeTree:
     scale = iface.new_socket(INPUT_SCALE, in_out="INPUT", socket_type="NodeSocketFloat")
     scale.default_value, scale.min_value = 2.0, 0.0
     scale.description = "Displayed radius in standard deviations"
+    panel = iface.new_panel(PALETTE_PANEL, default_closed=True)
+    for k in range(PALETTE_SIZE):
+        socket = iface.new_socket(palette_input(k), in_out="INPUT", socket_type="NodeSocketMaterial", parent=panel)
+        socket.description = (f"The material of the Gaussians of palette entry {k} (attribute {PALETTE_ATTRIBUTE}): "
+                              "its Viewport Display colour shows in Solid shading")
     iface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
 
     nodes, links = ng.nodes, ng.links
@@ -362,43 +469,58 @@ def _build_node_group(quaternions: bool) -> bpy.types.NodeTree:
         n.inputs["Name"].default_value = name
         return n
 
-    gin = node("NodeGroupInput", -900, 0)
-    gout = node("NodeGroupOutput", 700, 0)
-    scale_attr = named("scale", "FLOAT_VECTOR", -900, -250)
+    gin = node("NodeGroupInput", -1100, 0)
+    gout = node("NodeGroupOutput", 900, 0)
+    scale_attr = named("scale", "FLOAT_VECTOR", -1100, -250)
+    entry = named(PALETTE_ATTRIBUTE, "INT", -1100, -450)
 
-    # Ellipsoids: a unit ico sphere per point, rotated, scaled by scale * factor.
-    ico = node("GeometryNodeMeshIcoSphere", -600, 250)
+    # Ellipsoids: a unit ico sphere per point, of its palette entry's material, rotated, scaled by scale * factor.
+    ico = node("GeometryNodeMeshIcoSphere", -800, 450)
     ico.inputs["Radius"].default_value, ico.inputs["Subdivisions"].default_value = 1.0, 1
-    ico_mat = node("GeometryNodeSetMaterial", -400, 250)
-    ico_mat.inputs["Material"].default_value = _material("CIPHER Gaussians (ellipsoids)", "INSTANCER", tag)
-    rot = named("rotation", "QUATERNION" if quaternions else "FLOAT_VECTOR", -600, -50)
-    semi_axes = node("ShaderNodeVectorMath", -600, -250, operation="SCALE")
+    spheres = node("GeometryNodeGeometryToInstance", -400, 450)
+    for k in range(PALETTE_SIZE):
+        links.new(ico.outputs["Mesh"], node("GeometryNodeSetMaterial", -600, 450 - 40 * k).inputs["Geometry"])
+        links.new(nodes[-1].outputs["Geometry"], spheres.inputs["Geometry"])
+    # Instance k is the k-th of the multi-input's links as it lists them: its material is entry k's.
+    for k, link in enumerate(spheres.inputs["Geometry"].links):
+        links.new(gin.outputs[palette_input(k)], link.from_node.inputs["Material"])
+    rot = named("rotation", "QUATERNION" if quaternions else "FLOAT_VECTOR", -800, -50)
+    semi_axes = node("ShaderNodeVectorMath", -800, -250, operation="SCALE")
     inst = node("GeometryNodeInstanceOnPoints", -150, 150)
-    links.new(ico.outputs["Mesh"], ico_mat.inputs["Geometry"])
+    inst.inputs["Pick Instance"].default_value = True
     links.new(gin.outputs["Geometry"], inst.inputs["Points"])
-    links.new(ico_mat.outputs["Geometry"], inst.inputs["Instance"])
+    links.new(spheres.outputs["Instances"], inst.inputs["Instance"])
+    links.new(entry.outputs["Attribute"], inst.inputs["Instance Index"])
     links.new(rot.outputs["Attribute"], inst.inputs["Rotation"])
     links.new(scale_attr.outputs["Attribute"], semi_axes.inputs[0])
     links.new(gin.outputs[INPUT_SCALE], semi_axes.inputs["Scale"])
     links.new(semi_axes.outputs["Vector"], inst.inputs["Scale"])
 
-    # Points: a point cloud, radius = mean std dev * factor.
-    mean = node("ShaderNodeVectorMath", -600, -450, operation="DOT_PRODUCT")
+    # Points: one point cloud per palette entry, of its material; radius = mean std dev * factor.
+    mean = node("ShaderNodeVectorMath", -800, -650, operation="DOT_PRODUCT")
     mean.inputs[1].default_value = (1 / 3, 1 / 3, 1 / 3)
-    radius = node("ShaderNodeMath", -400, -450, operation="MULTIPLY")
-    to_points = node("GeometryNodeMeshToPoints", -150, -300)
-    points_mat = node("GeometryNodeSetMaterial", 100, -300)
-    points_mat.inputs["Material"].default_value = _material("CIPHER Gaussians (points)", "GEOMETRY", tag)
+    radius = node("ShaderNodeMath", -600, -650, operation="MULTIPLY")
     links.new(scale_attr.outputs["Attribute"], mean.inputs[0])
     links.new(mean.outputs["Value"], radius.inputs[0])
     links.new(gin.outputs[INPUT_SCALE], radius.inputs[1])
-    links.new(gin.outputs["Geometry"], to_points.inputs["Mesh"])
-    links.new(radius.outputs["Value"], to_points.inputs["Radius"])
-    links.new(to_points.outputs["Points"], points_mat.inputs["Geometry"])
+    clouds = node("GeometryNodeGeometryToInstance", 400, -650)
+    for k in range(PALETTE_SIZE):
+        y = -800 - 120 * k
+        is_k = node("FunctionNodeCompare", -400, y, data_type="INT", operation="EQUAL")
+        is_k.inputs[3].default_value = k  # inputs 2 and 3: the INT operands
+        to_points = node("GeometryNodeMeshToPoints", -150, y)
+        set_mat = node("GeometryNodeSetMaterial", 150, y)
+        links.new(entry.outputs["Attribute"], is_k.inputs[2])
+        links.new(gin.outputs["Geometry"], to_points.inputs["Mesh"])
+        links.new(is_k.outputs["Result"], to_points.inputs["Selection"])
+        links.new(radius.outputs["Value"], to_points.inputs["Radius"])
+        links.new(to_points.outputs["Points"], set_mat.inputs["Geometry"])
+        links.new(gin.outputs[palette_input(k)], set_mat.inputs["Material"])
+        links.new(set_mat.outputs["Geometry"], clouds.inputs["Geometry"])
 
-    switch = node("GeometryNodeSwitch", 400, 0, input_type="GEOMETRY")
+    switch = node("GeometryNodeSwitch", 650, 0, input_type="GEOMETRY")
     links.new(gin.outputs[INPUT_POINTS], switch.inputs["Switch"])
     links.new(inst.outputs["Instances"], switch.inputs["False"])
-    links.new(points_mat.outputs["Geometry"], switch.inputs["True"])
+    links.new(clouds.outputs["Instances"], switch.inputs["True"])
     links.new(switch.outputs[0], gout.inputs["Geometry"])
     return ng

@@ -31,12 +31,12 @@ def raw(path=DONUT):
 
 
 
-def evaluated_point_cloud(ob):
-    """The point cloud ``ob``'s modifier makes, among the depsgraph's instances (Blender 4.2 has no
-    ``Object.evaluated_geometry``)."""
+def evaluated_point_clouds(ob) -> list:
+    """The point clouds ``ob``'s modifier makes (one per palette entry), among the depsgraph's instances (Blender
+    4.2 has no ``Object.evaluated_geometry``)."""
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    return next(inst.object.data for inst in depsgraph.object_instances if inst.is_instance and inst.parent
-                and inst.parent.original == ob and inst.object.type == "POINTCLOUD")
+    return [inst.object.data for inst in depsgraph.object_instances if inst.is_instance and inst.parent
+            and inst.parent.original == ob and inst.object.type == "POINTCLOUD"]
 
 
 def instance_matrices(ob) -> dict:
@@ -235,15 +235,25 @@ def test_ellipsoids_are_instances_rotated_and_scaled_per_gaussian():
     np.testing.assert_allclose(got[:, :3, 3], pos, atol=1e-6)
 
 
-def test_points_display_is_a_point_cloud_with_the_mean_scale_as_radius():
+def test_points_display_is_point_clouds_with_the_mean_scale_as_radius():
     bpy.ops.cipher.import_gaussians(filepath=str(DONUT), display="POINTS", scale_factor=1.5)
     ob = bpy.data.objects["donut_fused"]
-    cloud = evaluated_point_cloud(ob)
-    assert len(cloud.points) == DONUT_COUNT
-    radius = np.empty(DONUT_COUNT, np.float32)
-    cloud.attributes["radius"].data.foreach_get("value", radius)
-    np.testing.assert_allclose(radius, 1.5 * attribute(ob, "scale", 3).mean(axis=1), rtol=1e-5)
-    assert "colour" in cloud.attributes
+    clouds = evaluated_point_clouds(ob)
+    assert sum(len(cloud.points) for cloud in clouds) == DONUT_COUNT
+    entries = np.empty(DONUT_COUNT, np.int32)
+    ob.data.attributes[imp.PALETTE_ATTRIBUTE].data.foreach_get("value", entries)
+    order = {tuple(p): i for i, p in enumerate(attribute(ob, "position", 3))}
+    radius_of = 1.5 * attribute(ob, "scale", 3).mean(axis=1)
+    for cloud in clouds:                                  # one cloud per palette entry, of that entry's material
+        n = len(cloud.points)
+        position, radius = np.empty((n, 3), np.float32), np.empty(n, np.float32)
+        cloud.attributes["position"].data.foreach_get("vector", position.ravel())
+        cloud.attributes["radius"].data.foreach_get("value", radius)
+        index = np.array([order[tuple(p)] for p in position])
+        (material,) = cloud.materials
+        assert set(entries[index]) == {material[imp.PALETTE_KEY]}
+        np.testing.assert_allclose(radius, radius_of[index], rtol=1e-5)
+        assert "colour" in cloud.attributes
 
 
 def test_opacity_threshold_and_density_reduce_the_count():
@@ -373,7 +383,14 @@ def test_reimport_replaces_only_what_the_earlier_import_of_that_file_made(tmp_pa
     first = scene_counts()
     imp.import_gaussians(tmp_path / "a.ply", imp.ImportOptions(density=0.5))
     bpy.ops.cipher.import_gaussians(filepath=str(tmp_path / "a.ply"), density=0.5)
-    assert scene_counts() == first
+    counts = scene_counts()
+    assert {**counts, "materials": 0} == {**first, "materials": 0}
+    for ob in (bpy.data.objects["a"], bpy.data.objects["b"]):           # one material per palette entry in use
+        entries = np.empty(len(ob.data.vertices), np.int32)
+        ob.data.attributes[imp.PALETTE_ATTRIBUTE].data.foreach_get("value", entries)
+        mine = [m for m in bpy.data.materials if m.get(imp.SOURCE_KEY) == ob[imp.SOURCE_KEY]]
+        assert len(mine) == len(set(entries)) == entries.max() + 1 <= imp.PALETTE_SIZE
+    assert counts["materials"] == len([m for m in bpy.data.materials if m.get(imp.SOURCE_KEY)])
     assert sorted(ob.name for ob in bpy.data.objects) == ["a", "b", "f0", "f1", "mine"]
     assert len(bpy.data.objects["a"].data.vertices) == 25 and len(bpy.data.objects["b"].data.vertices) == 50
     assert len([ng for ng in bpy.data.node_groups if ng.name.startswith(imp.NODE_GROUP)]) == 1
