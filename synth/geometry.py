@@ -290,6 +290,10 @@ class Culvert:
             y_lo, y_hi = cam.start + 1.0, min(cam.start + travel + 4.0, self.length - 0.5)
             end = cam.start + travel
             pole_lo, pole_hi = end + 0.6, min(end + 3.0, self.length - 0.3)
+            if cfg.defects.poles and pole_hi < pole_lo:
+                raise ConfigError(f"no room for the poles: they stand 0.6-3 m ahead of where the camera stops "
+                                  f"({end:.2f} m), past the culvert's end less 0.3 m ({self.length - 0.3:.2f} m); "
+                                  f"make culvert.length at least {end + 0.9:.2f} m, the run shorter, or defects.poles 0")
         out, inst = [], 1
         # Upper part of the wall (8 to 4 o'clock through 12), away from sediment and water.
         upper = lambda rng: float(rng.uniform(-P / 3, P / 3) % P)

@@ -10,8 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
+from cipher.cipher_addon.core.base.errors import ConfigError
 from cipher.cipher_addon.core.io.cameras import read_cameras
-from cipher.synth.config import SceneConfig, with_overrides
+from cipher.synth.config import SceneConfig, resolve, with_overrides
 from cipher.synth.dataset import MARKER, generate, plan
 from cipher.synth.geometry import Culvert
 
@@ -97,3 +98,12 @@ def test_overwrite_replaces_only_what_a_dataset_of_ours_holds(tmp_path):
     assert result.returncode == 0, result.stderr
     assert json.loads((out / "scene.json").read_text())["seed"] == 4 and (out / MARKER).is_file()
     assert (out / "notes.txt").read_text() == "mine"          # not a dataset's file: left alone
+
+
+def test_a_culvert_too_short_for_its_poles_is_a_clear_error():
+    # Poles stand 0.6-3 m ahead of where a dolly stops: a culvert that ends there has no room for them.
+    cramped = with_overrides(SceneConfig(), {"frames": 100, "speed": 1.0, "length": 11.0, "start": 0.3,
+                                             "poles": 1})
+    with pytest.raises(ConfigError, match="no room for the poles.*culvert.length at least 11.10"):
+        Culvert(resolve(cramped))
+    assert Culvert(resolve(with_overrides(cramped, {"length": 11.2}))).defects
