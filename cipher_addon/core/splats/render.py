@@ -43,8 +43,8 @@ transmittance with ``cumprod`` and the composite with a batched matmul, carrying
 chunk. Tiles drop out when their list is used up or all their pixels have terminated. The backward is written by hand (``_Composite``) and recomputes the alphas, so memory stays
 O(pairs), not O(pixels x pairs); ``fused=False`` runs the same maths through plain autograd instead.
 
-Threads: the tiles are dealt to ``workers`` Python threads (every other busy tile to each), and torch runs
-single-threaded meanwhile (``single_threaded``). Tiles are independent, so the result is the same for any number
+Threads: torch runs single-threaded within ``render`` (``single_threaded``), and the tiles are dealt to ``workers``
+Python threads (every other busy tile to each). Tiles are independent, so the result is the same for any number
 of workers. torch's own OpenMP threads wait for each other by spinning: on this project's 2-core machine, loaded by
 other processes, a 128x72 render of 44k Gaussians took 14 s with torch's 2 threads against 0.7 s with 1.
 """
@@ -258,7 +258,15 @@ def render(means, scales, rotations, opacities, colours, K, w2c, width, height, 
     tiles together (at most ``budget`` pixel-Gaussian entries per step); tiles whose pixels are all done (early
     termination) or whose list is used up drop out. ``fused=False`` uses plain autograd instead of the
     hand-written backward (same numbers, far more memory). ``workers``: threads the tiles are dealt to (the
-    module docstring's Threads; the backward runs in the caller's thread)."""
+    module docstring's Threads; a backward runs in the caller's thread, with the caller's torch threads)."""
+    with single_threaded():
+        return _render(means, scales, rotations, opacities, colours, K, w2c, width, height, features, background,
+                       near, t_min, tile, chunk, budget, fused, workers)
+
+
+def _render(means, scales, rotations, opacities, colours, K, w2c, width, height, features, background, near, t_min,
+            tile, chunk, budget, fused, workers):
+    """``render``'s work, torch single-threaded."""
     dtype, dev = means.dtype, means.device
     K = torch.as_tensor(K, dtype=dtype, device=dev)
     w2c = torch.as_tensor(w2c, dtype=dtype, device=dev)
@@ -286,7 +294,7 @@ def render(means, scales, rotations, opacities, colours, K, w2c, width, height, 
     n = max(1, int(workers))
     groups = [g for g in (lists.busy[k::n] for k in range(n)) if len(g)]
     if len(groups) > 1:
-        with single_threaded(), ThreadPoolExecutor(len(groups)) as pool:
+        with ThreadPoolExecutor(len(groups)) as pool:
             parts = list(pool.map(composite, groups))
     else:
         parts = [composite(g) for g in groups]
