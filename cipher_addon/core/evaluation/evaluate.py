@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -96,7 +97,7 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
     docstring). Raises ``InputError`` when either is missing or malformed."""
     data = read_dataset(dataset)
     dataset, recon = data.path, Path(recon)
-    cams, scene = [f.camera for f in data.frames], data.scene
+    cams = [f.camera for f in data.frames]
     est = read_cameras(recon / "cameras.json")
     if len(est) != 2:
         raise InputError(f"{recon / 'cameras.json'} must hold two cameras (A then B), it holds {len(est)}")
@@ -140,8 +141,21 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
                                      "depth > 0)")
 
     notify(progress, "evaluate", 2, 4)
+    with ExitStack() as threads:
+        rendering = _start_novel_views(g, sim, data, a, b, max_views, m, threads)
+        errors, point_labels = _geometry(g, sim, data, true, truth_depth, threshold, min_parallax_deg, m)
+        notify(progress, "evaluate", 3, 4)
+        views = _finish_novel_views(rendering, m, progress)
+    notify(progress, "evaluate", 4, 4)
+    return Evaluation(m, sim, (a, b), errors, point_labels, views)
+
+
+def _geometry(g, sim: Sim3, data: DatasetFolder, true, truth_depth, threshold: float, min_parallax_deg: float,
+              m: dict) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The geometry metrics of the module docstring into ``m`` -> (``Evaluation.point_errors``,
+    ``Evaluation.point_labels``)."""
     errors = point_labels = None
-    gt_path = dataset / "gt_points.ply"
+    gt_path = data.path / "gt_points.ply"
     if gt_path.is_file() and len(g):
         gt = read_points(gt_path)
         xyz = np.column_stack([gt["x"], gt["y"], gt["z"]]).astype(float)
@@ -152,7 +166,7 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
         if seen.any():
             geo = geometry_metrics(means, xyz, threshold, point_labels, labels, true_seen=seen,
                                    pred_nearest=(errors, point_labels))
-            names = scene.get("labels", {})
+            names = data.scene.get("labels", {})
             if "per_label" in geo:
                 geo["per_label"] = {names.get(str(k), str(k)): v for k, v in geo["per_label"].items()}
             m.update({k: v for k, v in geo.items() if k != "threshold"}, fscore_threshold_m=threshold,
@@ -162,11 +176,7 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
     else:
         m["unavailable"]["geometry"] = "the dataset has no gt_points.ply" if not gt_path.is_file() \
             else "the reconstruction holds no Gaussians"
-
-    notify(progress, "evaluate", 3, 4)
-    views = _novel_views(g, sim, data, a, b, max_views, m, progress)
-    notify(progress, "evaluate", 4, 4)
-    return Evaluation(m, sim, (a, b), errors, point_labels, views)
+    return errors, point_labels
 
 
 def _load(path: Path | None) -> np.ndarray | None:
@@ -216,11 +226,13 @@ def held_out_frames(a: int, b: int, count: int, max_views: int) -> list[int]:
     return inner + outer
 
 
-def _novel_views(g, sim, data: DatasetFolder, a, b, max_views, m, progress):
-    """Render and measure the held-out frames (the module docstring's novel views) into ``m`` -> [(frame, rendered
-    RGB, true RGB)]. The views are rendered in threads of their own (one per core), torch single-threaded and each
-    render in one thread: torch's OpenMP threads spin while they wait for each other, and on a loaded 2-core
-    machine that cost more than the second core gave (the renderer's own threads: ``splats.render``'s Threads)."""
+def _start_novel_views(g, sim: Sim3, data: DatasetFolder, a: int, b: int, max_views: int, m: dict,
+                       threads: ExitStack) -> list:
+    """Start rendering and measuring the held-out frames (the module docstring's novel views) -> their futures
+    ([] with the reason in ``m`` when there are none). The views are rendered in threads of their own (one per
+    core), each render in one thread with torch single-threaded until ``threads`` closes: torch's OpenMP threads
+    spin while they wait for each other (a 512x288 view of 187k Gaussians took 2.7 s with them, 1.0 s without,
+    on the loaded 2-core machine), and the geometry runs meanwhile on the core that a view leaves free."""
     try:
         from ..splats.render import render_gaussians, single_threaded
     except ImportError:
@@ -240,6 +252,8 @@ def _novel_views(g, sim, data: DatasetFolder, a, b, max_views, m, progress):
             return []
         truths.append(truth[..., ::-1].astype(np.float32) / 255)
     ok_lpips, why = lpips_module.lpips_available()
+    if not ok_lpips:
+        m["lpips_note"] = why
     inverse = sim.inverse()
 
     def measure(i, truth):
@@ -254,21 +268,28 @@ def _novel_views(g, sim, data: DatasetFolder, a, b, max_views, m, progress):
                "lpips": lpips_module.lpips(rgb, truth) if ok_lpips else None}
         return row, (i, rgb, truth)
 
+    threads.enter_context(single_threaded())
+    pool = threads.enter_context(ThreadPoolExecutor(max(1, min(len(frames), os.cpu_count() or 1))))
+    return [pool.submit(measure, i, truth) for i, truth in zip(frames, truths)]
+
+
+def _finish_novel_views(rendering: list, m: dict, progress: Progress | None) -> list:
+    """The started novel views' rows and means into ``m`` -> [(frame, rendered RGB, true RGB)]."""
+    if not rendering:
+        return []
     views, rows = [], []
-    notify(progress, "novel views", 0, len(frames))
-    with single_threaded(), ThreadPoolExecutor(max(1, min(len(frames), os.cpu_count() or 1))) as pool:
-        for k, (row, view) in enumerate(pool.map(measure, frames, truths)):
-            rows.append(row)
-            views.append(view)
-            notify(progress, "novel views", k + 1, len(frames))
+    notify(progress, "novel views", 0, len(rendering))
+    for k, future in enumerate(rendering):
+        row, view = future.result()
+        rows.append(row)
+        views.append(view)
+        notify(progress, "novel views", k + 1, len(rendering))
     between = [r for r in rows if r["between"]] or rows
     for key in ("psnr", "ssim", "lpips", "coverage", "psnr_covered"):
         vals = [r[key] for r in between if r[key] is not None and np.isfinite(r[key])]
         m[key] = float(np.mean(vals)) if vals else None
     m["novel_views"] = rows
     m["novel_view_frames"] = "frames between the pair" if any(r["between"] for r in rows) else "frames next to the pair"
-    if not ok_lpips:
-        m["lpips_note"] = why
     return views
 
 
