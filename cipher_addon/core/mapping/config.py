@@ -44,6 +44,12 @@ class MapConfig:
     dedup_voxel: float = 0.02
     """where pairs overlap, space is cut into cubes of this fraction of the pipe's radius and each cube keeps the
     Gaussians of the pair whose Gaussians there are best verified (mean confidence)"""
+    segmenter: str = "shipped"
+    """what segments the chosen frames for the defect list (defects.json): 'shipped' (the shipped segmenter),
+    'off' (no defect list), or the path of other segmenter weights"""
+    merge_gap: float = 0.1
+    """two pairs' defects of one type are one defect when their spans along the axis and around the wall come
+    within this fraction of the pipe's radius of each other"""
 
     def validate(self) -> None:
         self.selection.validate()
@@ -57,6 +63,8 @@ class MapConfig:
             value = getattr(self, name)
             if value is not None and not 0.1 <= value <= 20:
                 raise ConfigError(f"map.{name} must be between 0.1 and 20 metres, got {value}")
+        if not 0 <= self.merge_gap <= 2:
+            raise ConfigError(f"map.merge_gap must be between 0 and 2 (a fraction of the radius), got {self.merge_gap}")
         for name in ("stretch_frames", "attempts", "link_min_points", "features_per_frame", "track_window"):
             if getattr(self, name) < (3 if name == "stretch_frames" else 1):
                 raise ConfigError(f"map.{name} is too small: {getattr(self, name)}")

@@ -7,6 +7,8 @@ Output folder:
 - ``cameras.json``: every chosen frame's camera (the ``transforms.json`` convention of ``io.cameras``), with
   ``unit`` and ``scale_note`` saying what the unit of length is;
 - ``frames/``: the chosen frames as the map saw them (a dataset's video undistorted onto its pinhole camera);
+- ``defects.json``, ``defects/``, ``wall.png``, ``report.html``: the defect list, the unrolled wall and the page
+  showing them (``inspection``);
 - ``map.json``: the settings (``config``), the pairs, the links and what each measured, the bundle adjustment,
   the scale, the fusion, timings and (on a dataset) ``evaluation``.
 The map's world is the first pair's (camera A of the first pair at the origin looking along +Y, image up +Z); its
@@ -39,11 +41,12 @@ from .bundle import bundle_adjust
 from .chain import Chain, FrameStream, build_chain, compose
 from .config import MapConfig
 from .fuse import confidence, fuse, moved
-from .measure import against_truth
+from .inspection import finish_report, inspect_map
+from .measure import against_truth, align_to_truth
 
 OUTPUTS = ("map.ply", "cameras.json", "map.json")
 """The files of a finished map (one of them present: ``out`` holds a map)."""
-WRITES = (*OUTPUTS, "frames")
+WRITES = (*OUTPUTS, "frames", "defects.json", "defects", "wall.png", "report.html")
 """Everything a map may write into its folder."""
 BASELINE_UNIT = "the first pair's baseline (the distance between its two cameras)"
 
@@ -171,7 +174,8 @@ def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = 
 
     clock = time.perf_counter()
     notify(progress, "fuse", 0, 1)
-    parts = [(moved(p.rec.gaussians, compose(unit, s)), confidence(p.rec)) for p, s in zip(chain.pairs, to_map)]
+    pair_to_map = [compose(unit, s) for s in to_map]
+    parts = [(moved(p.rec.gaussians, s), confidence(p.rec)) for p, s in zip(chain.pairs, pair_to_map)]
     radii = [s.scale * unit.scale * _pipe_size(p.rec.info.pipe) for p, s in zip(chain.pairs, to_map)
              if p.rec.info.pipe is not None]
     size = float(np.median(radii)) if radii else unit.scale * baseline
@@ -204,7 +208,17 @@ def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = 
         record["evaluation_before_bundle_adjustment"] = against_truth(initial, truth, False)
     else:
         record["unavailable"] = {"ground_truth": "the input is not a generated dataset: nothing to compare with"}
+    clock = time.perf_counter()
+    notify(progress, "defects and wall", 0, 1)
+    to_truth = align_to_truth(cameras, truth)[0] if dataset is not None else None
+    record["wall"], record["defects"], more = inspect_map(chain, pair_to_map, cameras, gaussians, cfg, out,
+                                                          "m" if metres is not None else "baseline", dataset,
+                                                          to_truth)
+    warnings += more
+    notify(progress, "defects and wall", 1, 1)
+    timings["defects_and_wall"] = time.perf_counter() - clock
     record["timings_s"] = {**timings, "total": sum(timings.values())}
+    finish_report(out, record)
     atomic.write_json(out / "map.json", record)
     return MapResult(out, record)
 

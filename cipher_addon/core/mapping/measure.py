@@ -33,15 +33,20 @@ def drift_per_stretch(est: np.ndarray, true: np.ndarray, sim3, stretch_m: float 
     return float(np.mean(errors)) if errors else float("nan")
 
 
+def align_to_truth(est_c2w: np.ndarray, true_c2w: np.ndarray):
+    """-> (the Sim3 taking the map's world onto the truth's, how it was found) from the estimated cameras
+    (N, 4, 4) c2w_gl and the true ones (N, 4, 4)."""
+    try:
+        return umeyama(est_c2w[:, :3, 3], true_c2w[:, :3, 3]), "Sim(3) by Umeyama over all chosen camera centres"
+    except InputError:                                                   # centres on one line: the roll is free
+        return align_cameras(est_c2w, true_c2w), "Sim(3) from the first and last cameras (centres collinear)"
+
+
 def against_truth(est_c2w: np.ndarray, true_c2w: np.ndarray, metric: bool) -> dict:
     """Trajectory error, drift and (when ``metric``: the map is in metres) scale error of the estimated cameras
     (N, 4, 4) c2w_gl against the true ones (N, 4, 4); lengths in metres."""
     est, true = est_c2w[:, :3, 3], true_c2w[:, :3, 3]
-    note = "Sim(3) by Umeyama over all chosen camera centres"
-    try:
-        sim3 = umeyama(est, true)
-    except InputError:                                                   # centres on one line: the roll is free
-        sim3, note = align_cameras(est_c2w, true_c2w), "Sim(3) from the first and last cameras (centres collinear)"
+    sim3, note = align_to_truth(est_c2w, true_c2w)
     ate = ate_rmse(est_c2w, true_c2w, sim3)
     length = float(path_length(true)[-1])
     out = {"cameras": int(len(est)), "path_length_m": length, "trajectory_rmse_m": ate,
