@@ -241,7 +241,7 @@ def percentiles(x: np.ndarray, q) -> np.ndarray:
     pos = np.asarray(q, float) / 100 * (len(x) - 1)
     lo = np.floor(pos).astype(int)
     hi = np.minimum(lo + 1, len(x) - 1)
-    part = np.partition(x, np.union1d(lo, hi))
+    part = np.partition(x, sorted({*lo.tolist(), *hi.tolist()}))
     a, b, t = part[lo], part[hi], pos - lo
     return np.where(t >= 0.5, b - (b - a) * (1 - t), a + (b - a) * t)
 
