@@ -9,7 +9,8 @@ there is reused): ``cipher synth --trajectory dolly --engine workbench --degrade
 
 Measured in one process: decoding the video once (the baseline), then the whole map with ``--diameter 1.5``:
 trajectory error of every chosen camera (% of the path, after one Umeyama Sim(3)), drift per 10 m and scale error
-against the truth, before and after the bundle adjustment, and the map's time against the video's duration and
+against the truth, before and after the bundle adjustment; the defects found against scene.json (recall,
+median errors along the axis and around); and the map's time against the video's duration and
 against the decode.
 """
 from __future__ import annotations
@@ -74,6 +75,17 @@ def main() -> None:
     ba = r["bundle_adjustment"]
     print(f"bundle adjustment: {ba['tracks_built']} tracks, reprojection median "
           f"{ba['reprojection_px_before']['median']:.3f} -> {ba['reprojection_px_after']['median']:.3f} px")
+    inventory = r["defects"]
+    truth = inventory.get("against_truth", {})
+    if "matched" in truth:
+        found = f"{100 * truth['recall']:.0f} %" if truth["recall"] is not None else "n/a"
+        print(f"defects: {truth['matched']} of {truth['true']} true found ({found}; target >= 80 %), "
+              f"{truth['found']} listed ({inventory['per_pair']} by the pairs before merging); median error along "
+              f"the axis {truth['axis_error_m_median']} m (target <= 0.3), clock {truth['clock_error_h_median']} h "
+              f"(target <= 1)")
+    else:
+        print(f"defects: {inventory.get('unavailable') or truth.get('unavailable')}")
+    print(f"wall: {r['wall']['rows']} x {r['wall']['columns']} px, {100 * r['wall']['covered']:.0f} % covered")
     print(f"Gaussians: {r['fusion']['before']} -> {r['gaussians']} after deduplication")
     print(f"time: {seconds:.1f} s = {seconds / duration:.2f} x the video's duration (target <= 1 at 512x288), "
           f"{seconds / decode:.1f} x one decode ({decode:.1f} s); steps {json.dumps(r['timings_s'])}")

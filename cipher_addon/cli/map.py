@@ -58,9 +58,24 @@ def run(args: argparse.Namespace) -> int:
         print(f"against the truth: trajectory error {ev['trajectory_error_pct_of_path']:.2f} % of the "
               f"{ev['path_length_m']:.1f} m path ({ev['trajectory_rmse_m']:.3f} m RMS), drift "
               f"{ev['drift_m_per_10m']:.3f} m per 10 m{scale}")
+    inventory = r["defects"]
+    if "unavailable" in inventory:
+        print(f"no defect list: {inventory['unavailable']}")
+    else:
+        print(f"defects: {inventory['merged']} ({inventory['per_pair']} seen by the pairs, merged), distances in "
+              f"{'metres' if r['metres_per_unit'] else r['unit']}; wall: {result.out / 'wall.png'}")
+    truth = inventory.get("against_truth", {})
+    if "matched" in truth:
+        print(f"defects against the truth: {truth['matched']} of {truth['true']} found ({truth['found']} listed), "
+              f"median error {_value(truth['axis_error_m_median'], 'm')} along the axis, "
+              f"{_value(truth['clock_error_h_median'], 'h')} around")
     for what, why in r.get("unavailable", {}).items():
         print(f"not measured: {what}: {why}")
     for warning in result.warnings:
         print(f"warning: {warning}")
-    print(f"map: {result.out / 'map.ply'}")
+    print(f"map: {result.out / 'map.ply'}; report: {result.out / 'report.html'}")
     return 0
+
+
+def _value(v: float | None, unit: str) -> str:
+    return "n/a" if v is None else f"{v:.2f} {unit}"

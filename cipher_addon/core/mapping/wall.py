@@ -94,8 +94,8 @@ def fit_axis(pair_axes: list[tuple[np.ndarray, np.ndarray] | None], cameras: np.
     else:
         raise InputError("the map's cameras do not move and no pipe was fitted: there is no axis to unroll")
     direction = direction / np.linalg.norm(direction)
-    if np.linalg.norm(travel) > 0 and direction @ travel < 0 or np.linalg.norm(travel) == 0 and \
-            direction @ -cameras[0, :3, 2] < 0:
+    ahead = travel if np.linalg.norm(travel) > 0 else -cameras[0, :3, 2]  # travel, or where a still camera looks
+    if direction @ ahead < 0:
         direction = -direction
     up = cameras[0, :3, 1] - (cameras[0, :3, 1] @ direction) * direction
     up /= np.linalg.norm(up)
