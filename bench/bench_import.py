@@ -7,7 +7,9 @@ Writes a random splat PLY with ``write_gaussians`` in a temporary folder (not ti
 process: ``read_gaussians`` alone, and ``import_gaussians`` for the ELLIPSOIDS and the POINTS display, each
 including one evaluation of the object (``evaluated_depsgraph_get`` + ``evaluated_get``: what the viewport
 needs before it can draw). The second import of the same file replaces the first, as re-import does, so the
-removal of the earlier object is in the second figure. Target: under 5 s for a million Gaussians.
+removal of the earlier object is in the second figure. Target: under 5 s for a million Gaussians. The import
+includes the Solid shading's colour palette (``colour_palette``), also timed alone on the file's colours with its
+colour error (Oklab distance: 0.01 is about one just-noticeable difference).
 
 Then the export: an import with Keep File Values (``keep_sh``: every SH coefficient and the file's stored
 opacity, scale and rotation as attributes; timed, without evaluation), and ``export_gaussians`` of that object
@@ -54,7 +56,9 @@ def main() -> None:
     import bpy
 
     from cipher.cipher_addon.blender.export_gaussians import export_gaussians
-    from cipher.cipher_addon.blender.import_gaussians import ImportOptions, import_gaussians
+    from cipher.cipher_addon.blender.import_gaussians import (ImportOptions, colour_palette, import_gaussians,
+                                                              oklab_from_linear)
+    from cipher.cipher_addon.core.splats.display import srgb_to_linear
 
     try:
         path = _TMP / "splats.ply"
@@ -64,8 +68,14 @@ def main() -> None:
         bpy.ops.wm.read_factory_settings(use_empty=True)
 
         t = time.perf_counter()
-        read_gaussians(path)
+        srgb = read_gaussians(path).colours
         print(f"  read_gaussians alone            {time.perf_counter() - t:6.2f} s")
+        t = time.perf_counter()
+        palette, entries = colour_palette(srgb)
+        t_palette = time.perf_counter() - t
+        error = np.linalg.norm(oklab_from_linear(palette)[entries] - oklab_from_linear(srgb_to_linear(srgb)), axis=1)
+        print(f"  colour_palette alone            {t_palette:6.2f} s  ({len(palette)} colours, Oklab error mean "
+              f"{error.mean():.3f}, 95th percentile {np.percentile(error, 95):.3f})")
         for display in ("ELLIPSOIDS", "POINTS"):
             t = time.perf_counter()
             result = import_gaussians(path, ImportOptions(display=display))

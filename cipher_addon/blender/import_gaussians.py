@@ -334,13 +334,14 @@ def colour_palette(srgb: np.ndarray, size: int = PALETTE_SIZE) -> tuple[np.ndarr
     (M,) int32 index into it). Weighted k-means (seeded k-means++, ``PALETTE_ITERATIONS`` rounds) in Oklab over the
     occupied cells of a ``PALETTE_GRID``^3 histogram of the colours, each cell at the mean of its colours; a palette
     colour is the mean (in Oklab) of its Gaussians' cells. Fewer distinct cells than ``size``: one entry each."""
-    cell_of = np.clip((np.asarray(srgb, np.float32) * PALETTE_GRID).astype(np.int32), 0, PALETTE_GRID - 1)
-    cell_of = (cell_of[:, 0] * PALETTE_GRID + cell_of[:, 1]) * PALETTE_GRID + cell_of[:, 2]
-    cells, cell_of = np.unique(cell_of, return_inverse=True)
-    weight = np.bincount(cell_of, minlength=len(cells)).astype(np.float64)
-    cell_srgb = np.stack([np.bincount(cell_of, srgb[:, c], len(cells)) for c in range(3)], 1) / weight[:, None]
+    level = np.clip((np.asarray(srgb, np.float32) * PALETTE_GRID).astype(np.int32), 0, PALETTE_GRID - 1)
+    grid_cell = (level[:, 0] * PALETTE_GRID + level[:, 1]) * PALETTE_GRID + level[:, 2]
+    occupied = np.bincount(grid_cell, minlength=PALETTE_GRID ** 3) > 0
+    cell_of = (np.cumsum(occupied) - 1)[grid_cell]  # numbered in grid order: no sort
+    weight = np.bincount(cell_of).astype(np.float64)
+    cell_srgb = np.stack([np.bincount(cell_of, srgb[:, c], len(weight)) for c in range(3)], 1) / weight[:, None]
     lab = oklab_from_linear(srgb_to_linear(cell_srgb))
-    centres = _kmeans_plus_plus(lab, weight, min(size, len(cells)))
+    centres = _kmeans_plus_plus(lab, weight, min(size, len(weight)))
     for _ in range(PALETTE_ITERATIONS):
         nearest = _nearest(lab, centres)
         total = np.bincount(nearest, weight, len(centres))
