@@ -12,9 +12,9 @@ Measured in one process, so that the ratios are fair on a shared machine (best o
   resamples (what it did before it redid the robust fit);
 - the plain baseline the issue names: SIFT matches, essential matrix, then DIS optical flow both ways and
   linear triangulation of every forward-backward consistent pixel (no pipe prior, no sweep);
-- the renderer: 300k Gaussians (the reconstruction's, repeated with jitter) at 512x288, forward only, against the
-  renderer as it was before issue 19 (8-pixel tiles, 2^22-entry blocks, one thread of its own with torch's OpenMP
-  threads as they are);
+- the renderer: 300k Gaussians (the reconstruction's, repeated with jitter) at 512x288, forward only, against its
+  settings before issue 19 (8-pixel tiles, 2^22-entry blocks, one worker; both now torch single-threaded, so the
+  OpenMP spinning that made it slowest on a loaded machine is not in this ratio);
 - refinement: optimisation steps per second on the reconstruction (both views, rendered at half size).
 Each row gives wall seconds and the process's CPU seconds (less sensitive to other processes on a shared machine;
 on an idle 2-core machine the wall time of work spread over both cores approaches half its CPU time).
@@ -29,7 +29,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
@@ -121,9 +120,9 @@ def main() -> int:
                                      args.repeat)
     t_before, cpu_before, old = best(lambda: render_gaussians(big, rec.K, rec.w2c[0], 512, 288, with_features=False,
                                                               tile=8, budget=1 << 22, workers=1), args.repeat)
-    print(f"render 300,000 Gaussians at 512x288: {t_render:.3f} s, CPU {cpu_render:.3f} s; as before issue 19 "
-          f"{t_before:.3f} s, CPU {cpu_before:.3f} s: {t_before / t_render:.2f}x (torch threads: "
-          f"{torch.get_num_threads()}; largest pixel difference {float((new['rgb'] - old['rgb']).abs().max()):.1e})")
+    print(f"render 300,000 Gaussians at 512x288: {t_render:.3f} s, CPU {cpu_render:.3f} s; with the settings before "
+          f"issue 19 {t_before:.3f} s, CPU {cpu_before:.3f} s: {t_before / t_render:.2f}x (largest pixel difference "
+          f"{float((new['rgb'] - old['rgb']).abs().max()):.1e})")
 
     rc_refine = ReconstructConfig(intrinsics=rc.intrinsics, refine_steps=args.refine_steps)
     t, cpu = time.perf_counter(), time.process_time()
