@@ -59,7 +59,7 @@ def inspect_map(chain, to_map: list[Sim3], cameras: np.ndarray, gaussians: Gauss
         inventory["against_truth"] = against_truth(rows, dataset, sorted(chain.images), (h, w), to_truth)
     clock = time.perf_counter()
     reach = axis.radius * 2                                                # the wall seen ahead of the last camera
-    strip = unroll(axis, gaussians.means.astype(float), gaussians.colours(), gaussians.opacities,
+    strip = unroll(axis, gaussians.means.astype(float), gaussians.colours, gaussians.opacities,
                    min(0.0, float(along.min())), float(along.max()) + reach)
     atomic.write_png(out / WALL_PNG, marked_strip(strip, rows, units))
     timings["wall"] = time.perf_counter() - clock
