@@ -27,7 +27,6 @@ import dataclasses
 import os
 import random
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Callable, ClassVar, TypeVar
 
@@ -449,9 +448,8 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
         a, b = _baseline(cfg, usable)
         return Selection((a, b), cfg.method, None, (source.frame_time(a), source.frame_time(b)), **base)
     stride = max(1, int(np.ceil(len(usable) / cfg.max_candidates)))
-    with _opencv_single_threaded():
-        frames = _features(raw, usable[::stride], mask, cfg, progress)
-        cands = _candidates(frames, cfg, float(np.hypot(*shape)), fixed, progress)
+    frames = _features(raw, usable[::stride], mask, cfg, progress)
+    cands = _candidates(frames, cfg, float(np.hypot(*shape)), fixed, progress)
     thresholds, mode = fixed, "fixed"
     if not any(c.score is not None for c in cands) and cfg.thresholds == "auto":
         auto = _auto_thresholds(cands, fixed)
@@ -475,35 +473,17 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
                      candidates=cands, stride=stride, **base)
 
 
-@contextmanager
-def _opencv_single_threaded():
-    """OpenCV's own threads off within (restored after): the frames and pairs are already dealt to one thread
-    per core, and OpenCV's threads inside them only contend (300 frames at 320x180 on the loaded 2-core machine:
-    select_pair 12.4-16.1 s wall with them off, 13.6-22.0 s on; the same pair and score)."""
-    before = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
-        yield
-    finally:
-        cv2.setNumThreads(before)
-
-
 def _features(raw: dict, candidates: list[int], mask, cfg: SelectionConfig, progress: Progress | None
               ) -> list[_Frame]:
-    """The candidate frames' CLAHE analysis images and features (``_Detector``, outside the overlay ``mask``), one
-    thread per core (OpenCV releases the GIL; each frame's features do not depend on the others)."""
+    """The candidate frames' CLAHE analysis images and features (``_Detector``, outside the overlay ``mask``)."""
+    clahe = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(8, 8)) if cfg.clahe_clip > 0 else None
     detect = _Detector(cfg)
-
-    def analyse(idx: int) -> _Frame:
-        clahe = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(8, 8)) if cfg.clahe_clip > 0 else None
-        grey = clahe.apply(raw[idx]) if clahe else raw[idx]
-        return _Frame(idx, grey, *detect(grey, mask))
-
     frames = []
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        for k, frame in enumerate(pool.map(analyse, candidates)):
-            frames.append(frame)
-            notify(progress, "features", k + 1, len(candidates))
+    for k, idx in enumerate(candidates):
+        grey = clahe.apply(raw[idx]) if clahe else raw[idx]
+        points, desc = detect(grey, mask)
+        frames.append(_Frame(idx, grey, points, desc))
+        notify(progress, "features", k + 1, len(candidates))
     return frames
 
 
