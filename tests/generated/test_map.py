@@ -65,6 +65,15 @@ def test_map_of_a_dolly_run_against_the_truth(run, tmp_path):
     along /= np.linalg.norm(along)
     radial = np.linalg.norm(axis - np.outer(axis @ along, along), axis=1)
     assert 0.4 < np.median(radial) < 1.1
+    axis, wall, inventory = r["wall"]["axis"], r["wall"]["wall"], r["defects"]   # the unrolled wall, the defects
+    assert abs(axis["radius"] - 0.7) < 0.07 and wall["covered"] > 0.5
+    assert abs(wall["rows"] * wall["pixel"] - (ev["path_length_m"] + 2 * axis["radius"])) < 0.5
+    assert (tmp_path / "wall.png").is_file() and (tmp_path / "report.html").is_file()
+    truth = inventory["against_truth"]
+    assert truth["matched"] <= min(truth["found"], truth["true"])
+    if inventory.get("defects"):
+        assert json.loads((tmp_path / "defects.json").read_text())["units"] == "m"
+        assert all(-0.5 < d["distance_along_axis"] < ev["path_length_m"] + 2 for d in inventory["defects"])
 
 
 @pytest.mark.slow
