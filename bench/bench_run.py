@@ -27,15 +27,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-_TMP = Path(tempfile.gettempdir())
-os.environ.setdefault("BLENDER_USER_RESOURCES", str(_TMP / "cipher_bench_run_blender-user"))
-os.environ.setdefault("MESA_SHADER_CACHE_DIR", str(_TMP / "cipher_bench_run_mesa-cache"))
+import cv2
 
-import cv2  # noqa: E402
-
-from cipher.cipher_addon.core.evaluation.evaluate import evaluate  # noqa: E402
-from cipher.cipher_addon.core.run.config import RunConfig  # noqa: E402
-from cipher.cipher_addon.core.run.job import run  # noqa: E402
+from cipher.cipher_addon.core.evaluation.evaluate import evaluate
+from cipher.cipher_addon.core.run.config import RunConfig
+from cipher.cipher_addon.core.run.job import run
 
 SYNTH_ARGS = ["--engine", "workbench", "--frames", "300", "--resolution", "512x288", "--seed", "9",
               "--trajectory", "dolly"]
@@ -60,8 +56,11 @@ def ensure_dataset(data: Path) -> Path:
     if not (out / "transforms.json").exists():
         print(f"generating the dataset in {out} (cipher synth, Workbench; 3-8 minutes) ...", flush=True)
         t = time.perf_counter()
+        tmp = Path(tempfile.gettempdir())
+        env = {"BLENDER_USER_RESOURCES": str(tmp / "cipher_bench_run_blender-user"),
+               "MESA_SHADER_CACHE_DIR": str(tmp / "cipher_bench_run_mesa-cache"), **os.environ}
         subprocess.run(cipher_cmd() + ["synth", "--out", str(out), "--overwrite"] + SYNTH_ARGS, check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         print(f"  done in {time.perf_counter() - t:.0f} s", flush=True)
     return out
 
