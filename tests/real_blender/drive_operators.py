@@ -6,7 +6,8 @@ Generate Culvert, Render Dataset (a child Blender), Select Pair, Reconstruct, Co
 Gaussians, Export Gaussians, Load Defects and Frame Defect, each checked for what it made; an operator the
 extension registers that is not driven here fails the run. Writes into DIR: the dataset, the reconstruction,
 ``empty.blend`` (the factory scene, nothing of CIPHER's) and ``loaded.blend`` (everything the operators made) for
-the UI session (drive_ui.py), and ``operators.json`` (the seconds each operator took).
+the UI session (drive_ui.py), and ``operators.json`` (the seconds each operator took). Then checks that Solid
+shading as set by default shows imported Gaussians' colours (``solid_colours``).
 """
 import argparse
 import importlib
@@ -139,6 +140,35 @@ def frame_defect(s, work: Path) -> str:
     return f"active: {state.items[1].object.name}"
 
 
+def solid_colours(work: Path) -> str:
+    """A red and a blue Gaussian imported into a new empty scene and rendered by Workbench at Solid shading's
+    default settings (colour from the material, studio light): the left one's pixel reddest, the right one's
+    bluest, as in the bpy module (tests/blender/test_import_view.py)."""
+    import numpy as np
+
+    gaussians, imp = module("cipher_addon.core.io.gaussians"), module("cipher_addon.blender.import_gaussians")
+    colours = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    path = work / "red_blue.ply"
+    module("cipher_addon.core.io.gaussians_ply").write_gaussians(path, gaussians.Gaussians(
+        means=np.float32([[-0.5, 0, 0], [0.5, 0, 0]]), scales=np.full((2, 3), 0.3, np.float32),
+        rotations=np.tile(np.float32([1, 0, 0, 0]), (2, 1)), opacities=np.ones(2, np.float32),
+        sh=((colours - 0.5) / gaussians.SH_C0).astype(np.float32)[:, None, :]))
+    scene = bpy.data.scenes.new("solid colours")
+    scene.camera = bpy.data.objects.new("solid colours", bpy.data.cameras.new("solid colours"))
+    scene.collection.objects.link(scene.camera)
+    scene.camera.location, scene.camera.rotation_euler = (0.0, -4.0, 0.0), (np.pi / 2, 0.0, 0.0)
+    scene.render.engine, scene.render.resolution_x, scene.render.resolution_y = "BLENDER_WORKBENCH", 64, 32
+    scene.render.filepath = str(work / "solid_colours.png")
+    shading = scene.display.shading
+    check((shading.color_type, shading.light) == ("MATERIAL", "STUDIO"), f"Solid's defaults are {shading.color_type}")
+    with bpy.context.temp_override(scene=scene, view_layer=scene.view_layers[0]):
+        imp.import_gaussians(path)
+        bpy.ops.render.render(write_still=True, scene=scene.name)
+    px = np.array(bpy.data.images.load(scene.render.filepath).pixels[:]).reshape(32, 64, 4)[16, :, :3]
+    check(np.argmax(px[16]) == 0 and np.argmax(px[48]) == 2, f"Solid drew {px[16]} and {px[48]}, not red and blue")
+    return f"red {px[16].round(2).tolist()}, blue {px[48].round(2).tolist()}"
+
+
 DRIVEN = (generate_culvert, render_dataset, select_pair, reconstruct, compare_ground_truth, import_gaussians,
           export_gaussians, load_defects, frame_defect)
 """In order: each needs what the ones before it made."""
@@ -162,6 +192,7 @@ def main() -> None:
         seconds[drive.__name__] = round(time.perf_counter() - start, 2)
         print(f"drive_operators: cipher.{drive.__name__}: {what} ({seconds[drive.__name__]:.1f} s)")
     bpy.ops.wm.save_as_mainfile(filepath=str(work / "loaded.blend"), copy=True)
+    print(f"drive_operators: Solid shading's colours: {solid_colours(work)}")
     (work / "operators.json").write_text(json.dumps(seconds, indent=1))
 
 

@@ -7,9 +7,12 @@ Checks that the extension is enabled at start-up (by the preferences ``extension
 CIPHER: the active tab cannot be set from Python in 4.3), opens every CIPHER panel that starts closed, and waits
 until every CIPHER panel and every section of the main panel has been drawn. Then it writes the screenshot
 (``xwd -root | convert``: Blender's own screenshot is black on Xvfb; the screen is made tall enough for the whole
-panel) and the sidebar cut from it (SHOT-panel.png), writes ``{"ok": true, ...}`` to R.json and quits. Anything
-else writes ``"ok": false`` with the reason; a traceback raised while drawing is only printed by Blender, so
-.ci/real-blender fails on any traceback in the output.
+panel) and the sidebar cut from it (SHOT-panel.png). A file with imported Gaussians then shows them alone (Local
+View, framed) in the shading the file was saved with, which must be Solid with the material colour, as set by
+default (the import leaves it so): SHOT-gaussians.png and its viewport cut (SHOT-gaussians-view.png), for a person
+to see their colours. Then it writes ``{"ok": true, ...}`` to R.json and quits. Anything else writes ``"ok":
+false`` with the reason; a traceback raised while drawing is only printed by Blender, so .ci/real-blender fails
+on any traceback in the output.
 """
 import argparse
 import importlib
@@ -25,8 +28,9 @@ EXTENSION = "bl_ext.user_default.cipher"
 CATEGORY = "CIPHER"
 TICK_S = 0.3
 TIMEOUT_S = 480.0
-"""Software GL is slow: on the 2-core machine (load 10-20) 23-65 s for the factory scene and 84-285 s for the
-loaded one (EEVEE compiling shaders for the Material Preview the Gaussian import switches to)."""
+"""Software GL is slow: on the 2-core machine (load 8-20) 23-65 s for the factory scene; the loaded one took
+84-290 s while the Gaussian import switched the view to Material Preview (EEVEE compiling its shaders), 45-54 s
+in Solid shading."""
 TAB_STRIP_PX = 9
 """The middle of the sidebar's tab strip, pixels left of the sidebar's right edge."""
 TAB_STEP_PX = 20
@@ -85,20 +89,54 @@ def xdotool(window, region, dx: int, dy: int, *actions: str) -> None:
     subprocess.run(["xdotool", "mousemove", str(x + dx), str(y + dy), *actions], check=True)
 
 
-def screenshot(path: Path, window=None, region=None) -> None:
-    """The screen into ``path``; with ``region``, that region alone into ``path``'s ``-panel`` sibling too."""
+def screenshot(path: Path, window=None, region=None, cut: str = "panel") -> None:
+    """The screen into ``path``; with ``region``, that region alone into ``path``'s ``-{cut}`` sibling too."""
     subprocess.run(f"xwd -root -silent | convert xwd:- '{path}'", shell=True, check=True)
     if region is not None:
         x, y = top_left(window, region)
         crop = f"{region.width}x{region.height}+{x}+{y}"
-        subprocess.run(["convert", str(path), "-crop", crop, "+repage", str(path.with_stem(path.stem + "-panel"))],
+        subprocess.run(["convert", str(path), "-crop", crop, "+repage", str(path.with_stem(f"{path.stem}-{cut}"))],
                        check=True)
+
+
+def show_gaussians_alone(window, area) -> bpy.types.Object | None:
+    """The imported Gaussians (``cipher_kind`` 'gaussians') alone in ``area`` (everything else hidden, nothing
+    selected, the sidebar closed), seen through the first camera their import made (else framed) -> the object, or None when the file
+    holds none. Fails unless the view is in Solid shading with the material colour (the factory default, which
+    the import leaves)."""
+    ob = next((o for o in bpy.data.objects if o.get("cipher_kind") == "gaussians"), None)
+    if ob is None:
+        return None
+    space = area.spaces.active
+    if (space.shading.type, space.shading.color_type) != ("SOLID", "MATERIAL"):
+        raise RuntimeError(f"the 3D view is in {space.shading.type} shading, colour {space.shading.color_type}, "
+                           "not Solid's default (SOLID, MATERIAL)")
+    for other in bpy.context.view_layer.objects:
+        other.hide_set(other != ob)
+        other.select_set(False)  # a selected object's outline, drawn around every point, would hide the colours
+    space.show_region_ui = False
+    camera = next((o for o in bpy.data.objects if o.get("cipher_kind") == "camera"
+                   and o.get("cipher_source") == ob.get("cipher_source")), None)
+    view = next(r for r in area.regions if r.type == "WINDOW")
+    with bpy.context.temp_override(window=window, area=area, region=view):
+        if camera is None:
+            bpy.ops.view3d.view_selected()
+        else:
+            bpy.context.scene.camera = camera
+            space.region_3d.view_perspective = "CAMERA"
+            bpy.ops.view3d.view_center_camera()
+    area.tag_redraw()
+    return ob
 
 
 class Drive:
     def __init__(self, args, wanted: set):
         self.args, self.wanted, self.start, self.probe, self.ready = args, wanted, time.monotonic(), 0, 0
         self.tab_found = None
+        self.panel = {}
+        """What the panel's picture showed, for the result."""
+        self.gaussians = None
+        """(window, area, object) once the imported Gaussians are shown alone (files with an import)."""
 
     def say(self, what: str) -> float:
         """Print ``what`` with the seconds since the start -> those seconds."""
@@ -127,6 +165,15 @@ class Drive:
             self.finish(False, error=f"not drawn within {TIMEOUT_S:.0f} s: {sorted(self.wanted - drawn)}",
                         category=sidebar()[2].active_panel_category)
             return None
+        if self.gaussians is not None:  # the panel's picture is taken: the Gaussians alone, once drawn
+            self.ready += 1
+            if self.ready < 3:
+                return TICK_S
+            window, area, ob = self.gaussians
+            screenshot(self.args.shot.with_stem(self.args.shot.stem + "-gaussians"), window,
+                       next(r for r in area.regions if r.type == "WINDOW"), cut="view")
+            self.finish(True, gaussians_shown=ob.name, **self.panel)
+            return None
         window, area, region = sidebar()
         if region.active_panel_category != CATEGORY:
             if self.probe == 0:
@@ -147,9 +194,15 @@ class Drive:
         if self.ready < 3:  # let a few frames settle (icons, previews) before the picture
             return TICK_S
         screenshot(self.args.shot, window, region)
-        self.finish(True, category=region.active_panel_category, sidebar_width=region.width,
-                    panels=[c.bl_idname for c in cipher_panels()])
-        return None
+        self.panel = dict(category=region.active_panel_category, sidebar_width=region.width,
+                          panels=[c.bl_idname for c in cipher_panels()])
+        ob = show_gaussians_alone(window, area)
+        if ob is None:
+            self.finish(True, gaussians_shown=None, **self.panel)
+            return None
+        self.say(f"{ob.name} alone in Solid shading")
+        self.gaussians, self.ready = (window, area, ob), 0
+        return TICK_S
 
 
 def main() -> None:
