@@ -307,7 +307,9 @@ PALETTE_SIZE = 32
 PALETTE_GRID = 32
 """Levels per sRGB channel of the colour histogram the palette is fitted to (its quantisation: 1/64 at most)."""
 PALETTE_ITERATIONS = 16
+"""k-means rounds of the palette fit (the real donut splat's error changes by under 1 % after 10)."""
 PALETTE_SEED = 0
+"""Seed of the palette's k-means++ start: the same colours always give the same palette."""
 
 _LMS_FROM_LINEAR = np.array([[0.4122214708, 0.5363325363, 0.0514459929],
                              [0.2119034982, 0.6806995451, 0.1073969566],
