@@ -19,15 +19,16 @@ mode and from Python) and applies the result to the scene on the main thread.
   replaced. Then the Gaussians and cameras are imported (``import_gaussians``). torch is not bundled with the
   extension: without it the refinement is skipped (``refine_steps`` 0) and so is ``preview.png`` (the renderer
   needs torch); the report says so.
-- ``CIPHER_OT_compare_ground_truth`` (``cipher.compare_ground_truth``): ``evaluation.evaluate.evaluate`` of the folder
-  against the dataset. The Gaussians object (imported first when it is not in the file) gets the Sim(3) as its
-  ``matrix_world`` (its data stay in the reconstruction's units), a ``distance`` point attribute (metres from
-  each Gaussian, aligned, to the true surface; matched to the file's Gaussians by position, so any import
-  density or opacity threshold works) and a ``CIPHER Distance`` modifier that colours it by distance (0 to
-  ``distance_max``; toggle the modifier to see the colours again); its cameras move with the Sim(3); the true
-  cameras of frames A and B are added (collection ``CIPHER Compare``), and the metrics are stored in
-  ``metrics_json`` for the panel (``evaluation.summary.metric_rows`` lists them). The colours:
-  ``distance_colours``.
+- ``CIPHER_OT_compare_ground_truth`` (``cipher.compare_ground_truth``): ``evaluation.evaluate.evaluate`` of the
+  folder against the dataset (with ``compare_target`` 'map': ``mapping.measure.evaluate_map`` of the Map Folder,
+  its ``map.ply`` and all its cameras, aligned by one Sim(3) over them). The Gaussians object (imported first when
+  it is not in the file) gets the Sim(3) as its ``matrix_world`` (its data stay in the reconstruction's units), a
+  ``distance`` point attribute (metres from each Gaussian, aligned, to the true surface; matched to the file's
+  Gaussians by position, so any import density or opacity threshold works) and a ``CIPHER Distance`` modifier that
+  colours it by distance (0 to ``distance_max``; toggle the modifier to see the colours again); its cameras move
+  with the Sim(3); the true cameras of frames A and B (a map's: of all its frames) are added (collection ``CIPHER
+  Compare``), and the metrics are stored in ``metrics_json`` for the panel (``evaluation.summary.metric_rows``
+  lists them). The colours: ``distance_colours``.
 """
 from __future__ import annotations
 
@@ -326,24 +327,31 @@ class CIPHER_OT_compare_ground_truth(JobOperator, bpy.types.Operator):
 
     def make_job(self, context):
         s = _settings(context)
-        dataset, recon = _ground_truth(s), _recon_folder(s)
-        ply = recon / "gaussians.ply"
-        for need in (ply, recon / "cameras.json"):
+        dataset = _ground_truth(s)
+        whole = s.compare_target == "map"
+        if whole:
+            folder = abspath(s.map_path)
+            if folder is None:
+                raise ConfigError("set the map folder first")
+        else:
+            folder = _recon_folder(s)
+        ply = folder / ("map.ply" if whole else "gaussians.ply")
+        for need in (ply, folder / "cameras.json"):
             if not need.is_file():
-                raise InputError(f"{need}: missing (reconstruct first)")
+                raise InputError(f"{need}: missing ({'map the culvert' if whole else 'reconstruct'} first)")
 
         def work(progress):
             from ..core.io.cameras import read_cameras
             from ..core.evaluation.evaluate import evaluate
             from ..core.io.gaussians_ply import read_gaussians
+            from ..core.mapping.measure import evaluate_map
 
-            evaluation = evaluate(dataset, recon, progress=progress)
+            evaluation = evaluate_map(dataset, folder) if whole else evaluate(dataset, folder, progress=progress)
             if evaluation.point_errors is None:
                 raise InputError(f"{dataset} has no gt_points.ply: no distance to the true surface")
             truth = read_cameras(dataset / "transforms.json")
-            a, b = evaluation.frames
-            return CompareResult(evaluation, read_gaussians(ply).means, read_cameras(recon / "cameras.json"),
-                                 [truth[a], truth[b]], ply)
+            return CompareResult(evaluation, read_gaussians(ply).means, read_cameras(folder / "cameras.json"),
+                                 [truth[i] for i in evaluation.frames], ply)
 
         return ThreadJob(work, label="Compare")
 
@@ -371,14 +379,17 @@ class CIPHER_OT_compare_ground_truth(JobOperator, bpy.types.Operator):
         tag = str(result.ply.parent.resolve())
         _remove_compare(tag)
         collection = imp.scene_collection(COMPARE_COLLECTION, context.scene)
-        for slot, frame in zip("AB", result.true_cameras):
-            _camera_object(f"true {slot} {frame.name}", frame, collection, tag)
+        slots = "AB" if len(result.true_cameras) == 2 else [""] * len(result.true_cameras)
+        for slot, frame in zip(slots, result.true_cameras):
+            _camera_object(f"true {slot} {frame.name}" if slot else f"true {frame.name}", frame, collection, tag)
 
         metrics = atomic.plain(ev.metrics)
         s.metrics_json = json.dumps(metrics)
         median = float(np.median(errors[index])) if len(index) else float("nan")
+        frames = (f"frames {ev.frames[0]} and {ev.frames[1]}" if len(ev.frames) == 2 else
+                  f"the map's {len(ev.frames)} cameras, frames {ev.frames[0]} to {ev.frames[-1]}")
         self.report({"INFO"}, f"Compared: median distance {median * 100:.2f} cm over {len(index):,} Gaussians; "
-                              f"frames {ev.frames[0]} and {ev.frames[1]}")
+                              f"{frames}")
         return {"FINISHED"}
 
 

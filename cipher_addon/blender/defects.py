@@ -7,9 +7,9 @@
   from a run or reconstruction folder (``folder``, default the Reconstruct section's folder), or from that
   folder's parent, and makes one Empty per defect (display SPHERE, named ``CIPHER defect <k>: <type>``) in the
   ``CIPHER Defects`` collection at its centroid (the reconstruction's world). When the Gaussians of that
-  reconstruction are imported (the object whose ``cipher_source`` is the absolute path of ``gaussians.ply`` in
-  the folder, or beside ``defects.json``) the empties are parented to it, the centroid then being their
-  location in its space, so an alignment (Compare sets the object's ``matrix_world``) carries them along. The
+  reconstruction are imported (the object whose ``cipher_source`` is the absolute path of ``gaussians.ply``, or
+  a map's ``map.ply``, in the folder or beside ``defects.json``) the empties are parented to it, the centroid
+  then being their location in its space, so an alignment (Compare sets the object's ``matrix_world``) carries them along. The
   sphere's radius is ``defect_file.display_size``: half the larger extent, in reconstruction units (a metric
   extent is divided by the file's ``scale_m_per_unit``), at least ``defect_file.MIN_SIZE``. Loading again
   replaces the empties of the earlier load (tagged with the custom property ``cipher_defect``), nothing else. A
@@ -34,7 +34,8 @@ from . import import_gaussians as imp
 from .registration import with_scene_property
 from .settings import abspath
 
-GAUSSIANS_PLY = "gaussians.ply"
+GAUSSIANS_PLY = ("gaussians.ply", "map.ply")
+"""The Gaussians a defects.json may belong to: a reconstruction's, or a whole culvert's map (``cipher map``)."""
 COLLECTION = "CIPHER Defects"
 DEFECT_KEY = "cipher_defect"
 """Custom property on every empty ``load_defects`` made: the absolute path of the ``defects.json`` it came from."""
@@ -83,8 +84,8 @@ def load_defects(folder: Path, scene=None) -> tuple[list, bpy.types.Object | Non
     folder = Path(folder).resolve()
     path = find_defects_json(folder).resolve()
     rows, meta = read_defects(path)
-    parent = next((ob for where in (folder, path.parent)
-                   for ob in imp.imported_objects(where / GAUSSIANS_PLY, "gaussians")), None)
+    parent = next((ob for where in (folder, path.parent) for name in GAUSSIANS_PLY
+                   for ob in imp.imported_objects(where / name, "gaussians")), None)
 
     remove_defect_empties()
     collection = imp.scene_collection(COLLECTION, scene)

@@ -4,17 +4,30 @@ one ``self.report``.
 
 - ``CIPHER_OT_import_gaussians`` (``cipher.import_gaussians``, File > Import > CIPHER Gaussians (.ply));
 - ``CIPHER_OT_export_gaussians`` (``cipher.export_gaussians``, File > Export > CIPHER Gaussians (.ply)): the
-  active object's Gaussians as a standard 3DGS PLY.
+  active object's Gaussians as a standard 3DGS PLY;
+- ``CIPHER_OT_map_culvert`` (``cipher.map_culvert``): ``mapping.job.run_map`` on the panel's input into the Map
+  Folder as a background job (``jobs``), with the panel's nominal size (none while its Auto is on: the unit is then
+  the first pair's baseline), stretch frames, selection method and refinement steps (0 without torch); then
+  imports ``map.ply`` as one Gaussian object with the cameras of its ``cameras.json``, loads its ``defects.json``
+  (``defects.load_defects``: empties parented to that object) and sets Compare to the map;
+- ``CIPHER_OT_open_map_report`` (``cipher.open_map_report``): opens the Map Folder's ``report.html``.
 """
 from __future__ import annotations
+
+from pathlib import Path
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from ..core.base.errors import CipherError
+from ..core.base.errors import CipherError, ConfigError, InputError
+from ..core.base.optional import torch_available
+from .analysis import _input, run_config
+from .defects import load_defects
 from .export_gaussians import REQUIRED, ExportOptions, export_gaussians
 from .import_gaussians import ImportOptions, import_gaussians
+from .jobs import JobOperator, ThreadJob
+from .settings import abspath
 
 _DEFAULTS = ImportOptions()
 _EXPORT_DEFAULTS = ExportOptions()
@@ -120,6 +133,88 @@ class CIPHER_OT_export_gaussians(bpy.types.Operator, ExportHelper):
         return {"FINISHED"}
 
 
+def map_folder(s) -> Path:
+    """The Map Folder (absolute); ``ConfigError`` when it is not set."""
+    path = abspath(s.map_path)
+    if path is None:
+        raise ConfigError("set the map folder first")
+    return path
+
+
+def map_config(s):
+    """The ``MapConfig`` of the panel's settings (the Settings File's selection and reconstruction when one is
+    set), checked; refinement off without torch."""
+    from ..core.mapping.config import MapConfig
+
+    run = run_config(s)
+    if not torch_available():
+        run.reconstruction.refine_steps = 0
+    def metres(value: float) -> float:  # Blender keeps float32: 1.4 comes back as 1.39999998
+        return round(value, 6)
+
+    if s.map_shape == "circular":
+        nominal = {"diameter": None if s.auto_map_diameter else metres(s.map_diameter)}
+    elif s.auto_map_width or s.auto_map_height:
+        nominal = {}
+    else:
+        nominal = {"width": metres(s.map_width), "height": metres(s.map_height)}
+    cfg = MapConfig(selection=run.selection, reconstruction=run.reconstruction,
+                    stretch_frames=int(s.map_stretch_frames), **nominal)
+    cfg.validate()
+    return cfg
+
+
+class CIPHER_OT_map_culvert(JobOperator, bpy.types.Operator):
+    """Map the whole culvert from the input: a chain of informative pairs joined into one map (in the Map Folder),
+    imported as one Gaussian object with its cameras and defects"""
+    bl_idname = "cipher.map_culvert"
+    bl_label = "Map Culvert"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def make_job(self, context):
+        s = context.scene.cipher
+        path, out, cfg = _input(s), map_folder(s), map_config(s)
+
+        def work(progress):
+            from ..core.mapping.job import run_map
+
+            return run_map(path, out, cfg, overwrite=True, progress=progress)
+
+        return ThreadJob(work, label="Map")
+
+    def finish(self, context, result):
+        s, r = context.scene.cipher, result.record
+        imported = import_gaussians(result.out / "map.ply", ImportOptions())
+        defects = []
+        if (result.out / "defects.json").is_file():
+            defects, _, _ = load_defects(result.out, context.scene)
+        s.compare_target = "map"
+        self.report({"INFO"}, f"Mapped {len(r['pairs'])} pairs, {len(imported.cameras)} cameras, "
+                              f"{imported.count:,} Gaussians, {len(defects)} defects into {result.out}; "
+                              f"unit: {r['unit']}")
+        for warning in result.warnings:
+            self.report({"WARNING"}, warning[0].upper() + warning[1:])
+        return {"FINISHED"}
+
+
+class CIPHER_OT_open_map_report(bpy.types.Operator):
+    """Open the map's report (report.html: the unrolled wall and the defect table) in the web browser"""
+    bl_idname = "cipher.open_map_report"
+    bl_label = "Open Report"
+    bl_options = {"REGISTER"}
+
+    def execute(self, context):
+        try:
+            report = map_folder(context.scene.cipher) / "report.html"
+            if not report.is_file():
+                raise InputError(f"{report}: missing (map the culvert first)")
+        except CipherError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        bpy.ops.wm.url_open(url=report.as_uri())
+        return {"FINISHED"}
+
+
 def menu_import(self, context):
     self.layout.operator(CIPHER_OT_import_gaussians.bl_idname, text="CIPHER Gaussians (.ply)")
 
@@ -128,7 +223,7 @@ def menu_export(self, context):
     self.layout.operator(CIPHER_OT_export_gaussians.bl_idname, text="CIPHER Gaussians (.ply)")
 
 
-classes = (CIPHER_OT_import_gaussians, CIPHER_OT_export_gaussians)
+classes = (CIPHER_OT_import_gaussians, CIPHER_OT_export_gaussians, CIPHER_OT_map_culvert, CIPHER_OT_open_map_report)
 
 
 _register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)

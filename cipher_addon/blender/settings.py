@@ -16,6 +16,7 @@ import bpy
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
                        StringProperty)
 
+from ..core.mapping.config import MapConfig
 from .distance_colours import update_distance_range
 from .registration import with_scene_property
 
@@ -120,7 +121,36 @@ class CIPHER_PG_settings(bpy.types.PropertyGroup):
                                             "a reconstruction.json): Select Pair and Reconstruct then take all their "
                                             "settings from it, method and refinement steps included")
 
+    # -- the whole culvert (core.mapping)
+    map_path: StringProperty(name="Map Folder", subtype="DIR_PATH", default="",
+                             description="Folder the whole culvert's map is written to (an earlier map there is "
+                                         "replaced)")
+    map_shape: EnumProperty(name="Culvert Shape", default="circular", description="Cross-section of the mapped "
+                            "culvert (which nominal size is given)",
+                            items=(("circular", "Circular", "A round pipe: its diameter"),
+                                   ("box", "Box", "A box culvert: its width and height")))
+    map_diameter: FloatProperty(name="Diameter", default=1.0, min=0.1, max=20.0, unit="LENGTH",
+                                update=_given("map_diameter"),
+                                description="Nominal inner diameter: the map is scaled to metres by it")
+    auto_map_diameter: BoolProperty(name="Auto", default=True,
+                                    description="No nominal size: the map's unit is its first pair's baseline")
+    map_width: FloatProperty(name="Width", default=1.5, min=0.1, max=20.0, unit="LENGTH", update=_given("map_width"),
+                             description="Nominal inner width of the box (with its height)")
+    auto_map_width: BoolProperty(name="Auto", default=True,
+                                 description="No nominal size: the map's unit is its first pair's baseline")
+    map_height: FloatProperty(name="Height", default=1.0, min=0.1, max=20.0, unit="LENGTH",
+                              update=_given("map_height"), description="Nominal inner height of the box (with its "
+                                                                        "width)")
+    auto_map_height: BoolProperty(name="Auto", default=True,
+                                  description="No nominal size: the map's unit is its first pair's baseline")
+    map_stretch_frames: IntProperty(name="Stretch Frames", default=MapConfig.stretch_frames, min=3,
+                                    max=MapConfig.max_stretch_frames,
+                                    description="Frames per stretch: one informative pair is chosen in each")
+
     # -- comparison
+    compare_target: EnumProperty(name="Compare", default="reconstruction", description="What Compare measures",
+                                 items=(("reconstruction", "Pair", "The Reconstruction Folder's pair"),
+                                        ("map", "Whole Culvert", "The Map Folder's map")))
     distance_max: FloatProperty(name="Range", default=0.05, min=1e-4, soft_max=0.5, unit="LENGTH",
                                 update=_distance_range_changed,
                                 description="Distance shown at the top of the colour scale, m")

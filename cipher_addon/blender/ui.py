@@ -3,8 +3,9 @@
 The panel draws the sections of ``SECTIONS`` in order, each a titled box: a feature adds its section with one
 ``(title, draw(layout, context))`` entry here (or ``SECTIONS.append`` from its own module), no new panel.
 Sections: Generate (the generator's parameters, Generate Culvert, Render Dataset), Select (input, Select Pair,
-the pair), Reconstruct (folder, refinement, Reconstruct), Compare (ground truth, Compare, metrics and the
-colour legend), Gaussians (import), Defects (``defects.draw_defects``: load a run's defects.json, the list,
+the pair), Reconstruct (folder, refinement, Reconstruct), Whole culvert (map folder, nominal size, stretch frames,
+Map Culvert, Open Report; the Select section's input), Compare (pair or map, ground truth, Compare, metrics and
+the colour legend), Gaussians (import), Defects (``defects.draw_defects``: load a run's defects.json, the list,
 frame one).
 """
 from __future__ import annotations
@@ -127,12 +128,26 @@ def draw_reconstruct(layout, context) -> None:
     layout.operator("cipher.reconstruct", icon="POINTCLOUD_DATA")
 
 
+def draw_map(layout, context) -> None:
+    s = _settings(context)
+    wrapped_label(layout, "Input: the Select section's", icon="INFO")
+    layout.prop(s, "map_path", text="")
+    col = layout.column(align=True)
+    col.prop(s, "map_shape", text="")
+    for name in ("map_diameter",) if s.map_shape == "circular" else ("map_width", "map_height"):
+        _seeded(col, s, name)
+    layout.prop(s, "map_stretch_frames")
+    layout.operator("cipher.map_culvert", icon="CURVE_PATH")
+    layout.operator("cipher.open_map_report", icon="URL")
+
+
 def draw_compare(layout, context) -> None:
     from ..core.evaluation.summary import main_rows, metric_rows
     from .analysis import metrics
     from .distance_colours import distance_ramp
 
     s = _settings(context)
+    layout.prop(s, "compare_target", expand=True)
     layout.prop(s, "compare_path", text="")
     layout.operator("cipher.compare_ground_truth", icon="DRIVER_DISTANCE")
     found = metrics(context.scene)
@@ -171,6 +186,7 @@ SECTIONS: list = [
     ("Generate", draw_generate),
     ("Select", draw_select),
     ("Reconstruct", draw_reconstruct),
+    ("Whole culvert", draw_map),
     ("Compare", draw_compare),
     ("Gaussians", draw_gaussians),
     ("Defects", draw_defects),

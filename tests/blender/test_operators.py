@@ -100,10 +100,11 @@ def reconstructed(pair_dataset, tmp_path_factory):
 # ------------------------------------------------------------------------------------------ registration
 def test_operators_settings_and_sections_are_registered():
     for name in ("generate_culvert", "render_dataset", "select_pair", "reconstruct", "compare_ground_truth",
-                 "import_gaussians"):
+                 "import_gaussians", "map_culvert", "open_map_report"):
         assert getattr(bpy.ops.cipher, name).get_rna_type().identifier.startswith("CIPHER_OT_")
     assert isinstance(bpy.context.scene.cipher, addon_settings.CIPHER_PG_settings)
-    assert [title for title, _ in ui.SECTIONS] == ["Generate", "Select", "Reconstruct", "Compare", "Gaussians", "Defects"]
+    assert [title for title, _ in ui.SECTIONS] == ["Generate", "Select", "Reconstruct", "Whole culvert", "Compare",
+                                                "Gaussians", "Defects"]
 
 
 def test_default_settings_are_the_generators_defaults():
