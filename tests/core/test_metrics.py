@@ -132,6 +132,8 @@ def point_sets():
     yield "single point", rng.random((2000, 3)) * 10, rng.random((1, 3))
     yield "far outside", rng.random((2000, 3)) + [100, 0, 0], base
     yield "on a grid", np.round(rng.random((2000, 3)) * 10) / 10, np.round(base * 10) / 10
+    # Most points far outside the queries' box: the near ones are searched first, the sparse rest for some queries.
+    yield "a cluster in a sparse cloud", rng.random((2000, 3)), np.r_[rng.random((300, 3)) * 40 - 20, base[:200]]
 
 
 @pytest.mark.parametrize("name, query, points", list(point_sets()), ids=[s[0] for s in point_sets()])

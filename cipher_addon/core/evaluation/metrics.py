@@ -9,7 +9,8 @@ a query's first upper bound is its distance to the points of the leaf it descend
 distance is computed with the same floating-point operations, in the same order, as the squared point distances,
 so it never exceeds the distance to any point inside the box: pruning is exact, and the result equals brute force
 bit for bit. Pairs are processed depth first in blocks of at most ``BLOCK`` so that memory stays bounded and
-bounds found in one block prune the next.
+bounds found in one block prune the next. When most points lie far outside the queries' bounding box, a tree of
+those near it is searched first (``NEAR_BOX_MARGIN``), and the queries it cannot answer for certain again in all.
 """
 from __future__ import annotations
 
@@ -22,6 +23,12 @@ from ..base.errors import InputError
 LEAF_SIZE = 16
 BLOCK = 1 << 18
 """Largest number of (query, node) pairs expanded at once."""
+NEAR_BOX_MARGIN = 0.05
+"""``nearest_neighbours`` first searches the points inside the queries' bounding box widened by this fraction of
+its diagonal on every side ..."""
+NEAR_BOX_SHARE = 0.5
+"""... when they are at most this share of all points (the evaluation: 90k of the 353k true points near the 187k
+Gaussians of a run)."""
 
 
 def depth_metrics(pred: np.ndarray, true: np.ndarray, mask: np.ndarray | None = None) -> dict:
@@ -104,7 +111,21 @@ def nearest_neighbours(query: np.ndarray, points: np.ndarray,
         keys = _labels(keys, len(p), "keys")
     if len(q) == 0:
         return np.zeros(0), None if keys is None else keys[:0]
-    d2, key = _KDTree(p, keys).nearest_d2(q)
+    # Points far outside the queries' box cannot be nearest to a query that has a point closer than half the
+    # box's margin: search the points in the box first, and only the other queries among all of them (exact).
+    lo, hi = q.min(axis=0), q.max(axis=0)
+    margin = NEAR_BOX_MARGIN * float(np.linalg.norm(hi - lo))
+    near = np.all((p >= lo - margin) & (p <= hi + margin), axis=1)
+    count = int(np.count_nonzero(near))
+    if not 0 < count <= NEAR_BOX_SHARE * len(p):
+        d2, key = _KDTree(p, keys).nearest_d2(q)
+        return np.sqrt(d2), key
+    d2, key = _KDTree(p[near], None if keys is None else keys[near]).nearest_d2(q)
+    far = np.flatnonzero(np.sqrt(d2) >= margin / 2)
+    if len(far):
+        d2[far], far_key = _KDTree(p, keys).nearest_d2(q[far])
+        if key is not None:
+            key[far] = far_key
     return np.sqrt(d2), key
 
 
