@@ -56,9 +56,8 @@ def main() -> None:
     import bpy
 
     from cipher.cipher_addon.blender.export_gaussians import export_gaussians
-    from cipher.cipher_addon.blender.import_gaussians import (ImportOptions, colour_palette, import_gaussians,
-                                                              oklab_from_linear)
-    from cipher.cipher_addon.core.splats.display import srgb_to_linear
+    from cipher.cipher_addon.blender.import_gaussians import ImportOptions, import_gaussians
+    from cipher.cipher_addon.core.splats.display import colour_palette, oklab_from_linear, srgb_to_linear
 
     try:
         path = _TMP / "splats.ply"

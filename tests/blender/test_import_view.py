@@ -10,7 +10,7 @@ import pytest
 from cipher.cipher_addon.blender import import_gaussians as imp
 from cipher.cipher_addon.core.io.gaussians import SH_C0, Gaussians
 from cipher.cipher_addon.core.io.gaussians_ply import read_gaussians, write_gaussians
-from cipher.cipher_addon.core.splats.display import srgb_to_linear
+from cipher.cipher_addon.core.splats.display import PALETTE_SIZE, colour_palette, oklab_from_linear, srgb_to_linear
 
 RED, BLUE = (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)
 DONUT = Path(__file__).resolve().parents[3] / "shared" / "data" / "real" / "gaussians_sh0" / "donut_fused.ply"
@@ -123,11 +123,11 @@ def test_solid_shading_shows_each_gaussian_in_its_palette_colour(tmp_path):
     modifier = ob.modifiers[0]
     palette = np.array([modifier[modifier.node_group.interface.items_tree[imp.palette_input(k)].identifier]
                         .diffuse_color[:3] for k in range(entries.max() + 1)])
-    assert len(palette) == imp.PALETTE_SIZE                              # 64 colours: the palette is full
+    assert len(palette) == PALETTE_SIZE                              # 64 colours: the palette is full
     columns, rows = ((means[:, 0] + 4) * 16).astype(int), ((means[:, 2] + 4) * 16).astype(int)
     shown = palette[entries]
     np.testing.assert_allclose(px[rows, columns, :3], linear_to_srgb(shown), atol=4 / 255)  # 4.2: 3/255 off
-    error = np.linalg.norm(imp.oklab_from_linear(shown) - imp.oklab_from_linear(srgb_to_linear(colours)), axis=1)
+    error = np.linalg.norm(oklab_from_linear(shown) - oklab_from_linear(srgb_to_linear(colours)), axis=1)
     assert error.max() <= 0.12 and error.mean() <= 0.04, (error.max(), error.mean())  # 0.083, 0.032 measured
 
 
@@ -141,21 +141,21 @@ def test_the_palette_fits_real_colours_better_than_a_fixed_grid_twice_its_size()
     colours of a 4 x 4 x 4 sRGB grid, and under 0.04 (0.031 measured); each entry is used; the same colours give
     the same palette."""
     srgb = read_gaussians(DONUT).colours
-    palette, entries = imp.colour_palette(srgb)
-    lab = imp.oklab_from_linear(srgb_to_linear(srgb))
-    error = np.linalg.norm(imp.oklab_from_linear(palette)[entries] - lab, axis=1).mean()
+    palette, entries = colour_palette(srgb)
+    lab = oklab_from_linear(srgb_to_linear(srgb))
+    error = np.linalg.norm(oklab_from_linear(palette)[entries] - lab, axis=1).mean()
     grid = np.round(srgb * 3) / 3
-    grid_error = np.linalg.norm(imp.oklab_from_linear(srgb_to_linear(grid)) - lab, axis=1).mean()
+    grid_error = np.linalg.norm(oklab_from_linear(srgb_to_linear(grid)) - lab, axis=1).mean()
     assert error < 0.04 and error < grid_error, (error, grid_error)
-    assert len(palette) == imp.PALETTE_SIZE and set(entries) == set(range(imp.PALETTE_SIZE))
-    again, entries_again = imp.colour_palette(srgb)
+    assert len(palette) == PALETTE_SIZE and set(entries) == set(range(PALETTE_SIZE))
+    again, entries_again = colour_palette(srgb)
     np.testing.assert_array_equal(again, palette)
     np.testing.assert_array_equal(entries_again, entries)
 
 
 def test_few_colours_get_one_exact_entry_each():
     colours = np.array([RED, BLUE, (0.9, 0.5, 0.1)])[np.arange(300) % 3]
-    palette, entries = imp.colour_palette(colours)
+    palette, entries = colour_palette(colours)
     assert len(palette) == 3
     np.testing.assert_allclose(palette[entries], srgb_to_linear(colours), atol=1e-6)
 

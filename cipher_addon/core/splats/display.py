@@ -103,3 +103,77 @@ def imported_indices(positions: np.ndarray, means: np.ndarray) -> np.ndarray:
         raise InputError(f"{int((index < 0).sum())} points of the Gaussians object are not in gaussians.ply "
                          "(was the mesh edited?): import the reconstruction again")
     return index
+
+
+# ------------------------------------------------------------------------------------------------- palette
+# Solid shading (Workbench, colour from the material) draws one colour per material: a viewer quantises the shown
+# colours to a palette of materials (the add-on's import).
+PALETTE_SIZE = 32
+"""Most materials an import makes for Solid shading: the Gaussians' display colours are quantised to this many."""
+PALETTE_GRID = 32
+"""Levels per sRGB channel of the colour histogram the palette is fitted to (its quantisation: 1/64 at most)."""
+PALETTE_ITERATIONS = 16
+"""k-means rounds of the palette fit (the real donut splat's error changes by under 1 % after 10)."""
+PALETTE_SEED = 0
+"""Seed of the palette's k-means++ start: the same colours always give the same palette."""
+
+_LMS_FROM_LINEAR = np.array([[0.4122214708, 0.5363325363, 0.0514459929],
+                             [0.2119034982, 0.6806995451, 0.1073969566],
+                             [0.0883024619, 0.2817188376, 0.6299787005]])
+_OKLAB_FROM_LMS = np.array([[0.2104542553, 0.7936177850, -0.0040720468],
+                            [1.9779984951, -2.4285922050, 0.4505937099],
+                            [0.0259040371, 0.7827717662, -0.8086757660]])
+
+
+def oklab_from_linear(linear: np.ndarray) -> np.ndarray:
+    """(..., 3) linear sRGB -> (..., 3) Oklab (L in [0, 1]; a Euclidean distance of 0.01 is about one
+    just-noticeable difference)."""
+    return np.cbrt(np.asarray(linear, np.float64) @ _LMS_FROM_LINEAR.T) @ _OKLAB_FROM_LMS.T
+
+
+def linear_from_oklab(lab: np.ndarray) -> np.ndarray:
+    """(..., 3) Oklab -> (..., 3) linear sRGB, clipped to [0, 1]."""
+    lms = (np.asarray(lab, np.float64) @ np.linalg.inv(_OKLAB_FROM_LMS).T) ** 3
+    return np.clip(lms @ np.linalg.inv(_LMS_FROM_LINEAR).T, 0.0, 1.0)
+
+
+def colour_palette(srgb: np.ndarray, size: int = PALETTE_SIZE) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 3) display (sRGB-encoded) colours in [0, 1] -> ((P, 3) float32 linear palette, P <= ``size``;
+    (M,) int32 index into it). Weighted k-means (seeded k-means++, ``PALETTE_ITERATIONS`` rounds) in Oklab over the
+    occupied cells of a ``PALETTE_GRID``^3 histogram of the colours, each cell at the mean of its colours; a palette
+    colour is the mean (in Oklab) of its Gaussians' cells. Fewer distinct cells than ``size``: one entry each."""
+    level = np.clip((np.asarray(srgb, np.float32) * PALETTE_GRID).astype(np.int32), 0, PALETTE_GRID - 1)
+    grid_cell = (level[:, 0] * PALETTE_GRID + level[:, 1]) * PALETTE_GRID + level[:, 2]
+    occupied = np.bincount(grid_cell, minlength=PALETTE_GRID ** 3) > 0
+    cell_of = (np.cumsum(occupied) - 1)[grid_cell]  # numbered in grid order: no sort
+    weight = np.bincount(cell_of).astype(np.float64)
+    cell_srgb = np.stack([np.bincount(cell_of, srgb[:, c], len(weight)) for c in range(3)], 1) / weight[:, None]
+    lab = oklab_from_linear(srgb_to_linear(cell_srgb))
+    centres = _kmeans_plus_plus(lab, weight, min(size, len(weight)))
+    for _ in range(PALETTE_ITERATIONS):
+        nearest = _nearest(lab, centres)
+        total = np.bincount(nearest, weight, len(centres))
+        used = total > 0
+        centres = np.stack([np.bincount(nearest, weight * lab[:, c], len(centres)) for c in range(3)], 1)[used] \
+            / total[used, None]
+    nearest = _nearest(lab, centres)
+    used, nearest = np.unique(nearest, return_inverse=True)
+    return linear_from_oklab(centres[used]).astype(np.float32), nearest[cell_of].astype(np.int32)
+
+
+def _nearest(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """(C, 3), (K, 3) -> (C,) index of each point's nearest centre."""
+    return np.argmin((centres ** 2).sum(1) - 2.0 * points @ centres.T, axis=1)  # |p - c|^2 less |p|^2
+
+
+def _kmeans_plus_plus(points: np.ndarray, weight: np.ndarray, k: int) -> np.ndarray:
+    """k of the (C, 3) ``points`` as starting centres, each drawn with probability weight x squared distance to
+    the centres drawn before (the first: the heaviest point)."""
+    rng = np.random.default_rng(PALETTE_SEED)
+    chosen = [int(np.argmax(weight))]
+    d2 = ((points - points[chosen[0]]) ** 2).sum(1)
+    for _ in range(1, k):
+        p = weight * d2
+        chosen.append(int(rng.choice(len(points), p=p / p.sum())) if p.sum() > 0 else int(np.argmax(d2)))
+        d2 = np.minimum(d2, ((points - points[chosen[-1]]) ** 2).sum(1))
+    return points[chosen]
