@@ -15,7 +15,7 @@ from ..base import atomic
 from ..base.conventions import clock_hours
 from ..geometry.align import Sim3
 from ..io.dataset import DatasetFolder
-from ..run.semantic_step import MIN_VISIBLE_PX, _crop, _truth, segment_frames
+from ..run.semantic_step import MIN_VISIBLE_PX, defect_crop, truth_labels, segment_frames
 from ..semantics.defect_file import DEFECTS_JSON, write_defects
 from ..semantics.fusion import defect_scores, defects, fuse_views
 from .fuse import confidence
@@ -136,7 +136,7 @@ def write_inventory(rows: list[dict], groups: list[list[PairDefect]], images: di
         best = max(group, key=lambda f: len(f.pixels))
         if len(best.pixels):
             row["crop"], row["crop_frame"] = f"defects/defect_{k:02d}.png", best.frame
-            atomic.write_png(out / row["crop"], _crop(images[best.frame], best.pixels))
+            atomic.write_png(out / row["crop"], defect_crop(images[best.frame], best.pixels))
     write_defects(out / DEFECTS_JSON, rows, {**meta, "conventions": CONVENTIONS})
 
 
@@ -147,7 +147,7 @@ def against_truth(rows: list[dict], data: DatasetFolder, frames: list[int], shap
     median errors along the axis (m) and around (hours), per type."""
     if not data.scene:
         return {"unavailable": "the dataset has no scene.json"}
-    _, instances = _truth(data, tuple(frames), shape)
+    _, instances = truth_labels(data, tuple(frames), shape)
     visible = None
     if all(m is not None for m in instances):
         ids, counts = np.unique(np.concatenate([m.ravel() for m in instances]), return_counts=True)

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 
 from ..base import atomic
-from ..run.html_report import STYLE, _img, _table
+from ..run.html_report import STYLE, image_tag, html_table
 from ..semantics.colours import LABEL_COLOURS
 from .wall import Strip, clock_label
 
@@ -68,7 +68,7 @@ def write_report(out: Path, record: dict, rows: list[dict], strip_path: Path | N
         parts.append("<h2>The unrolled wall</h2><p class=note>Across: the clock position looking along travel "
                      "(12 = the first camera's up, in the middle); down: the distance from the start "
                      f"({html.escape(units)}). Boxes: the defects, numbered as in the table.</p>"
-                     + _img(strip_path))
+                     + image_tag(strip_path))
     parts.append("<h2>Defects</h2>")
     if "unavailable" in inventory:
         parts.append(f"<p class=note>No defect list: {html.escape(inventory['unavailable'])}</p>")
@@ -76,22 +76,22 @@ def write_report(out: Path, record: dict, rows: list[dict], strip_path: Path | N
         table = [(k, r["type"], r["distance_along_axis"], r["clock_hours"], r["extent_along_axis"],
                   r["extent_around"], r["confidence"], ", ".join(map(str, r["pairs"])),
                   "" if "crop" not in r else f"@{r['crop']}") for k, r in enumerate(rows)]
-        body = _table(table, ("#", "type", f"distance ({units[:8]})", "clock (h)", "extent along",
+        body = html_table(table, ("#", "type", f"distance ({units[:8]})", "clock (h)", "extent along",
                               "extent around", "confidence", "pairs", "crop"))
         for r in rows:
             if "crop" in r:
-                body = body.replace(html.escape(f"@{r['crop']}"), _img(out / r["crop"], 120), 1)
+                body = body.replace(html.escape(f"@{r['crop']}"), image_tag(out / r["crop"], 120), 1)
         parts.append(body)
         truth = inventory.get("against_truth")
         if truth and "unavailable" not in truth:
-            parts.append("<h3>Against the truth</h3>" + _table([
+            parts.append("<h3>Against the truth</h3>" + html_table([
                 ("true defects (seen in a chosen frame)", truth["true"]), ("found", truth["found"]),
                 ("matched", truth["matched"]), ("recall", truth["recall"]), ("precision", truth["precision"]),
                 ("median error along the axis (m)", truth["axis_error_m_median"]),
                 ("median clock error (hours)", truth["clock_error_h_median"])]))
     ev = record.get("evaluation")
     if ev:
-        parts.append("<h2>Cameras against the truth</h2>" + _table(
+        parts.append("<h2>Cameras against the truth</h2>" + html_table(
             [(k, v) for k, v in ev.items() if not isinstance(v, (dict, list))]))
     parts.append("</body></html>")
     return atomic.write_bytes(out / REPORT_HTML, "".join(parts).encode())

@@ -24,7 +24,8 @@ SECTIONS = (
 )
 
 
-def _img(path: Path, width: int | None = None) -> str:
+def image_tag(path: Path, width: int | None = None) -> str:
+    """An <img> tag holding the PNG at ``path`` inline (base64; the report stays one offline file), ``width`` px."""
     data = base64.b64encode(path.read_bytes()).decode()
     size = f' width="{width}"' if width else ""
     return f'<img src="data:image/png;base64,{data}"{size} alt="{html.escape(path.name)}">'
@@ -34,7 +35,7 @@ def _preview(path: Path) -> str:
     if not path.is_file():
         return "<p class=note>No preview: it is rendered with torch, which is not installed.</p>"
     return ("<p class=note>Top: frame A, frame B, a render halfway between them. Bottom: their depth maps "
-            "(unverified pixels completed from the fitted pipe included).</p>" + _img(path))
+            "(unverified pixels completed from the fitted pipe included).</p>" + image_tag(path))
 
 
 def _value(v) -> str:
@@ -42,7 +43,8 @@ def _value(v) -> str:
     return html.escape(format_value(v, thousands=False))
 
 
-def _table(rows, header=("metric", "value")) -> str:
+def html_table(rows, header=("metric", "value")) -> str:
+    """An HTML table of ``rows`` (sequences of cells, numbers formatted, text escaped) under ``header``."""
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     body = "".join("<tr>" + "".join(f"<td>{_value(c)}</td>" for c in row) + "</tr>" for row in rows)
     return f"<table><tr>{head}</tr>{body}</table>"
@@ -62,7 +64,7 @@ def _defects_section(out: Path, sem) -> str:
                                                if units == "m" else ", in baselines (the scale is unknown)")
              + ".</p>"]
     overlays = [out / "semantics" / f"labels_{t}.png" for t in "ab"]
-    parts.append(" ".join(_img(p, 480) for p in overlays if p.is_file()))
+    parts.append(" ".join(image_tag(p, 480) for p in overlays if p.is_file()))
     rows = []
     for d in found:
         crop = out / d["crop"] if d.get("crop") else None
@@ -70,7 +72,7 @@ def _defects_section(out: Path, sem) -> str:
             html.escape(d["type"]), _value(d["distance_along_axis"]), _value(d["clock_hours"]),
             _value(d["extent_along_axis"]), _value(d["extent_around"]), _value(d["confidence"]),
             _value(d["gaussians"]), {True: "yes", False: "no"}.get(d.get("matches_truth"), "n/a"),
-            _img(crop) if crop is not None and crop.is_file() else "")) + "</tr>")
+            image_tag(crop) if crop is not None and crop.is_file() else "")) + "</tr>")
     head = "".join(f"<th>{h}</th>" for h in ("type", "distance along axis", "clock (h)", "extent along",
                                               "extent around", "confidence", "Gaussians", "matches truth", "crop"))
     parts.append(f"<table><tr>{head}</tr>{''.join(rows)}</table>" if rows else "<p>No defect found.</p>")
@@ -79,14 +81,14 @@ def _defects_section(out: Path, sem) -> str:
         parts.append("<h3>Against the truth</h3><p class=note>" + html.escape(
             f"Match: same type within {scores['tolerances']['axis_m']} m along the axis and "
             f"{scores['tolerances']['clock_h']} h of the true defect's extent; recall over the "
-            f"{scores['recall_counts']}.") + "</p>" + _table(
+            f"{scores['recall_counts']}.") + "</p>" + html_table(
             [(k, v["found"], v["true"], v["precision"], v["recall"]) for k, v in scores.items()
              if isinstance(v, dict) and "found" in v], ("type", "found", "true (visible)", "precision", "recall")))
     measured = [(k, v) for k, v in (("defect_precision", sem.defect_precision), ("defect_recall", sem.defect_recall),
                                     ("label_accuracy_3d", sem.label_accuracy_3d), ("miou_2d", sem.miou_2d))
                 if v is not None]
     if measured:
-        parts.append(_table(measured))
+        parts.append(html_table(measured))
     return "".join(parts)
 
 
@@ -102,9 +104,9 @@ def write_report(out: Path, metrics, selection, rec, cfg, evaluation) -> Path:
              + "".join(f"<p class=warn>Tried first, better ranked: frames {t['pair'][0]} and {t['pair'][1]}, which "
                        f"did not reconstruct: {html.escape(t['reason'])}</p>" for t in metrics.tried_first)]
     frames = sorted((out / "frames").glob("*.png"))
-    parts.append("<h2>The chosen frames</h2>" + " ".join(_img(p, 480) for p in frames))
+    parts.append("<h2>The chosen frames</h2>" + " ".join(image_tag(p, 480) for p in frames))
     parts.append("<h2>Selection scores</h2><p class=note>Row: first frame, column: second frame; colour: score, "
-                 "grey: measured but rejected; the ring marks the choice.</p>" + _img(out / "score_plot.png"))
+                 "grey: measured but rejected; the ring marks the choice.</p>" + image_tag(out / "score_plot.png"))
     parts.append("<h2>Reconstruction</h2><p>" + f"{len(rec.gaussians)} Gaussians; prior: {info.prior}; "
                  f"intrinsics {rec.intrinsics_source} (f = {rec.K[0, 0]:.1f} px); verified depth on "
                  + ", ".join(f"{v:.0%}" for v in info.verified_fraction) + " of the two frames. "
@@ -122,26 +124,26 @@ def write_report(out: Path, metrics, selection, rec, cfg, evaluation) -> Path:
                      f"to the true ones (scale {evaluation.sim3.scale:.4g} m per reconstruction unit). Depth "
                      "metrics on verified pixels; the <code>_all</code> rows include the completed ones.</p>")
         for title, keys in SECTIONS:
-            parts.append(f"<h3>{title}</h3>" + _table([(k, table.get(k)) for k in keys if k in table]))
+            parts.append(f"<h3>{title}</h3>" + html_table([(k, table.get(k)) for k in keys if k in table]))
         if table.get("lpips_note"):
             parts.append(f"<p class=note>LPIPS: {html.escape(table['lpips_note'])}</p>")
         if table.get("per_label"):
             rows = [(name, v["accuracy"], v["completeness"], v["fscore"], v["count_pred"], v["count_true"])
                     for name, v in table["per_label"].items()]
-            parts.append("<h3>Per label</h3>" + _table(rows, ("label", "accuracy", "completeness", "fscore",
+            parts.append("<h3>Per label</h3>" + html_table(rows, ("label", "accuracy", "completeness", "fscore",
                                                               "Gaussians", "true points")))
         views = table.get("novel_views", [])
         if views:
-            parts.append("<h3>Held-out frames</h3>" + _table(
+            parts.append("<h3>Held-out frames</h3>" + html_table(
                 [(v["frame"], "between" if v["between"] else "outside", v["psnr"], v["ssim"], v["coverage"])
                  for v in views], ("frame", "where", "PSNR dB", "SSIM", "covered")))
             pictures = [(v["frame"], out / "evaluation" / f"view_{v['frame']:05d}.png") for v in views]
             parts.append("<p class=note>Render | truth | absolute error x4.</p>" + "".join(
-                f"<p>frame {i}<br>{_img(p)}</p>" for i, p in pictures if p.is_file()))
+                f"<p>frame {i}<br>{image_tag(p)}</p>" for i, p in pictures if p.is_file()))
     parts.append(_defects_section(out, metrics.semantics))
     timings = metrics.timings_s
     steps = timings.get("reconstruction_steps", {})
-    parts.append("<h2>Timings</h2>" + _table(
+    parts.append("<h2>Timings</h2>" + html_table(
         [(k, v) for k, v in timings.items() if k != "reconstruction_steps"]
         + [(f"reconstruction: {k}", v) for k, v in steps.items()], ("step", "seconds")))
     parts.append("<h2>Settings</h2><pre>" + html.escape(json.dumps(atomic.plain(cfg.to_json()), indent=1))

@@ -70,7 +70,7 @@ def segment_frames(rgb: list[np.ndarray], command: str | None, paths: list[Path]
     return result
 
 
-def _crop(rgb: np.ndarray, uv: np.ndarray, pad: int = 6, min_size: int = 40, zoom: int = 3) -> np.ndarray:
+def defect_crop(rgb: np.ndarray, uv: np.ndarray, pad: int = 6, min_size: int = 40, zoom: int = 3) -> np.ndarray:
     """The part of ``rgb`` around the (N, 2) pixels, with their box drawn, enlarged ``zoom`` times."""
     import cv2
 
@@ -89,7 +89,7 @@ def _crop(rgb: np.ndarray, uv: np.ndarray, pad: int = 6, min_size: int = 40, zoo
     return crop
 
 
-def _truth(data: DatasetFolder, frames: tuple[int, int], shape: tuple[int, int]):
+def truth_labels(data: DatasetFolder, frames: tuple[int, int], shape: tuple[int, int]):
     """(labels, instances) of the dataset's frames a and b at (H, W) ``shape`` (the reconstruction's working size;
     nearest), or None where missing."""
     import cv2
@@ -176,7 +176,7 @@ def add_semantics(sem: FrameSemantics, rec, rgb: list[np.ndarray], out: Path, da
             uv = uv[(z > 0) & np.isfinite(uv).all(1)]
         if len(uv):
             name = f"defects/defect_{k:02d}.png"
-            atomic.write_png(out / name, _crop(rgb[v], uv))
+            atomic.write_png(out / name, defect_crop(rgb[v], uv))
             d["crop"], d["crop_frame"] = name, "ab"[v]
     meta = {"units": "m" if scale else "baseline",
             "scale_source": "alignment to the dataset's true cameras" if scale else None,
@@ -187,7 +187,7 @@ def add_semantics(sem: FrameSemantics, rec, rgb: list[np.ndarray], out: Path, da
     if evaluation is None or dataset is None:
         return result
     data = read_dataset(dataset)
-    masks, instances = _truth(data, tuple(evaluation.frames), labels2d[0].shape)
+    masks, instances = truth_labels(data, tuple(evaluation.frames), labels2d[0].shape)
     if all(m is not None for m in masks):
         cm = sum(confusion(p, t) for p, t in zip(labels2d, masks))
         ious = iou_from_confusion(cm)
