@@ -6,7 +6,8 @@ one ``self.report``.
 - ``CIPHER_OT_export_gaussians`` (``cipher.export_gaussians``, File > Export > CIPHER Gaussians (.ply)): the
   active object's Gaussians as a standard 3DGS PLY;
 - ``CIPHER_OT_map_culvert`` (``cipher.map_culvert``): ``mapping.job.run_map`` on the panel's input into the Map
-  Folder as a background job (``jobs``), with the panel's nominal size (none while its Auto is on: the unit is then
+  Folder as a background job (``jobs``; refused up front without pycolmap, which the extension does not bundle),
+  with the panel's nominal size (none while its Auto is on: the unit is then
   the first pair's baseline), stretch frames, selection method and refinement steps (0 without torch); then
   imports ``map.ply`` as one Gaussian object with the cameras of its ``cameras.json``, loads its ``defects.json``
   (``defects.load_defects``: empties parented to that object) and sets Compare to the map;
@@ -141,6 +142,13 @@ def map_folder(s) -> Path:
     return path
 
 
+def pycolmap_available() -> bool:
+    """Whether COLMAP's Python module (the map's bundle adjuster; not bundled with the extension) is installed."""
+    import importlib.util
+
+    return importlib.util.find_spec("pycolmap") is not None
+
+
 def map_config(s):
     """The ``MapConfig`` of the panel's settings (the Settings File's selection and reconstruction when one is
     set), checked; refinement off without torch."""
@@ -172,8 +180,13 @@ class CIPHER_OT_map_culvert(JobOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def make_job(self, context):
+        import sys
+
         s = context.scene.cipher
         path, out, cfg = _input(s), map_folder(s), map_config(s)
+        if not pycolmap_available():
+            raise ConfigError("Map Culvert refines its cameras with COLMAP's bundle adjuster, which is not bundled "
+                              f"with the extension: install it ({sys.executable} -m pip install pycolmap==4.2.1)")
 
         def work(progress):
             from ..core.mapping.job import run_map

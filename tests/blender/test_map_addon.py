@@ -37,6 +37,8 @@ def dolly(tmp_path_factory):
 @pytest.fixture(scope="module")
 def mapped(dolly, tmp_path_factory):
     """The map operator run once (blocking: background mode) -> (map folder, its scene's facts)."""
+    if not operators.pycolmap_available():
+        pytest.skip("pycolmap is not installed in this Python (the map's bundle adjuster)")
     bpy.ops.wm.read_factory_settings(use_empty=True)
     out = tmp_path_factory.mktemp("map")
     settings(input_path=str(dolly), map_path=str(out), map_diameter=1.4, map_stretch_frames=10, refine_steps=0)
@@ -128,3 +130,11 @@ def test_missing_folders_and_a_missing_report_are_one_clean_error(tmp_path, doll
     with pytest.raises(RuntimeError, match="map.ply: missing"):
         bpy.ops.cipher.compare_ground_truth()
     assert not [ob for ob in bpy.data.objects]
+
+
+def test_without_pycolmap_the_map_is_refused_before_any_work(tmp_path, dolly, monkeypatch):
+    monkeypatch.setattr(operators, "pycolmap_available", lambda: False)
+    settings(input_path=str(dolly), map_path=str(tmp_path / "map"))
+    with pytest.raises(RuntimeError, match="pip install pycolmap") as err:
+        bpy.ops.cipher.map_culvert()
+    assert "Traceback" not in str(err.value) and not (tmp_path / "map").exists()
