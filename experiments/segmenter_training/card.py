@@ -9,7 +9,8 @@ from .scoring import MIN_INSTANCE_PX
 
 LIMITATIONS = ["## Limitations", "",
                "- Trained on generated culverts only. On real footage the only measure is the share of boxes found "
-               "on 8 real stills (above): boxes, not pixel labels, and few of them.",
+               "on 8 real stills (`real_boxes.py`, above where the stills were present): boxes, not pixel labels, "
+               "and few of them.",
                "- Workbench frames have flat, label-coloured albedo; a quarter of the training scenes are path "
                "traced, and the Cycles column measures what remains of the gap between the engines.",
                "- Joints are grooves 3 cm wide: 1-3 pixels near the camera at 256x144, less than a pixel (and a dotted "
@@ -39,7 +40,7 @@ def _calibration_lines(calibration: dict | None, cfg: dict) -> list[str]:
               "after."]
 
 
-_APPEARANCE = ("; and, for real footage, the appearance randomised widely: zoom 1-2x in half the samples, in four "
+_APPEARANCE = ("; and, for real footage, in {share:.0%} of the samples the appearance randomised widely: zoom 1-2x in half the samples, in four "
                "in five the wall tinted as a real pipe (orange clay, brown, grey, blue-grey, green liner, cream; "
                "x 0.67-1.5) and each other surface class its own brightness (x 0.4-3) and tint, an off-centre lamp "
                "(hotspot up to 2.5x) in half, exposure up to 1.8x clipped, chroma blur (sigma 1-3 px) and JPEG "
@@ -97,7 +98,7 @@ def _training_lines(record: dict) -> list[str]:
              f"{cfg['weight_decay']}) with a one-cycle schedule, seed {cfg['seed']}; crops of "
              f"{cfg['crop_width'] or 'all'} columns at full height; augmentations: horizontal flip, gamma 0.7-1.4, "
              "brightness 0.6-1.5, per-channel gain 0.92-1.08, Gaussian noise up to 0.03, blur in a fifth"
-             + (_APPEARANCE if cfg.get("appearance") else ".")
+             + (_APPEARANCE.format(share=float(cfg["appearance"])) if cfg.get("appearance") else ".")
              + (f" Initialised from `{cfg['init']}` (weights trained before, by the recipe they record), not at "
                 "random." if cfg.get("init") else ""),
              f"- Loss: cross-entropy with class weights (pixel frequency to the power -{cfg['weight_power']}, "

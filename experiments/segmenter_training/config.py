@@ -12,14 +12,15 @@ class TrainConfig:
     """training scenes (seeds 10000 ...; one in four rendered by Cycles)"""
     frames: int = 8
     """frames per training scene"""
-    crawler_scenes: int = 8
+    crawler_scenes: int = 0
     """CCTV crawler runs trained on as well (seeds 60000+: ``inspection`` path, ``cctv`` camera, wider joints and
-    more debris; 0 = none)"""
+    more debris; 0 = none, as the shipped weights were trained)"""
     crawler_frames: int = 12
     """frames taken from each crawler run, evenly spaced"""
-    appearance: bool = True
-    """the wide appearance randomisation for real footage (``step.augment``: zoom, pipe colours, class colours,
-    off-centre lamp, exposure clipping, chroma bleed, JPEG)"""
+    appearance: float = 0.0
+    """share of the training samples given the wide appearance randomisation for real footage (``step.augment``:
+    zoom, pipe colours, class colours, off-centre lamp, exposure clipping, chroma bleed, JPEG; 0 = none, as the
+    shipped weights were trained)"""
     init: str | None = None
     """weights (``segmenter.pt``) to start from instead of a random initialisation"""
     epochs: int = 48
@@ -64,14 +65,17 @@ class TrainConfig:
             raise ConfigError(f"threads must be at least 1, got {self.threads}")
         if self.minutes is not None and self.minutes <= 0:
             raise ConfigError(f"minutes must be positive, got {self.minutes}")
-        for name in ("weight_power", "jaccard", "val_scenes", "crawler_scenes", "crawler_frames"):
+        for name in ("weight_power", "jaccard", "val_scenes", "crawler_scenes", "crawler_frames",
+                     "appearance"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must not be negative, got {getattr(self, name)}")
+        if self.appearance > 1:
+            raise ConfigError(f"appearance is a share of the samples, at most 1, got {self.appearance}")
         if not self.lr > 0:
             raise ConfigError(f"lr must be positive, got {self.lr}")
 
 
-QUICK = dict(scenes=2, frames=3, crawler_scenes=0, epochs=2, resolution="128x72", crop_width=0, heldout_scenes=1, heldout_frames=2,
+QUICK = dict(scenes=2, frames=3, epochs=2, resolution="128x72", crop_width=0, heldout_scenes=1, heldout_frames=2,
              cycles_scenes=0, defect_scenes=0, val_scenes=1, val_frames=2, batch=4)
 
 

@@ -80,15 +80,16 @@ def _zoom(image: np.ndarray, label: np.ndarray, rng: np.random.Generator, most: 
 
 
 def augment(image: np.ndarray, label: np.ndarray, rng: np.random.Generator, crop_width: int = 0,
-            appearance: bool = False):
+            appearance: float = 0.0):
     """One training sample: (H, W, 3) uint8 and (H, W) labels (``scenes.IGNORE`` ignored) -> (H, W', 3) float32 in
-    [0, 1] and (H, W') int64 (-100 where ignored). ``appearance``: the wide randomisation for real footage as well
-    (zoom up to 2x in half the samples, ``recolour`` in 0.8, an off-centre lamp in half, exposure up to 2.5x with
+    [0, 1] and (H, W') int64 (-100 where ignored). ``appearance``: the share of samples given the wide randomisation
+    for real footage as well (zoom up to 2x in half the samples, ``recolour`` in 0.8, an off-centre lamp in half, exposure up to 2.5x with
     clipping (x 0.6-1.8), ``_cctv_look``)."""
     import cv2
 
     from .scenes import IGNORE
 
+    appearance = bool(appearance) and rng.random() < appearance
     if appearance and rng.random() < 0.5:
         image, label = _zoom(image, label, rng, 2.0)
     h, w = label.shape

@@ -55,8 +55,11 @@ def test_frames_are_taken_evenly_and_osd_pixels_ignored(tmp_path):
     assert images[:, 0, 0, 0].tolist() == [0, 2, 4] and scene.tolist() == [0, 0, 0]   # first, middle, last
     assert (labels[:, :2, :3] == IGNORE).all() and (labels[:, 2:] == WALL).all()
     assert len(load_frames([tmp_path / "a"])[0]) == 5
-    _, y = augment(images[0], labels[0], np.random.default_rng(0), appearance=True)
-    assert (y == -100).sum() == 6 and set(np.unique(y)) == {-100, WALL}                # zoomed or not, flipped or not
+    _, y = augment(images[0], labels[0], np.random.default_rng(0))
+    assert (y == -100).sum() == 6 and set(np.unique(y)) == {-100, WALL}                # flipped or not
+    for seed in range(4):                                    # zoomed or not (a zoom may crop the OSD corner away)
+        assert set(np.unique(augment(images[0], labels[0], np.random.default_rng(seed), appearance=1.0)[1])) <= {
+            -100, WALL}
 
 
 def test_recolour_tints_the_wall_as_a_real_pipe_and_debris_on_its_own():
@@ -81,6 +84,6 @@ def test_appearance_augmentation_keeps_range_shape_and_labels():
     image = (np.random.default_rng(2).random((36, 64, 3)) * 255).astype(np.uint8)
     label = np.random.default_rng(3).integers(0, 9, (36, 64)).astype(np.uint8)
     for _ in range(20):
-        x, y = augment(image, label, rng, crop_width=48, appearance=True)
+        x, y = augment(image, label, rng, crop_width=48, appearance=1.0)
         assert x.shape == (36, 48, 3) and y.shape == (36, 48) and x.dtype == np.float32
         assert 0.0 <= x.min() and x.max() <= 1.0 and set(np.unique(y)) <= set(range(9))
