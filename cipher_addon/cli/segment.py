@@ -147,9 +147,11 @@ def run_segment(args: argparse.Namespace) -> int:
                       f"{html.escape(n)}" for i, n in enumerate(CLASS_NAMES) if n != "wall") + \
         " (wall: uncoloured)"
     body = [f"<h1>Segmentation of {html.escape(str(folder))}</h1>",
-            "<p class=warn><b>The domain gap is unmeasured.</b> The segmenter was trained on generated culverts "
-            "only, and these frames have no ground-truth labels: nothing on this page measures how right or "
-            "wrong it is on real footage. It shows what the network does, for a person to judge.</p>",
+            "<p class=warn><b>Unverified on these frames.</b> The shipped segmenter was trained on generated "
+            "culverts only; on 8 real sewer stills with marked joints and obstacles it finds 0 of 7 joints and 0 of "
+            "14 obstacles (its model card, assets/segmenter.md), and a segmenter of your own is not measured here "
+            "either. These frames have no ground-truth labels: nothing on this page measures how right or wrong "
+            "it is on them. It shows what the network does, for a person to judge.</p>",
             f"<p>{len(paths)} frames; {source}. Left: the frame; right: the most likely class of each pixel. "
             f"Mean top probability is the network's own confidence, not an accuracy.</p><p>{legend}</p>"]
     attribution = html.escape(args.attribution) if args.attribution else _attribution(folder)

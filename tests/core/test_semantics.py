@@ -111,7 +111,7 @@ def test_cipher_segment_page(tmp_path, image, capsys):
     assert main(["segment", str(image.parent), "--out", str(out), "--quiet", "--segmenter",
                  _command("np.save(sys.argv[2], np.eye(9, dtype=np.float32)[np.full((h, w), 4)])")]) == 0
     page = (out / "index.html").read_text()
-    assert "domain gap is unmeasured" in page and "pole 100.0%" in page
+    assert "Unverified on these frames" in page and "pole 100.0%" in page
     assert (cv2.imread(str(out / "labels" / "frame.png"), cv2.IMREAD_UNCHANGED) == 4).all()
 
 
@@ -120,7 +120,7 @@ def test_cipher_segment_real_stills(tmp_path):
     out = tmp_path / "real"
     assert main(["segment", str(REAL / "sewer_stills"), "--out", str(out), "--quiet"]) == 0
     page = (out / "index.html").read_text()
-    assert "domain gap is unmeasured" in page and "Co-UDlabs" in page
+    assert "Unverified on these frames" in page and "Co-UDlabs" in page
     assert len(list((out / "overlays").glob("*.png"))) == 8
 
 
