@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export BLENDER_USER_RESOURCES ?= $(CURDIR)/.venv/blender-user
 export MESA_SHADER_CACHE_DIR ?= $(CURDIR)/.venv/mesa-cache
 
-.PHONY: setup demo test test-quick test-blender42 test-blender45 test-real-blender bench bench-select bench-reconstruct bench-import bench-map \
+.PHONY: setup demo test test-quick test-blender42 test-blender45 test-real-blender bench bench-select bench-reconstruct bench-import bench-map bench-run \
 	addon wheels clean
 
 $(BIN)/cipher: pyproject.toml
@@ -63,6 +63,9 @@ bench-import: setup
 
 bench-map: setup
 	$(BIN)/python bench/bench_map.py
+
+bench-run: setup
+	$(BIN)/python bench/bench_run.py
 
 # The extension zips, one a platform (dist/cipher-<version>-<platform>.zip, platform as linux_x64), each with
 # its OpenCV wheel, built (--split-platforms) and validated by Blender's own extension builder (the one inside

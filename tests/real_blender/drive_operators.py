@@ -3,7 +3,7 @@
     blender -b --factory-startup --python-exit-code 1 --python drive_operators.py -- --work DIR
 
 Generate Culvert, Render Dataset (a child Blender), Select Pair, Reconstruct, Compare with Ground Truth, Import
-Gaussians, Export Gaussians, Load Defects and Frame Defect, each checked for what it made; an operator the
+Gaussians, Export Gaussians, Load Defects, Frame Defect, Map Culvert and Open Report, each checked for what it made; an operator the
 extension registers that is not driven here fails the run. Writes into DIR: the dataset, the reconstruction,
 ``empty.blend`` (the factory scene, nothing of CIPHER's) and ``loaded.blend`` (everything the operators made) for
 the UI session (drive_ui.py), and ``operators.json`` (the seconds each operator took). Then checks that Solid
@@ -140,6 +140,35 @@ def frame_defect(s, work: Path) -> str:
     return f"active: {state.items[1].object.name}"
 
 
+def map_culvert(s, work: Path) -> str:
+    """The whole culvert: mapped and imported where this Blender's Python has pycolmap; else refused up front with
+    the install command, the scene unchanged and no map written."""
+    s.map_path, s.input_path = str(work / "map"), s.dataset_path
+    if module("cipher_addon.blender.operators").pycolmap_available():
+        bpy.ops.cipher.map_culvert()
+        check((work / "map" / "map.ply").is_file() and s.compare_target == "map", "no map imported")
+        return f"mapped into {s.map_path}"
+    before = len(bpy.data.objects)
+    try:
+        bpy.ops.cipher.map_culvert()
+    except RuntimeError as e:
+        check("pip install pycolmap" in str(e), f"refused for another reason: {e}")
+        check(len(bpy.data.objects) == before and not (work / "map").exists(), "a refused map changed something")
+        return "refused: no pycolmap in this Blender's Python (the extension does not bundle it)"
+    check(False, "Map Culvert started without pycolmap")
+
+
+def open_map_report(s, work: Path) -> str:
+    """Without a report in the Map Folder: one clear error (a report there would open a browser, not driven)."""
+    s.map_path = str(work / "no-map")
+    try:
+        bpy.ops.cipher.open_map_report()
+    except RuntimeError as e:
+        check("report" in str(e).lower(), f"unclear error: {e}")
+        return f"refused: {str(e).strip()[:80]}"
+    check(False, "Open Report opened a report that does not exist")
+
+
 def solid_colours(work: Path) -> str:
     """A red and a blue Gaussian imported into a new empty scene and rendered by Workbench at Solid shading's
     default settings (colour from the material, studio light): the left one's pixel reddest, the right one's
@@ -170,7 +199,7 @@ def solid_colours(work: Path) -> str:
 
 
 DRIVEN = (generate_culvert, render_dataset, select_pair, reconstruct, compare_ground_truth, import_gaussians,
-          export_gaussians, load_defects, frame_defect)
+          export_gaussians, load_defects, frame_defect, map_culvert, open_map_report)
 """In order: each needs what the ones before it made."""
 
 
