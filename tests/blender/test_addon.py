@@ -134,8 +134,8 @@ def test_operator_menu_and_panel_are_registered():
     from cipher.cipher_addon.blender import operators, ui
 
     assert operators.menu_import in bpy.types.TOPBAR_MT_file_import._dyn_ui_initialize()
-    assert [title for title, _ in ui.SECTIONS] == ["Generate", "Select", "Reconstruct", "Compare", "Gaussians",
-                                                   "Defects"]
+    assert [title for title, _ in ui.SECTIONS] == ["Generate", "Select", "Reconstruct", "Whole culvert", "Compare",
+                                                   "Gaussians", "Defects"]
 
 
 @pytest.mark.slow  # a few seconds once wheels/ is filled; a fresh machine first downloads 183 MB of OpenCV wheels
