@@ -136,3 +136,27 @@ def test_cli_refuses_a_width_without_a_height(tmp_path, capsys):
     assert main(["map", str(tmp_path), "--out", str(tmp_path / "m"), "--width", "2"]) == 2
     err = capsys.readouterr().err
     assert "width and map.height go together" in err and "Traceback" not in err
+
+
+def test_components_are_the_graphs_connected_parts():
+    # Against a breadth-first search on the same random graph: each item named by its component's smallest member.
+    from cipher.cipher_addon.core.mapping.components import components
+
+    rng = np.random.default_rng(3)
+    count = 200
+    edges = [tuple(int(v) for v in e) for e in rng.integers(0, count, (150, 2))]
+    near = {i: set() for i in range(count)}
+    for a, b in edges:
+        near[a].add(b)
+        near[b].add(a)
+    expected = np.full(count, -1)
+    for start in range(count):
+        if expected[start] < 0:
+            expected[start], todo = start, [start]
+            while todo:
+                for n in near[todo.pop()]:
+                    if expected[n] < 0:
+                        expected[n] = start
+                        todo.append(n)
+    assert np.array_equal(components(count, iter(edges)), expected)
+    assert np.array_equal(components(3, []), [0, 1, 2])

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..base.conventions import c2w_gl_to_w2c_cv, principal_point_to_file, w2c_cv_to_c2w_gl
 from ..base.errors import ConfigError
+from .components import components
 from .link import Features, verified_matches
 
 MIN_TRIANGULATION_DEG = 0.5
@@ -32,24 +33,16 @@ def build_tracks(features: list[Features], window: int) -> Tracks:
     """Matches of each frame with the next ``window`` frames (``link.verified_matches``), joined into tracks
     (union-find); a track holding two keypoints of one frame is dropped."""
     offsets = np.cumsum([0] + [len(f.points) for f in features])
-    parent = np.arange(offsets[-1])
 
-    def root(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
+    def matches():
+        for i in range(len(features)):
+            for j in range(i + 1, min(i + 1 + window, len(features))):
+                ia, ib = verified_matches(features[i], features[j])
+                yield from zip(offsets[i] + ia, offsets[j] + ib)
 
-    for i in range(len(features)):
-        for j in range(i + 1, min(i + 1 + window, len(features))):
-            ia, ib = verified_matches(features[i], features[j])
-            for a, b in zip(offsets[i] + ia, offsets[j] + ib):
-                ra, rb = root(a), root(b)
-                if ra != rb:
-                    parent[max(ra, rb)] = min(ra, rb)
-    roots = np.array([root(i) for i in range(len(parent))])
+    roots = components(int(offsets[-1]), matches())
     frame = np.repeat(np.arange(len(features)), np.diff(offsets))
-    keypoint = np.arange(len(parent)) - offsets[frame]
+    keypoint = np.arange(len(roots)) - offsets[frame]
     _, track, size = np.unique(roots, return_inverse=True, return_counts=True)
     seen = size[track] >= 2
     frame, keypoint, track = frame[seen], keypoint[seen], track[seen]

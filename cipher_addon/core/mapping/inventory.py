@@ -18,6 +18,7 @@ from ..io.dataset import DatasetFolder
 from ..run.semantic_step import MIN_VISIBLE_PX, defect_crop, truth_labels, segment_frames
 from ..semantics.defect_file import DEFECTS_JSON, write_defects
 from ..semantics.fusion import defect_scores, defects, fuse_views
+from .components import components
 from .fuse import confidence
 from .wall import CulvertAxis
 
@@ -85,26 +86,19 @@ def merge(found: list[PairDefect], axis: CulvertAxis, gap: float) -> list[list[P
         lo, hi = _clock_span(clock, centre[0])
         spans.append((np.percentile(along, 2), np.percentile(along, 98), centre[0], lo, hi))
     gap_deg = np.degrees(gap / axis.radius)
-    parent = list(range(len(found)))
 
-    def root(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
+    def one_defect(i, j):
+        a, b = spans[i], spans[j]
+        if found[i].row["type"] != found[j].row["type"]:
+            return False
+        apart = (b[2] - a[2] + 180) % 360 - 180                              # b's centre from a's, degrees
+        around = b[3] + apart <= a[4] + gap_deg and a[3] <= b[4] + apart + gap_deg
+        return a[0] <= b[1] + gap and b[0] <= a[1] + gap and around
 
-    for i in range(len(found)):
-        for j in range(i + 1, len(found)):
-            a, b = spans[i], spans[j]
-            if found[i].row["type"] != found[j].row["type"]:
-                continue
-            apart = (b[2] - a[2] + 180) % 360 - 180                          # b's centre from a's, degrees
-            around = b[3] + apart <= a[4] + gap_deg and a[3] <= b[4] + apart + gap_deg
-            if a[0] <= b[1] + gap and b[0] <= a[1] + gap and around:
-                parent[root(j)] = root(i)
+    pairs = ((i, j) for i in range(len(found)) for j in range(i + 1, len(found)) if one_defect(i, j))
     groups: dict[int, list[PairDefect]] = {}
-    for i in range(len(found)):
-        groups.setdefault(root(i), []).append(found[i])
+    for f, group in zip(found, components(len(found), pairs)):
+        groups.setdefault(int(group), []).append(f)
     return sorted(groups.values(), key=lambda g: min(spans[found.index(f)][0] for f in g))
 
 
