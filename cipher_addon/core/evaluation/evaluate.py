@@ -35,6 +35,7 @@ from ..io.cameras import read_cameras, read_json_object
 from ..io.dataset import DatasetFolder, read_dataset
 from ..base.conventions import c2w_gl_to_w2c_cv
 from ..base.errors import InputError
+from ..base.optional import torch_single_threaded
 from ..io.gaussians_ply import read_gaussians
 from .metrics import depth_metrics, geometry_metrics, nearest_neighbours, psnr, ssim
 from ..io.ply import read_points
@@ -234,7 +235,7 @@ def _start_novel_views(g, sim: Sim3, data: DatasetFolder, a: int, b: int, max_vi
     spin while they wait for each other (a 512x288 view of 187k Gaussians took 2.7 s with them, 1.0 s without,
     on the loaded 2-core machine), and the geometry runs meanwhile on the core that a view leaves free."""
     try:
-        from ..splats.render import render_gaussians, single_threaded
+        from ..splats.render import render_gaussians
     except ImportError:
         m["unavailable"]["novel_views"] = "torch is not installed (the renderer needs it)"
         return []
@@ -268,7 +269,7 @@ def _start_novel_views(g, sim: Sim3, data: DatasetFolder, a: int, b: int, max_vi
                "lpips": lpips_module.lpips(rgb, truth) if ok_lpips else None}
         return row, (i, rgb, truth)
 
-    threads.enter_context(single_threaded())
+    threads.enter_context(torch_single_threaded())
     pool = threads.enter_context(ThreadPoolExecutor(max(1, min(len(frames), os.cpu_count() or 1))))
     return [pool.submit(measure, i, truth) for i, truth in zip(frames, truths)]
 

@@ -180,7 +180,7 @@ def segment_all(model, images: list[np.ndarray]) -> list[tuple[np.ndarray, np.nd
     project's loaded 2-core machine, 0.85 s with 1); the results do not depend on the threads."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from ..splats.render import single_threaded
+    from ..base.optional import torch_single_threaded
     torch = _torch()
     for rgb in images:
         rgb = np.asarray(rgb)
@@ -200,7 +200,7 @@ def segment_all(model, images: list[np.ndarray]) -> list[tuple[np.ndarray, np.nd
     was_training = model.training
     model.eval()
     try:
-        with single_threaded(), ThreadPoolExecutor(max(1, min(len(images), os.cpu_count() or 1))) as pool:
+        with torch_single_threaded(), ThreadPoolExecutor(max(1, min(len(images), os.cpu_count() or 1))) as pool:
             return list(pool.map(infer, images))
     finally:
         model.train(was_training)

@@ -618,10 +618,12 @@ as much as the refinement's budget."""
 def refine(g: Gaussians, rgb, K, w2c, cfg: ReconstructConfig, progress: Progress | None = None) -> list[float]:
     """Adam on colours, opacities and positions against both frames (rendered at ``cfg.refine_scale`` of their
     size), in place -> loss per step (mean L1 on RGB over the pixels the Gaussians cover, summed over the views).
-    The two views are rendered and differentiated in two threads, torch single-threaded (``render.single_threaded``)."""
+    The two views are rendered and differentiated in two threads, torch single-threaded
+    (``base.optional.torch_single_threaded``)."""
     import torch
 
-    from .render import render, single_threaded
+    from ..base.optional import torch_single_threaded
+    from .render import render
 
     f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
     means = f(g.means).requires_grad_()
@@ -642,7 +644,7 @@ def refine(g: Gaussians, rgb, K, w2c, cfg: ReconstructConfig, progress: Progress
         return loss.detach(), torch.autograd.grad(loss, params)
 
     losses = []
-    with single_threaded(), ThreadPoolExecutor(2) as pool:
+    with torch_single_threaded(), ThreadPoolExecutor(2) as pool:
         for step in range(cfg.refine_steps):
             notify(progress, "refine", step, cfg.refine_steps)
             (loss_a, grads_a), (loss_b, grads_b) = pool.map(view_loss, (0, 1))

@@ -43,19 +43,21 @@ transmittance with ``cumprod`` and the composite with a batched matmul, carrying
 chunk. Tiles drop out when their list is used up or all their pixels have terminated. The backward is written by hand (``_Composite``) and recomputes the alphas, so memory stays
 O(pairs), not O(pixels x pairs); ``fused=False`` runs the same maths through plain autograd instead.
 
-Threads: torch runs single-threaded within ``render`` (``single_threaded``), and the tiles are dealt to ``workers``
-Python threads (every other busy tile to each). Tiles are independent, so the result is the same for any number
-of workers. torch's own OpenMP threads wait for each other by spinning: on this project's 2-core machine, loaded by
-other processes, a 128x72 render of 44k Gaussians took 14 s with torch's 2 threads against 0.7 s with 1.
+Threads: torch runs single-threaded within ``render`` (``base.optional.torch_single_threaded``), and the tiles
+are dealt to ``workers`` Python threads (every other busy tile to each). Tiles are independent, so the result is
+the same for any number of workers. torch's own OpenMP threads wait for each other by spinning: on this project's
+2-core machine, loaded by other processes, a 128x72 render of 44k Gaussians took 14 s with torch's 2 threads
+against 0.7 s with 1.
 """
 from __future__ import annotations
 
 import math
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
 from dataclasses import dataclass
 
 import torch
+
+from ..base.optional import torch_single_threaded
 
 SH_C0 = 0.28209479177387814
 SH_C1 = 0.4886025119029199
@@ -231,20 +233,6 @@ def _quadratic(ml, conic):
     return torch.stack([-0.5 * a, -b, -0.5 * c, lx, ly, -0.5 * (mx * lx + my * ly)], -1)
 
 
-@contextmanager
-def single_threaded():
-    """torch single-threaded within (its thread count restored after; nothing changes when it is 1 already, so
-    threads started inside may use it too)."""
-    before = torch.get_num_threads()
-    if before > 1:
-        torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        if before > 1:
-            torch.set_num_threads(before)
-
-
 def render(means, scales, rotations, opacities, colours, K, w2c, width, height, features=None, background=None,
            near=0.01, t_min=1e-4, tile=4, chunk=32, budget=1 << 20, fused=True, workers=2):
     """Render Gaussians into an image (see the module docstring for the exact method and outputs).
@@ -259,7 +247,7 @@ def render(means, scales, rotations, opacities, colours, K, w2c, width, height, 
     termination) or whose list is used up drop out. ``fused=False`` uses plain autograd instead of the
     hand-written backward (same numbers, far more memory). ``workers``: threads the tiles are dealt to (the
     module docstring's Threads; a backward runs in the caller's thread, with the caller's torch threads)."""
-    with single_threaded():
+    with torch_single_threaded():
         return _render(means, scales, rotations, opacities, colours, K, w2c, width, height, features, background,
                        near, t_min, tile, chunk, budget, fused, workers)
 
