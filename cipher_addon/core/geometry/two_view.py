@@ -5,6 +5,7 @@ X_b = R @ X_a + t in camera b's, with |t| = 1 (two views fix the translation onl
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -177,13 +178,22 @@ def _skew(v: np.ndarray) -> np.ndarray:
 
 def sampson_px(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(M,) Sampson distance of each match to the epipolar geometry of (R, t), pixels."""
+    return _sampson_of(points_a, points_b, K)(R, t)
+
+
+def _sampson_of(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray):
+    """``sampson_px`` of fixed (M, 2) matches as a function of (R, t), with what does not depend on the pose (K's
+    inverse, the matches' coordinates) computed once: the pose fits evaluate it a thousand times per pair."""
     Ki = np.linalg.inv(K)
-    F = Ki.T @ _skew(t) @ R @ Ki
     xa = np.column_stack([points_a, np.ones(len(points_a))])
     xb = np.column_stack([points_b, np.ones(len(points_b))])
-    Fa, Fb = xa @ F.T, xb @ F
-    num = np.sum(xb * Fa, axis=1)
-    return np.abs(num) / np.sqrt(Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Fb[:, 0] ** 2 + Fb[:, 1] ** 2 + 1e-18)
+
+    def distances(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+        F = Ki.T @ _skew(t) @ R @ Ki
+        Fa, Fb = xa @ F.T, xb @ F
+        num = np.sum(xb * Fa, axis=1)
+        return np.abs(num) / np.sqrt(Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Fb[:, 0] ** 2 + Fb[:, 1] ** 2 + 1e-18)
+    return distances
 
 
 def _huber(residuals: np.ndarray, huber_px: float) -> float:
@@ -196,10 +206,13 @@ def refine_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np
                 iterations: int = 10, huber_px: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Newton on the 5 degrees of freedom of (R, unit t), minimising the Huber-weighted Sampson distances
     of the (M, 2) inlier matches -> refined (R, t)."""
+    sampson = _sampson_of(points_a, points_b, K)
+
     def residual(p, R0, t0, basis):
         Rn = cv2.Rodrigues(p[:3])[0] @ R0
         tn = t0 + basis @ p[3:]
-        return sampson_px(points_a, points_b, K, Rn, tn / np.linalg.norm(tn)), Rn, tn / np.linalg.norm(tn)
+        tn = tn / np.linalg.norm(tn)
+        return sampson(Rn, tn), Rn, tn
 
     for _ in range(iterations):
         basis = np.linalg.svd(t.reshape(1, 3))[2][1:].T                  # (3, 2) tangent of the unit sphere at t
@@ -236,18 +249,23 @@ def pose_uncertainty(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, 
     (realistic camera), the true direction error was 1.26 times this value (median); under 2 degrees, 2 % of
     the pairs were more than 10 degrees off; 2 to 5 degrees, 22 %; 5 and more, 76 %."""
     rng = np.random.default_rng(seed)
-    rotation, direction = [], []
-    for _ in range(resamples):
-        pick = rng.choice(len(points_a), len(points_a) // 2, replace=False)
+    picks = [rng.choice(len(points_a), len(points_a) // 2, replace=False) for _ in range(resamples)]
+
+    def refit(pick):
+        """(rotation change, direction change) in degrees on one half, or None when the robust fit refuses it."""
         sample = points_a[pick], points_b[pick]
         try:
             fit = relative_pose(*sample, K, threshold_px, min_inliers=5)
         except ReconstructionError:
-            continue
-        start = min(((R, t), (fit.R, fit.t)), key=lambda p: _huber(sampson_px(*sample, K, *p), threshold_px))
+            return None
+        sampson = _sampson_of(*sample, K)
+        start = min(((R, t), (fit.R, fit.t)), key=lambda p: _huber(sampson(*p), threshold_px))
         Rb, tb = refine_pose(*sample, K, *start)
-        rotation.append(rotation_error_deg(Rb, R))
-        direction.append(direction_error_deg(tb, t))
+        return rotation_error_deg(Rb, R), direction_error_deg(tb, t)
+
+    with ThreadPoolExecutor(2) as pool:                                  # OpenCV's fits release the GIL
+        changes = [c for c in pool.map(refit, picks) if c is not None]
+    rotation, direction = [c[0] for c in changes], [c[1] for c in changes]
     if not rotation:
         return float("inf"), float("inf")
     return float(np.sqrt(np.mean(np.square(rotation)))), float(np.sqrt(np.mean(np.square(direction))))
