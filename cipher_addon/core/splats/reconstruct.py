@@ -32,6 +32,7 @@ from ..geometry import dense, two_view
 from ..base.conventions import intrinsics as make_K
 from ..base.conventions import recon_w2c_cv, scale_intrinsics, w2c_cv_to_c2w_gl
 from ..base.errors import ConfigError, InputError
+from ..base.optional import blas_single_threaded
 from ..io.cameras import FORMAT_VERSION as CAMERAS_FORMAT_VERSION
 from ..io.cameras import intrinsics_json
 from ..io.gaussians import SH_C0, Gaussians, quaternions_from_matrices
@@ -280,7 +281,13 @@ def reconstruct(image_a, image_b, config: ReconstructConfig | None = None, progr
     ``ignore``: optional (H, W) bool, True on pixels that show no scene in either frame (a burnt-in overlay): no
     match, no depth (``dense.without_ignored``) and no Gaussian comes from them.
     Raises ``ReconstructionError`` when the frames cannot be reconstructed (the message says why), ``Cancelled``
-    when ``progress`` returns False."""
+    when ``progress`` returns False. numpy's BLAS runs single-threaded within (``base.optional.blas_single_threaded``):
+    the steps deal their work to two Python threads themselves."""
+    with blas_single_threaded():
+        return _reconstruct(image_a, image_b, config, progress, features, ignore)
+
+
+def _reconstruct(image_a, image_b, config, progress, features, ignore) -> Reconstruction:
     cfg = config or ReconstructConfig()
     cfg.validate()
     rgb = [as_rgb(image_a), as_rgb(image_b)]
