@@ -272,11 +272,11 @@ def _render(means, scales, rotations, opacities, colours, K, w2c, width, height,
     det_safe = torch.where(det > 1e-12, det, torch.ones_like(det))
     conic = torch.stack([c, -b, a], -1) / det_safe[:, None]
     lists = _tile_lists(uv, z, cov, det, opacities, W, H, int(tile), near)
-    attrs = _rows(torch.cat([colours, z[:, None]] + ([features] if features is not None else []), dim=1), lists.vid)
-    per_visible = _rows(uv, lists.vid), _rows(conic, lists.vid), _rows(opacities, lists.vid), attrs
+    attrs = torch.cat([colours, z[:, None]] + ([features] if features is not None else []), dim=1)
+    per_visible = _rows(torch.cat([uv, conic, opacities[:, None], attrs], dim=1), lists.vid)
 
     def composite(tiles):
-        return _composite_tiles(lists, tiles, *per_visible, W, H, t_min, chunk, budget,
+        return _composite_tiles(lists, tiles, per_visible, W, H, t_min, chunk, budget,
                                 _Composite.apply if fused else _composite_plain)
 
     n = max(1, int(workers))
@@ -368,13 +368,16 @@ def _tile_lists(uv, z, cov, det, opacities, W: int, H: int, ts: int, near: float
                       phi6=phi6, tile=ts, ntx=ntx, nty=nty)
 
 
-def _composite_tiles(lists: _TileLists, busy, uv_v, conic_v, op_v, attrs_v, W: int, H: int, t_min: float,
-                     chunk: int, budget: int, composite):
+def _composite_tiles(lists: _TileLists, busy, per_visible, W: int, H: int, t_min: float, chunk: int, budget: int,
+                     composite):
     """Composite the lists of the tiles ``busy`` (ids with work) front to back, ``chunk`` Gaussians at a time for
     all of them together (``budget`` pixel-Gaussian entries per call) -> (tile ids, their (tiles, P, channels)
-    composites, their (tiles, P) final transmittance), as lists of the tiles that finished at each step."""
+    composites, their (tiles, P) final transmittance), as lists of the tiles that finished at each step.
+    ``per_visible`` (V, 6 + channels): each visible Gaussian's projected mean (2), conic (3), opacity and attributes
+    in ``lists.vid``'s order, in one row so that a chunk takes them with one gather (four took a quarter of a
+    render)."""
     ts, ntx, px, py = lists.tile, lists.ntx, lists.px, lists.py
-    dtype, dev = uv_v.dtype, uv_v.device
+    dtype, dev = per_visible.dtype, per_visible.device
     P = ts * ts
     # Waves: step c takes Gaussians [c chunk, (c + 1) chunk) of every tile still active.
     act = busy                                                   # active tile ids
@@ -384,7 +387,7 @@ def _composite_tiles(lists: _TileLists, busy, uv_v, conic_v, op_v, attrs_v, W: i
     with torch.no_grad():                                         # pixels past the image edge start done
         inside = ((centre_act[:, None, 0] + px) <= W - 1) & ((centre_act[:, None, 1] + py) <= H - 1)
         R_act = inside.to(dtype) if t_min > 0 else T_act.detach()
-    acc_act = torch.zeros(len(busy), P, attrs_v.shape[1], dtype=dtype, device=dev)
+    acc_act = torch.zeros(len(busy), P, per_visible.shape[1] - 6, dtype=dtype, device=dev)
     done_ids, done_acc, done_T = [], [], []
     l0 = 0
     step = max(1, budget // (P * chunk))                          # tiles per call
@@ -395,11 +398,10 @@ def _composite_tiles(lists: _TileLists, busy, uv_v, conic_v, op_v, attrs_v, W: i
             sl = slice(s0, s0 + step)
             valid = ar[None, :] < cnt_act[sl, None]
             pos = torch.where(valid, off_act[sl, None] + ar[None, :], torch.zeros_like(ar)[None, :])
-            sel = _rows(lists.gid, pos)                           # (G, chunk) indices into vid
-            Psi = _quadratic(_rows(uv_v, sel) - centre_act[sl, None, :], _rows(conic_v, sel))
-            op = _rows(op_v, sel)
-            op = torch.where(valid, op, torch.zeros_like(op))
-            part, T1, R1 = composite(Psi, op, _rows(attrs_v, sel), T_act[sl], R_act[sl], lists.phi6, t_min)
+            rows = _rows(per_visible, _rows(lists.gid, pos))     # (G, chunk, 6 + channels)
+            Psi = _quadratic(rows[..., :2] - centre_act[sl, None, :], rows[..., 2:5])
+            op = torch.where(valid, rows[..., 5], torch.zeros_like(rows[..., 5]))
+            part, T1, R1 = composite(Psi, op, rows[..., 6:], T_act[sl], R_act[sl], lists.phi6, t_min)
             parts.append(part)
             Ts.append(T1)
             Rs.append(R1)
