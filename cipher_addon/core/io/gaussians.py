@@ -61,14 +61,13 @@ def quaternions_from_matrices(M: np.ndarray) -> np.ndarray:
     M = np.asarray(M, np.float64)
     tr = np.trace(M, axis1=1, axis2=2)
     diag = np.diagonal(M, axis1=1, axis2=2)
-    # Each row: the quaternion scaled by 4 times one of its components; use the largest for stability.
-    cand = np.stack([
-        np.stack([1 + tr, M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], -1),
-        np.stack([M[:, 2, 1] - M[:, 1, 2], 1 + 2 * diag[:, 0] - tr, M[:, 0, 1] + M[:, 1, 0], M[:, 0, 2] + M[:, 2, 0]], -1),
-        np.stack([M[:, 0, 2] - M[:, 2, 0], M[:, 0, 1] + M[:, 1, 0], 1 + 2 * diag[:, 1] - tr, M[:, 1, 2] + M[:, 2, 1]], -1),
-        np.stack([M[:, 1, 0] - M[:, 0, 1], M[:, 0, 2] + M[:, 2, 0], M[:, 1, 2] + M[:, 2, 1], 1 + 2 * diag[:, 2] - tr], -1),
-    ], 1)
+    # Four candidates, the quaternion scaled by 4 times one of its components; the largest is used for stability.
+    # They share the matrix's off-diagonal sums and differences: each row picks from ten (N,) arrays.
+    d21, d02, d10 = M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]
+    s01, s02, s12 = M[:, 0, 1] + M[:, 1, 0], M[:, 0, 2] + M[:, 2, 0], M[:, 1, 2] + M[:, 2, 1]
+    e = [1 + tr, 1 + 2 * diag[:, 0] - tr, 1 + 2 * diag[:, 1] - tr, 1 + 2 * diag[:, 2] - tr]
+    candidates = [[e[0], d21, d02, d10], [d21, e[1], s01, s02], [d02, s01, e[2], s12], [d10, s02, s12, e[3]]]
     pick = np.argmax(np.stack([tr, diag[:, 0], diag[:, 1], diag[:, 2]], -1), axis=1)
-    q = cand[np.arange(len(M)), pick]
+    q = np.stack([np.choose(pick, [c[j] for c in candidates]) for j in range(4)], -1)
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     return (q * np.where(q[:, :1] < 0, -1.0, 1.0)).astype(np.float32)
