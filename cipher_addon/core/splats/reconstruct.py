@@ -421,9 +421,8 @@ def _dense_depth(grey, K, pose: _Pose, cfg: ReconstructConfig):
     rel = pose.rel
     priors, pipe = _priors(pose.sparse, K, pose.R, pose.t, shape)
     log_range = _log_range(pose.sparse, pose.sparse_pixels, priors[0])
-    with ThreadPoolExecutor(2) as pool:                                  # OpenCV and numpy release the GIL
-        swept = list(pool.map(lambda i: dense.depth_by_sweep(grey[i], grey[1 - i], K, *rel[i], priors[i],
-                                                               log_range, cfg.dense), (0, 1)))
+    swept = _per_view(lambda i: dense.depth_by_sweep(grey[i], grey[1 - i], K, *rel[i], priors[i], log_range,
+                                                     cfg.dense))
     depth, conf = dense.verified_depth([s[0] for s in swept], [s[1] for s in swept], K, rel, cfg.dense)
     return depth, conf, priors, pipe
 
@@ -437,8 +436,14 @@ def _completed(depth, K, pose: _Pose, pipe, priors, cfg: ReconstructConfig):
     if refit is not None:
         pipe, priors = refit, _pipe_priors(refit, K, pose.R, pose.t, (h, w))
     if cfg.complete and pipe is not None:
-        depth = [complete_with_prior(d, p, cfg.complete_sigma * max(h, w)) for d, p in zip(depth, priors)]
+        depth = _per_view(lambda i: complete_with_prior(depth[i], priors[i], cfg.complete_sigma * max(h, w)))
     return depth, pipe, refit is not None
+
+
+def _per_view(view_work) -> list:
+    """[view_work(0), view_work(1)], the two views in two threads (OpenCV and numpy release the GIL)."""
+    with ThreadPoolExecutor(2) as pool:
+        return list(pool.map(view_work, (0, 1)))
 
 
 def _priors(points, K, R, t, shape):
@@ -465,23 +470,26 @@ def _fit_culvert(points, hints, normals=None):
 
 def _pipe_priors(pipe, K, R, t, shape, fallback: float = 1.0) -> list[np.ndarray]:
     """The pipe's depth in both views, capped at 4x its 99th percentile (where rays run along the axis)."""
-    priors = [pipe.depth(K, shape), pipe.moved(R, t).depth(K, shape)]
-    far = [np.percentile(p[p > 0], 99) if (p > 0).any() else fallback for p in priors]
-    return [np.where(p > 0, np.minimum(p, 4 * f), 4 * f).astype(np.float32) for p, f in zip(priors, far)]
+    def prior(view):
+        p = (pipe if view == 0 else pipe.moved(R, t)).depth(K, shape)
+        far = np.percentile(p[p > 0], 99) if (p > 0).any() else fallback
+        return np.where(p > 0, np.minimum(p, 4 * far), 4 * far).astype(np.float32)
+    return _per_view(prior)
 
 
 def _pipe_from_depth(depth, K, R, t, hints, max_points: int = 3000, normal_step: int = 3):
     """The pipe fitted to the verified pixels of both views (depth maps > 0; view B's points carried into camera
     A's frame) with normals from differences ``normal_step`` pixels apart (where they exist), a seeded sample of
     at most ``max_points``; None when too few or none fits."""
-    pts, nrm = [], []
-    for i, d in enumerate(depth):
+    def view_points(i):
+        d = depth[i]
         X = dense.pixel_rays(K, d.shape) * d[..., None]
         n, sel = _surface_normals(X, d > 0, normal_step)
         X, n = X[sel], n[sel]
-        pts.append(X if i == 0 else (X - t) @ R)                          # X_a = R^T (X_b - t)
-        nrm.append(n if i == 0 else n @ R)
-    pts, nrm = np.concatenate(pts), np.concatenate(nrm)
+        return (X, n) if i == 0 else ((X - t) @ R, n @ R)                 # X_a = R^T (X_b - t)
+
+    parts = _per_view(view_points)
+    pts, nrm = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
     if len(pts) < 200:
         return None
     keep = np.random.default_rng(0).choice(len(pts), min(max_points, len(pts)), replace=False)
@@ -499,8 +507,7 @@ def _finer_view(depth, verified, K, rel) -> list[np.ndarray]:
     """Per view, (H, W) bool: keep this pixel's Gaussian. A pixel (depth > 0) whose point the other view also
     holds (its depth there agrees within 5 %) is dropped when the other view's pixel is verified and this one is
     not, or both are alike and the other view sees the point closer (finer footprint; ties go to A)."""
-    keep = []
-    for i in (0, 1):
+    def kept(i):
         h, w = depth[i].shape
         z, u, v = dense.project_depth(depth[i], K, *rel[i])
         u, v = np.rint(u), np.rint(v)
@@ -511,8 +518,9 @@ def _finer_view(depth, verified, K, rel) -> list[np.ndarray]:
         other_verified = verified[1 - i][vi, ui]
         closer = (z < depth[i]) if i == 0 else (z <= depth[i])
         better = (other_verified & ~verified[i]) | ((other_verified == verified[i]) & closer)
-        keep.append((depth[i] > 0) & ~(same & better))
-    return keep
+        return (depth[i] > 0) & ~(same & better)
+
+    return _per_view(kept)
 
 
 def complete_with_prior(depth: np.ndarray, prior: np.ndarray, sigma_px: float,
@@ -562,8 +570,7 @@ def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig,
             colour=rgb[i][sel] / 255.0,
             features=None if features is None else features[i][sel])
 
-    with ThreadPoolExecutor(2) as pool:
-        parts = list(pool.map(view, (0, 1)))
+    parts = _per_view(view)
     cat = lambda k: np.concatenate([p[k] for p in parts]).astype(np.float32)  # noqa: E731
     return Gaussians(means=cat("means"), scales=cat("scales"), rotations=cat("rotations"),
                      opacities=cat("opacities"), sh=((cat("colour") - 0.5) / SH_C0)[:, None, :],
