@@ -15,7 +15,10 @@ Measured in one process, so that the ratios are fair on a shared machine (best o
 - the renderer: 300k Gaussians (the reconstruction's, repeated with jitter) at 512x288, forward only, against its
   settings before issue 19 (8-pixel tiles, 2^22-entry blocks, one worker; both now torch single-threaded, so the
   OpenMP spinning that made it slowest on a loaded machine is not in this ratio);
-- refinement: optimisation steps per second on the reconstruction (both views, rendered at half size).
+- refinement: optimisation steps per second on the reconstruction (both views, rendered at half size);
+- with ``--against OLD`` (another checkout, e.g. ``git worktree add /tmp/old HEAD~3``; ``bench/against.py``): the
+  reconstruction without refinement and the 300k render of that checkout's code against this one's, interleaved
+  in this process, and whether their outputs are equal bit for bit.
 Each row gives wall seconds and the process's CPU seconds (less sensitive to other processes on a shared machine;
 on an idle 2-core machine the wall time of work spread over both cores approaches half its CPU time).
 """
@@ -77,11 +80,47 @@ def refined_only(pa, pb, K, R, t, resamples=24):
         two_view.refine_pose(pa[pick], pb[pick], K, R, t)
 
 
+def interleaved(fns: dict, repeat: int) -> dict:
+    """``best`` of each of several functions, their runs interleaved (fair on a machine whose load changes)."""
+    runs = {name: [] for name in fns}
+    for _ in range(repeat):
+        for name, fn in fns.items():
+            runs[name].append(best(fn, 1))
+    return {name: min(r, key=lambda x: x[0]) for name, r in runs.items()}
+
+
+def against(old_tree: Path, rgb, rc, big, repeat: int) -> None:
+    """The ``--against`` rows: old code against this checkout's, same process."""
+    from against import import_tree
+
+    old_rec = import_tree(old_tree, "cipher_addon.core.splats.reconstruct")
+    old_render = import_tree(old_tree, "cipher_addon.core.splats.render")
+    old_rc = old_rec.ReconstructConfig(intrinsics=rc.intrinsics, refine_steps=0)
+    old_rec.reconstruct(*rgb, old_rc)                                    # warm-up
+    rows = interleaved({"old": lambda: old_rec.reconstruct(*rgb, old_rc), "new": lambda: reconstruct(*rgb, rc)},
+                       repeat)
+    (t_old, cpu_old, a), (t_new, cpu_new, b) = rows["old"], rows["new"]
+    same = all(np.array_equal(getattr(a.gaussians, f), getattr(b.gaussians, f))
+               for f in ("means", "scales", "rotations", "opacities", "sh")) and np.array_equal(a.depth, b.depth)
+    print(f"against {old_tree}: reconstruct {t_old:.3f} -> {t_new:.3f} s, CPU {cpu_old:.3f} -> {cpu_new:.3f} s "
+          f"({t_old / t_new:.2f}x wall, {cpu_old / cpu_new:.2f}x CPU); Gaussians and depth "
+          f"{'identical' if same else 'DIFFERENT'}")
+    view = (big, b.K, b.w2c[0], 512, 288)
+    rows = interleaved({"old": lambda: old_render.render_gaussians(*view, with_features=False),
+                        "new": lambda: render_gaussians(*view, with_features=False)}, repeat)
+    (t_old, cpu_old, a), (t_new, cpu_new, b) = rows["old"], rows["new"]
+    same = all(bool((a[k] == b[k]).all()) for k in ("rgb", "alpha", "depth"))
+    print(f"against {old_tree}: render 300,000 Gaussians {t_old:.3f} -> {t_new:.3f} s, CPU {cpu_old:.3f} -> "
+          f"{cpu_new:.3f} s ({t_old / t_new:.2f}x wall, {cpu_old / cpu_new:.2f}x CPU); images "
+          f"{'identical' if same else 'DIFFERENT'}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=Path(tempfile.gettempdir()) / "cipher_bench_reconstruct")
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--refine-steps", type=int, default=5)
+    parser.add_argument("--against", type=Path, help="another checkout: its code timed against this one's")
     args = parser.parse_args()
     cfg = with_overrides(SceneConfig(), dict(engine="workbench", frames=21, resolution="512x288", seed=3,
                                              diameter=1.5, degrade="clean"))
@@ -123,6 +162,9 @@ def main() -> int:
     print(f"render 300,000 Gaussians at 512x288: {t_render:.3f} s, CPU {cpu_render:.3f} s; with the settings before "
           f"issue 19 {t_before:.3f} s, CPU {cpu_before:.3f} s: {t_before / t_render:.2f}x (largest pixel difference "
           f"{float((new['rgb'] - old['rgb']).abs().max()):.1e})")
+
+    if args.against is not None:
+        against(args.against, rgb, rc, big, args.repeat)
 
     rc_refine = ReconstructConfig(intrinsics=rc.intrinsics, refine_steps=args.refine_steps)
     t, cpu = time.perf_counter(), time.process_time()
