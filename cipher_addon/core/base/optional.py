@@ -47,7 +47,14 @@ def import_torch_in_background() -> threading.Thread | None:
     (OpenCV releases the GIL); a later ``import torch`` waits for it to finish instead of starting again."""
     if "torch" in sys.modules or not torch_available():
         return None
-    thread = threading.Thread(target=importlib.import_module, args=("torch",), name="import torch", daemon=True)
+
+    def load():
+        try:
+            importlib.import_module("torch")
+        except Exception:                                                # the later import says what is wrong
+            pass
+
+    thread = threading.Thread(target=load, name="import torch", daemon=True)
     thread.start()
     return thread
 
