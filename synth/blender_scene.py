@@ -299,11 +299,14 @@ def build_world(config: SceneConfig) -> bpy.types.World:
 # ------------------------------------------------------------------------------------------------- scene
 class CulvertScene:
     """Builds the culvert, its lights and camera in a fresh Blender file (``build_culvert``), and renders
-    frames."""
+    frames at ``config``'s resolution with Blender's pixel aspect ``pixel_aspect`` (x, y: a pixel's width to
+    height; K, the render's camera matrix, has fy = fx * x / y)."""
 
-    def __init__(self, config: SceneConfig, culvert: Culvert, K: np.ndarray, workdir: Path):
+    def __init__(self, config: SceneConfig, culvert: Culvert, K: np.ndarray, workdir: Path,
+                 pixel_aspect: tuple[int, int] = (1, 1)):
         self.config, self.culvert, self.K, self.workdir = config, culvert, K, Path(workdir)
         self.width, self.height = config.resolution_wh
+        self.pixel_aspect = pixel_aspect
         bpy.ops.wm.read_factory_settings(use_empty=True)
         self.scene = bpy.context.scene
         self.scene.name = "CIPHER"
@@ -319,6 +322,7 @@ class CulvertScene:
     def _common(self, scene):
         r = scene.render
         r.resolution_x, r.resolution_y, r.resolution_percentage = self.width, self.height, 100
+        r.pixel_aspect_x, r.pixel_aspect_y = self.pixel_aspect
         r.dither_intensity = 0.0
         scene.view_settings.view_transform = "Standard"
         if self.config.render.threads:

@@ -109,7 +109,7 @@ def generate(config: SceneConfig, out: str | Path, overwrite: bool = False,
         notify(progress, "building", 0, 1)
         tmp = out / ".render_tmp"
         tmp.mkdir(exist_ok=True)
-        scene = CulvertScene(camera.render_config, culvert, camera.K_render, tmp)
+        scene = CulvertScene(camera.render_config, culvert, camera.K_render, tmp, camera.pixel_aspect)
         notify(progress, "building", 1, 1)
 
         # One frame's finishing runs on a second thread while Blender renders the next (frames stay in order;

@@ -4,7 +4,7 @@ Input is Blender's linear scene-referred RGB (float32 (H, W, 3)) with its z-dept
 0 = no surface). Conventions are those of ``cipher_addon.core.base.conventions`` (c2w_gl poses, OpenCV K).
 Pure numpy + cv2; never imports bpy.
 
-Per frame, in physical order (``apply_camera``): the sensor's pixels (a 4 x 4 mean of the render when the
+Per frame, in physical order (``apply_camera``): the sensor's pixels (block means of the render when the
 picture is delivered stretched), motion blur from the camera's own motion, the second field of an interlaced
 frame (half a frame later), lens distortion, vignetting, lens droplets and floating particles, exposure (auto gain,
 with a lag when the gain is fed back from the frames before, and flicker), sensor noise, then clipping, the
@@ -13,11 +13,12 @@ and the 4:3 picture stretched to 16:9. Every random draw comes from a generator 
 frame_index), so any frame is reproducible on its own; droplets use the seed alone, so they stay put over a
 video.
 
-Non-square pixels (``anamorphic``): the delivered frame (``camera.resolution``, 16:9) has fx = 4/3 fy. Blender
-renders square pixels only, so the scene is rendered at ``render_grid``: 3 x 4 times the delivered size (one
-more row), whose pixels (3 u + 1, 4 v + 2) lie exactly on the rays of the delivered pixels (u, v) (the truth is
-sampled there, ``delivered_truth``) and whose 4 x 4 blocks are the 4:3 sensor's square pixels (3/4 of the
-delivered width); the sensor's picture is then stretched to the delivered width (linear, as a capture card).
+Non-square pixels (``anamorphic``): the delivered frame (``camera.resolution``, 16:9) has fx = 4/3 fy. The scene
+is rendered once, at ``render_grid``: 3 columns per delivered pixel and ``SENSOR_ROWS`` rows, with Blender's
+pixel aspect (``render_pixel_aspect``) so that render pixel (3 u + 1, SENSOR_ROWS v + (SENSOR_ROWS - 1) / 2) lies
+exactly on the ray of delivered pixel (u, v) (the truth is sampled there, ``delivered_truth``), and its blocks of
+4 x SENSOR_ROWS pixels are the 4:3 sensor's square pixels (3/4 of the delivered width; ``sensor_pixels``); the
+sensor's picture is then stretched to the delivered width (linear, as a capture card).
 """
 from __future__ import annotations
 
@@ -44,10 +45,13 @@ _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-
 
 STRETCH = 4 / 3
 """fx / fy of an anamorphic camera's delivered pixels: a 4:3 picture stretched to 16:9."""
-RENDER_STEP = (3, 4)
-"""(columns, rows) of the render grid per delivered pixel of an anamorphic camera (``render_grid``)."""
-SENSOR_BIN = 4
-"""Render pixels per sensor pixel, each way, of an anamorphic camera."""
+SENSOR_COLUMNS = 4
+"""Render columns per sensor pixel of an anamorphic camera: 3 per delivered pixel (the smallest count whose grid
+holds every delivered pixel's ray and every sensor pixel's edge)."""
+SENSOR_ROWS = 1
+"""Render rows per sensor (and delivered) row of an anamorphic camera, odd (a row's middle one is its ray). One
+row (with 4 columns a sensor pixel) renders and shades a quarter of the pixels of the 4 x 4 grid it replaced; the
+delivered frames' statistics against that grid are measured by ``bench/bench_synth.py --cctv --against``."""
 
 
 @dataclass(frozen=True)
@@ -114,7 +118,7 @@ class DegradeConfig:
     anamorphic: bool = False
     """4:3 sensor pictures delivered stretched to 16:9: pixels 4/3 as wide as high (fx = 4/3 fy in
     transforms.json). camera.resolution is the delivered 16:9 size (width a multiple of 16; the sensor is 3/4 of
-    it wide: 1024x576 for a 768x576 PAL sensor); the scene is rendered at 12 times its pixels."""
+    it wide: 1024x576 for a 768x576 PAL sensor); the scene is rendered at 3 x ``SENSOR_ROWS`` times its pixels."""
     osd: str = "off"
     """Burnt-in on-screen display (synth/osd.py): off, outline (text with a black edge) or box (text on a dark
     box). Its pixels are recorded in osd/ (needs a lens without distortion)."""
@@ -345,44 +349,49 @@ def second_field_pose(c2w_prev: np.ndarray | None, c2w: np.ndarray, c2w_next: np
 
 def render_grid(width: int, height: int, cfg: DegradeConfig) -> tuple[int, int]:
     """(W, H) Blender renders for a delivered frame of ``width`` x ``height``: the same, or for an anamorphic
-    camera 3 x 4 times it and one row more (see the module docstring)."""
+    camera 3 columns a delivered pixel and ``SENSOR_ROWS`` rows (see the module docstring)."""
     if not cfg.anamorphic:
         return width, height
-    return RENDER_STEP[0] * width, RENDER_STEP[1] * height + 1
+    return 3 * width, SENSOR_ROWS * height
+
+
+def render_pixel_aspect(cfg: DegradeConfig) -> tuple[int, int]:
+    """Blender's (render.pixel_aspect_x, pixel_aspect_y) for ``render_grid``: (1, 1), or for an anamorphic camera
+    its pixels' width to height, 1 / SENSOR_COLUMNS of a sensor pixel by 1 / SENSOR_ROWS: fy / fx of the render."""
+    return (SENSOR_ROWS, SENSOR_COLUMNS) if cfg.anamorphic else (1, 1)
 
 
 def delivered_intrinsics(K_render: np.ndarray, cfg: DegradeConfig) -> np.ndarray:
-    """(3, 3) K of the delivered frames from the square-pixel K of ``render_grid``'s render (OpenCV pixel
-    centres): the same, or for an anamorphic camera the pixels (3 u + 1, 4 v + 2) renamed (u, v), fx = 4/3 fy."""
+    """(3, 3) K of the delivered frames from the K of ``render_grid``'s render (OpenCV pixel centres): the same,
+    or for an anamorphic camera the pixels (3 u + 1, SENSOR_ROWS v + (SENSOR_ROWS - 1) / 2) renamed (u, v),
+    fx = 4/3 fy."""
     K = np.array(K_render, float)
     if cfg.anamorphic:
-        (sx, sy), (ox, oy) = RENDER_STEP, (1, 2)
-        K[0] = [K[0, 0] / sx, 0.0, (K[0, 2] - ox) / sx]
-        K[1] = [0.0, K[1, 1] / sy, (K[1, 2] - oy) / sy]
+        K[0] = [K[0, 0] / 3, 0.0, (K[0, 2] - 1) / 3]
+        K[1] = [0.0, K[1, 1] / SENSOR_ROWS, (K[1, 2] - (SENSOR_ROWS - 1) / 2) / SENSOR_ROWS]
     return K
 
 
 def delivered_truth(render: np.ndarray, cfg: DegradeConfig) -> np.ndarray:
     """A truth image (depth, labels, instances: (H_r, W_r, ...)) of ``render_grid``'s render -> the same at the
     delivered pixels: exact samples on their rays, no interpolation."""
-    return render[2::RENDER_STEP[1], 1::RENDER_STEP[0]] if cfg.anamorphic else render
+    return render[(SENSOR_ROWS - 1) // 2::SENSOR_ROWS, 1::3] if cfg.anamorphic else render
 
 
 def sensor_intrinsics(K_render: np.ndarray) -> np.ndarray:
     """(3, 3) square-pixel K of an anamorphic camera's 4:3 sensor (``sensor_pixels``) from its render's K: sensor
-    pixel (j, v) is centred on render pixel (4 j + 1.5, 4 v + 2)."""
+    pixel (j, v) is centred on render pixel (4 j + 1.5, SENSOR_ROWS v + (SENSOR_ROWS - 1) / 2)."""
     K = np.array(K_render, float)
-    K[0] = [K[0, 0] / SENSOR_BIN, 0.0, (K[0, 2] - 1.5) / SENSOR_BIN]
-    K[1] = [0.0, K[1, 1] / SENSOR_BIN, (K[1, 2] - 2) / SENSOR_BIN]
+    K[0] = [K[0, 0] / SENSOR_COLUMNS, 0.0, (K[0, 2] - (SENSOR_COLUMNS - 1) / 2) / SENSOR_COLUMNS]
+    K[1] = [0.0, K[1, 1] / SENSOR_ROWS, (K[1, 2] - (SENSOR_ROWS - 1) / 2) / SENSOR_ROWS]
     return K
 
 
 def sensor_pixels(render: np.ndarray) -> np.ndarray:
-    """An anamorphic render (4 H + 1, 4 S, C) -> the 4:3 sensor's (H, S, C): each square sensor pixel the mean of
-    the render over its area (rows 4 v .. 4 v + 4 with half weight at both ends, columns 4 j .. 4 j + 3)."""
-    mid = (render[:-1] + render[1:]) / 2
-    h, w = mid.shape[0] // SENSOR_BIN, mid.shape[1] // SENSOR_BIN
-    return mid.reshape(h, SENSOR_BIN, w, SENSOR_BIN, -1).mean(axis=(1, 3)).astype(np.float32)
+    """An anamorphic render (SENSOR_ROWS H, 4 S, C) -> the 4:3 sensor's (H, S, C): each square sensor pixel the
+    mean of the render over its area (a block of SENSOR_ROWS x 4 pixels)."""
+    h, w = render.shape[0] // SENSOR_ROWS, render.shape[1] // SENSOR_COLUMNS
+    return render.reshape(h, SENSOR_ROWS, w, SENSOR_COLUMNS, -1).mean(axis=(1, 3)).astype(np.float32)
 
 
 # --- optics and sensor ---------------------------------------------------------------------------------------
@@ -504,7 +513,7 @@ def apply_camera(linear_rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, c2w_p
                  gain: float | None = None) -> tuple[np.ndarray, dict]:
     """One frame off the sensor: float32 (H, W, 3) linear render (``render_grid``'s) + (H, W) z-depth (metres,
     0 = none), K of that render, its c2w_gl pose and its neighbours' (None at the ends of a video) -> (uint8
-    sRGB image: (H, W, 3), or the 4:3 sensor's (H_r // 4, W_r // 4, 3) for an anamorphic camera, before
+    sRGB image: (H, W, 3), or the 4:3 sensor's (H_r / SENSOR_ROWS, W_r / 4, 3) for an anamorphic camera, before
     ``deliver``; {"gain", "flicker"}: the exposure gain (auto, fixed or the given ``gain`` of a feedback AGC)
     and the flicker multiplier applied). An anamorphic camera takes its sensor's pixels first and works on them
     from there (its depth the mean over each, ``sensor_intrinsics``). ``maps``: ``distortion_maps(K, cfg, W,

@@ -26,11 +26,14 @@ FOLDERS = ("osd", "camera")
 
 
 def render_camera(config: SceneConfig) -> tuple[SceneConfig, np.ndarray]:
-    """-> (``config`` at the size Blender renders, ``degrade.render_grid``; that render's square-pixel K)."""
+    """-> (``config`` at the size Blender renders, ``degrade.render_grid``; that render's K, with the pixel aspect
+    ``degrade.render_pixel_aspect``: Blender's sensor fit is horizontal there, so fy = fx * aspect_x / aspect_y)."""
     w, h = config.resolution_wh
     realism = config.camera_realism()
     size = degrade.render_grid(w, h, realism)
     K = blender_intrinsics(config.camera.focal_mm, SENSOR_WIDTH_MM, *size)
+    aspect_x, aspect_y = degrade.render_pixel_aspect(realism)
+    K[1, 1] *= aspect_x / aspect_y
     return (config if size == (w, h) else with_overrides(config, {"resolution": f"{size[0]}x{size[1]}"})), K
 
 
@@ -47,6 +50,7 @@ class Footage:
         self.config, self.culvert, self.poses, self.out, self.names = config, culvert, poses, Path(out), names
         self.realism = config.camera_realism()
         self.render_config, self.K_render = render_camera(config)
+        self.pixel_aspect = degrade.render_pixel_aspect(self.realism)
         self.fps = config.camera.fps
         self._last = None  # (index, its camera state) of the frame finished last, for a feedback AGC
 
@@ -123,8 +127,8 @@ class Footage:
 README = """\
 - With the `cctv` camera (or its knobs in `camera_realism`): `images/` and `video.mp4` are the delivered
   frames. `anamorphic`: a 4:3 sensor stretched to 16:9, so `fl_x` = 4/3 `fl_y` (non-square pixels); the truth
-  was rendered at 3 x 4 times the size and is sampled exactly on the delivered pixels' rays. `interlace`: odd
-  rows half a frame later than even rows (`video.field_order` "tt"). `osd/frame_NNNNN.png` (`osd_mask_path`):
-  255 exactly where the burnt-in text (`osd_text`: distance counter from the camera's distance along the axis,
-  date and time, manholes) changed the frame. `exposure_gain`: the feedback AGC's gain per frame.
+  was rendered with non-square pixels at 3 times the width and is sampled exactly on the delivered pixels' rays.
+  `interlace`: odd rows half a frame later than even rows (`video.field_order` "tt"). `osd/frame_NNNNN.png`
+  (`osd_mask_path`): 255 exactly where the burnt-in text (`osd_text`: distance counter from the camera's distance
+  along the axis, date and time, manholes) changed the frame. `exposure_gain`: the feedback AGC's gain per frame.
 """

@@ -9,13 +9,14 @@ import cv2
 import numpy as np
 import pytest
 
-from cipher.cipher_addon.core.base.conventions import blender_intrinsics, project
+from cipher.cipher_addon.core.base.conventions import blender_intrinsics, project, unproject
 from cipher.cipher_addon.core.base.errors import ConfigError
 from cipher.cipher_addon.core.io import ply
 from cipher.cipher_addon.core.io.cameras import read_cameras
 from cipher.synth import degrade, osd
 from cipher.synth.config import SceneConfig, validate, with_overrides
 from cipher.synth.dataset import generate
+from cipher.synth.geometry import Culvert
 
 SWEEP = dict(resolution="256x144", trajectory="pan", pan_deg=180.0, frames=10, seed=4, diameter=1.5,
              degrade="cctv", engine="workbench")
@@ -87,24 +88,61 @@ def test_true_points_land_on_their_depth_and_labels_with_the_files_intrinsics(sw
         assert hits["square"] < 0.5 * hits["file"]
 
 
+def test_every_delivered_depth_lies_on_the_true_surface_along_its_ray_of_the_files_intrinsics(sweep):
+    """Each delivered pixel's depth, unprojected along its ray through transforms.json's fl_x, fl_y (fx = 4/3 fy)
+    with its pose, lands on the generator's exact surface of its label (sub-millimetre); with the pixel aspect 1 %
+    off (fy 1 % larger), or the rays through square pixels, it would not."""
+    culvert = Culvert(SceneConfig.from_dict(json.loads((sweep / "scene.json").read_text())["config"]))
+    cams = read_cameras(sweep / "transforms.json")
+    errors = {"file": [], "aspect 1 % off": [], "square": []}
+    for i in (0, 3, 6, 9):
+        depth = np.load(sweep / "depth" / f"frame_{i:05d}.npy")
+        labels = cv2.imread(str(sweep / "masks" / f"frame_{i:05d}.png"), cv2.IMREAD_UNCHANGED)
+        instances = cv2.imread(str(sweep / "instances" / f"frame_{i:05d}.png"), cv2.IMREAD_UNCHANGED)
+        seen = depth.ravel() > 0
+        for name, fy_over_fx in (("file", 3 / 4), ("aspect 1 % off", 1.01 * 3 / 4), ("square", 1.0)):
+            K = cams[i].K.copy()
+            K[1, 1] = K[0, 0] * fy_over_fx
+            pts = unproject(depth, K, cams[i].c2w)[seen]
+            errors[name].append(culvert.surface_distance(pts, labels.ravel()[seen], instances.ravel()[seen]))
+    err = {name: np.concatenate(e) for name, e in errors.items()}
+    assert err["file"].size > 50_000 and np.isnan(err["file"]).mean() < 0.01
+    assert np.nanmedian(err["file"]) < 2e-4 and np.nanpercentile(err["file"], 99) < 2e-3, np.nanmedian(err["file"])
+    assert np.nanmedian(err["aspect 1 % off"]) > 5 * np.nanmedian(err["file"])
+    assert np.nanmedian(err["square"]) > 50 * np.nanmedian(err["file"])
+
+
 def test_the_delivered_pixels_see_along_the_rays_of_the_render_pixels_they_take():
-    """No render: the delivered K against the render's (Blender's square pixels): delivered pixel (u, v) and the
-    render pixel it is sampled from, (3 u + 1, 4 v + 2), have the same ray; a sensor pixel is the mean of the
-    render over its area, and the stretch puts delivered u on sensor 3 u / 4 - 1/8."""
+    """No render: the delivered K against the render's (Blender's pixel aspect, fy = fx * x / y): delivered
+    pixel (u, v) and the render pixel it is sampled from, (3 u + 1, r v + (r - 1) / 2) with r = SENSOR_ROWS, have
+    the same ray; a sensor pixel is the mean of the render over its area and sees along its centre's ray, and
+    the stretch puts delivered u on sensor 3 u / 4 - 1/8 (the same ray)."""
     cfg = degrade.preset("cctv")
+    r = degrade.SENSOR_ROWS
     size = degrade.render_grid(256, 144, cfg)
+    (aspect_x, aspect_y) = degrade.render_pixel_aspect(cfg)
     K_render = blender_intrinsics(30.0, 36.0, *size)
+    K_render[1, 1] *= aspect_x / aspect_y
     K = degrade.delivered_intrinsics(K_render, cfg)
-    assert size == (768, 577) and K[0, 0] / K[1, 1] == pytest.approx(4 / 3)
+    assert size == (768, 144 * r) and K[0, 0] / K[1, 1] == pytest.approx(4 / 3)
+    np.testing.assert_allclose(K, [[30 / 36 * 256, 0, 127.5], [0, 30 / 36 * 192, 71.5], [0, 0, 1]])
     vv, uu = np.mgrid[0:144, 0:256].astype(float)
     rays = np.linalg.inv(K) @ np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)])
-    taken = np.linalg.inv(K_render) @ np.stack([3 * uu.ravel() + 1, 4 * vv.ravel() + 2, np.ones(uu.size)])
+    taken = np.linalg.inv(K_render) @ np.stack([3 * uu.ravel() + 1, r * vv.ravel() + (r - 1) / 2, np.ones(uu.size)])
     np.testing.assert_allclose(rays, taken, atol=1e-12)
-    ramp = np.broadcast_to((np.arange(768.0)[None, :] + 1000 * np.arange(577.0)[:, None])[..., None],
-                           (577, 768, 3)).astype(np.float64)
+    K_sensor = degrade.sensor_intrinsics(K_render)
+    assert K_sensor[0, 0] == pytest.approx(K_sensor[1, 1])
+    sv, su = np.mgrid[0:144, 0:192].astype(float)
+    np.testing.assert_allclose(np.linalg.inv(K_sensor) @ np.stack([su.ravel(), sv.ravel(), np.ones(su.size)]),
+                               np.linalg.inv(K_render) @ np.stack([4 * su.ravel() + 1.5, r * sv.ravel() + (r - 1) / 2,
+                                                                   np.ones(su.size)]), atol=1e-12)
+    np.testing.assert_allclose(rays, np.linalg.inv(K_sensor) @ np.stack([3 * uu.ravel() / 4 - 1 / 8, vv.ravel(),
+                                                                          np.ones(uu.size)]), atol=1e-12)
+    ramp = np.broadcast_to((np.arange(768.0)[None, :] + 1000 * np.arange(144.0 * r)[:, None])[..., None],
+                           (144 * r, 768, 3)).astype(np.float64)
     sensor = degrade.sensor_pixels(ramp)
     assert sensor.shape == (144, 192, 3)
-    centre = np.arange(192)[None, :] * 4 + 1.5 + 1000 * (np.arange(144)[:, None] * 4 + 2)
+    centre = np.arange(192)[None, :] * 4 + 1.5 + 1000 * (np.arange(144)[:, None] * r + (r - 1) / 2)
     np.testing.assert_allclose(sensor[..., 0], centre, rtol=1e-6)
     row = np.tile(np.arange(192, dtype=np.uint8)[None, :, None], (144, 1, 3))
     delivered = degrade.deliver(row, dataclasses.replace(cfg, chroma_blur_px=0.0, osd="off"))
