@@ -160,3 +160,55 @@ def test_components_are_the_graphs_connected_parts():
                         todo.append(n)
     assert np.array_equal(components(count, iter(edges)), expected)
     assert np.array_equal(components(3, []), [0, 1, 2])
+
+
+def _features_seen(points, descriptors, c2w, rng) -> Features:
+    """The tube's points a camera sees, as features with 0.3 px noise and their points' descriptors, disturbed."""
+    uv, z = project(points, K, c2w)
+    seen = (z > 0.2) & (uv[:, 0] > 0) & (uv[:, 0] < SIZE[0] - 1) & (uv[:, 1] > 0) & (uv[:, 1] < SIZE[1] - 1)
+    return Features(uv[seen] + rng.normal(0, 0.3, (seen.sum(), 2)),
+                    descriptors[seen] + rng.normal(0, 1, (seen.sum(), 128)).astype(np.float32))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_turn_of_the_head_is_told_from_travel_forward_and_back(seed):
+    # A camera in a pipe: turned 6-10 degrees on the spot (a head turn: no travel), against 10 cm forward and 10 cm
+    # back (a reverse) with a slight turn; only the turn is passed over.
+    from cipher.cipher_addon.core.mapping.link import turn_without_travel
+
+    rng = np.random.default_rng(seed)
+    points = _tube(4000, rng)
+    descriptors = rng.uniform(0, 100, (len(points), 128)).astype(np.float32)
+    here = _features_seen(points, descriptors, _camera(2.0), rng)
+    turned = _features_seen(points, descriptors, _camera(2.0, rng.uniform(6, 10)), rng)
+    forward = _features_seen(points, descriptors, _camera(2.1, 1.0), rng)
+    back = _features_seen(points, descriptors, _camera(1.9, -1.0), rng)
+    assert "turn without travel" in turn_without_travel(here, turned, K)
+    assert turn_without_travel(here, forward, K) is None
+    assert turn_without_travel(here, back, K) is None
+    assert turn_without_travel(back, here, K) is None
+    few = Features(here.points[:12], here.descriptors[:12])              # too few matches to tell: not refused
+    assert turn_without_travel(few, turned, K) is None
+
+
+def test_a_box_side_the_fit_did_not_see_gives_no_scale():
+    # Box fits in their pairs' units (each pair's unit 1/scale map units): a side without points is only a bound,
+    # so that half extent says nothing about the size; the width and height seen on both sides give the scale.
+    from types import SimpleNamespace
+
+    from cipher.cipher_addon.core.mapping.job import _nominal_scale
+
+    def pair(half_width, half_height, observed):
+        pipe = {"shape": "box", "half_width": half_width, "half_height": half_height, "observed_sides": observed,
+                "across": [1.0, 0.0, 0.0]}
+        return SimpleNamespace(rec=SimpleNamespace(info=SimpleNamespace(pipe=pipe)))
+
+    # The true box: 2.4 m wide, 1.6 m high; the map's unit is 0.2 m (half width 6, half height 4 map units).
+    chain = SimpleNamespace(pairs=[pair(3.0, 9.0, [True, True, False, True]),     # floor unseen: height a bound
+                                   pair(6.0, 4.0, [True, True, True, True]),
+                                   pair(1.5, 1.0, [True, True, True, True]),
+                                   pair(20.0, 2.0, [False, True, True, True])])   # one wall unseen
+    to_map = [Sim3(s, np.eye(3), np.zeros(3)) for s in (2.0, 1.0, 4.0, 2.0)]
+    metres, measured = _nominal_scale(MapConfig(width=2.4, height=1.6), chain, to_map)
+    assert measured["estimates"] == 6
+    assert abs(metres - 0.2) < 1e-12 and np.allclose(measured["quartiles_pct"], 0.0, atol=1e-9)

@@ -17,7 +17,7 @@ from ..io.frames import FrameSource
 from ..selection.pairs import NoPairReconstructed, SelectionRefused, first_reconstructed, select_pair
 from ..splats.reconstruct import Reconstruction, reconstruct
 from .config import MapConfig
-from .link import Features, Link, detect, join
+from .link import Features, Link, detect, join, turn_without_travel
 
 IDENTITY = Sim3(1.0, np.eye(3), np.zeros(3))
 
@@ -69,9 +69,10 @@ class FrameStream:
 
 @dataclass
 class ChainPair:
-    """A pair of the chain: its frames, its stretch (first frame, frame after the last), its selection score,
-    reconstruction, the link to the previous pair (None for the first), its place in the first pair's world
-    (``to_first``) and the pairs of its stretch tried before it ({"pair", "reason"} each)."""
+    """A pair of the chain: its frames, its stretch (first frame, frame after the last), its selection score (None:
+    a short pair from the stretch's first frame, which the selection measured but did not pass), reconstruction,
+    the link to the previous pair (None for the first), its place in the first pair's world (``to_first``) and
+    the pairs of its stretch tried or passed over before it ({"pair", "reason"} each)."""
     frames: tuple[int, int]
     stretch: tuple[int, int]
     score: float | None
@@ -145,12 +146,21 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
                 try:
                     selection = select_pair(stretch, cfg.selection)
                     passed = selection.ranked(len(selection.candidates))
-                    ranked = passed[:1] + sorted(passed[1:], key=lambda c: (c.a, -c.score))
-                    score_of = {(c.a, c.b): c.score for c in ranked[:cfg.attempts]}
+                    ranked = passed[:1] + sorted(passed[1:], key=lambda c: (c.a != start, c.a, -c.score))
                     ignore = selection.overlay_at(*next(iter(stretch.held.values())).shape[1::-1])
+                    score_of, turns = _travelling(ranked, stretch, ignore, features, intrinsics["K"], cfg,
+                                                  cfg.attempts)
+                    if pairs:                           # last, a short pair from the frame the previous one holds
+                        short, short_turns = _travelling(_short_from(selection.candidates, start, cfg), stretch,
+                                                         ignore, features, intrinsics["K"], cfg, 1)
+                        score_of.update(short)
+                        turns += short_turns
+                    if not score_of:
+                        raise NoPairReconstructed("every pair that passed turns without travel: " + "; ".join(
+                            f"frames {t['pair'][0]} and {t['pair'][1]}: {t['reason']}" for t in turns[:3]), turns)
                     _, (chain_pair, rgb), tried = first_reconstructed(score_of, attempt(stretch, ignore, score_of,
                                                                                            span))
-                    chain_pair.tried = tried
+                    chain_pair.tried = turns + tried
                 except (SelectionRefused, NoPairReconstructed, InputError, ReconstructionError) as e:
                     reason = str(e)
             if reason is None:
@@ -170,12 +180,46 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
         for i, im in zip(chain_pair.frames, rgb):
             images[i] = im
         start = chain_pair.frames[1]
+        for i in [i for i in features if i < start and i not in images]:    # checked, passed over, behind us
+            del features[i]
     if not pairs:
         raise InputError(f"{stream.source.path}: no pair of frames could be chosen and reconstructed at the start "
                          f"({ended or reason})")
     notify(progress, "chain", total, total)
     return Chain(pairs, {i: features[i] for i in images}, images, intrinsics["K"], intrinsics["source"], ended,
                  skipped)
+
+
+def _short_from(candidates, start: int, cfg: MapConfig) -> list:
+    """The candidates from frame ``start`` that the selection measured but did not pass, with a baseline within its
+    largest, widest first: in a dark culvert the frames match over a shorter stretch than the selection's smallest
+    baseline, and such a pair still joins the previous pair through the frame both hold."""
+    largest = cfg.selection.alpha * cfg.selection.t_baseline
+    short = [c for c in candidates if c.a == start and c.score is None and c.beta is not None and c.beta <= largest]
+    return sorted(short, key=lambda c: -c.beta)
+
+
+def _travelling(ranked, stretch: HeldFrames, ignore, features: dict[int, Features], K: np.ndarray | None,
+                cfg: MapConfig, limit: int) -> tuple[dict, list[dict]]:
+    """The first ``limit`` of the ``ranked`` candidates (in order) that do not turn without travel
+    (``link.turn_without_travel`` with the map's ``K``; every candidate when K is not known yet) ->
+    ({(a, b): selection score}, the candidates passed over before them: {"pair", "reason"} each). Detects (and
+    keeps in ``features``) the features of the frames it checks."""
+    kept, turns = {}, []
+    for c in ranked:
+        if len(kept) == limit:
+            break
+        why = None
+        if K is not None:
+            for i in (c.a, c.b):
+                if i not in features:
+                    features[i] = detect(stretch.held[i], cfg.features_per_frame, ignore)
+            why = turn_without_travel(features[c.a], features[c.b], K)
+        if why is None:
+            kept[(c.a, c.b)] = c.score
+        else:
+            turns.append({"pair": [c.a, c.b], "reason": why})
+    return kept, turns
 
 
 def _with_intrinsics(recon_cfg, K: np.ndarray):

@@ -29,8 +29,11 @@ class MapConfig:
     many frames; beyond it the map ends there and says so"""
     attempts: int = 3
     """pairs of a stretch tried until one reconstructs and joins the previous pair: the stretch's informative pair,
-    then the others that passed from the one nearest the stretch's start (a grown stretch's best pairs may lie
-    beyond the previous pair's view)"""
+    then the others that passed, first those that start at the stretch's first frame (the previous pair's second:
+    a frame both hold joins them pixel by pixel), then from the one nearest the stretch's start (a grown stretch's
+    best pairs may lie beyond the previous pair's view); last, the pair from the stretch's first frame with the
+    widest baseline that the selection measured but found too short (``chain._short_from``). Pairs whose matches
+    say the camera turned without travelling (``link.turn_without_travel``) are passed over and do not count"""
     link_min_points: int = 30
     """points both pairs place (a depth in both) that must agree with one similarity to join them"""
     link_tolerance: float = 0.03

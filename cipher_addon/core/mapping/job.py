@@ -99,8 +99,9 @@ def _initial_cameras(chain: Chain, frames: list[int]) -> np.ndarray:
 
 
 def _nominal_scale(cfg: MapConfig, chain: Chain, to_map: list[Sim3]) -> tuple[float | None, dict]:
-    """Metres per map unit from the nominal size and every pair's pipe fit (the median over the pairs' estimates),
-    or None when no size was given or no pair fitted a pipe of that shape -> (it, what was measured)."""
+    """Metres per map unit from the nominal size and every pair's pipe fit (the median over the pairs' estimates;
+    a box's width or height only where the fit found points on both its sides), or None when no size was given or
+    no pair fitted a pipe of that shape -> (it, what was measured)."""
     per_pair = []
     for p, sim3 in zip(chain.pairs, to_map):
         pipe = p.rec.info.pipe
@@ -111,8 +112,11 @@ def _nominal_scale(cfg: MapConfig, chain: Chain, to_map: list[Sim3]) -> tuple[fl
         elif cfg.width is not None and pipe["shape"] == "box":
             across = sim3.R @ np.asarray(pipe["across"], float)
             horizontal = abs(across[2]) < abs(np.cross([0.0, 0.0, 1.0], across)).max()
-            half_w, half_h = (pipe["half_width"], pipe["half_height"])[:: 1 if horizontal else -1]
-            per_pair += [cfg.width / 2 / (half_w * sim3.scale), cfg.height / 2 / (half_h * sim3.scale)]
+            sides = pipe.get("observed_sides", [True] * 4)               # -across, +across, -up, +up
+            halves = [(pipe["half_width"], sides[0] and sides[1]), (pipe["half_height"], sides[2] and sides[3])]
+            for nominal, (half, seen) in zip((cfg.width, cfg.height), halves[:: 1 if horizontal else -1]):
+                if seen:                                                  # an unseen side is only a bound
+                    per_pair.append(nominal / 2 / (half * sim3.scale))
     measured = {"nominal": cfg.nominal, "estimates": len(per_pair)}
     if cfg.nominal is None or not per_pair:
         return None, measured

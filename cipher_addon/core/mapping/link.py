@@ -55,6 +55,37 @@ def verified_matches(a: Features, b: Features, threshold_px: float = 1.5) -> tup
     return ia[keep], ib[keep]
 
 
+TRAVEL_MIN_IN_FRONT = 0.5
+"""a pair travels when at least this share of its verified matches (``verified_matches``: one fundamental matrix)
+fit the essential matrix of the known intrinsics and triangulate in front of both cameras. A turn of the head
+without travel leaves the essential matrix undetermined: few fit it, and those at random depths. Measured with the
+map's features on a crawler run's frames (scene 24 of the ablation, 256x144): pairs of a head turn 6-34 % (one
+pair at the turn's slow start 87 %), pairs of a drive or from a stop into a drive 86-96 %; on a synthetic pipe a
+pure turn of 6-10 degrees 0-9 %, 10 cm forward or back 85 %."""
+MIN_TRAVEL_MATCHES = 15
+"""fewer verified matches than this: too few to tell (``turn_without_travel`` says nothing)"""
+
+
+def turn_without_travel(a: Features, b: Features, K: np.ndarray) -> str | None:
+    """Why two frames' features say that the camera turned without travelling between them (``TRAVEL_MIN_IN_FRONT``
+    with the map's (3, 3) ``K``), or None: it travelled, or too few matches to tell (the reconstruction, which
+    matches more, then decides). A pre-check on SIFT features the map holds anyway: milliseconds, against the
+    second or more a reconstruction takes to fail on such a pair."""
+    ia, ib = verified_matches(a, b)
+    if len(ia) < MIN_TRAVEL_MATCHES:
+        return None
+    try:
+        E, mask = cv2.findEssentialMat(a.points[ia], b.points[ib], K, cv2.USAC_MAGSAC, 0.9999, 1.0)
+        in_front = 0 if E is None or E.shape != (3, 3) else cv2.recoverPose(E, a.points[ia], b.points[ib], K,
+                                                                            mask=mask)[0]
+    except cv2.error:
+        in_front = 0
+    if in_front >= TRAVEL_MIN_IN_FRONT * len(ia):
+        return None
+    return (f"a turn without travel (pre-check: {in_front} of {len(ia)} verified SIFT matches fit the essential "
+            "matrix in front of both cameras)")
+
+
 @dataclass
 class Link:
     """How a pair was joined to the previous one: ``sim3`` maps its reconstruction's world into the previous
