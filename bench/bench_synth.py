@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_synth.py            # full run, a few minutes on 2 cores
     .venv/bin/python bench/bench_synth.py --quick    # about a minute, rougher figures
+    .venv/bin/python bench/bench_synth.py --cctv [--against /tmp/old]   # the cctv camera on crawler runs only
 
 What it measures, all in one process so that the ratios are fair on a shared machine:
 - seconds per frame of the whole frame loop of ``generate`` (camera pose, truth render, appearance render,
@@ -19,11 +20,19 @@ What it measures, all in one process so that the ratios are fair on a shared mac
   (the full run also times stock as shipped, 4096 samples with its adaptive stop);
 - where an appearance render's time goes, for both settings: the part that does not grow with the samples, the
   seconds per sample and the denoiser; and what adaptive sampling saves at a few samples.
+
+``--cctv`` measures only the cctv camera (anamorphic: its render grid, ``synth.degrade.render_grid``) in the fast
+mode on crawler runs (``--trajectory inspection``, 256x144, a concrete circular and a corrugated steel box culvert),
+against the realistic camera on the same runs; with ``--against DIR`` (an older checkout of this repository, e.g.
+``git worktree add /tmp/old HEAD``) also that code's cctv camera on the same runs, in the same process, one run
+after the other on each scene, and the delivered frames' statistics of both (mean level, sharpness: mean gradient
+after a 1.5 px blur, fine detail and noise: std of the frame less a 1 px blur; outside the OSD).
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib
 import os
 import shutil
 import statistics
@@ -251,13 +260,114 @@ class NoiseProbe:
         return {k: statistics.median(v) for k, v in parts.items()}
 
 
+# ------------------------------------------------------------------------------------------- cctv camera
+CRAWLER_SCENES = {"concrete circular": dict(shape="circular", material="concrete", seed=3),
+                  "steel box": dict(shape="box", material="steel", seed=6)}
+"""The crawler runs of ``--cctv``: the ablation's two extremes of wall (smooth concrete; corrugated steel, whose
+mesh is the largest)."""
+
+
+def crawler_config(package: str, scene: dict, frames: int, degrade: str):
+    """The ``SceneConfig`` (of ``package``'s generator) of a crawler run of ``frames`` frames at 256x144, fast mode."""
+    config = importlib.import_module(f"{package}.synth.config")
+    return config.with_overrides(config.SceneConfig(), dict(scene, trajectory="inspection", frames=frames,
+                                                            resolution=LOW, engine="workbench", degrade=degrade))
+
+
+def frame_statistics(folder: Path) -> dict:
+    """Mean over a dataset's delivered frames of: mean grey level, sharpness (mean gradient magnitude after a 1.5 px
+    Gaussian blur) and fine detail with noise (std of the frame less its 1 px Gaussian blur), all in 8-bit levels,
+    outside the OSD's pixels (grown by 2 px)."""
+    import cv2
+
+    stats = {"mean": [], "sharpness": [], "fine": []}
+    for path in sorted((folder / "images").glob("*.png")):
+        grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE).astype(np.float32)
+        keep = np.ones(grey.shape, bool)
+        if (folder / "osd" / path.name).exists():
+            keep = cv2.dilate(cv2.imread(str(folder / "osd" / path.name), cv2.IMREAD_GRAYSCALE), np.ones((5, 5))) == 0
+        smooth = cv2.GaussianBlur(grey, (0, 0), 1.5)
+        gradient = np.hypot(cv2.Sobel(smooth, cv2.CV_32F, 1, 0), cv2.Sobel(smooth, cv2.CV_32F, 0, 1))
+        stats["mean"].append(grey[keep].mean())
+        stats["sharpness"].append(gradient[keep].mean())
+        stats["fine"].append((grey - cv2.GaussianBlur(grey, (0, 0), 1.0))[keep].std())
+    return {k: float(np.mean(v)) for k, v in stats.items()}
+
+
+def time_crawler_run(package: str, scene: dict, frames: int, degrade: str) -> tuple[float, dict]:
+    """Generate a crawler run with ``package``'s generator -> (median s/frame of the frame loop after the first
+    frame, ``frame_statistics`` of its frames)."""
+    generate_with = importlib.import_module(f"{package}.synth.dataset").generate
+    cancelled = importlib.import_module(f"{package}.cipher_addon.core.base.errors").Cancelled
+    out = _TMP / f"crawler_{time.monotonic_ns()}"
+    stamps: list[float] = []
+
+    def progress(stage, done, total):
+        if stage == "rendering":
+            stamps.append(time.perf_counter())
+        elif stage == "video":
+            return False
+        return None
+
+    try:
+        generate_with(crawler_config(package, scene, frames, degrade), out, progress=progress)
+    except cancelled:
+        pass
+    stats = frame_statistics(out)
+    shutil.rmtree(out, ignore_errors=True)
+    return float(statistics.median(np.diff(stamps)[1:])), stats
+
+
+def older_package(tree: Path) -> str:
+    """Make the checkout ``tree`` importable under another name (its modules import each other relatively) ->
+    that name."""
+    if not (tree / "synth" / "dataset.py").is_file():
+        raise SystemExit(f"bench_synth: --against {tree} is not a checkout of this repository (no synth/dataset.py)")
+    link = _TMP / "against" / "cipher_against"
+    link.parent.mkdir(parents=True, exist_ok=True)
+    link.symlink_to(tree.resolve(), target_is_directory=True)
+    sys.path.insert(0, str(link.parent))
+    return link.name
+
+
+def cctv_main(frames: int, against: Path | None) -> int:
+    """``--cctv``: s/frame of the cctv and realistic cameras on ``CRAWLER_SCENES`` (and the older checkout's cctv
+    camera), one run after the other on each scene, and the frames' statistics."""
+    older = older_package(against) if against else None
+    print(f"cctv camera on crawler runs, {frames} frames at {LOW}, fast mode; {os.cpu_count()} CPUs; load "
+          f"{os.getloadavg()[0]:.1f}", flush=True)
+    for name, scene in CRAWLER_SCENES.items():
+        runs = {"realistic": ("cipher", "realistic"), "cctv": ("cipher", "cctv")}
+        if older:
+            runs = {"cctv, older code": (older, "cctv"), **runs}
+        results = {label: time_crawler_run(package, scene, frames, preset)
+                   for label, (package, preset) in runs.items()}
+        for label, (sec, stats) in results.items():
+            print(f"  {name:<18} {label:<17} {sec:6.3f} s/frame   " +
+                  ", ".join(f"{k} {v:6.2f}" for k, v in stats.items()), flush=True)
+        cctv = results["cctv"][0]
+        line = f"  {name}: cctv / realistic {cctv / results['realistic'][0]:.2f}x"
+        if older:
+            old_sec, old_stats = results["cctv, older code"]
+            line += f"; older cctv / cctv {old_sec / cctv:.2f}x; frames against the older code's: " + ", ".join(
+                f"{k} {100 * (results['cctv'][1][k] / v - 1):+.1f} %" for k, v in old_stats.items())
+        print(line, flush=True)
+    print(f"load at the end {os.getloadavg()[0]:.1f}")
+    return 0
+
+
 # --------------------------------------------------------------------------------------------------- main
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer frames, one noise frame, a cheaper reference")
     ap.add_argument("--seed", type=int, default=1, help="culvert seed (default 1)")
     ap.add_argument("--png", type=Path, help="write the default and reference renders of a noise frame here")
+    ap.add_argument("--cctv", action="store_true", help="only the cctv camera on crawler runs (see above)")
+    ap.add_argument("--frames", type=int, default=40, help="--cctv: frames per crawler run (default 40)")
+    ap.add_argument("--against", type=Path, help="--cctv: also time this older checkout's cctv camera")
     args = ap.parse_args(argv)
+    if args.cctv:
+        return cctv_main(args.frames, args.against)
     q = args.quick
     n_low, n_high, n_wb, n_stock = (5, 3, 10, 3) if q else (12, 6, 30, 5)
     noise_frames = [4] if q else [3, 8]
