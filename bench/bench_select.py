@@ -26,7 +26,8 @@ What it measures, all in one run so that the ratios are fair on a shared machine
   target returns within 0.002 of the diagonal; reliable = at least half the pixels consistent and at least
   ``min_inliers`` fundamental-matrix inliers (RANSAC) among the consistent pixels of an 8-pixel grid;
   beta = median flow magnitude over consistent pixels; theta from ``estimateAffinePartial2D`` on those inliers;
-  parallax as in ``selection.pairs._parallax`` (homography transfer error against epipolar distance) on them; the
+  parallax as in ``selection.pairs._parallax`` (homography transfer error against epipolar distance) and travel
+  as in ``_turn_residual`` (focal length fitted) on them; the
   same thresholds and score formula as ``select_pair`` (the thresholds ``select_pair`` used on the same frames).
   All 44,850 pairs of (a) take too long: a random sample is timed and the full time extrapolated. (d) also runs
   exhaustively on every ``--step``-th frame of (a) and its best pair is compared with ``select_pair``'s choice
@@ -54,7 +55,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cipher.cipher_addon.core.io.frames import open_source  # noqa: E402
-from cipher.cipher_addon.core.selection.pairs import SelectionConfig, _judge, select_pair  # noqa: E402
+from cipher.cipher_addon.core.selection.pairs import SelectionConfig, _judge, _turn_residual, select_pair  # noqa: E402
 
 SYNTH_ARGS = ["--engine", "workbench", "--frames", "300", "--resolution", "512x288", "--seed", "1",
               "--trajectory", "dolly"]
@@ -233,7 +234,7 @@ class Dense:
         inside = (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1)
         ok = inside & (np.linalg.norm(fwd + back, axis=2) < FB_TOL * diag)
         r = dict(a=i, b=j, flow=float(mag.mean() / diag), consistent=float(ok.mean()), inliers=0, beta=0.0,
-                 theta=0.0, parallax=0.0, parallax_ratio=0.0, score=None, rejected=None)
+                 theta=0.0, parallax=0.0, parallax_ratio=0.0, travel=0.0, score=None, rejected=None)
         if r["consistent"] < MIN_CONSISTENT:
             r["rejected"] = "too few consistent pixels"
             return r
@@ -262,6 +263,7 @@ class Dense:
             epi = np.abs(np.sum(lines[:, :2] * pb, axis=1) + lines[:, 2]) / np.linalg.norm(lines[:, :2], axis=1)
             r["parallax"] = float(np.median(transfer) / diag)
             r["parallax_ratio"] = float(np.median(transfer) / max(np.median(epi), 1e-3))
+        r["travel"] = _turn_residual(pa, pb, None, (h, w)) / diag
         return r
 
 
@@ -270,7 +272,8 @@ def judge(r: dict, thresholds: dict) -> dict:
     from cipher.cipher_addon.core.selection.pairs import Candidate
 
     c = Candidate(r["a"], r["b"], inliers=r["inliers"], flow=r["flow"], beta=r["beta"], theta=r["theta"],
-                  parallax=r["parallax"], parallax_ratio=r["parallax_ratio"], rejected=r["rejected"])
+                  parallax=r["parallax"], parallax_ratio=r["parallax_ratio"], travel=r["travel"],
+                  rejected=r["rejected"])
     if c.rejected == "too few consistent pixels":
         c.rejected = "too few inliers"  # _judge leaves unreliable pairs unscored
     _judge(c, thresholds)
@@ -283,7 +286,7 @@ def fmt(r: dict | None) -> str:
     s = "unscored" if r["score"] is None else f"score {r['score']:.3f}"
     why = f" ({r['rejected']})" if r["rejected"] else ""
     return (f"{s}{why}: F {r['flow']:.4f}, beta {r['beta']:.4f}, theta {r['theta']:.2f} deg, parallax "
-            f"{r['parallax']:.4f} / {r['parallax_ratio']:.1f}")
+            f"{r['parallax']:.4f} / {r['parallax_ratio']:.1f}, travel {r['travel']:.4f}")
 
 
 # --------------------------------------------------------------------------------------------------- main

@@ -44,6 +44,7 @@ import numpy as np
 from ..core.base import atomic
 from ..core.base.errors import ConfigError, InputError
 from ..core.base.optional import torch_available, torch_hint
+from ..core.io.dataset import read_dataset
 from ..core.io.frames import is_dataset, open_source
 from ..core.splats.display import imported_indices
 from . import import_gaussians as imp
@@ -170,14 +171,17 @@ class CIPHER_OT_select_pair(JobOperator, bpy.types.Operator):
 
     def make_job(self, context):
         s = _settings(context)
-        source = _frames(_input(s))
+        path = _input(s)
+        source = _frames(path)
         cfg = run_config(s)
         self._attempts = cfg.attempts
+        known = cfg.reconstruction.intrinsics or (read_dataset(path).intrinsics_of(source.kind)
+                                                  if is_dataset(path) else None)
 
         def work(progress):
             from ..core.selection.pairs import select_pair
 
-            selection = select_pair(source, cfg.selection, progress)
+            selection = select_pair(source, cfg.selection, progress, known)
             return SelectResult(selection, selection.source_of(source).read(selection.pair))
 
         return ThreadJob(work, label="Select pair")

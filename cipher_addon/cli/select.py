@@ -5,7 +5,8 @@ import argparse
 from pathlib import Path
 
 from ..core.base import atomic
-from ..core.io.frames import frame_name, open_source
+from ..core.io.dataset import read_dataset
+from ..core.io.frames import frame_name, is_dataset, open_source
 from ..core.base.progress import ProgressBar
 from ..core.selection.pairs import select_pair
 from .options import add_config_arguments, config_from_args
@@ -27,7 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args).selection
     source = open_source(args.input)
-    selection = select_pair(source, cfg, progress=None if args.quiet else ProgressBar())
+    known = read_dataset(args.input).intrinsics_of(source.kind) if is_dataset(args.input) else None
+    selection = select_pair(source, cfg, None if args.quiet else ProgressBar(), known)
     a, b = selection.pair
     times = "" if selection.times[0] is None else f" at {selection.times[0]:.2f} s and {selection.times[1]:.2f} s"
     score = "" if selection.score is None else f", score {selection.score:.3f}"

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from cipher.cipher_addon.core.base.conventions import project, unproject
+from cipher.cipher_addon.core.io.dataset import read_dataset
 from cipher.cipher_addon.core.io.frames import open_source
 from cipher.cipher_addon.core.selection.pairs import SelectionConfig, SelectionRefused, select_pair
 from cipher.synth.config import SceneConfig, with_overrides
@@ -52,7 +53,10 @@ def shared_view(dataset: Path, a: int, b: int) -> float:
 
 @pytest.mark.parametrize("path", ["dolly", "pan", "tilt"])
 def test_the_chosen_pair_has_a_real_baseline_and_shared_view(videos, path):
-    selection = select_pair(open_source(videos[path]))
+    """With the dataset's intrinsics, as ``cipher run`` selects (the pan's pairs travel 6-9 cm while the view
+    turns: with the focal length fitted instead, a turn explains them about as well as travel)."""
+    source = open_source(videos[path])
+    selection = select_pair(source, intrinsics=read_dataset(videos[path]).intrinsics_of(source.kind))
     a, b = selection.pair
     tf, _, _, _ = load(videos[path])
     centres = np.array([f["transform_matrix"] for f in tf["frames"]])[:, :3, 3]
@@ -104,13 +108,50 @@ def test_sift_and_dense_flow_options_choose_a_real_baseline_too(videos, dolly_or
     assert _rank_correlation([getattr(c, measure) for c in measured], truth) > 0.9
 
 
+CRAWLER_TURN = dict(trajectory="inspection", seed=1, frames=100, fps=10.0, resolution="256x144", engine="workbench",
+                    diameter=1.4, length=4.0, start=0.5, degrade="cctv", reverses=0.0, joint_stops=0.0,
+                    stop_min_s=1.0, stop_max_s=2.0, poles=1, debris=0, dents=0, corrosion_patches=0, speed=0.3,
+                    min_speed=0.2, accel=0.4)
+"""A crawler's run on the cctv camera: it drives 1.2 m, stops at a pole, turns its head about 21 degrees toward
+it (frames 55-64), looks, turns back (80-89) and drives on."""
+
+
+@pytest.fixture(scope="module")
+def crawler(tmp_path_factory):
+    out = tmp_path_factory.mktemp("crawler")
+    generate(with_overrides(SceneConfig(), CRAWLER_TURN), out)
+    return out
+
+
+def test_a_crawlers_head_turn_passes_the_parallax_test_but_not_the_travel_test(crawler):
+    source = open_source(crawler)
+    known = read_dataset(crawler).intrinsics_of(source.kind)
+    tf, _, _, _ = load(crawler)
+    centres = np.array([f["transform_matrix"] for f in tf["frames"]])[:, :3, 3]
+
+    def travel(c) -> float:
+        """metres between the cameras of a candidate (or of a selection's pair)"""
+        a, b = (c.a, c.b) if hasattr(c, "a") else c.pair
+        return float(np.linalg.norm(centres[b] - centres[a]))
+
+    parallax_only = select_pair(source, SelectionConfig(t_travel=0.0), intrinsics=known)
+    assert any(travel(c) < 0.005 for c in parallax_only.candidates if c.score is not None)
+    for intrinsics in (known, None):                                 # the camera known, or its focal length fitted
+        selection = select_pair(source, intrinsics=intrinsics)
+        assert all(travel(c) > 0.02 for c in selection.candidates if c.score is not None)
+        assert travel(selection) > 0.1
+        assert any(c.rejected.startswith("a turn without travel") and travel(c) < 0.005
+                   for c in selection.candidates if c.rejected)
+
+
 def test_a_pure_rotation_is_refused(videos):
     with pytest.raises(SelectionRefused, match="pure rotation"):
         select_pair(open_source(videos["rotation"]))
 
 
 def test_pure_rotation_pairs_never_score(videos):
-    selection = select_pair(open_source(videos["pan"]))
+    source = open_source(videos["pan"])
+    selection = select_pair(source, intrinsics=read_dataset(videos["pan"]).intrinsics_of(source.kind))
     tf, _, _, _ = load(videos["pan"])
     centres = np.array([f["transform_matrix"] for f in tf["frames"]])[:, :3, 3]
     for c in selection.candidates:

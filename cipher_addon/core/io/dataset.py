@@ -39,6 +39,12 @@ class DatasetFolder:
     lens: tuple[np.ndarray, np.ndarray] | None
     fps: float | None
 
+    def intrinsics_of(self, kind: str) -> tuple[float, float, float, float]:
+        """(fx, fy, cx, cy) of the frames as a source of ``kind`` (``FrameSource.kind``) delivers them: the video's
+        lens for its video, the pinhole camera of its frames for its images."""
+        K = self.lens[0] if kind == "video" and self.lens is not None else self.frames[0].camera.K
+        return float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+
     def images(self) -> list[tuple[int, Path]]:
         """(index, image path) of the frames whose image is on disk, in order."""
         return [(f.index, f.image) for f in self.frames if f.image.is_file()]

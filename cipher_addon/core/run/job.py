@@ -196,7 +196,8 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     source = open_source(input_path)
     atomic.write_json(out / "config.json", cfg.to_json())
     clock = time.perf_counter()
-    selection = select_pair(source, cfg.selection, progress)
+    known = cfg.reconstruction.intrinsics or (dataset.intrinsics_of(source.kind) if dataset else None)
+    selection = select_pair(source, cfg.selection, progress, known)
     source = selection.source_of(source)                                 # deinterlaced as the selection read it
     timings["selection"] = time.perf_counter() - clock
     atomic.write_json(out / "selection.json", selection.to_json())

@@ -15,10 +15,14 @@ with CLAHE; lengths as fractions of the analysis image diagonal, so thresholds d
 - parallax: how far the inliers' motion departs from a homography, relative to their noise. A pure rotation
   moves every point by one homography whatever its depth, so a pair without parallax cannot be triangulated
   and loses.
+- travel: the inliers' motion left over by the best pure turn of the camera (its intrinsics when known,
+  otherwise the best focal length). A homography can also zoom, which takes up most of the motion of travel
+  along a pipe: on noisy crawler footage, pairs that travelled measure hardly more parallax than turns of the
+  camera head (0.0037-0.0055 against 0.0036-0.0041), and the turns pass. A turn of the camera cannot zoom.
 - score = beta' + (1 - theta / T_angle), over the pairs with F >= T_flow, T_baseline <= beta <=
-  alpha * T_baseline, theta <= T_angle, parallax >= T_parallax and enough inliers. beta' = beta / (alpha *
-  T_baseline) is the baseline relative to the largest allowed one, so that both terms run over [0, 1] and
-  neither swamps the other (the paper leaves beta's scale open).
+  alpha * T_baseline, theta <= T_angle, parallax >= T_parallax, travel >= T_travel and enough inliers.
+  beta' = beta / (alpha * T_baseline) is the baseline relative to the largest allowed one, so that both terms
+  run over [0, 1] and neither swamps the other (the paper leaves beta's scale open).
 Choices the paper leaves open are documented at each field of ``SelectionConfig``.
 """
 from __future__ import annotations
@@ -33,6 +37,8 @@ from typing import Callable, ClassVar, TypeVar
 import cv2
 import numpy as np
 
+from ..base.conventions import intrinsics as make_K
+from ..base.conventions import scale_intrinsics
 from ..base.errors import CipherError, ConfigError, InputError
 from ..io.frames import FrameSource
 from ..io.interlace import MODES as interlace_modes
@@ -85,6 +91,16 @@ class SelectionConfig:
     to) a pure rotation, which cannot be triangulated. Measured on rendered 1.5 m culverts at 256x144: pure
     rotations reach at most 0.0033 and 3.7, forward moves of 10-35 cm have medians of 0.0033 and 2.3 and reach
     0.007 and 10. Auto thresholds never lower them."""
+    t_travel: float = 0.006
+    """Smallest travel: median distance (fraction of the diagonal) between the inliers in b and where the best
+    pure turn of the camera puts them (``_turn_residual``); below, the pair is (close to) a turn without travel.
+    Measured at 256x144 (diagonal 294 px): the turns of the camera head during the stops of generated cctv
+    crawler runs (9 scenes) and a realistic-camera pan without travel reach at most 0.0042 (1.23 px; 1.14 px with
+    the focal length fitted), and pass the parallax test; this is about 1.4 times that. Pairs of those runs that
+    travelled 12-36 cm give 0.0095 and more with the true intrinsics, except a few of 6-14 cm (0.005-0.0067)
+    whose reconstructions put the direction of travel 12-54 degrees off. With the focal length fitted (no
+    intrinsics given) a turn can take up more of the motion: the test is stricter. Auto thresholds never lower
+    it."""
     thresholds: str = "auto"
     """fixed: use the thresholds above; auto: use them, and when no pair passes derive them from the video's
     own statistics (reported in the result) instead of failing."""
@@ -149,6 +165,7 @@ class Candidate:
     """Measured only for pairs within the baseline and rotation bounds (None: not needed)."""
     parallax: float | None = None
     parallax_ratio: float | None = None
+    travel: float | None = None
     score: float | None = None
     rejected: str | None = None
     _pending: tuple | None = field(default=None, repr=False, compare=False)
@@ -317,9 +334,9 @@ def _match(fa: _Frame, fb: _Frame, cfg: SelectionConfig) -> tuple[np.ndarray, np
     return fa.points[ia], fb.points[ib]
 
 
-def _measure(fa: _Frame, fb: _Frame, cfg: SelectionConfig, diag: float) -> Candidate:
-    """Matches, inliers, beta and theta of a pair; flow and parallax wait for ``_complete`` (only pairs
-    that pass the cheap tests need them)."""
+def _measure(fa: _Frame, fb: _Frame, cfg: SelectionConfig, diag: float, K: np.ndarray | None) -> Candidate:
+    """Matches, inliers, beta and theta of a pair; flow, parallax and travel (with the analysis images' (3, 3)
+    ``K``, or None: unknown) wait for ``_complete`` (only pairs that pass the cheap tests need them)."""
     c = Candidate(fa.index, fb.index)
     pa, pb = _match(fa, fb, cfg)
     if len(pa):
@@ -344,17 +361,24 @@ def _measure(fa: _Frame, fb: _Frame, cfg: SelectionConfig, diag: float) -> Candi
     A, _ = cv2.estimateAffinePartial2D(pa, pb, method=cv2.RANSAC, ransacReprojThreshold=0.01 * diag)
     c.theta = 0.0 if A is None else float(abs(np.degrees(np.arctan2(A[1, 0], A[0, 0]))))
     c.beta = float(np.median(np.linalg.norm(pb - pa, axis=1)) / diag)
-    c._pending = (fa, fb, pa, pb, F, cfg, diag)
+    c._pending = (fa, fb, pa, pb, F, cfg, diag, K)
     return c
 
 
 def _complete(c: Candidate) -> None:
     """Measure the flow and parallax of a candidate that ``_measure`` left pending."""
-    if c._pending is not None:
-        fa, fb, pa, pb, F, cfg, diag = c._pending
+    if c.flow is None and c._pending is not None:
+        fa, fb, pa, pb, F, cfg, diag, K = c._pending
         c.flow = _flow(fa, fb, pa, pb, cfg) / diag
         c.parallax, c.parallax_ratio = _parallax(pa, pb, F, diag)
-        c._pending = None
+
+
+def _travel(c: Candidate) -> float:
+    """The travel of a candidate that ``_measure`` left pending (measured once, when first asked)."""
+    if c.travel is None:
+        fa, fb, pa, pb, F, cfg, diag, K = c._pending
+        c.travel = _turn_residual(pa, pb, K, fa.grey.shape) / diag
+    return c.travel
 
 
 def _parallax(pa: np.ndarray, pb: np.ndarray, F: np.ndarray, diag: float) -> tuple[float, float]:
@@ -369,6 +393,56 @@ def _parallax(pa: np.ndarray, pb: np.ndarray, F: np.ndarray, diag: float) -> tup
     lines = cv2.computeCorrespondEpilines(pa.reshape(-1, 1, 2), 1, F).reshape(-1, 3)
     epipolar = np.abs(np.sum(lines[:, :2] * pb, axis=1) + lines[:, 2]) / np.linalg.norm(lines[:, :2], axis=1)
     return float(np.median(transfer) / diag), float(np.median(transfer) / max(np.median(epipolar), 1e-3))
+
+
+TURN_SAMPLES = 64
+"""Random pairs of inliers from which ``_turn_residual`` fits its turns (a turn is fixed by two rays)."""
+TURN_FOCALS = np.geomspace(0.3, 3.0, 15)
+"""Focal lengths (times the image width) ``_turn_residual`` tries when the intrinsics are unknown: fields of view
+of 19 to 118 degrees."""
+
+
+def _turn_residual(pa: np.ndarray, pb: np.ndarray, K: np.ndarray | None, shape: tuple[int, int]) -> float:
+    """Median distance (pixels) of the (M, 2) inliers ``pb`` from where the best pure turn of the camera moves
+    ``pa``: a turn moves every point by the homography K R K^-1 whatever its depth, so what is left is motion by
+    travel (or noise). The turn is a least-median fit over the rotations of ``TURN_SAMPLES`` pairs of rays
+    (Kabsch), refitted on the better half; the camera is the pinhole ``K`` (3, 3), or when None one with square
+    pixels centred on the (h, w) image with the best of ``TURN_FOCALS``."""
+    h, w = shape
+    if K is None:
+        f = TURN_FOCALS[:, None] * w
+        fx, fy, cx, cy = f, f, (w - 1) / 2, (h - 1) / 2
+    else:
+        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        fx, fy = np.array([[fx]]), np.array([[fy]])
+
+    def rays(p):                                                        # (C, M, 3) unit rays of each camera
+        r = np.stack([(p[:, 0] - cx) / fx, (p[:, 1] - cy) / fy, np.ones_like(fx * p[:, 0])], axis=-1)
+        return r / np.linalg.norm(r, axis=-1, keepdims=True)
+
+    def residuals(R, ray):                                              # (C, S, 3, 3), (C, M, 3) -> (C, S, M) px
+        moved = np.einsum("csij,cmj->csmi", R, ray)
+        u = moved[..., 0] / moved[..., 2] * fx[:, :, None] + cx
+        v = moved[..., 1] / moved[..., 2] * fy[:, :, None] + cy
+        return np.hypot(u - pb[:, 0], v - pb[:, 1])
+
+    ray_a, ray_b = rays(pa), rays(pb)
+    samples = np.random.default_rng(0).integers(0, len(pa), (TURN_SAMPLES, 2))
+    samples = samples[samples[:, 0] != samples[:, 1]]
+    res = residuals(_kabsch(ray_a[:, samples], ray_b[:, samples]), ray_a)
+    medians = np.median(res, axis=2)                                    # (C, S)
+    best = np.argmin(medians, axis=1)
+    half = res[np.arange(len(res)), best] <= medians[np.arange(len(res)), best][:, None]      # (C, M)
+    refit = _kabsch((ray_a * half[..., None])[:, None], ray_b[:, None])   # rows of a zeroed: left out
+    return float(np.median(residuals(refit, ray_a)[:, 0], axis=1).min())
+
+
+def _kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., N, 3) rays a, b -> (..., 3, 3) the rotations R that best map each set of a onto its b (R a ~ b)."""
+    U, _, Vt = np.linalg.svd(np.einsum("...ni,...nj->...ij", a, b))
+    D = np.ones(U.shape[:-1])
+    D[..., 2] = np.sign(np.linalg.det(np.einsum("...ji,...kj->...ik", Vt, U)))
+    return np.einsum("...ji,...j,...kj->...ik", Vt, D, U)              # V diag(1, 1, det) U^T
 
 
 def _flow(fa: _Frame, fb: _Frame, pa: np.ndarray, pb: np.ndarray, cfg: SelectionConfig) -> float:
@@ -398,18 +472,22 @@ def _judge(c: Candidate, t: dict) -> None:
               (lambda: c.theta <= t["t_angle"], "rotation above T_angle"),
               (lambda: _complete(c) or c.flow >= t["t_flow"], "flow below T_flow"),
               (lambda: c.parallax >= t["t_parallax"] and c.parallax_ratio >= t["t_parallax_ratio"],
-               "no parallax (close to a pure rotation)")]
+               "no parallax (close to a pure rotation)"),
+              (lambda: _travel(c) >= t["t_travel"], "a turn without travel (a pure turn of the camera explains the "
+                                                  "motion)")]
     c.rejected = next((why for ok, why in checks if not ok()), None)
     if c.rejected is None:
         c.score = c.beta / (t["alpha"] * t["t_baseline"]) + (1 - c.theta / t["t_angle"])
 
 
 def _auto_thresholds(cands: list[Candidate], fixed: dict) -> dict | None:
-    """Thresholds from the video's own statistics, over the pairs that match reliably and have parallax."""
+    """Thresholds from the video's own statistics, over the pairs that match reliably, have parallax and
+    travel."""
     reliable = [c for c in cands if c.beta is not None]
     for c in reliable:
         _complete(c)
-    ok = [c for c in reliable if c.parallax >= fixed["t_parallax"] and c.parallax_ratio >= fixed["t_parallax_ratio"]]
+    ok = [c for c in reliable if c.parallax >= fixed["t_parallax"] and c.parallax_ratio >= fixed["t_parallax_ratio"]
+          and _travel(c) >= fixed["t_travel"]]
     if not ok:
         return None
     beta = np.array([c.beta for c in ok])
@@ -419,18 +497,21 @@ def _auto_thresholds(cands: list[Candidate], fixed: dict) -> dict | None:
     return {"t_flow": float(np.percentile(flow, 10)), "t_baseline": t_b,
             "alpha": float(max(np.percentile(beta, 95) / max(t_b, 1e-9), 1.0)),
             "t_angle": float(max(fixed["t_angle"], np.percentile(theta, 95) + 1e-6)),
-            "t_parallax": fixed["t_parallax"], "t_parallax_ratio": fixed["t_parallax_ratio"]}
+            "t_parallax": fixed["t_parallax"], "t_parallax_ratio": fixed["t_parallax_ratio"],
+            "t_travel": fixed["t_travel"]}
 
 
 # --------------------------------------------------------------------------------------------- selection
 def select_pair(source: FrameSource, config: SelectionConfig | None = None,
-                progress: Progress | None = None) -> Selection:
-    """Choose a pair of frames from ``source`` by ``config.method``. Raises ``InputError`` when fewer than two
-    frames are usable or no pair can be matched, ``Cancelled`` when ``progress`` returns False."""
+                progress: Progress | None = None,
+                intrinsics: tuple[float, float, float, float] | None = None) -> Selection:
+    """Choose a pair of frames from ``source`` by ``config.method``; ``intrinsics`` (fx, fy, cx, cy of the
+    source's frames, pixels) when the camera is known, for the travel test. Raises ``InputError`` when fewer
+    than two frames are usable or no pair can be matched, ``Cancelled`` when ``progress`` returns False."""
     cfg = config or SelectionConfig()
     cfg.validate()
     source, interlace = check_source(source, cfg.interlace)
-    raw, skipped, count, shape = _decode(source, cfg, progress)
+    raw, skipped, count, shape, full_width = _decode(source, cfg, progress)
     usable = sorted(raw)
     if len(usable) < 2:
         reasons = ", ".join(f"{k}: {v}" for k, v in list(skipped.items())[:5])
@@ -439,7 +520,7 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
     if all(np.array_equal(raw[usable[0]], raw[k]) for k in usable[1:]):
         raise InputError(f"{source.path}: all frames are identical: nothing moved")
     fixed = {k: getattr(cfg, k) for k in ("t_flow", "t_baseline", "alpha", "t_angle", "t_parallax",
-                                          "t_parallax_ratio")}
+                                          "t_parallax_ratio", "t_travel")}
     base = dict(frame_count=count, config=dataclasses.asdict(cfg), skipped=skipped, thresholds=fixed,
                 thresholds_mode="fixed", interlace=interlace)
     mask = _static_mask([raw[k] for k in usable[:: max(1, len(usable) // 30)]], cfg)
@@ -449,7 +530,9 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
         return Selection((a, b), cfg.method, None, (source.frame_time(a), source.frame_time(b)), **base)
     stride = max(1, int(np.ceil(len(usable) / cfg.max_candidates)))
     frames = _features(raw, usable[::stride], mask, cfg, progress)
-    cands = _candidates(frames, cfg, float(np.hypot(*shape)), fixed, progress)
+    K = None if intrinsics is None else scale_intrinsics(make_K(*intrinsics), shape[1] / full_width,
+                                                             shape[1] / full_width)
+    cands = _candidates(frames, cfg, float(np.hypot(*shape)), K, fixed, progress)
     thresholds, mode = fixed, "fixed"
     if not any(c.score is not None for c in cands) and cfg.thresholds == "auto":
         auto = _auto_thresholds(cands, fixed)
@@ -487,10 +570,11 @@ def _features(raw: dict, candidates: list[int], mask, cfg: SelectionConfig, prog
     return frames
 
 
-def _candidates(frames: list[_Frame], cfg: SelectionConfig, diag: float, fixed: dict,
+def _candidates(frames: list[_Frame], cfg: SelectionConfig, diag: float, K: np.ndarray | None, fixed: dict,
                 progress: Progress | None) -> list[Candidate]:
-    """Every candidate pair measured and judged with the ``fixed`` thresholds: from each frame, later frames at
-    growing offsets up to ``window`` (``offset_growth``) until ``patience`` in a row fail to match."""
+    """Every candidate pair measured (``_measure``, ``K`` of the analysis images or None) and judged with the
+    ``fixed`` thresholds: from each frame, later frames at growing offsets up to ``window`` (``offset_growth``)
+    until ``patience`` in a row fail to match."""
     if cfg.offset_growth > 1:
         offsets = sorted({int(round(cfg.offset_growth ** k)) for k in range(256)
                           if cfg.offset_growth ** k <= cfg.window + 0.5})
@@ -502,7 +586,7 @@ def _candidates(frames: list[_Frame], cfg: SelectionConfig, diag: float, fixed: 
         failures in a row. Judged with the fixed thresholds here, so the costly measurements run in parallel."""
         out, failures = [], 0
         for j in (i + d for d in offsets if i + d < len(frames)):
-            c = _measure(frames[i], frames[j], cfg, diag)
+            c = _measure(frames[i], frames[j], cfg, diag, K)
             _judge(c, fixed)
             out.append(c)
             failures = failures + 1 if c.inliers < cfg.min_inliers else 0
@@ -544,7 +628,7 @@ def _baseline(cfg: SelectionConfig, usable: list[int]) -> tuple[int, int]:
 
 def _decode(source: FrameSource, cfg: SelectionConfig, progress: Progress | None):
     """Decode once, keep analysis-size raw grey images of the usable frames.
-    -> ({index: grey}, {index: why skipped}, frames read, (h, w) of the analysis images)."""
+    -> ({index: grey}, {index: why skipped}, frames read, (h, w) of the analysis images, the frames' width)."""
     raw, skipped, sharpness = {}, {}, {}
     count, shape = 0, None
     for index, full in source.frames(grey=True):
@@ -571,4 +655,4 @@ def _decode(source: FrameSource, cfg: SelectionConfig, progress: Progress | None
             if sharp < 0.2 * typical:
                 skipped[index] = "motion-blurred"
                 del raw[index]
-    return raw, dict(sorted(skipped.items())), count, shape
+    return raw, dict(sorted(skipped.items())), count, shape, w
