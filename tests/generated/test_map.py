@@ -23,6 +23,12 @@ STRETCH = 10
 """frames per stretch for it (0.8 m)"""
 
 
+REVERSING = dict(trajectory="inspection", seed=9, frames=130, resolution="256x144", engine="workbench", diameter=1.4,
+                 length=5.0, start=0.5, degrade="clean", reverses=1.0, joint_stops=1.0, stop_min_s=0.5, stop_max_s=1.0,
+                 poles=0, debris=0, dents=0, corrosion_patches=0, speed=0.5, accel=0.4, segment_length=1.6)
+"""A crawler's run of 130 frames: it drives 1.2 m, stops at a joint, reverses 0.37 m, stops and drives on."""
+
+
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("dolly")
@@ -102,3 +108,31 @@ def test_a_cancelled_map_writes_nothing(run, tmp_path):
     with pytest.raises(Cancelled):
         run_map(run, tmp_path / "map", _config(), progress=lambda stage, done, total: stage != "chain")
     assert not (tmp_path / "map").exists() or not any((tmp_path / "map").iterdir())
+
+
+@pytest.mark.slow
+def test_a_reverse_keeps_the_chain_and_the_distance_along(tmp_path_factory, tmp_path):
+    data = tmp_path_factory.mktemp("reversing")
+    generate(with_overrides(SceneConfig(), REVERSING), data)
+    events = json.loads((data / "scene.json").read_text())["events"]
+    reverse = next(e for e in events if e["kind"] == "reverse")
+    r = run_map(data, tmp_path, MapConfig(reconstruction=ReconstructConfig(refine_steps=0), diameter=1.4,
+                                          segmenter="off")).record
+    assert r["ended_early"] is None
+    assert r["frames"][-1] >= reverse["end_frame"] + 15                   # the chain went on past the reverse
+    ev = r["evaluation"]
+    assert ev["trajectory_error_pct_of_path"] < 1.0 and ev["scale_error_pct"] < 2.0
+    # Distance along the map's axis, against the truth's along the culvert (+Y), from the first chosen camera.
+    axis = r["wall"]["axis"]
+    cameras = {int(c.name.split("_")[1]): c.c2w[:3, 3] for c in read_cameras(tmp_path / "cameras.json")}
+    truth = json.loads((data / "transforms.json").read_text())["frames"]
+    frames = r["frames"]
+    along = np.array([(cameras[f] - axis["origin"]) @ axis["direction"] for f in frames])
+    true_along = np.array([truth[f]["transform_matrix"][1][3] for f in frames])
+    true_along -= true_along[0]
+    assert np.max(np.abs(along - true_along)) < 0.05                     # metres, forward and back
+    backwards = [f for f in frames if reverse["start_frame"] <= f < reverse["end_frame"]]
+    if len(backwards) >= 2:                                              # the reverse's cameras go back along it
+        assert along[frames.index(backwards[-1])] < along[frames.index(backwards[0])]
+    wall = r["wall"]["wall"]
+    assert abs(wall["rows"] * wall["pixel"] - (true_along.max() - min(true_along.min(), 0) + 2 * axis["radius"])) < 0.1
