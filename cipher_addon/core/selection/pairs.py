@@ -397,6 +397,8 @@ def _parallax(pa: np.ndarray, pb: np.ndarray, F: np.ndarray, diag: float) -> tup
 
 TURN_SAMPLES = 64
 """Random pairs of inliers from which ``_turn_residual`` fits its turns (a turn is fixed by two rays)."""
+TURN_JUDGED = 64
+"""At most this many of the inliers (evenly spread over them) judge the sampled turns; all judge the refit."""
 TURN_FOCALS = np.geomspace(0.3, 3.0, 15)
 """Focal lengths (times the image width) ``_turn_residual`` tries when the intrinsics are unknown: fields of view
 of 19 to 118 degrees."""
@@ -406,7 +408,7 @@ def _turn_residual(pa: np.ndarray, pb: np.ndarray, K: np.ndarray | None, shape: 
     """Median distance (pixels) of the (M, 2) inliers ``pb`` from where the best pure turn of the camera moves
     ``pa``: a turn moves every point by the homography K R K^-1 whatever its depth, so what is left is motion by
     travel (or noise). The turn is a least-median fit over the rotations of ``TURN_SAMPLES`` pairs of rays
-    (Kabsch), refitted on the better half; the camera is the pinhole ``K`` (3, 3), or when None one with square
+    (Kabsch, judged on ``TURN_JUDGED`` inliers), refitted on the better half; the camera is the pinhole ``K`` (3, 3), or when None one with square
     pixels centred on the (h, w) image with the best of ``TURN_FOCALS``."""
     h, w = shape
     if K is None:
@@ -420,29 +422,32 @@ def _turn_residual(pa: np.ndarray, pb: np.ndarray, K: np.ndarray | None, shape: 
         r = np.stack([(p[:, 0] - cx) / fx, (p[:, 1] - cy) / fy, np.ones_like(fx * p[:, 0])], axis=-1)
         return r / np.linalg.norm(r, axis=-1, keepdims=True)
 
-    def residuals(R, ray):                                              # (C, S, 3, 3), (C, M, 3) -> (C, S, M) px
-        moved = np.einsum("csij,cmj->csmi", R, ray)
+    def residuals(R, ray, target):              # (C, S, 3, 3), (C, M, 3), (M, 2) -> (C, S, M) pixels
+        moved = ray[:, None] @ np.swapaxes(R, -1, -2)                   # (C, S, M, 3): R ray
         u = moved[..., 0] / moved[..., 2] * fx[:, :, None] + cx
         v = moved[..., 1] / moved[..., 2] * fy[:, :, None] + cy
-        return np.hypot(u - pb[:, 0], v - pb[:, 1])
+        return np.hypot(u - target[:, 0], v - target[:, 1])
 
     ray_a, ray_b = rays(pa), rays(pb)
     samples = np.random.default_rng(0).integers(0, len(pa), (TURN_SAMPLES, 2))
     samples = samples[samples[:, 0] != samples[:, 1]]
-    res = residuals(_kabsch(ray_a[:, samples], ray_b[:, samples]), ray_a)
+    judged = np.linspace(0, len(pa) - 1, min(len(pa), TURN_JUDGED)).astype(int)
+    res = residuals(_kabsch(ray_a[:, samples], ray_b[:, samples]), ray_a[:, judged], pb[judged])
     medians = np.median(res, axis=2)                                    # (C, S)
-    best = np.argmin(medians, axis=1)
-    half = res[np.arange(len(res)), best] <= medians[np.arange(len(res)), best][:, None]      # (C, M)
+    best = samples[np.argmin(medians, axis=1)], np.arange(len(medians))[:, None]              # (C, 2), (C, 1)
+    R = _kabsch(ray_a[best[1], best[0]], ray_b[best[1], best[0]])       # (C, 3, 3)
+    res = residuals(R[:, None], ray_a, pb)[:, 0]                        # (C, M) of each camera's best sample
+    half = res <= np.median(res, axis=1, keepdims=True)
     refit = _kabsch((ray_a * half[..., None])[:, None], ray_b[:, None])   # rows of a zeroed: left out
-    return float(np.median(residuals(refit, ray_a)[:, 0], axis=1).min())
+    return float(np.median(residuals(refit, ray_a, pb)[:, 0], axis=1).min())
 
 
 def _kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(..., N, 3) rays a, b -> (..., 3, 3) the rotations R that best map each set of a onto its b (R a ~ b)."""
-    U, _, Vt = np.linalg.svd(np.einsum("...ni,...nj->...ij", a, b))
-    D = np.ones(U.shape[:-1])
-    D[..., 2] = np.sign(np.linalg.det(np.einsum("...ji,...kj->...ik", Vt, U)))
-    return np.einsum("...ji,...j,...kj->...ik", Vt, D, U)              # V diag(1, 1, det) U^T
+    U, _, Vt = np.linalg.svd(np.swapaxes(a, -1, -2) @ b)
+    V = np.swapaxes(Vt, -1, -2)
+    V[..., 2] *= np.sign(np.linalg.det(V @ np.swapaxes(U, -1, -2)))[..., None]     # a rotation, not a reflection
+    return V @ np.swapaxes(U, -1, -2)
 
 
 def _flow(fa: _Frame, fb: _Frame, pa: np.ndarray, pb: np.ndarray, cfg: SelectionConfig) -> float:
