@@ -26,7 +26,7 @@ from ..base.claim import refuse_overwriting_inputs
 from ..io.cameras import undistort
 from ..io.dataset import DatasetFolder, read_dataset
 from ..base.errors import ConfigError, OutputExistsError
-from ..base.optional import torch_available, torch_hint
+from ..base.optional import import_torch_in_background, torch_available, torch_hint
 from ..io.frames import is_dataset, open_source
 from ..base.progress import Progress
 from ..splats.folder import write_reconstruction
@@ -196,6 +196,8 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     source = open_source(input_path)
     atomic.write_json(out / "config.json", cfg.to_json())
     clock = time.perf_counter()
+    if cfg.reconstruction.refine_steps or cfg.semantics:
+        import_torch_in_background()             # while the selection decodes: 3 s of a 30 s run at load 6
     known = cfg.reconstruction.intrinsics or (dataset.intrinsics_of(source.kind) if dataset else None)
     selection = select_pair(source, cfg.selection, progress, known)
     source = selection.source_of(source)                                 # deinterlaced as the selection read it
