@@ -5,7 +5,11 @@ What COLMAP is given (decided to be fair to it, and to match what CIPHER's pipel
 - the frames the user has: the dataset's ``video.mp4`` (H.264, with the lens distortion of the ``realistic``
   preset), each frame undistorted onto the dataset's exact pinhole camera K with ``cameras.undistort`` (the same
   step ``run.job.run`` applies to its two frames), written as PNG. The ``clean`` preset has no distortion and
-  the undistortion is the identity. Undistorting ourselves rather than handing COLMAP the distorted frames with an
+  the undistortion is the identity. An interlaced video (the ``cctv`` preset) is rebuilt from its top field when
+  CIPHER's own check finds it combed (``io.interlace.check_source``, as ``cipher run`` and ``cipher map`` do);
+- where the frames carry an on-screen display (the ``cctv`` preset's text), its true per-frame mask (the
+  dataset's ``osd/``, dilated by ``OVERLAY_MARGIN_PX``) is handed to COLMAP's feature extraction, so that no
+  feature lies on the text: generous to COLMAP (CIPHER finds the overlay itself, from the video); Undistorting ourselves rather than handing COLMAP the distorted frames with an
   OPENCV model keeps one camera model (PINHOLE) for both presets and lets the true intrinsics stay fixed;
 - the true intrinsics, camera model ``PINHOLE``, one camera for all frames, held fixed in every bundle adjustment
   and pose refinement. COLMAP puts the centre of the top-left pixel at (0.5, 0.5), CIPHER at (0, 0) (see
@@ -37,6 +41,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from ..cipher_addon.core.base import atomic
@@ -45,9 +50,12 @@ from ..cipher_addon.core.io.cameras import read_cameras, undistort, video_lens
 from ..cipher_addon.core.base.conventions import c2w_gl_to_w2c_cv, principal_point_to_file, w2c_cv_to_c2w_gl
 from ..cipher_addon.core.base.errors import Cancelled, ConfigError, InputError
 from ..cipher_addon.core.io.frames import frame_name, open_source
+from ..cipher_addon.core.io.interlace import check_source
 from ..cipher_addon.core.base.progress import Progress, notify
 from ..cipher_addon.core.geometry.two_view import direction_error_deg, relative_from_poses, rotation_error_deg
 
+OVERLAY_MARGIN_PX = 2
+"""the on-screen display's mask is grown by this many pixels (a feature's support reaches beyond its centre)"""
 MIN_REGISTERED_FRACTION = 0.5
 """Success needs at least this fraction of the frames registered in one model, ..."""
 MAX_ATE_FRACTION = 0.05
@@ -109,6 +117,8 @@ class ColmapResult:
     """Extraction + matching + mapping."""
     timings_s: dict = field(default_factory=dict)
     registered_frames: list = field(default_factory=list)
+    prepared: dict = field(default_factory=dict)
+    """How the frames were prepared: ``deinterlaced``, ``overlay_masked`` (module docstring)."""
     success: bool = False
     reason: str | None = None
 
@@ -134,13 +144,17 @@ def judge(result: ColmapResult) -> tuple[bool, str | None]:
     return True, None
 
 
-def _frames_for_colmap(dataset: Path, images: Path, progress: Progress | None) -> tuple[list[str], np.ndarray]:
-    """Write the frames COLMAP sees (module docstring) -> (file names in frame order, pinhole K (3, 3))."""
+def _frames_for_colmap(dataset: Path, images: Path, masks: Path,
+                       progress: Progress | None) -> tuple[list[str], np.ndarray, dict]:
+    """Write the frames COLMAP sees and, where the dataset has an overlay, their masks (module docstring) ->
+    (file names in frame order, pinhole K (3, 3), how the frames were prepared)."""
     transforms = json.loads((dataset / "transforms.json").read_text())
     K = read_cameras(dataset / "transforms.json")[0].K
     lens = video_lens(dataset / "transforms.json")
-    source = open_source(dataset)
+    source, interlace = check_source(open_source(dataset))
     total = source.count or len(transforms["frames"])
+    overlays = [f.get("osd_mask_path") for f in transforms["frames"]]
+    grow = np.ones((2 * OVERLAY_MARGIN_PX + 1,) * 2, np.uint8)
     names = []
     for index, rgb in source.frames():
         notify(progress, "colmap frames", index, total)
@@ -148,8 +162,11 @@ def _frames_for_colmap(dataset: Path, images: Path, progress: Progress | None) -
             rgb = undistort(rgb, lens[0], lens[1], K)
         names.append(frame_name(index))
         atomic.write_png(images / names[-1], rgb)
+        if index < len(overlays) and overlays[index]:
+            text = cv2.imread(str(dataset / overlays[index]), cv2.IMREAD_GRAYSCALE)
+            atomic.write_png(masks / f"{names[-1]}.png", np.where(cv2.dilate(text, grow) > 0, 0, 255).astype(np.uint8))
     notify(progress, "colmap frames", total, total)
-    return names, K
+    return names, K, {"deinterlaced": interlace.field is not None, "overlay_masked": any(overlays)}
 
 
 def _call(fn, progress: Progress | None, stage: str, *args, **kwargs):
@@ -197,7 +214,7 @@ def _call(fn, progress: Progress | None, stage: str, *args, **kwargs):
 
 def run_colmap(dataset: str | Path, out: str | Path, config: ColmapConfig | None = None,
                progress: Progress | None = None) -> ColmapResult:
-    """COLMAP SfM on every frame of the generated dataset ``dataset``; work files (``images/``,
+    """COLMAP SfM on every frame of the generated dataset ``dataset``; work files (``images/``, ``masks/``,
     ``database.db``, ``sparse/``) go to ``out`` (earlier ones there are replaced), and ``colmap.json`` holds the
     configuration and the result. Raises ``InputError`` when ``dataset`` is no complete dataset; COLMAP's own
     failures are reported in the result."""
@@ -209,14 +226,14 @@ def run_colmap(dataset: str | Path, out: str | Path, config: ColmapConfig | None
     _clear(out)
 
     clock = time.perf_counter()
-    names, K = _frames_for_colmap(dataset, out / "images", progress)
+    names, K, prepared = _frames_for_colmap(dataset, out / "images", out / "masks", progress)
     timings = {"frames": time.perf_counter() - clock}
     truth = read_cameras(dataset / "transforms.json")
-    result = ColmapResult(total_frames=len(names))
+    result = ColmapResult(total_frames=len(names), prepared=prepared)
     if len(truth) != len(names):
         raise InputError(f"{dataset}: the video has {len(names)} frames but transforms.json {len(truth)}")
 
-    models, steps, result.reason = _sfm(out, names, K, cfg, progress)
+    models, steps, result.reason = _sfm(out, names, K, cfg, prepared["overlay_masked"], progress)
     result.timings_s = {**timings, **steps}
     result.time_s = steps["extraction"] + steps["matching"] + steps["mapping"]
     result.models = len(models)
@@ -234,7 +251,7 @@ def run_colmap(dataset: str | Path, out: str | Path, config: ColmapConfig | None
 
 def _clear(out: Path) -> None:
     """Remove an earlier run's work files from ``out``; leave an empty ``sparse/``."""
-    for name in ("images", "sparse"):
+    for name in ("images", "masks", "sparse"):
         shutil.rmtree(out / name, ignore_errors=True)
     for name in ("database.db", "database.db-shm", "database.db-wal", "colmap.json"):
         (out / name).unlink(missing_ok=True)
@@ -268,13 +285,15 @@ def _options(cfg: ColmapConfig, K: np.ndarray) -> tuple:
     return reader, extraction, matching, verification, mapping
 
 
-def _sfm(out: Path, names: list[str], K: np.ndarray, cfg: ColmapConfig,
+def _sfm(out: Path, names: list[str], K: np.ndarray, cfg: ColmapConfig, masked: bool,
          progress: Progress | None) -> tuple[dict, dict, str | None]:
-    """COLMAP's feature extraction, matching and incremental mapping of ``out/images`` -> (models by index,
-    seconds per step, why the mapping failed or None)."""
+    """COLMAP's feature extraction (``masked``: no features where ``out/masks`` is black), matching and
+    incremental mapping of ``out/images`` -> (models by index, seconds per step, why the mapping failed or None)."""
     import pycolmap
 
     reader, extraction, matching, verification, mapping = _options(cfg, K)
+    if masked:
+        reader.mask_path = str(out / "masks")
     timings, reason = {}, None
     previous_log = pycolmap.logging.minloglevel
     pycolmap.logging.minloglevel = 3  # fatal only: COLMAP's log would tear the progress bar (the result says why)
