@@ -68,20 +68,27 @@ bench-run: setup
 	$(BIN)/python bench/bench_run.py
 
 # The extension zips, one a platform (dist/cipher-<version>-<platform>.zip, platform as linux_x64), each with
-# its OpenCV wheel, built (--split-platforms) and validated by Blender's own extension builder (the one inside
-# the bpy wheel, so no Blender executable is needed; 4.2's has the same options).
+# its OpenCV wheel and pycolmap's wheels, built (--split-platforms) and validated by Blender's own extension
+# builder (the one inside the bpy wheel, so no Blender executable is needed; 4.2's has the same options).
 # ADDON_PYTHON: any Python with bpy (the tests pass their own); ADDON_DIST: where the zips go.
 ADDON_PYTHON ?= $(BIN)/python
 ADDON_DIST ?= dist
 ADDON_VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' blender_manifest.toml)
 OPENCV := opencv-python-headless==4.11.0.86
-# pip platform tags for the manifest's platforms: linux-x64 windows-x64 macos-arm64 macos-x64.
+# pip platform tags for the manifest's platforms: linux-x64 windows-x64 macos-arm64 macos-x64 (OpenCV's wheels are
+# abi3: one serves every Python).
 WHEEL_PLATFORMS := manylinux2014_x86_64 win_amd64 macosx_13_0_arm64 macosx_13_0_x86_64
+# The map's bundle adjuster, the version pyproject.toml pins. Its wheels are built per Python version: 3.11 for
+# Blender 4.2-5.0's own builds, 3.13 for Debian trixie's 4.3 and Blenders built on 3.13; Blender installs the
+# one of its Python. No macOS x64 wheel exists for this version: that zip has none, and Map Culvert says so.
+PYCOLMAP := $(shell sed -n 's/^ *"\(pycolmap==[^"]*\)".*/\1/p' pyproject.toml)
+PYCOLMAP_PLATFORMS := manylinux_2_28_x86_64 win_amd64 macosx_14_0_arm64
+PYCOLMAP_PYTHONS := 3.11 3.13
 ADDON_PLATFORMS := $(shell sed -n 's/^platforms = \[\(.*\)\]/\1/p' blender_manifest.toml | tr -d '",' | tr - _)
 FIND_BUILDER := import glob, importlib.util as u; \
 	print(glob.glob(u.find_spec('bpy').submodule_search_locations[0] + '/*/scripts/addons_core/bl_pkg/cli/blender_ext.py')[0])
 
-WHEELS_STAMP := wheels/.downloaded-$(subst ==,-,$(OPENCV))
+WHEELS_STAMP := wheels/.downloaded-$(subst ==,-,$(OPENCV))-$(subst ==,-,$(PYCOLMAP))
 
 wheels: $(WHEELS_STAMP)
 
@@ -90,6 +97,10 @@ $(WHEELS_STAMP): | $(if $(filter $(BIN)/python,$(ADDON_PYTHON)),setup)
 		$(ADDON_PYTHON) -m pip download --quiet --only-binary=:all: --no-deps --platform $$p \
 			--python-version 3.11 -d wheels $(OPENCV) || exit 1; \
 	done
+	for p in $(PYCOLMAP_PLATFORMS); do for v in $(PYCOLMAP_PYTHONS); do \
+		$(ADDON_PYTHON) -m pip download --quiet --only-binary=:all: --no-deps --platform $$p \
+			--python-version $$v -d wheels $(PYCOLMAP) || exit 1; \
+	done; done
 	touch $@
 
 # What the extension holds (built from a copy of these, so that whatever else lies in the checkout, such as the

@@ -6,9 +6,9 @@ one ``self.report``.
 - ``CIPHER_OT_export_gaussians`` (``cipher.export_gaussians``, File > Export > CIPHER Gaussians (.ply)): the
   active object's Gaussians as a standard 3DGS PLY;
 - ``CIPHER_OT_map_culvert`` (``cipher.map_culvert``): ``mapping.job.run_map`` on the panel's input into the Map
-  Folder as a background job (``jobs``; refused up front without pycolmap, which the extension does not bundle),
-  with the panel's nominal size (none while its Auto is on: the unit is then
-  the first pair's baseline), stretch frames, selection method and refinement steps (0 without torch); then
+  Folder as a background job (``jobs``; refused up front without pycolmap, which the extension bundles for some
+  platforms only), with the panel's nominal size (none while its Auto is on: the unit is then the first pair's
+  baseline), stretch frames, selection method and refinement steps (0 without torch); then
   imports ``map.ply`` as one Gaussian object with the cameras of its ``cameras.json``, loads its ``defects.json``
   (``defects.load_defects``: empties parented to that object) and sets Compare to the map;
 - ``CIPHER_OT_open_map_report`` (``cipher.open_map_report``): opens the Map Folder's ``report.html``.
@@ -143,7 +143,8 @@ def map_folder(s) -> Path:
 
 
 def pycolmap_available() -> bool:
-    """Whether COLMAP's Python module (the map's bundle adjuster; not bundled with the extension) is installed."""
+    """Whether COLMAP's Python module (the map's bundle adjuster; the extension bundles it for Python 3.11 and 3.13 on
+    Linux x64, Windows x64 and macOS arm64) is installed."""
     import importlib.util
 
     return importlib.util.find_spec("pycolmap") is not None
@@ -185,8 +186,9 @@ class CIPHER_OT_map_culvert(JobOperator, bpy.types.Operator):
         s = context.scene.cipher
         path, out, cfg = _input(s), map_folder(s), map_config(s)
         if not pycolmap_available():
-            raise ConfigError("Map Culvert refines its cameras with COLMAP's bundle adjuster, which is not bundled "
-                              f"with the extension: install it ({sys.executable} -m pip install pycolmap==4.2.1)")
+            raise ConfigError("Map Culvert refines its cameras with COLMAP's bundle adjuster (pycolmap), which the "
+                              "extension bundles only for Python 3.11 and 3.13 on Linux x64, Windows x64 and macOS "
+                              f"arm64: install it ({sys.executable} -m pip install pycolmap==4.2.1)")
 
         def work(progress):
             from ..core.mapping.job import run_map

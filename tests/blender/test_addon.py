@@ -138,17 +138,20 @@ def test_operator_menu_and_panel_are_registered():
                                                    "Gaussians", "Defects"]
 
 
-@pytest.mark.slow  # a few seconds once wheels/ is filled; a fresh machine first downloads 183 MB of OpenCV wheels
+@pytest.mark.slow  # a few seconds once wheels/ is filled; a fresh machine first downloads 348 MB of wheels
 def test_the_extension_zip_builds_installs_and_imports(tmp_path):
-    """`make addon` builds and validates one zip a platform, each with its own OpenCV wheel; a fresh Blender
-    user folder installs and enables the linux-x64 one (the OpenCV wheel lands in the extensions'
-    site-packages), and its operator imports a real file."""
+    """`make addon` builds and validates one zip a platform, each with its own OpenCV wheel and pycolmap's wheels
+    for Python 3.11 and 3.13 (none for macOS x64); a fresh Blender user folder installs and enables the linux-x64
+    one (OpenCV and the pycolmap of this Python land in the extensions' site-packages and import from there),
+    and its operator imports a real file."""
     subprocess.run(["make", "-s", "-C", str(ROOT), "addon", f"ADDON_PYTHON={sys.executable}",
                     f"ADDON_DIST={tmp_path}"], check=True, capture_output=True)
     import zipfile
 
-    wheel_tags = {"linux_x64": "manylinux2014_x86_64", "windows_x64": "win_amd64",
+    wheel_tags = {"linux_x64": "manylinux_2_17_x86_64.manylinux2014_x86_64", "windows_x64": "win_amd64",
                   "macos_arm64": "macosx_13_0_arm64", "macos_x64": "macosx_13_0_x86_64"}
+    pycolmap_tags = {"linux_x64": "manylinux_2_28_x86_64", "windows_x64": "win_amd64",
+                     "macos_arm64": "macosx_14_0_arm64"}
     assert sorted(p.name for p in tmp_path.glob("*.zip")) == sorted(f"cipher-0.1.0-{p}.zip" for p in wheel_tags)
     for platform, tag in wheel_tags.items():
         names = zipfile.ZipFile(tmp_path / f"cipher-0.1.0-{platform}.zip").namelist()
@@ -157,8 +160,10 @@ def test_the_extension_zip_builds_installs_and_imports(tmp_path):
         assert {n.split("/")[0] for n in names} == {"__init__.py", "blender_manifest.toml", "README.md", "assets",
                                                    "cipher_addon", "synth", "experiments", "wheels"}  # nothing else
         assert not any("__pycache__" in n for n in names)
-        (wheel,) = (n for n in names if n.startswith("wheels/"))
-        assert wheel.startswith("wheels/opencv_python_headless-4.11.0.86") and wheel.endswith(f"{tag}.whl")
+        wheels = sorted(n for n in names if n.startswith("wheels/"))
+        pycolmap = pycolmap_tags.get(platform)
+        assert wheels == [f"wheels/opencv_python_headless-4.11.0.86-cp37-abi3-{tag}.whl"] + (
+            [f"wheels/pycolmap-4.2.1-cp{v}-cp{v}-{pycolmap}.whl" for v in (311, 313)] if pycolmap else [])
     zip_path = tmp_path / "cipher-0.1.0-linux_x64.zip"
 
     child = f"""
@@ -167,12 +172,16 @@ import bpy, addon_utils
 result = bpy.ops.extensions.package_install_files(filepath={str(zip_path)!r}, repo="user_default",
                                                   enable_on_install=True)
 module = "bl_ext.user_default.cipher"
+site = os.path.join(bpy.utils.user_resource("EXTENSIONS"), ".local", "lib", "python3.11", "site-packages")
 out = {{"enabled": addon_utils.check(module)[1],
         "operator": bpy.ops.cipher.import_gaussians.get_rna_type().identifier,
         "from": bpy.types.CIPHER_OT_import_gaussians.__module__,
         "panel": hasattr(bpy.types, "CIPHER_PT_main"),
-        "cv2": os.path.isdir(os.path.join(bpy.utils.user_resource("EXTENSIONS"), ".local", "lib",
-                                          "python3.11", "site-packages", "cv2"))}}
+        "cv2": os.path.isdir(os.path.join(site, "cv2")),
+        "pycolmap": [n for n in os.listdir(os.path.join(site, "pycolmap")) if n.endswith(".so")]}}
+sys.path.insert(0, site)  # the extension's copy, also where this Python has its own
+import pycolmap
+out["pycolmap_loads"] = pycolmap.__file__.startswith(site) and hasattr(pycolmap, "Reconstruction")
 bpy.ops.cipher.import_gaussians(filepath={str(DONUT)!r})
 out["count"] = len(bpy.data.objects["donut_fused"].data.vertices)
 addon_utils.disable(module)
@@ -186,7 +195,9 @@ print("RESULT " + json.dumps(out))
     out = json.loads(next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))[7:])
     assert out == {"enabled": True, "operator": "CIPHER_OT_import_gaussians",
                    "from": "bl_ext.user_default.cipher.cipher_addon.blender.operators", "panel": True,
-                   "cv2": True, "count": DONUT_COUNT, "after_disable": False}
+                   "cv2": True, "pycolmap": ["_core.cpython-311-x86_64-linux-gnu.so"],
+                   "pycolmap_loads": True, "count": DONUT_COUNT,
+                   "after_disable": False}
 
 
 # ---------------------------------------------------------------------------------------------- import
