@@ -3,14 +3,16 @@
     blender -b --factory-startup --python-exit-code 1 --python drive_operators.py -- --work DIR
 
 Generate Culvert, Render Dataset (a child Blender), Select Pair, Reconstruct, Compare with Ground Truth, Import
-Gaussians, Export Gaussians, Load Defects, Frame Defect, Map Culvert and Open Report, each checked for what it made; an operator the
-extension registers that is not driven here fails the run. Writes into DIR: the dataset, the reconstruction,
-``empty.blend`` (the factory scene, nothing of CIPHER's) and ``loaded.blend`` (everything the operators made) for
-the UI session (drive_ui.py), and ``operators.json`` (the seconds each operator took). Then checks that Solid
-shading as set by default shows imported Gaussians' colours (``solid_colours``).
+Gaussians, Export Gaussians, Load Defects, Frame Defect, Map Culvert (with the extension's own pycolmap wheel) and
+Open Report, each checked for what it made; an operator the extension registers that is not driven here fails the
+run. Writes into DIR: the dataset, the reconstruction, the map, ``empty.blend`` (the factory scene, nothing of
+CIPHER's) and ``loaded.blend`` (everything the operators made) for the UI session (drive_ui.py), and
+``operators.json`` (the seconds each operator took). Then checks that Solid shading as set by default shows
+imported Gaussians' colours (``solid_colours``).
 """
 import argparse
 import importlib
+import importlib.util
 import json
 import sys
 import time
@@ -140,22 +142,50 @@ def frame_defect(s, work: Path) -> str:
     return f"active: {state.items[1].object.name}"
 
 
+def extension_site_packages() -> Path:
+    """Where Blender installs the wheels of enabled extensions (this Blender's Python version)."""
+    return (Path(bpy.utils.user_resource("EXTENSIONS")) / ".local" / "lib"
+            / f"python{sys.version_info[0]}.{sys.version_info[1]}" / "site-packages")
+
+
+def bundled_pycolmap() -> str:
+    """Enabling the extension installed its pycolmap wheel for this Blender's Python (cp313 for Debian's 4.3)."""
+    spec = importlib.util.find_spec("pycolmap")
+    check(spec is not None, f"no pycolmap: the extension's wheel for Python {sys.version_info[0]}."
+                            f"{sys.version_info[1]} was not installed")
+    check(Path(spec.origin).is_relative_to(extension_site_packages()),
+          f"pycolmap from {spec.origin}, not the extension's wheel")
+    dist = next(extension_site_packages().glob("pycolmap-*.dist-info"))
+    return f"{dist.name} in {extension_site_packages()}"
+
+
 def map_culvert(s, work: Path) -> str:
-    """The whole culvert: mapped and imported where this Blender's Python has pycolmap; else refused up front with
-    the install command, the scene unchanged and no map written."""
+    """The whole culvert from the dataset in stretches of 10 frames, with the extension's own pycolmap: imported as
+    one Gaussian object with a camera per chosen frame. Where the wheel is gone from disk by now (Render Dataset's
+    child Blender runs ``read_factory_settings``, which removes every extension's wheels while none is enabled in
+    it), the refusal with the install command instead, the scene unchanged and no map written."""
     s.map_path, s.input_path = str(work / "map"), s.dataset_path
-    if module("cipher_addon.blender.operators").pycolmap_available():
-        bpy.ops.cipher.map_culvert()
-        check((work / "map" / "map.ply").is_file() and s.compare_target == "map", "no map imported")
-        return f"mapped into {s.map_path}"
-    before = len(bpy.data.objects)
-    try:
-        bpy.ops.cipher.map_culvert()
-    except RuntimeError as e:
-        check("pip install pycolmap" in str(e), f"refused for another reason: {e}")
-        check(len(bpy.data.objects) == before and not (work / "map").exists(), "a refused map changed something")
-        return "refused: no pycolmap in this Blender's Python (the extension does not bundle it)"
-    check(False, "Map Culvert started without pycolmap")
+    s.map_shape, s.auto_map_diameter, s.map_diameter = "circular", False, DATASET["diameter"]
+    s.map_stretch_frames = 10
+    if not module("cipher_addon.blender.operators").pycolmap_available():
+        check(not (extension_site_packages() / "pycolmap").exists(), "pycolmap is installed but not found")
+        before = len(bpy.data.objects)
+        try:
+            bpy.ops.cipher.map_culvert()
+        except RuntimeError as e:
+            check("pip install pycolmap" in str(e), f"refused for another reason: {e}")
+            check(len(bpy.data.objects) == before and not (work / "map").exists(), "a refused map changed something")
+            return ("REFUSED: the extension's wheels were removed from disk by Render Dataset's child Blender "
+                    "(synth's read_factory_settings)")
+        check(False, "Map Culvert started without pycolmap")
+    bpy.ops.cipher.map_culvert()
+    record = json.loads((work / "map" / "map.json").read_text())
+    imported = module("cipher_addon.blender.import_gaussians").imported_objects
+    (ob,), cameras = imported(work / "map" / "map.ply", "gaussians"), imported(work / "map" / "map.ply", "camera")
+    check(len(record["pairs"]) >= 2 and record["unit"] == "metre", f"{len(record['pairs'])} pairs, {record['unit']}")
+    check(len(ob.data.vertices) == record["gaussians"] and len(cameras) == len(record["frames"])
+          and s.compare_target == "map", "the map is not imported")
+    return f"{len(record['pairs'])} pairs, {len(record['frames'])} cameras, {record['gaussians']:,} Gaussians"
 
 
 def open_map_report(s, work: Path) -> str:
@@ -210,6 +240,7 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     addon_utils.enable(EXTENSION, default_set=True)
     check(EXTENSION in bpy.context.preferences.addons, f"{EXTENSION} is not enabled")
+    print(f"drive_operators: the extension's pycolmap: {bundled_pycolmap()}")
     registered = {name for name in dir(bpy.ops.cipher) if not name.startswith("_")}
     undriven = registered - {f.__name__ for f in DRIVEN}
     check(not undriven, f"operators registered but not driven here: {sorted(undriven)}")
