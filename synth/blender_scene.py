@@ -307,7 +307,9 @@ class CulvertScene:
         self.config, self.culvert, self.K, self.workdir = config, culvert, K, Path(workdir)
         self.width, self.height = config.resolution_wh
         self.pixel_aspect = pixel_aspect
-        bpy.ops.wm.read_factory_settings(use_empty=True)
+        # Not read_factory_settings: in a Blender with extensions it also removes every extension's installed
+        # wheels (cv2, pycolmap) from the user's shared site-packages, found by the real-Blender driver.
+        bpy.ops.wm.read_homefile(use_factory_startup=True, use_empty=True)
         self.scene = bpy.context.scene
         self.scene.name = "CIPHER"
         self.collection = bpy.data.collections.new(COLLECTION)
