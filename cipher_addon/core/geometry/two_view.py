@@ -117,7 +117,7 @@ def two_view_model(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, wi
     ``HOMOGRAPHY_MODELS``, DEGENERATE...). The threshold must follow the matches' noise: COLMAP's own 4 px calls
     good pairs of 160x90 to 320x180 culvert frames (pose within 0.4 degrees) PLANAR_OR_PANORAMIC, while below about
     3 times the noise a pure turn passes for a general motion (measured on synthetic matches). None when pycolmap
-    is not installed (the Blender extension does not bundle it)."""
+    is not installed (the Blender extension bundles it for Python 3.11 and 3.13 on three platforms only)."""
     try:
         import pycolmap
     except ImportError:
