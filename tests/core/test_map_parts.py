@@ -212,3 +212,29 @@ def test_a_box_side_the_fit_did_not_see_gives_no_scale():
     metres, measured = _nominal_scale(MapConfig(width=2.4, height=1.6), chain, to_map)
     assert measured["estimates"] == 6
     assert abs(metres - 0.2) < 1e-12 and np.allclose(measured["quartiles_pct"], 0.0, atol=1e-9)
+
+
+def test_a_shared_frame_joins_two_pairs_by_its_camera_and_depth_ratio():
+    # Two pairs' reconstructions of frames (3, 7) and (7, 12), the later one in a world moved by a known similarity;
+    # frame 7's depths in the later pair are the earlier's over its scale, a few off (outliers): the link found
+    # through the shared frame is that similarity.
+    from types import SimpleNamespace
+
+    from cipher.cipher_addon.core.mapping.link import through_shared_frame
+
+    rng = np.random.default_rng(4)
+    truth = Sim3(0.6, cv2.Rodrigues(np.array([0.1, -0.3, 0.2]))[0], np.array([0.5, 2.0, -1.0]))   # later -> earlier
+    cameras = {f: _camera(0.1 * f, 3.0 * np.sin(f)) for f in (3, 7, 12)}
+    depth = rng.uniform(0.5, 3.0, (90, 160))
+    depth[rng.uniform(size=depth.shape) < 0.8] = 0                       # few pixels verified
+    later_depth = depth / truth.scale
+    later_depth[rng.uniform(size=depth.shape) < 0.1] *= 1.5              # outliers
+    earlier = ((3, 7), SimpleNamespace(depth=np.stack([depth, depth]), c2w_gl=np.stack([cameras[3], cameras[7]])))
+    moved_back = truth.inverse().apply_c2w(np.stack([cameras[7], cameras[12]]))
+    later = ((7, 12), SimpleNamespace(depth=np.stack([later_depth, later_depth]), c2w_gl=moved_back))
+    link = through_shared_frame(earlier, later, 7, min_points=30, tolerance=0.03)
+    assert link.method == "shared frame" and link.shared_frame == 7
+    assert abs(link.sim3.scale / truth.scale - 1) < 1e-9 and np.allclose(link.sim3.R, truth.R, atol=1e-9)
+    assert np.allclose(link.sim3.t, truth.t, atol=1e-9)
+    assert 0.85 * (depth > 0).sum() < link.inliers < (depth > 0).sum()
+    assert through_shared_frame(earlier, later, 7, min_points=int((depth > 0).sum()) + 1, tolerance=0.03) is None

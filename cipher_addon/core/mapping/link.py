@@ -90,16 +90,19 @@ def turn_without_travel(a: Features, b: Features, K: np.ndarray) -> str | None:
 class Link:
     """How a pair was joined to the previous one: ``sim3`` maps its reconstruction's world into the previous
     pair's; ``common`` correspondences of which ``inliers`` agree, with their median disagreement
-    ``residual`` (fraction of the distance from the camera); ``shared_frame`` the frame both pairs hold, or None."""
+    ``residual`` (fraction of the distance from the camera); ``shared_frame`` the frame both pairs hold, or None;
+    ``method`` 'points' (fitted to the common points) or 'shared frame' (``through_shared_frame``: its common
+    points are the frame's pixels both pairs give a depth)."""
     sim3: Sim3
     common: int
     inliers: int
     residual: float
     shared_frame: int | None
+    method: str = "points"
 
     def to_json(self) -> dict:
         return {"scale": self.sim3.scale, "common_points": self.common, "inliers": self.inliers,
-                "median_residual": self.residual, "shared_frame": self.shared_frame}
+                "median_residual": self.residual, "shared_frame": self.shared_frame, "method": self.method}
 
 
 def _points_at(rec: Reconstruction, view: int, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -138,13 +141,51 @@ def correspondences(earlier: tuple[tuple[int, int], Reconstruction], later: tupl
     return np.concatenate(src), np.concatenate(dst), np.concatenate(reach), shared
 
 
+def through_shared_frame(earlier, later, shared: int, min_points: int, tolerance: float) -> Link | None:
+    """The link that puts the later pair's camera of the frame both pairs hold onto the earlier pair's (its
+    rotation and centre), scaled by the median ratio of the two pairs' depths at that frame's pixels where both
+    give one (ratios within ``tolerance`` of it agree, and give the scale again) -> None when fewer than
+    ``min_points`` pixels agree. (frames, reconstruction) each; ``shared`` the frame."""
+    (frames_e, rec_e), (frames_l, rec_l) = earlier, later
+    view_e, view_l = frames_e.index(shared), frames_l.index(shared)
+    depth_e, depth_l = rec_e.depth[view_e], rec_l.depth[view_l]
+    both = (depth_e > 0) & (depth_l > 0)
+    if both.sum() < min_points:
+        return None
+    ratio = depth_e[both] / depth_l[both]
+    agree = np.abs(ratio / np.median(ratio) - 1) < tolerance
+    if agree.sum() < min_points:
+        return None
+    scale = float(np.median(ratio[agree]))
+    c2w_e, c2w_l = rec_e.c2w_gl[view_e], rec_l.c2w_gl[view_l]
+    R = c2w_e[:3, :3] @ c2w_l[:3, :3].T
+    sim3 = Sim3(scale, R, c2w_e[:3, 3] - scale * R @ c2w_l[:3, 3])
+    return Link(sim3, int(both.sum()), int(agree.sum()), float(np.median(np.abs(ratio[agree] / scale - 1))), shared,
+                "shared frame")
+
+
 def join(earlier, later, features: dict[int, Features], min_points: int, tolerance: float) -> Link:
     """The ``Link`` of the pair ``later`` ((frames, reconstruction)) to ``earlier``: RANSAC over three-point
-    Umeyama fits of ``correspondences``, refitted on the inliers of the best. ``ReconstructionError`` when fewer
-    than ``min_points`` agree: the pairs share too little view."""
+    Umeyama fits of ``correspondences``, refitted on the inliers of the best; where too few agree and the pairs hold
+    a frame in common, ``through_shared_frame`` (a dark culvert's pairs verify few pixels of it: too few for the
+    three-point fits, enough for one ratio). ``ReconstructionError`` when fewer than ``min_points`` agree either way:
+    the pairs share too little view."""
     src, dst, reach, shared = correspondences(earlier, later, features)
-    refuse = ReconstructionError(f"frames {later[0][0]} and {later[0][1]} share too little view with the previous "
-                                 f"pair (frames {earlier[0][0]} and {earlier[0][1]}): {len(src)} points both place")
+    try:
+        return _fitted(src, dst, reach, shared, min_points, tolerance, (earlier[0], later[0]))
+    except ReconstructionError:
+        link = None if shared is None else through_shared_frame(earlier, later, shared, min_points, tolerance)
+        if link is None:
+            raise
+        return link
+
+
+def _fitted(src, dst, reach, shared, min_points: int, tolerance: float, frames) -> Link:
+    """``join``'s RANSAC over three-point Umeyama fits of the correspondences (N, 3) ``src`` -> ``dst`` (``reach``
+    (N,) their distances from the earlier camera); ``frames`` the earlier and later pairs' frames."""
+    (earlier, later) = frames
+    refuse = ReconstructionError(f"frames {later[0]} and {later[1]} share too little view with the previous "
+                                 f"pair (frames {earlier[0]} and {earlier[1]}): {len(src)} points both place")
     if len(src) < min_points:
         raise refuse
     rng = np.random.default_rng(0)
