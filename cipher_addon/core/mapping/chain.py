@@ -144,7 +144,8 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
                 reason = "fewer than two frames left"
             else:
                 try:
-                    selection = select_pair(stretch, cfg.selection)
+                    given = _fx_fy_cx_cy(intrinsics["K"]) if intrinsics["source"] == "given" else None
+                    selection = select_pair(stretch, cfg.selection, intrinsics=given)       # its travel test
                     passed = selection.ranked(len(selection.candidates))
                     ranked = passed[:1] + sorted(passed[1:], key=lambda c: (c.a != start, c.a, -c.score))
                     ignore = selection.overlay_at(*next(iter(stretch.held.values())).shape[1::-1])
@@ -222,9 +223,14 @@ def _travelling(ranked, stretch: HeldFrames, ignore, features: dict[int, Feature
     return kept, turns
 
 
+def _fx_fy_cx_cy(K: np.ndarray) -> tuple[float, float, float, float]:
+    """(3, 3) K -> (fx, fy, cx, cy)."""
+    return float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+
+
 def _with_intrinsics(recon_cfg, K: np.ndarray):
     """``recon_cfg`` with the intrinsics of (3, 3) ``K``."""
-    return replace(recon_cfg, intrinsics=(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])))
+    return replace(recon_cfg, intrinsics=_fx_fy_cx_cy(K))
 
 
 def compose(outer: Sim3, inner: Sim3) -> Sim3:
