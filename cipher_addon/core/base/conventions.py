@@ -60,6 +60,11 @@ def intrinsics(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
+def intrinsics_params(K: np.ndarray) -> tuple[float, float, float, float]:
+    """(3, 3) pinhole matrix K -> (fx, fy, cx, cy), the inverse of ``intrinsics``."""
+    return float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+
+
 FILE_PIXEL_CENTRE = 0.5
 """Where camera files (and COLMAP) put the centre of pixel 0: ``cx_file = cx_opencv + FILE_PIXEL_CENTRE``."""
 

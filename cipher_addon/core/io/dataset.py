@@ -10,6 +10,7 @@ from pathlib import Path, PurePath
 
 import numpy as np
 
+from ..base.conventions import intrinsics_params
 from ..base.errors import InputError
 from .cameras import CameraFrame, read_cameras, read_json_object, video_lens
 
@@ -42,8 +43,7 @@ class DatasetFolder:
     def intrinsics_of(self, kind: str) -> tuple[float, float, float, float]:
         """(fx, fy, cx, cy) of the frames as a source of ``kind`` (``FrameSource.kind``) delivers them: the video's
         lens for its video, the pinhole camera of its frames for its images."""
-        K = self.lens[0] if kind == "video" and self.lens is not None else self.frames[0].camera.K
-        return float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+        return intrinsics_params(self.lens[0] if kind == "video" and self.lens is not None else self.frames[0].camera.K)
 
     def images(self) -> list[tuple[int, Path]]:
         """(index, image path) of the frames whose image is on disk, in order."""

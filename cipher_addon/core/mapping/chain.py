@@ -9,6 +9,7 @@ from typing import Callable, Iterator
 import cv2
 import numpy as np
 
+from ..base.conventions import intrinsics_params
 from ..base.errors import InputError
 from ..base.progress import Progress, notify
 from ..geometry.align import Sim3
@@ -144,7 +145,7 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
                 reason = "fewer than two frames left"
             else:
                 try:
-                    given = _fx_fy_cx_cy(intrinsics["K"]) if intrinsics["source"] == "given" else None
+                    given = intrinsics_params(intrinsics["K"]) if intrinsics["source"] == "given" else None
                     selection = select_pair(stretch, cfg.selection, intrinsics=given)       # its travel test
                     passed = selection.ranked(len(selection.candidates))
                     ranked = passed[:1] + sorted(passed[1:], key=lambda c: (c.a != start, c.a, -c.score))
@@ -223,14 +224,9 @@ def _travelling(ranked, stretch: HeldFrames, ignore, features: dict[int, Feature
     return kept, turns
 
 
-def _fx_fy_cx_cy(K: np.ndarray) -> tuple[float, float, float, float]:
-    """(3, 3) K -> (fx, fy, cx, cy)."""
-    return float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
-
-
 def _with_intrinsics(recon_cfg, K: np.ndarray):
     """``recon_cfg`` with the intrinsics of (3, 3) ``K``."""
-    return replace(recon_cfg, intrinsics=_fx_fy_cx_cy(K))
+    return replace(recon_cfg, intrinsics=intrinsics_params(K))
 
 
 def compose(outer: Sim3, inner: Sim3) -> Sim3:

@@ -408,15 +408,14 @@ def _turn_residual(pa: np.ndarray, pb: np.ndarray, K: np.ndarray | None, shape: 
     """Median distance (pixels) of the (M, 2) inliers ``pb`` from where the best pure turn of the camera moves
     ``pa``: a turn moves every point by the homography K R K^-1 whatever its depth, so what is left is motion by
     travel (or noise). The turn is a least-median fit over the rotations of ``TURN_SAMPLES`` pairs of rays
-    (Kabsch, judged on ``TURN_JUDGED`` inliers), refitted on the better half; the camera is the pinhole ``K`` (3, 3), or when None one with square
-    pixels centred on the (h, w) image with the best of ``TURN_FOCALS``."""
+    (Kabsch, judged on ``TURN_JUDGED`` inliers), refitted on the better half; the camera is the pinhole ``K``
+    (3, 3), or when None one with square pixels centred on the (h, w) image with the best of ``TURN_FOCALS``."""
     h, w = shape
-    if K is None:
-        f = TURN_FOCALS[:, None] * w
-        fx, fy, cx, cy = f, f, (w - 1) / 2, (h - 1) / 2
+    if K is None:                                                       # (C, 1) focal lengths, C cameras
+        fx = fy = TURN_FOCALS[:, None] * w
+        cx, cy = (w - 1) / 2, (h - 1) / 2
     else:
-        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-        fx, fy = np.array([[fx]]), np.array([[fy]])
+        fx, fy, cx, cy = K[0, 0] * np.ones((1, 1)), K[1, 1] * np.ones((1, 1)), K[0, 2], K[1, 2]
 
     def rays(p):                                                        # (C, M, 3) unit rays of each camera
         r = np.stack([(p[:, 0] - cx) / fx, (p[:, 1] - cy) / fy, np.ones_like(fx * p[:, 0])], axis=-1)

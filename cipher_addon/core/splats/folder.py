@@ -28,7 +28,7 @@ import numpy as np
 
 from ..base import atomic
 from ..io.cameras import read_cameras
-from ..base.conventions import c2w_gl_to_w2c_cv, scale_intrinsics
+from ..base.conventions import c2w_gl_to_w2c_cv, intrinsics_params, scale_intrinsics
 from ..base.errors import InputError
 from ..base.external import run_external, stops_as_interrupt
 from ..io.frames import frame_name
@@ -44,7 +44,7 @@ def intrinsics_from_transforms(path: str | Path, width: int, height: int) -> tup
     cameras.json (scaled when its ``w``, ``h`` differ; pixel-centre convention kept)."""
     cam = read_cameras(path)[0]
     K = scale_intrinsics(cam.K, width / cam.w, height / cam.h)
-    return K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    return intrinsics_params(K)
 
 
 def _depth_image(depth: np.ndarray) -> np.ndarray:

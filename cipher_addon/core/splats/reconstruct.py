@@ -30,7 +30,7 @@ import numpy as np
 
 from ..geometry import dense, two_view
 from ..base.conventions import intrinsics as make_K
-from ..base.conventions import recon_w2c_cv, scale_intrinsics, w2c_cv_to_c2w_gl
+from ..base.conventions import intrinsics_params, recon_w2c_cv, scale_intrinsics, w2c_cv_to_c2w_gl
 from ..base.errors import ConfigError, InputError
 from ..base.optional import blas_single_threaded
 from ..io.cameras import FORMAT_VERSION as CAMERAS_FORMAT_VERSION
@@ -265,7 +265,7 @@ def working_size(rgb: list[np.ndarray], intrinsics, max_size: int, *maps):
 
     if intrinsics is not None:
         K = scale_intrinsics(make_K(*intrinsics), size[0] / w, size[1] / h)
-        intrinsics = (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        intrinsics = intrinsics_params(K)
     resized = [None if m is None else (fit(m) if isinstance(m, np.ndarray) else tuple(fit(x) for x in m))
                for m in maps]
     return ([fit(im) for im in rgb], intrinsics, *resized)
