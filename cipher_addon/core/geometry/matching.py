@@ -30,13 +30,65 @@ def detect_features(grey: np.ndarray, mask: np.ndarray | None, kind: str, max_fe
     return np.array([k.pt for k in keypoints], np.float32).reshape(-1, 2), descriptors
 
 
+EXACT_FLOAT32 = 2 ** 24
+"""Integers below this are exact in float32, and so are sums of them that stay below it."""
+
+
 def mutual_matches(desc_a: np.ndarray | None, desc_b: np.ndarray | None, norm: int,
                    ratio: float) -> tuple[np.ndarray, np.ndarray]:
     """Indices (ia, ib) of matches a -> b that pass Lowe's ratio test and are also b's best in a
-    (cross-check; only the matched b's are queried back). ``norm``: cv2.NORM_HAMMING or cv2.NORM_L2."""
-    empty = np.zeros(0, int), np.zeros(0, int)
+    (cross-check), in increasing ia. ``norm``: cv2.NORM_HAMMING or cv2.NORM_L2. The same matches as OpenCV's
+    brute-force matcher (``bf_mutual_matches``, what this was; tests/core/test_matching.py compares them), from one
+    float32 product of the descriptors (``distance_table``) where its distances are exact, else by that matcher."""
     if desc_a is None or desc_b is None or len(desc_a) < 2 or len(desc_b) < 2:
-        return empty
+        return np.zeros(0, int), np.zeros(0, int)
+    table = distance_table(desc_a, desc_b, norm)
+    if table is None:
+        return bf_mutual_matches(desc_a, desc_b, norm, ratio)
+    rows = np.arange(len(table))
+    best = np.argmin(table, axis=1)                                      # the first of equals, as OpenCV's
+    nearest = table[rows, best]
+    table[rows, best] = np.inf
+    second = table.min(axis=1)
+    table[rows, best] = nearest
+    if norm == cv2.NORM_L2:                                             # OpenCV's distances: float32 square roots
+        nearest, second = np.sqrt(nearest), np.sqrt(second)
+    passed = nearest.astype(float) < ratio * second.astype(float)
+    ia, ib = rows[passed], best[passed]
+    mutual = np.argmin(table[:, ib], axis=0) == ia
+    return ia[mutual], ib[mutual]
+
+
+def distance_table(desc_a: np.ndarray, desc_b: np.ndarray, norm: int) -> np.ndarray | None:
+    """(Na, Nb) float32 distances between (Na, D) and (Nb, D) descriptors, exactly as OpenCV's brute-force matcher
+    computes them, from one matrix product: Hamming distances of uint8 bit strings (``norm`` cv2.NORM_HAMMING)
+    as popcount(a) + popcount(b) - 2 a.b of their bits, or squared L2 distances (cv2.NORM_L2; the matcher's are their
+    square roots) as |a|^2 + |b|^2 - 2 a.b of integer-valued descriptors (SIFT's are: whole numbers up to 255,
+    |a|^2 about 512^2) small enough that every term, partial sum and OpenCV's own sum of squared differences is an
+    integer below ``EXACT_FLOAT32``. None when the descriptors are not such (real-valued, too large, another norm)."""
+    if norm == cv2.NORM_HAMMING and desc_a.dtype == np.uint8 == desc_b.dtype:
+        a, b = (np.unpackbits(d, axis=1).astype(np.float32) for d in (desc_a, desc_b))
+    elif norm == cv2.NORM_L2 and desc_a.dtype == np.float32 == desc_b.dtype:
+        a, b = desc_a, desc_b
+        if not (np.array_equal(a, np.rint(a)) and np.array_equal(b, np.rint(b))):
+            return None
+    else:
+        return None
+    sq_a, sq_b = ((d.astype(np.float64) ** 2).sum(axis=1) for d in (a, b))
+    if 4 * max(sq_a.max(), sq_b.max()) >= EXACT_FLOAT32:
+        return None
+    table = a @ b.T
+    table *= -2
+    table += sq_a.astype(np.float32)[:, None]
+    table += sq_b.astype(np.float32)[None]
+    return table
+
+
+def bf_mutual_matches(desc_a: np.ndarray, desc_b: np.ndarray, norm: int,
+                      ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """``mutual_matches`` by OpenCV's brute-force matcher (k = 2 nearest, then each matched b's nearest in a):
+    the slow, obviously correct reference, and the matcher for descriptors ``distance_table`` cannot hold."""
+    empty = np.zeros(0, int), np.zeros(0, int)
     bf = cv2.BFMatcher(norm)
     ab = [m[0] for m in bf.knnMatch(desc_a, desc_b, k=2) if len(m) == 2 and m[0].distance < ratio * m[1].distance]
     if not ab:
