@@ -15,6 +15,7 @@ baseline; z-depth, 0 = no depth.
 """
 from __future__ import annotations
 
+import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -237,13 +238,18 @@ def _side_distances(x: np.ndarray, y: np.ndarray, sides: np.ndarray) -> np.ndarr
 
 def percentiles(x: np.ndarray, q) -> np.ndarray:
     """``np.percentile(x, q)`` (linear interpolation) of a non-empty 1-D array for a list of percentiles ``q``, by
-    one partial sort: np.percentile's overhead was most of ``fit_box``'s time (it runs on ~1500 points 125 times)."""
-    pos = np.asarray(q, float) / 100 * (len(x) - 1)
-    lo = np.floor(pos).astype(int)
-    hi = np.minimum(lo + 1, len(x) - 1)
-    part = np.partition(x, sorted({*lo.tolist(), *hi.tolist()}))
-    a, b, t = part[lo], part[hi], pos - lo
-    return np.where(t >= 0.5, b - (b - a) * (1 - t), a + (b - a) * t)
+    one partial sort and the same arithmetic in Python floats (the same values): np.percentile's overhead, and then
+    numpy's on a handful of numbers, was most of ``fit_box``'s time (it runs on ~1500 points 125 times)."""
+    last = len(x) - 1
+    pos = [float(p) / 100 * last for p in q]
+    lo = [math.floor(p) for p in pos]
+    hi = [min(k + 1, last) for k in lo]
+    part = np.partition(x, sorted({*lo, *hi}))
+    values = []
+    for p, i, j in zip(pos, lo, hi):
+        a, b, t = float(part[i]), float(part[j]), p - i
+        values.append(b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t)
+    return np.array(values)
 
 
 def _fit_rectangle(x: np.ndarray, y: np.ndarray, iterations: int = 3, min_points: int = 10,
@@ -261,7 +267,7 @@ def _fit_rectangle(x: np.ndarray, y: np.ndarray, iterations: int = 3, min_points
         nearest = np.argmin(_side_distances(x, y, sides), axis=0)
         for k in range(4):
             mine = nearest == k
-            if mine.sum() >= 5:
+            if np.count_nonzero(mine) >= 5:
                 sides[k] = percentiles(coord[k][mine], [50])[0]
     dist = _side_distances(x, y, sides)
     nearest = np.argmin(dist, axis=0)
@@ -269,7 +275,7 @@ def _fit_rectangle(x: np.ndarray, y: np.ndarray, iterations: int = 3, min_points
     for k in range(4):
         mine = (nearest == k) & (dist[k] < 0.1 * np.abs(sides[k]) + 1e-9)
         length = abs(sides[3] - sides[2]) if k < 2 else abs(sides[1] - sides[0])
-        if mine.sum() >= max(min_points, 0.02 * len(x)):
+        if np.count_nonzero(mine) >= max(min_points, 0.02 * len(x)):
             low, high = percentiles(other[k][mine], [5, 95])
             spread = high - low
             observed[k] = spread >= min_span * length
@@ -524,18 +530,22 @@ def verified_depth(depth: list[np.ndarray], ncc: list[np.ndarray], K: np.ndarray
     geometric check (``cross_check``), have ``min_parallax_deg`` and lie in a region of at least
     ``min_region_px`` -> (2 x (H, W) float32 depth, 0 elsewhere; 2 x (H, W) float32 confidence in [0.05, 1] there,
     0 elsewhere). The confidence is the product of the parallax's rise from ``min_parallax_deg`` to
-    ``good_parallax_deg`` and the ZNCC's from ``min_ncc`` to 1. ``rel`` [(R, t) of B seen from A, and of A from B]."""
-    consistent = [cross_check(depth[i], depth[1 - i], K, *rel[i], cfg.consistency_px) for i in (0, 1)]
-    kept, conf = [], []
-    for i in (0, 1):
+    ``good_parallax_deg`` and the ZNCC's from ``min_ncc`` to 1. ``rel`` [(R, t) of B seen from A, and of A from B].
+    The two views in two threads."""
+    def view(i):
+        """(depth, confidence) of view i."""
+        consistent = cross_check(depth[i], depth[1 - i], K, *rel[i], cfg.consistency_px)
         p = parallax_deg(depth[i], K, *rel[i])
         c = np.clip((p - cfg.min_parallax_deg) / (cfg.good_parallax_deg - cfg.min_parallax_deg), 0, 1)
         c *= np.clip((ncc[i] - cfg.min_ncc) / (1 - cfg.min_ncc), 0, 1)
-        valid = consistent[i] & (p >= cfg.min_parallax_deg)
+        valid = consistent & (p >= cfg.min_parallax_deg)
         valid &= remove_speckles(np.where(valid, depth[i], 0), cfg.min_region_px) > 0
-        conf.append(np.where(valid, np.maximum(c, 0.05), 0.0).astype(np.float32))
-        kept.append(np.where(valid, depth[i], 0.0).astype(np.float32))
-    return kept, conf
+        return (np.where(valid, depth[i], 0.0).astype(np.float32),
+                np.where(valid, np.maximum(c, 0.05), 0.0).astype(np.float32))
+
+    with ThreadPoolExecutor(2) as pool:                                  # numpy and OpenCV release the GIL
+        kept, conf = zip(*pool.map(view, (0, 1)))
+    return list(kept), list(conf)
 
 
 def without_ignored(depth: list[np.ndarray], conf: list[np.ndarray], ignore: np.ndarray, K: np.ndarray, rel,

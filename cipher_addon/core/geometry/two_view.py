@@ -40,15 +40,16 @@ them, the direction of travel came out 0.2-0.5 degrees better on some generated 
 
 def match_features(grey_a: np.ndarray, grey_b: np.ndarray, max_features: int = 4000, ratio: float = 0.8,
                    ignore: np.ndarray | None = None, min_matches: int = MIN_SIFT_MATCHES):
-    """SIFT matches between two uint8 grey images (contrast normalised with CLAHE first), ratio test plus
-    cross-check, no feature on the (H, W) bool ``ignore`` pixels; fewer than ``min_matches`` of them and ORB's
+    """SIFT matches between two uint8 grey images (contrast normalised with CLAHE first; the two frames'
+    features found in two threads), ratio test plus cross-check, no feature on the (H, W) bool ``ignore`` pixels; fewer than ``min_matches`` of them and ORB's
     (``MIN_SIFT_MATCHES``) are added, except those within 2 pixels of a SIFT match in a -> ((M, 2), (M, 2))
     float64 pixel coordinates."""
     clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
     mask = None if ignore is None else np.where(ignore, 0, 255).astype(np.uint8)
     grey = [clahe.apply(grey_a), clahe.apply(grey_b)]
-    sift = cv2.SIFT_create(nfeatures=max_features, contrastThreshold=0.01)
-    found = [sift.detectAndCompute(g, mask) for g in grey]
+    with ThreadPoolExecutor(2) as pool:                                  # OpenCV releases the GIL
+        found = list(pool.map(lambda g: cv2.SIFT_create(nfeatures=max_features, contrastThreshold=0.01)
+                              .detectAndCompute(g, mask), grey))
     features = [(np.array([k.pt for k in kps], float).reshape(-1, 2), desc) for kps, desc in found]
     pa, pb = _matched(*features, NORMS["sift"], ratio)
     if len(pa) >= min_matches:
