@@ -3,14 +3,17 @@
 (numpy + OpenCV; no bpy, no torch).
 
 Nearest neighbours: a balanced k-d tree over the reference points (median splits along each node's widest axis,
-tight bounding boxes, leaves of at most ``LEAF_SIZE`` points), searched for all queries at once, level by level:
-a query's first upper bound is its distance to the points of the leaf it descends to greedily, and a
-(query, node) pair is kept only while the node's box is nearer than the query's current bound. The squared box
-distance is computed with the same floating-point operations, in the same order, as the squared point distances,
-so it never exceeds the distance to any point inside the box: pruning is exact, and the result equals brute force
-bit for bit. Pairs are processed depth first in blocks of at most ``BLOCK`` so that memory stays bounded and
-bounds found in one block prune the next. When most points lie far outside the queries' bounding box, a tree of
-those near it is searched first (``NEAR_BOX_MARGIN``), and the queries it cannot answer for certain again in all.
+tight bounding boxes, leaves of at most ``LEAF_SIZE`` points; each level's split is one float sort of all points),
+searched for all queries at once: a query descends greedily to a leaf, whose points give its first upper bound;
+every other point lies in one sibling of that path, and a sibling is searched (level by level, its (query, node)
+pairs kept only while the node's box is nearer than the query's current bound) only when its box is nearer than
+that bound, the deepest first. The squared box distance is computed with the same floating-point operations, in
+the same order, as the squared point distances, so it never exceeds the distance to any point inside the box:
+pruning is exact, and the result equals brute force bit for bit. Pairs are processed depth first in blocks of at
+most ``BLOCK`` so that memory stays bounded and bounds found in one block prune the next. When most points lie
+far outside the queries' bounding box, a tree of those near it is searched first (``NEAR_BOX_MARGIN``), and the
+queries it cannot answer for certain again in all. Few queries (``BRUTE_FORCE_QUERIES``) are measured against
+every point instead, with the same operations.
 """
 from __future__ import annotations
 
@@ -22,7 +25,11 @@ from ..base.errors import InputError
 
 LEAF_SIZE = 16
 BLOCK = 1 << 18
-"""Largest number of (query, node) pairs expanded at once."""
+"""Largest number of (query, node) pairs expanded at once, and of (query, point) pairs measured at once."""
+BRUTE_FORCE_QUERIES = 48
+"""Up to this many queries, each is measured against every point instead of building a tree (about where the two
+cost the same: 22 queries against the 353k true points of the evaluation's run took 0.12 s, their tree 0.34 s,
+CPU seconds on the loaded 2-core machine)."""
 NEAR_BOX_MARGIN = 0.05
 """``nearest_neighbours`` first searches the points inside the queries' bounding box widened by this fraction of
 its diagonal on every side ..."""
@@ -118,15 +125,35 @@ def nearest_neighbours(query: np.ndarray, points: np.ndarray,
     near = np.all((p >= lo - margin) & (p <= hi + margin), axis=1)
     count = int(np.count_nonzero(near))
     if not 0 < count <= NEAR_BOX_SHARE * len(p):
-        d2, key = _KDTree(p, keys).nearest_d2(q)
+        d2, key = _nearest_d2(q, p, keys)
         return np.sqrt(d2), key
-    d2, key = _KDTree(p[near], None if keys is None else keys[near]).nearest_d2(q)
+    d2, key = _nearest_d2(q, p[near], None if keys is None else keys[near])
     far = np.flatnonzero(np.sqrt(d2) >= margin / 2)
     if len(far):
-        d2[far], far_key = _KDTree(p, keys).nearest_d2(q[far])
+        d2[far], far_key = _nearest_d2(q[far], p, keys)
         if key is not None:
             key[far] = far_key
     return np.sqrt(d2), key
+
+
+def _nearest_d2(q: np.ndarray, p: np.ndarray, keys: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """(N, 3) queries, (M, 3) points -> ((N,) squared distance to the nearest point, (N,) its key (the smallest at
+    that distance) or None): every pair for at most ``BRUTE_FORCE_QUERIES`` queries, else a ``_KDTree``. Both
+    compute the squared distance with the same operations in the same order."""
+    if len(q) > BRUTE_FORCE_QUERIES:
+        return _KDTree(p, keys).nearest_d2(q)
+    pt = np.ascontiguousarray(p.T)
+    best, best_key = np.empty(len(q)), None if keys is None else np.empty(len(q), keys.dtype)
+    rows = max(1, BLOCK // len(p))
+    for s in range(0, len(q), rows):
+        d2 = np.zeros((len(q[s:s + rows]), len(p)))
+        for a in range(3):
+            g = pt[a] - q[s:s + rows, a, None]
+            d2 += g * g
+        best[s:s + rows] = d2.min(axis=1)
+        if keys is not None:
+            best_key[s:s + rows] = np.where(d2 == best[s:s + rows, None], keys, np.iinfo(keys.dtype).max).min(axis=1)
+    return best, best_key
 
 
 def geometry_metrics(pred_points: np.ndarray, true_points: np.ndarray, threshold: float,
@@ -216,45 +243,63 @@ class _KDTree:
         m = len(points)
         self.depth = int(np.ceil(np.log2(m / LEAF_SIZE))) if m > LEAF_SIZE else 0
         order = np.arange(m)
+        coords = np.ascontiguousarray(points.T)                      # (3, M), kept in the current order
+        # Sort key of a point: its node times a stride twice the cloud's extent, plus its coordinate along the
+        # node's widest axis: one float sort orders the nodes and each node's points. Rounding can tie points
+        # closer than about 2^-52 x nodes x extent: any split is exact, ties only make it less balanced.
+        base = coords.min()
+        stride = 2 * float(coords.max() - base) or 1.0
         self.lo, self.hi = [], []
         for level in range(self.depth + 1):
             bounds = (np.arange(2 ** level + 1) * m) >> level
-            p = points[order]
-            lo, hi = np.minimum.reduceat(p, bounds[:-1]), np.maximum.reduceat(p, bounds[:-1])
-            self.lo.append(np.ascontiguousarray(lo.T))
-            self.hi.append(np.ascontiguousarray(hi.T))
+            lo = np.array([np.minimum.reduceat(c, bounds[:-1]) for c in coords])
+            hi = np.array([np.maximum.reduceat(c, bounds[:-1]) for c in coords])
+            self.lo.append(lo)
+            self.hi.append(hi)
             if level < self.depth:  # sort each node along its widest axis; halves become the children
                 node = np.repeat(np.arange(2 ** level), np.diff(bounds))
-                axis = np.argmax(hi - lo, axis=1)[node]
-                order = order[np.lexsort((p[np.arange(m), axis], node))]
+                axis = np.argmax(hi - lo, axis=0)[node]
+                key = node * stride + (coords.ravel()[axis * m + np.arange(m)] - base)
+                step = np.argsort(key, kind="stable")
+                order, coords = order[step], np.take(coords, step, axis=1)
         self.start, self.end = bounds[:-1], bounds[1:]
         self.leaf_max = int(np.max(self.end - self.start))
-        self.p = np.ascontiguousarray(points[order].T)
+        self.p = coords
         self.keys = None if keys is None else keys[order]
 
     def nearest_d2(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """(N, 3) queries -> ((N,) squared distance to the nearest point, (N,) its key or None). With keys, nodes
         at exactly the current bound are searched too (a point there may tie with a smaller key)."""
         node = np.zeros(len(q), int)
-        qt = q.T
+        qt = np.ascontiguousarray(q.T)
+        sibling_d2 = []                          # per level: the squared distance to the child not descended to
         for level in range(1, self.depth + 1):  # greedy descent to a leaf
             left = 2 * node
-            right_nearer = self._box_d2(qt, level, left + 1) < self._box_d2(qt, level, left)
+            d2_left, d2_right = self._box_d2(qt, level, left), self._box_d2(qt, level, left + 1)
+            right_nearer = d2_right < d2_left
             node = left + right_nearer
+            sibling_d2.append(np.where(right_nearer, d2_left, d2_right))
         order = np.argsort(node, kind="stable")  # neighbours in space become neighbours in memory
-        qt = np.ascontiguousarray(qt[:, order])
-        best, best_key = self._leaf_d2(qt, node[order])
+        qt, leaf = np.take(qt, order, axis=1), node[order]
+        best, best_key = self._leaf_d2(qt, leaf)
         prune = np.less if self.keys is None else np.less_equal
-        stack = [(0, np.arange(len(q)), np.zeros(len(q), int))]
+        # Every other point lies in one sibling of the descent's path: those nearer than the leaf's bound are
+        # searched, the deepest (the nearest, tightening the bounds most) first.
+        stack = []
+        for level, d2 in enumerate(sibling_d2, start=1):
+            qi = np.flatnonzero(prune(d2[order], best))
+            sibling = (leaf[qi] >> (self.depth - level)) ^ 1
+            for s in reversed(range(0, len(qi), BLOCK)):
+                stack.append((level, qi[s:s + BLOCK], sibling[s:s + BLOCK]))
         while stack:
             level, qi, node = stack.pop()
-            keep = prune(self._box_d2(qt[:, qi], level, node), best[qi])
+            keep = prune(self._box_d2(np.take(qt, qi, axis=1), level, node), best[qi])
             qi, node = qi[keep], node[keep]
             if len(qi) == 0:
                 continue
             if level == self.depth:
                 first = np.flatnonzero(np.r_[True, qi[1:] != qi[:-1]])
-                d2, key = self._leaf_d2(qt[:, qi], node)
+                d2, key = self._leaf_d2(np.take(qt, qi, axis=1), node)
                 owner = qi[first]
                 if key is not None:  # each query's smallest (d2, key) over its leaves, then against the best
                     d2_min = np.minimum.reduceat(d2, first)
@@ -289,7 +334,7 @@ class _KDTree:
         """Squared distance from (3, K) queries to the boxes of K nodes of one level (0 inside)."""
         d2 = np.zeros(qt.shape[1])
         for a in range(3):
-            g = np.maximum(self.lo[level][a, node] - qt[a], 0) + np.maximum(qt[a] - self.hi[level][a, node], 0)
+            g = np.maximum(np.maximum(self.lo[level][a, node] - qt[a], qt[a] - self.hi[level][a, node]), 0)
             d2 += g * g
         return d2
 
