@@ -400,7 +400,7 @@ def sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: n
     bx, by, bz = (K @ t).astype(np.float32)
     mu_r = _box(ref, window)
     var_r = np.maximum(_box(ref * ref, window) - mu_r ** 2, 0)
-    offsets = np.broadcast_to(offsets, (len(offsets), h, w))
+    hypotheses, offsets = offsets, np.broadcast_to(offsets, (len(offsets), h, w))
     scores = np.full((len(offsets), h, w), -1.0, np.float32)
     for k, off in enumerate(offsets):
         z = (prior * np.exp(off)).astype(np.float32, copy=False)
@@ -418,20 +418,42 @@ def sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: n
         var_w += 1e-6
         np.divide(cov, np.sqrt(var_w, out=var_w), out=scores[k])       # ZNCC
         scores[k][~ok] = -1.0
-    best = np.argmax(scores, axis=0)
     s = len(offsets)
-    rows, cols = np.mgrid[0:h, 0:w]
-    top = scores[best, rows, cols]
+    from_start, from_end = _running_max(scores), _running_max(scores[::-1])   # [j]: the best of 0..j, of s-1-j..
+    top = from_start[-1]
+    best = (from_start < top).sum(axis=0, dtype=np.intp)                # argmax: the first of equals
     lo, hi = np.clip(best - 1, 0, s - 1), np.clip(best + 1, 0, s - 1)
-    f_lo, f_hi = scores[lo, rows, cols], scores[hi, rows, cols]
+    f_lo, f_hi = _at(scores, lo), _at(scores, hi)
     denom = f_lo - 2 * top + f_hi
     frac = np.where((best > 0) & (best < s - 1) & (denom < 0), 0.5 * (f_lo - f_hi) / np.where(denom < 0, denom, -1), 0)
-    o_lo, o_mid, o_hi = offsets[lo, rows, cols], offsets[best, rows, cols], offsets[hi, rows, cols]
+    o_lo, o_mid, o_hi = _at(hypotheses, lo), _at(hypotheses, best), _at(hypotheses, hi)
     off = np.where(frac >= 0, o_mid + frac * (o_hi - o_mid), o_mid + frac * (o_mid - o_lo))
-    k = np.arange(s)[:, None, None]
-    away = np.where(np.abs(k - best) > 2, scores, -1.0).max(axis=0)
+    # The best score more than two hypotheses away: the larger of the running maxima from either end up to there.
+    below, above = best - 3, best + 3
+    away = np.maximum(np.where(below >= 0, _at(from_start, np.maximum(below, 0)), -1),
+                      np.where(above <= s - 1, _at(from_end, s - 1 - np.minimum(above, s - 1)), -1))
+    away = np.maximum(away, -1)                                         # what the hypotheses near the best leave
     edge = (best == 0) | (best == s - 1)                                # the true depth may lie outside the range
     return _Sweep(np.where(edge, 0.0, prior * np.exp(off)).astype(np.float32), top, top - away)
+
+
+def _running_max(stack: np.ndarray) -> np.ndarray:
+    """(S, H, W) -> (S, H, W) whose [k] is the largest of stack[:k + 1] (``np.maximum.accumulate`` along the first
+    axis, one slice at a time: numpy's accumulate down that axis, and argmax along it, were ten times slower)."""
+    out = np.empty(stack.shape, stack.dtype)
+    out[0] = stack[0]
+    for k in range(1, len(stack)):
+        np.maximum(out[k - 1], stack[k], out=out[k])
+    return out
+
+
+def _at(stack: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """(H, W) values of an (S, H, W) stack (or (S, 1, 1): the same for every pixel) at each pixel's (H, W) integer
+    ``index`` along the first axis (one flat gather)."""
+    if stack.shape[1:] == (1, 1):
+        return stack[:, 0, 0][index]
+    s, h, w = stack.shape
+    return stack.reshape(s * h * w)[index * (h * w) + np.arange(h * w).reshape(h, w)]
 
 
 def _sensitivity(K, R, t, depth) -> np.ndarray:
