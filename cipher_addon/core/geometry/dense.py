@@ -80,7 +80,7 @@ class Pipe:
         a = self.direction
         w = -self.point - np.dot(-self.point, a) * a                      # camera centre, across the axis
         v = rays - (rays @ a)[..., None] * a
-        qa = np.sum(v * v, axis=-1)
+        qa = dot_last(v, v)
         qb = 2 * (v @ w)
         qc = float(w @ w) - self.radius ** 2
         disc = qb * qb - 4 * qa * qc
@@ -145,6 +145,22 @@ def pixel_rays(K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     h, w = shape
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
     return np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)], axis=-1)
+
+
+def dot_last(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.sum(a * b, axis=-1)`` of (..., K) arrays with a short last axis (K < 8: 3-vectors, pixel offsets), the
+    same values (numpy adds up such an axis in order), without numpy's reduction over it, which is slow for short
+    axes (the reconstruction's per-pixel normals and parallax took several times longer)."""
+    p = a * b
+    total = p[..., 0]
+    for k in range(1, p.shape[-1]):
+        total = total + p[..., k]
+    return total
+
+
+def norm_last(v: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(v, axis=-1)`` of (..., K) arrays with a short last axis, the same values (``dot_last``)."""
+    return np.sqrt(dot_last(v, v))
 
 
 def _bases(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -226,7 +242,7 @@ def fit_pipe(points: np.ndarray, hints: list[np.ndarray]) -> Pipe | None:
         return None
     finer = best_of(_cone(best[1], 4.0, 9))
     _, a, p, r = finer if finer[0] < best[0] else best
-    rel = np.abs(np.linalg.norm(points - p - np.outer(points @ a - p @ a, a), axis=1) - r) / r
+    rel = np.abs(norm_last(points - p - np.outer(points @ a - p @ a, a)) - r) / r
     inl = rel < 0.1
     return Pipe(p, a, float(r), float(np.median(rel[inl])) if inl.any() else 1.0, float(inl.mean()))
 
@@ -313,7 +329,7 @@ def _roll_from_normals(normals: np.ndarray, a: np.ndarray, across0: np.ndarray, 
     axis, point four ways 90 degrees apart, so the mean of 4 x their angle gives it."""
     q = normals - np.outer(normals @ a, a)
     theta = np.arctan2(q @ up0, q @ across0)
-    weight = np.linalg.norm(q, axis=1)
+    weight = norm_last(q)
     return float(np.degrees(np.arctan2((weight * np.sin(4 * theta)).sum(), (weight * np.cos(4 * theta)).sum()) / 4))
 
 
@@ -334,7 +350,7 @@ def fit_box(points: np.ndarray, normals: np.ndarray, hint: np.ndarray, up_hint=(
     axis = axis_from_normals(normals, hint)
     if abs(up_hint @ axis) > 0.99:
         return None
-    tolerance = 0.05 * float(np.median(np.linalg.norm(np.cross(pts, axis), axis=1)))
+    tolerance = 0.05 * float(np.median(norm_last(np.cross(pts, axis))))
 
     def frame(a, roll_deg):
         up0 = up_hint - (up_hint @ a) * a
@@ -465,7 +481,7 @@ def _sensitivity(K, R, t, depth) -> np.ndarray:
         p = z[..., None] * a + b
         return p[..., :2] / np.where(np.abs(p[..., 2:]) > 1e-9, p[..., 2:], 1e-9)
 
-    return np.linalg.norm(pix(depth * 1.01) - pix(depth / 1.01), axis=-1) / 0.0199
+    return norm_last(pix(depth * 1.01) - pix(depth / 1.01)) / 0.0199
 
 
 def depth_by_sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
@@ -513,7 +529,7 @@ def parallax_deg(depth: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray)
     X = pixel_rays(K, depth.shape) * depth[..., None]
     centre = -R.T @ t
     d = X - centre
-    c = np.sum(X * d, -1) / np.maximum(np.linalg.norm(X, axis=-1) * np.linalg.norm(d, axis=-1), 1e-12)
+    c = dot_last(X, d) / np.maximum(norm_last(X) * norm_last(d), 1e-12)
     return np.degrees(np.arccos(np.clip(c, -1, 1)))
 
 

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..base.conventions import FILE_PIXEL_CENTRE, principal_point_to_file
 from ..base.errors import CipherError
+from .dense import dot_last
 from .matching import NORMS, detect_features, mutual_matches
 
 
@@ -41,9 +42,9 @@ them, the direction of travel came out 0.2-0.5 degrees better on some generated 
 def match_features(grey_a: np.ndarray, grey_b: np.ndarray, max_features: int = 4000, ratio: float = 0.8,
                    ignore: np.ndarray | None = None, min_matches: int = MIN_SIFT_MATCHES):
     """SIFT matches between two uint8 grey images (contrast normalised with CLAHE first; the two frames'
-    features found in two threads), ratio test plus cross-check, no feature on the (H, W) bool ``ignore`` pixels; fewer than ``min_matches`` of them and ORB's
-    (``MIN_SIFT_MATCHES``) are added, except those within 2 pixels of a SIFT match in a -> ((M, 2), (M, 2))
-    float64 pixel coordinates."""
+    features found in two threads), ratio test plus cross-check, no feature on the (H, W) bool ``ignore`` pixels;
+    fewer than ``min_matches`` of them and ORB's (``MIN_SIFT_MATCHES``) are added, except those within 2 pixels of
+    a SIFT match in a -> ((M, 2), (M, 2)) float64 pixel coordinates."""
     clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
     mask = None if ignore is None else np.where(ignore, 0, 255).astype(np.uint8)
     grey = [clahe.apply(grey_a), clahe.apply(grey_b)]
@@ -192,7 +193,7 @@ def _sampson_of(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray):
     def distances(R: np.ndarray, t: np.ndarray) -> np.ndarray:
         F = Ki.T @ _skew(t) @ R @ Ki
         Fa, Fb = xa @ F.T, xb @ F
-        num = np.sum(xb * Fa, axis=1)
+        num = dot_last(xb, Fa)
         return np.abs(num) / np.sqrt(Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Fb[:, 0] ** 2 + Fb[:, 1] ** 2 + 1e-18)
     return distances
 

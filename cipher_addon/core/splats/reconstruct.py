@@ -550,14 +550,14 @@ def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig,
         pts = rays * d[..., None]                                        # camera frame
         normal = _normals(pts, d > 0)
         sel = keep[i]
-        ray = rays[sel] / _norm(rays[sel])[:, None]
+        ray = rays[sel] / dense.norm_last(rays[sel])[:, None]
         n = normal[sel]
-        n = np.where(_dot(n, ray)[:, None] > 0, -n, n)                   # facing the camera
-        cos = np.clip(-_dot(n, ray), 0.2, 1.0)
-        slope = -ray - _dot(-ray, n)[:, None] * n                         # across the surface, towards the camera
+        n = np.where(dense.dot_last(n, ray)[:, None] > 0, -n, n)        # facing the camera
+        cos = np.clip(-dense.dot_last(n, ray), 0.2, 1.0)
+        slope = -ray - dense.dot_last(-ray, n)[:, None] * n             # across the surface, towards the camera
         fallback = np.cross(n, [1.0, 0, 0])
-        slope = np.where(_norm(slope)[:, None] > 1e-6, slope, fallback)
-        slope /= _norm(slope)[:, None]
+        slope = np.where(dense.norm_last(slope)[:, None] > 1e-6, slope, fallback)
+        slope /= dense.norm_last(slope)[:, None]
         side = np.cross(n, slope)
         footprint = d[sel] / K[0, 0] * cfg.splat_sigma
         c2w = np.linalg.inv(w2c[i])
@@ -581,7 +581,7 @@ def _normals(points: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """(H, W, 3) unit normals from central differences of (H, W, 3) points; the viewing ray where a neighbour
     is missing or lies across a depth edge."""
     n, ok = _surface_normals(points, valid)
-    ray = points / np.maximum(_norm(points), 1e-12)[..., None]
+    ray = points / np.maximum(dense.norm_last(points), 1e-12)[..., None]
     return np.where(ok[..., None], n, -ray)
 
 
@@ -596,24 +596,12 @@ def _surface_normals(points: np.ndarray, valid: np.ndarray, step: int = 1) -> tu
     ok = np.zeros_like(valid)
     ok[k:-k, k:-k] = valid[k:-k, 2 * k:] & valid[k:-k, :-2 * k] & valid[2 * k:, k:-k] & valid[:-2 * k, k:-k]
     z = points[..., 2]
-    span = np.maximum(_norm(du), _norm(dv))
+    span = np.maximum(dense.norm_last(du), dense.norm_last(dv))
     ok &= span < 0.2 * k * np.maximum(z, 1e-9)                           # no depth edge in between
     n = np.cross(du, dv)
-    norm = _norm(n)[..., None]
+    norm = dense.norm_last(n)[..., None]
     ok &= norm[..., 0] > 1e-12
     return n / np.maximum(norm, 1e-12), ok
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(...) dot products of (..., 3) vectors: ``np.sum(a * b, axis=-1)``, the same values (its order of addition),
-    without numpy's slow reduction over a length-3 axis."""
-    p = a * b
-    return p[..., 0] + p[..., 1] + p[..., 2]
-
-
-def _norm(v: np.ndarray) -> np.ndarray:
-    """(...) lengths of (..., 3) vectors: ``np.linalg.norm(v, axis=-1)``, the same values (see ``_dot``)."""
-    return np.sqrt(_dot(v, v))
 
 
 class _Adam:
