@@ -16,6 +16,7 @@ from cipher.cipher_addon.core.base.conventions import unproject
 from cipher.cipher_addon.core.evaluation.evaluate import evaluate, held_out_frames
 from cipher.cipher_addon.core.io.cameras import FORMAT_VERSION as CAMERAS_FORMAT_VERSION
 from cipher.cipher_addon.core.io.cameras import intrinsics_json
+from cipher.cipher_addon.core.io.dataset import read_dataset
 from cipher.cipher_addon.core.io.gaussians import SH_C0, Gaussians
 from cipher.cipher_addon.core.io.gaussians_ply import write_gaussians
 from cipher.synth.config import SceneConfig, with_overrides
@@ -86,6 +87,15 @@ def test_evaluation_of_the_truth_itself_in_a_moved_frame(culvert, tmp_path):
     # Novel views of the truth's own points at the true poses look like the true frames.
     assert [r["frame"] for r in m["novel_views"]][:7] == held_out_frames(2, 10, 16, 5)[:7]
     assert m["psnr"] > 20 and m["ssim"] > 0.5 and m["lpips"] is None and "LPIPS" in m["lpips_note"]
+
+
+def test_evaluation_of_a_dataset_already_read_is_the_same(culvert, tmp_path):
+    _truth_reconstruction(culvert, tmp_path, 2, 10, 0.8, _rotation([1.0, 0.2, 0], 25.0), np.array([0.3, 0, -1]))
+    from_path = evaluate(culvert, tmp_path)
+    data = read_dataset(culvert)
+    given = evaluate(data, tmp_path)
+    assert given.metrics == from_path.metrics and given.dataset is data
+    assert from_path.dataset.path == data.path and len(from_path.dataset.frames) == 16
 
 
 def test_evaluation_sees_a_wrong_reconstruction(culvert, tmp_path):

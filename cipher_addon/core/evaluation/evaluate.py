@@ -59,13 +59,15 @@ class Evaluation:
     ``frames`` the dataset frame indices of A and B; ``point_errors`` (N,) distance of each Gaussian (file order,
     aligned) to the nearest true surface point, metres (None without ``gt_points.ply``); ``point_labels`` (N,) that
     point's label (the smallest where several lie at that distance; None without labelled true points); ``views``
-    per held-out frame (index, rendered RGB (H, W, 3) float, true RGB) for pictures."""
+    per held-out frame (index, rendered RGB (H, W, 3) float, true RGB) for pictures; ``dataset`` the dataset it
+    was measured against (read and checked)."""
     metrics: dict
     sim3: Sim3
     frames: tuple[int, int]
     point_errors: np.ndarray | None
     point_labels: np.ndarray | None
     views: list = field(default_factory=list)
+    dataset: DatasetFolder | None = None
 
     @property
     def unavailable(self) -> dict[str, str]:
@@ -92,12 +94,13 @@ def _pair_indices(recon: Path, names: list[str], dataset_names: list[str]) -> tu
                          "or give source_frames in reconstruction.json") from None
 
 
-def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_THRESHOLD_M, max_views: int = 5,
-             min_parallax_deg: float = 1.0, progress: Progress | None = None) -> Evaluation:
-    """Measure the reconstruction folder ``recon`` against the dataset folder ``dataset`` (see the module
-    docstring). Raises ``InputError`` when either is missing or malformed."""
-    data = read_dataset(dataset)
-    dataset, recon = data.path, Path(recon)
+def evaluate(dataset: str | Path | DatasetFolder, recon: str | Path, threshold: float = FSCORE_THRESHOLD_M,
+             max_views: int = 5, min_parallax_deg: float = 1.0, progress: Progress | None = None) -> Evaluation:
+    """Measure the reconstruction folder ``recon`` against the dataset folder ``dataset`` (a path, or the
+    ``DatasetFolder`` a caller has read already; see the module docstring). Raises ``InputError`` when either is
+    missing or malformed. The novel views are rendered in threads while the rest is measured."""
+    data = dataset if isinstance(dataset, DatasetFolder) else read_dataset(dataset)
+    recon = Path(recon)
     cams = [f.camera for f in data.frames]
     est = read_cameras(recon / "cameras.json")
     if len(est) != 2:
@@ -109,6 +112,22 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
     m: dict = {"frames": [a, b], "scale": sim.scale, "unavailable": {}}
 
     notify(progress, "evaluate", 0, 4)
+    with ExitStack() as threads:
+        rendering = _start_novel_views(g, sim, data, a, b, max_views, threads)
+        errors, point_labels = _pose_depth_geometry(g, sim, data, recon, est, true, threshold, min_parallax_deg,
+                                                    m, progress)
+        notify(progress, "evaluate", 3, 4)
+        views = _finish_novel_views(rendering, m, progress)
+    notify(progress, "evaluate", 4, 4)
+    return Evaluation(m, sim, (a, b), errors, point_labels, views, data)
+
+
+def _pose_depth_geometry(g, sim: Sim3, data: DatasetFolder, recon: Path, est, true, threshold: float,
+                         min_parallax_deg: float, m: dict,
+                         progress: Progress | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The pose, depth and geometry metrics of the module docstring into ``m`` -> (``Evaluation.point_errors``,
+    ``Evaluation.point_labels``)."""
+    a, b = m["frames"]
     R_est, t_est = relative_from_poses(*[c2w_gl_to_w2c_cv(c.c2w) for c in est])
     R_true, t_true = relative_from_poses(*[c2w_gl_to_w2c_cv(c.c2w) for c in true])
     m["rotation_error_deg"] = rotation_error_deg(R_est, R_true)
@@ -142,13 +161,7 @@ def evaluate(dataset: str | Path, recon: str | Path, threshold: float = FSCORE_T
                                      "depth > 0)")
 
     notify(progress, "evaluate", 2, 4)
-    with ExitStack() as threads:
-        rendering = _start_novel_views(g, sim, data, a, b, max_views, m, threads)
-        errors, point_labels = _geometry(g, sim, data, true, truth_depth, threshold, min_parallax_deg, m)
-        notify(progress, "evaluate", 3, 4)
-        views = _finish_novel_views(rendering, m, progress)
-    notify(progress, "evaluate", 4, 4)
-    return Evaluation(m, sim, (a, b), errors, point_labels, views)
+    return _geometry(g, sim, data, true, truth_depth, threshold, min_parallax_deg, m)
 
 
 def _geometry(g, sim: Sim3, data: DatasetFolder, true, truth_depth, threshold: float, min_parallax_deg: float,
@@ -227,34 +240,29 @@ def held_out_frames(a: int, b: int, count: int, max_views: int) -> list[int]:
     return inner + outer
 
 
-def _start_novel_views(g, sim: Sim3, data: DatasetFolder, a: int, b: int, max_views: int, m: dict,
-                       threads: ExitStack) -> list:
-    """Start rendering and measuring the held-out frames (the module docstring's novel views) -> their futures
-    ([] with the reason in ``m`` when there are none). The views are rendered in threads of their own (one per
-    core), each render in one thread with torch single-threaded until ``threads`` closes: torch's OpenMP threads
-    spin while they wait for each other (a 512x288 view of 187k Gaussians took 2.7 s with them, 1.0 s without,
-    on the loaded 2-core machine), and the geometry runs meanwhile on the core that a view leaves free."""
+def _start_novel_views(g, sim: Sim3, data: DatasetFolder, a: int, b: int, max_views: int,
+                       threads: ExitStack) -> tuple[list, str | None, str | None]:
+    """Start rendering and measuring the held-out frames (the module docstring's novel views) -> (their futures,
+    why there are none or None, why LPIPS is not measured or None). The views are rendered in threads of their own
+    (one per core), each render in one thread with torch single-threaded until ``threads`` closes: torch's OpenMP
+    threads spin while they wait for each other (a 512x288 view of 187k Gaussians took 2.7 s with them, 1.0 s
+    without, on the loaded 2-core machine), and the rest of the evaluation runs meanwhile."""
     try:
         from ..splats.render import render_gaussians
     except ImportError:
-        m["unavailable"]["novel_views"] = "torch is not installed (the renderer needs it)"
-        return []
+        return [], "torch is not installed (the renderer needs it)", None
     on_disk = {i for i, _ in data.images()}
     frames = [i for i in held_out_frames(a, b, len(data.frames), max_views) if i in on_disk]
     if not frames:
-        m["unavailable"]["novel_views"] = "no frame with an image lies between or next to the pair"
-        return []
+        return [], "no frame with an image lies between or next to the pair", None
     truths = []
     for i in frames:
         path = data.frames[i].image
         truth = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if truth is None:
-            m["unavailable"]["novel_views"] = f"cannot read {path}"
-            return []
+            return [], f"cannot read {path}", None
         truths.append(truth[..., ::-1].astype(np.float32) / 255)
     ok_lpips, why = lpips_module.lpips_available()
-    if not ok_lpips:
-        m["lpips_note"] = why
     inverse = sim.inverse()
 
     def measure(i, truth):
@@ -271,20 +279,26 @@ def _start_novel_views(g, sim: Sim3, data: DatasetFolder, a: int, b: int, max_vi
 
     threads.enter_context(torch_single_threaded())
     pool = threads.enter_context(ThreadPoolExecutor(max(1, min(len(frames), os.cpu_count() or 1))))
-    return [pool.submit(measure, i, truth) for i, truth in zip(frames, truths)]
+    return [pool.submit(measure, i, truth) for i, truth in zip(frames, truths)], None, None if ok_lpips else why
 
 
-def _finish_novel_views(rendering: list, m: dict, progress: Progress | None) -> list:
-    """The started novel views' rows and means into ``m`` -> [(frame, rendered RGB, true RGB)]."""
-    if not rendering:
+def _finish_novel_views(rendering: tuple[list, str | None, str | None], m: dict, progress: Progress | None) -> list:
+    """The started novel views' rows and means into ``m`` (or why there are none) -> [(frame, rendered RGB,
+    true RGB)]."""
+    futures, reason, lpips_note = rendering
+    if reason is not None:
+        m["unavailable"]["novel_views"] = reason
+    if lpips_note is not None:
+        m["lpips_note"] = lpips_note
+    if not futures:
         return []
     views, rows = [], []
-    notify(progress, "novel views", 0, len(rendering))
-    for k, future in enumerate(rendering):
+    notify(progress, "novel views", 0, len(futures))
+    for k, future in enumerate(futures):
         row, view = future.result()
         rows.append(row)
         views.append(view)
-        notify(progress, "novel views", k + 1, len(rendering))
+        notify(progress, "novel views", k + 1, len(futures))
     between = [r for r in rows if r["between"]] or rows
     for key in ("psnr", "ssim", "lpips", "coverage", "psnr_covered"):
         vals = [r[key] for r in between if r[key] is not None and np.isfinite(r[key])]

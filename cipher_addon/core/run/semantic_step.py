@@ -186,7 +186,7 @@ def add_semantics(sem: FrameSemantics, rec, rgb: list[np.ndarray], out: Path, da
 
     if evaluation is None or dataset is None:
         return result
-    data = read_dataset(dataset)
+    data = evaluation.dataset if evaluation.dataset is not None else read_dataset(dataset)
     masks, instances = truth_labels(data, tuple(evaluation.frames), labels2d[0].shape)
     if all(m is not None for m in masks):
         cm = sum(confusion(p, t) for p, t in zip(labels2d, masks))
