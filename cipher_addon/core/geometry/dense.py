@@ -15,6 +15,7 @@ baseline; z-depth, 0 = no depth.
 """
 from __future__ import annotations
 
+import functools
 import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -141,10 +142,18 @@ class BoxPipe:
 
 
 def pixel_rays(K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) rays K^-1 (u, v, 1) (z = 1)."""
-    h, w = shape
+    """(H, W, 3) rays K^-1 (u, v, 1) (z = 1), read-only: the last few (K, shape) are kept (a reconstruction asks
+    for the same rays two dozen times)."""
+    K = np.asarray(K, np.float64)
+    return _pixel_rays(K[0, 0], K[1, 1], K[0, 2], K[1, 2], int(shape[0]), int(shape[1]))
+
+
+@functools.lru_cache(maxsize=8)
+def _pixel_rays(fx: float, fy: float, cx: float, cy: float, h: int, w: int) -> np.ndarray:
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
-    return np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)], axis=-1)
+    rays = np.stack([(uu - cx) / fx, (vv - cy) / fy, np.ones_like(uu)], axis=-1)
+    rays.flags.writeable = False
+    return rays
 
 
 def dot_last(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -418,22 +427,35 @@ def sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: n
     var_r = np.maximum(_box(ref * ref, window) - mu_r ** 2, 0)
     hypotheses, offsets = offsets, np.broadcast_to(offsets, (len(offsets), h, w))
     scores = np.full((len(offsets), h, w), -1.0, np.float32)
-    for k, off in enumerate(offsets):
+    for k, off in enumerate(offsets):                                   # in place where it can be: same values
         z = (prior * np.exp(off)).astype(np.float32, copy=False)
-        pz = z * az + bz
-        ok = pz > 1e-6
+        pz = z * az
+        pz += bz
+        outside = pz <= 1e-6
         with np.errstate(divide="ignore", invalid="ignore"):
-            mx, my = (z * ax + bx) / pz, (z * ay + by) / pz
-        mx[~ok] = my[~ok] = -1e4
-        ok &= (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1)
+            mx, my = z * ax, z * ay
+            mx += bx
+            my += by
+            mx /= pz
+            my /= pz
+        np.putmask(mx, outside, -1e4)
+        np.putmask(my, outside, -1e4)
+        outside |= mx < 0
+        outside |= mx > w - 1
+        outside |= my < 0
+        outside |= my > h - 1
         warped = cv2.remap(other, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         mu_w = _box(warped, window)
-        var_w = np.maximum(_box(warped * warped, window) - mu_w ** 2, 0)
-        cov = _box(ref * warped, window) - mu_r * mu_w
+        var_w = _box(warped * warped, window)
+        var_w -= mu_w ** 2
+        np.maximum(var_w, 0, out=var_w)
+        cov = _box(ref * warped, window)
+        mu_w *= mu_r
+        cov -= mu_w
         var_w *= var_r
         var_w += 1e-6
         np.divide(cov, np.sqrt(var_w, out=var_w), out=scores[k])       # ZNCC
-        scores[k][~ok] = -1.0
+        np.putmask(scores[k], outside, -1.0)
     s = len(offsets)
     from_start, from_end = _running_max(scores), _running_max(scores[::-1])   # [j]: the best of 0..j, of s-1-j..
     top = from_start[-1]
