@@ -2,6 +2,8 @@
 numpy)."""
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import cv2
 import numpy as np
 
@@ -34,6 +36,11 @@ EXACT_FLOAT32 = 2 ** 24
 """Integers below this are exact in float32, and so are sums of them that stay below it."""
 
 
+SPLIT_TABLE = 1_000_000
+"""``distance_table`` computes a table of at least this many entries in two threads, half the rows each (the
+reconstruction's 4000 SIFT features a frame; the selection's 600 ORB features stay in one)."""
+
+
 def mutual_matches(desc_a: np.ndarray | None, desc_b: np.ndarray | None, norm: int,
                    ratio: float) -> tuple[np.ndarray, np.ndarray]:
     """Indices (ia, ib) of matches a -> b that pass Lowe's ratio test and are also b's best in a
@@ -50,12 +57,14 @@ def mutual_matches(desc_a: np.ndarray | None, desc_b: np.ndarray | None, norm: i
     nearest = table[rows, best]
     table[rows, best] = np.inf
     second = table.min(axis=1)
-    table[rows, best] = nearest
     if norm == cv2.NORM_L2:                                             # OpenCV's distances: float32 square roots
         nearest, second = np.sqrt(nearest), np.sqrt(second)
     passed = nearest.astype(float) < ratio * second.astype(float)
     ia, ib = rows[passed], best[passed]
-    mutual = np.argmin(table[:, ib], axis=0) == ia
+    if not len(ia):
+        return ia, ib
+    # Each matched b's nearest a: the same distances as the table's columns, as rows (a column gather is slow).
+    mutual = np.argmin(distance_table(desc_b[ib], desc_a, norm), axis=1) == ia
     return ia[mutual], ib[mutual]
 
 
@@ -77,10 +86,20 @@ def distance_table(desc_a: np.ndarray, desc_b: np.ndarray, norm: int) -> np.ndar
     sq_a, sq_b = ((d.astype(np.float64) ** 2).sum(axis=1) for d in (a, b))
     if 4 * max(sq_a.max(), sq_b.max()) >= EXACT_FLOAT32:
         return None
-    table = a @ b.T
-    table *= -2
-    table += sq_a.astype(np.float32)[:, None]
-    table += sq_b.astype(np.float32)[None]
+    table = np.empty((len(a), len(b)), np.float32)
+
+    def rows(block):
+        part = table[block]
+        np.matmul(a[block], b.T, out=part)
+        part *= -2
+        part += sq_a[block].astype(np.float32)[:, None]
+        part += sq_b.astype(np.float32)[None]
+
+    if table.size < SPLIT_TABLE:
+        rows(slice(None))
+    else:
+        with ThreadPoolExecutor(2) as pool:                             # numpy's product releases the GIL
+            list(pool.map(rows, [slice(0, len(a) // 2), slice(len(a) // 2, None)]))
     return table
 
 
