@@ -191,8 +191,17 @@ def _fit_circles(x: np.ndarray, y: np.ndarray, iterations: int = 4) -> tuple[np.
     x^2 + y^2 + s0 x + s1 y + s2 = 0 by weighted least squares (each set's 3x3 normal equations), reweighted
     towards an L1 fit -> (centres (D, 2), radii (D,), costs (D,): the median relative residual; radius 0 and
     cost inf where a fit has no real circle)."""
-    b = -(x * x + y * y)
-    monomials = np.stack([x * x, x * y, x, y * y, y, np.ones_like(x), x * b, y * b, b], axis=1)   # (D, 9, M)
+    monomials = np.empty((len(x), 9, x.shape[1]))                      # (D, 9, M), written in place
+    xx, xy, x1, yy, y1, n1, xb, yb, b = (monomials[:, k] for k in range(9))
+    np.multiply(x, x, out=xx)
+    np.multiply(x, y, out=xy)
+    x1[:] = x
+    np.multiply(y, y, out=yy)
+    y1[:] = y
+    n1[:] = 1.0
+    np.negative(np.add(xx, yy, out=b), out=b)
+    np.multiply(x, b, out=xb)
+    np.multiply(y, b, out=yb)
     w = np.ones_like(x)
     failed = np.zeros(len(x), bool)
     for _ in range(iterations):
