@@ -135,22 +135,23 @@ def main(argv=None) -> int:
             return 2
         for k in range(max(1, args.repeats or 3)):
             decode = time_decode(video)
-            t = time.perf_counter()
+            t, cpu = time.perf_counter(), time.process_time()
             metrics = evaluate(dataset, out / "reconstruction").metrics
             rows.append((decode, {"evaluation": time.perf_counter() - t}))
-            print(f"  repeat {k + 1}: decode {decode:.2f} s, evaluation {rows[-1][1]['evaluation']:.2f} s, {load()}",
-                  flush=True)
+            print(f"  repeat {k + 1}: decode {decode:.2f} s, evaluation {rows[-1][1]['evaluation']:.2f} s "
+                  f"({time.process_time() - cpu:.2f} CPU s, all threads), {load()}", flush=True)
     else:
         cfg = RunConfig()
         cfg = replace(cfg, reconstruction=replace(cfg.reconstruction, refine_steps=REFINE_STEPS))
         for k in range(max(1, args.repeats)):
             decode = time_decode(video)
-            t = time.perf_counter()
+            t, cpu = time.perf_counter(), time.process_time()
             result = run(dataset, out, cfg, overwrite=True)
             wall = time.perf_counter() - t
             metrics = result.metrics.to_json()
             rows.append((decode, {**step_seconds(metrics["timings_s"]), "whole run() call": wall}))
-            print(f"  repeat {k + 1}: decode {decode:.2f} s, run {wall:.2f} s, pair {metrics['pair']}, "
+            print(f"  repeat {k + 1}: decode {decode:.2f} s, run {wall:.2f} s ({time.process_time() - cpu:.1f} CPU s), "
+                  f"pair {metrics['pair']}, "
                   f"{metrics['gaussians']} Gaussians, {load()}", flush=True)
             print("    " + ", ".join(f"{key} {metrics.get(key):.4g}" for key in FIGURES
                                      if isinstance(metrics.get(key), float))
