@@ -56,6 +56,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 
 from ..base.optional import torch_single_threaded
 
@@ -117,120 +118,127 @@ def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
 
 def project_gaussians(means, scales, rotations, K, w2c):
     """EWA projection. Returns (camera points (N, 3), pixel means (N, 2), 2D covariances (N, 2, 2) with the
-    low-pass dilation). Valid only where camera z > 0."""
+    low-pass dilation). Valid only where camera z > 0. Written with one matrix product and elementwise
+    arithmetic: the batched 2x3 and 3x3 products it replaced took a tenth of a render."""
     W, wt = w2c[:3, :3], w2c[:3, 3]
     t = means @ W.T + wt
     z = t[:, 2]
     zs = torch.where(z.abs() > 1e-12, z, torch.ones_like(z))   # keeps culled points finite
     xn, yn = t[:, 0] / zs, t[:, 1] / zs
     uv = torch.stack([xn, yn], -1) @ K[:2, :2].T + K[:2, 2]
-    zero = torch.zeros_like(zs)
-    dn = torch.stack([1 / zs, zero, -xn / zs, zero, 1 / zs, -yn / zs], -1).reshape(-1, 2, 3)
-    J = K[:2, :2] @ dn                                           # (N, 2, 3)
     M = quaternion_to_matrix(rotations) * scales[:, None, :]     # R S
-    A = J @ W @ M                                                # (N, 2, 3)
-    cov = A @ A.transpose(1, 2) + LOW_PASS * torch.eye(2, dtype=A.dtype, device=A.device)
+    WMt = (M.transpose(1, 2).reshape(-1, 3) @ W.T).view(-1, 3, 3)  # (W R S)^T: column i = row i of W R S
+    # J W R S with J = K[:2, :2] (1/z) [[1, 0, -x/z], [0, 1, -y/z]]: rows B of (1/z) [...] W R S, then K's
+    B0 = (WMt[:, :, 0] - xn[:, None] * WMt[:, :, 2]) / zs[:, None]
+    B1 = (WMt[:, :, 1] - yn[:, None] * WMt[:, :, 2]) / zs[:, None]
+    A0, A1 = K[0, 0] * B0 + K[0, 1] * B1, K[1, 0] * B0 + K[1, 1] * B1
+    c01 = (A0 * A1).sum(-1)
+    cov = torch.stack([(A0 * A0).sum(-1) + LOW_PASS, c01, c01, (A1 * A1).sum(-1) + LOW_PASS], -1).view(-1, 2, 2)
     return t, uv, cov
 
 
-def _composite_plain(Psi, op, attrs, T0, R0, phi6, t_min):
+LOG_ALPHA_MIN = math.log(ALPHA_MIN)
+LOG_ALPHA_MAX = math.log(ALPHA_MAX)
+PADDING = -1e30
+"""The margin given to the padding of a chunk (no Gaussian): far below any threshold, finite in float32."""
+
+
+def _composite_plain(Psi, thr, attrs, T0, R0, phi6, t_min):
     """One chunk of tiles, plain differentiable torch (the readable form of ``_Composite``; also its check).
 
-    Psi (G, L, 6): per Gaussian the coefficients of -0.5 d^T Sigma2D^-1 d as a quadratic in the pixel offset from
-    the tile centre, ``phi6`` (P, 6) = (x^2, x y, y^2, x, y, 1) of those offsets; op (G, L) opacities (0 for
-    padding); attrs (G, L, C) what is composited; T0 (G, P) the transmittance in front; R0 (G, P) the same without
-    early termination (the product of every 1 - alpha in front: once below t_min the pixel is done). Returns the
+    Psi (G, L, 6): per Gaussian the coefficients of its margin ``log(raw alpha) - thr`` as a quadratic in the
+    pixel offset from the tile centre, ``phi6`` (P, 6) = (x^2, x y, y^2, x, y, 1) of those offsets: log(raw alpha)
+    = log(o) - 0.5 d^T Sigma2D^-1 d; thr (G, L) = max(log(o) - 4.5, log(1/255)) (no gradient), so that the margin
+    is >= 0 exactly where alpha >= 1/255 within the 3-sigma ellipse (``PADDING`` where a tile's list has ended);
+    attrs (G, L, C) what is composited; T0 (G, P) the transmittance in front; R0 (G, P) the same without early
+    termination (the product of every 1 - alpha in front: once below t_min the pixel is done). Returns the
     composite (G, P, C), the transmittance left (G, P) and R (G, P, no gradient)."""
-    power = torch.matmul(phi6, Psi.transpose(1, 2))              # (G, P, L)
-    ok = power >= -0.5 * CUTOFF_SIGMA2
-    a_raw = op[:, None, :] * torch.exp(power.clamp(min=-0.5 * CUTOFF_SIGMA2 - 1.0))
-    ok = ok & (a_raw >= ALPHA_MIN)
-    alpha = torch.where(ok, a_raw.clamp(max=ALPHA_MAX), torch.zeros_like(a_raw))
+    margin = torch.matmul(Psi, phi6.T)                            # (G, L, P)
+    log_raw = margin + thr[..., None]
+    alpha = torch.where(margin >= 0, log_raw.clamp(max=LOG_ALPHA_MAX).exp(), torch.zeros_like(margin))
     with torch.no_grad():
-        raw = torch.cumprod(1.0 - alpha, dim=-1) * R0[..., None]
+        raw = torch.cumprod(1.0 - alpha, dim=1) * R0[:, None]
     if t_min > 0:
         alpha = torch.where(raw >= t_min, alpha, torch.zeros_like(alpha))
-    trans = torch.cumprod(1.0 - alpha, dim=-1)                    # inclusive
-    excl = torch.cat([torch.ones_like(trans[..., :1]), trans[..., :-1]], dim=-1)
-    w = alpha * excl * T0[..., None]
-    return torch.bmm(w, attrs), T0 * trans[..., -1], raw[..., -1]
+    trans = torch.cumprod(1.0 - alpha, dim=1)                     # inclusive
+    excl = torch.cat([torch.ones_like(trans[:, :1]), trans[:, :-1]], dim=1)
+    w = alpha * excl * T0[:, None]
+    return torch.bmm(w.transpose(1, 2), attrs), T0 * trans[:, -1], raw[:, -1]
 
 
-def _alphas(Psi, op, R0, phi6, t_min, for_backward=True):
-    """Forward of ``_Composite`` up to the weights (no autograd): (e, a_raw, grad mask, alpha, 1 - alpha,
-    inclusive transmittance, R); without ``for_backward`` only what the forward needs (the first three None; the
-    same alphas, computed in place)."""
-    power = torch.matmul(phi6, Psi.transpose(1, 2))
-    ok = power >= -0.5 * CUTOFF_SIGMA2
-    e = power.clamp_(min=-0.5 * CUTOFF_SIGMA2 - 1.0).exp_()     # masked beyond; no slow denormals
-    a_raw = e * op[:, None, :] if for_backward else e.mul_(op[:, None, :])
-    ok &= a_raw >= ALPHA_MIN
-    alpha = (a_raw.clamp(max=ALPHA_MAX) if for_backward else a_raw.clamp_(max=ALPHA_MAX)).mul_(ok)
-    om = 1.0 - alpha
-    trans = torch.cumprod(om, dim=-1)
-    R = trans[..., -1] * R0
-    if t_min > 0:
-        keep = trans * R0[..., None] >= t_min
-        if not keep.all():
-            ok &= keep
-            alpha.mul_(keep)
-            om = 1.0 - alpha
-            trans = torch.cumprod(om, dim=-1)
-    if not for_backward:
-        return None, None, None, alpha, om, trans, R
-    ok &= a_raw < ALPHA_MAX                                       # the clamp passes no gradient
-    return e, a_raw, ok, alpha, om, trans, R
+def _alphas(Psi, thr, R0, phi6, t_min, for_backward=True):
+    """Forward of ``_Composite`` up to the weights (no autograd), in the layout (G, L, P) -> (d alpha / d log(raw
+    alpha) or None without ``for_backward``, alpha, the transmittance in front of each entry (G, L + 1, P: its
+    last row the transmittance behind all), R). Arithmetic only: on the CPU a multiply by a bool tensor or a
+    ``torch.where`` took 5-10 times a plain multiply, and ``exp`` 3-6 times as long where it underflows."""
+    G, L = thr.shape
+    margin = torch.mm(Psi.reshape(G * L, 6), phi6.T.contiguous()).view(G, L, -1)   # (contiguous: 1.7x faster)
+    inside = _step(margin)
+    log_raw = margin.add_(thr[..., None])
+    d_alpha = _step(log_raw, LOG_ALPHA_MAX, strict=True) if for_backward else None   # where the clamp passes
+    alpha = log_raw.clamp_(min=LOG_ALPHA_MIN - 1.0, max=LOG_ALPHA_MAX).exp_().mul_(inside)
+    trans = _transmittance(alpha)
+    R = trans[:, -1] * R0
+    if t_min > 0 and bool((R < t_min).any()):
+        keep = _step(trans[:, 1:] * R0[:, None], t_min)
+        alpha.mul_(keep)
+        inside.mul_(keep)
+        trans = _transmittance(alpha)
+    if d_alpha is not None:
+        d_alpha.mul_(alpha).mul_(inside)
+    return d_alpha, alpha, trans, R
+
+
+def _step(x, at=0.0, strict=False):
+    """1.0 where ``x >= at`` (or ``x < at`` when ``strict``), else 0.0, in ``x``'s dtype (a new tensor)."""
+    return (torch.sub(at, x) if strict else torch.sub(x, at)).sign_().add_(0.0 if strict else 1.0).clamp_(0.0, 1.0)
+
+
+def _transmittance(alpha):
+    """(G, L, P) alphas -> (G, L + 1, P): row l the product of 1 - alpha over the entries in front of entry l."""
+    G, L, P = alpha.shape
+    trans = torch.empty(G, L + 1, P, dtype=alpha.dtype, device=alpha.device)
+    trans[:, 0] = 1.0
+    torch.sub(1.0, alpha, out=trans[:, 1:])
+    return trans.cumprod_(1)
 
 
 class _Composite(torch.autograd.Function):
     """``_composite_plain`` with a hand-written backward that recomputes the alphas (memory stays O(inputs))."""
 
     @staticmethod
-    def forward(ctx, Psi, op, attrs, T0, R0, phi6, t_min):
-        *_, alpha, _, trans, R = _alphas(Psi, op, R0, phi6, t_min, for_backward=False)
-        last = trans[..., -1].clone()
-        excl = torch.cat([torch.ones_like(trans[..., :1]), trans[..., :-1]], dim=-1)
-        u = excl.mul_(alpha)                                      # alpha_i prod_{j<i} (1 - alpha_j)
-        out = torch.bmm(u, attrs).mul_(T0[..., None])
-        ctx.save_for_backward(Psi, op, attrs, T0, R0, phi6)
+    def forward(ctx, Psi, thr, attrs, T0, R0, phi6, t_min):
+        _, alpha, trans, R = _alphas(Psi, thr, R0, phi6, t_min, for_backward=False)
+        u = alpha.mul_(trans[:, :-1])                             # alpha_i prod_{j<i} (1 - alpha_j)
+        out = torch.bmm(u.transpose(1, 2), attrs).mul_(T0[..., None])
+        ctx.save_for_backward(Psi, thr, attrs, T0, R0, phi6)
         ctx.t_min = t_min
         ctx.mark_non_differentiable(R)
-        return out, T0 * last, R
+        return out, T0 * trans[:, -1], R
 
     @staticmethod
     def backward(ctx, gout, gT, _gR):
-        Psi, op, attrs, T0, R0, phi6 = ctx.saved_tensors
-        e, a_raw, ok, alpha, om, trans, _ = _alphas(Psi, op, R0, phi6, ctx.t_min)
-        last = trans[..., -1]
-        excl = torch.cat([torch.ones_like(trans[..., :1]), trans[..., :-1]], dim=-1)
-        del trans
+        Psi, thr, attrs, T0, R0, phi6 = ctx.saved_tensors
+        d_alpha, alpha, trans, _ = _alphas(Psi, thr, R0, phi6, ctx.t_min)
+        G, L, P = alpha.shape
+        last, excl = trans[:, -1], trans[:, :-1]
+        om = torch.sub(1.0, alpha)
         u = alpha.mul_(excl)
         if gout is None:
-            gout = torch.zeros(u.shape[:2] + attrs.shape[-1:], dtype=u.dtype, device=u.device)
+            gout = torch.zeros((G, P, attrs.shape[-1]), dtype=u.dtype, device=u.device)
         if gT is None:
             gT = torch.zeros_like(T0)
-        T0e = T0[..., None]
-        g_attrs = torch.bmm(u.transpose(1, 2), gout * T0e)
-        gw = torch.bmm(gout, attrs.transpose(1, 2))               # (G, P, L): colour_i . gout
-        ugw = u * gw
-        cs = torch.cumsum(ugw, dim=-1)
-        tot = cs[..., -1:].clone()
-        gT0 = tot[..., 0] + gT * last
+        g_attrs = torch.bmm(u, gout * T0[..., None])              # (G, L, C)
+        gw = torch.bmm(attrs, gout.transpose(1, 2))               # (G, L, P): colour_i . gout
+        cs = torch.cumsum(u.mul_(gw), dim=1)
+        tot = cs[:, -1:].clone()
+        gT0 = tot[:, 0] + gT * last
         # d/d alpha_i: T0 [excl_i gw_i - sum_{j>i} u_j gw_j / (1 - alpha_i)] - gT T_out / (1 - alpha_i)
-        behind = cs.neg_().add_(tot).mul_(T0e).add_((gT * T0 * last)[..., None])
-        ga = excl.mul_(gw).mul_(T0e).sub_(behind.div_(om)).mul_(ok)
-        g_op = (ga * e).sum(dim=1)
-        gpower = ga.mul_(a_raw)
-        g_Psi = torch.matmul(gpower.transpose(1, 2), phi6)
-        return g_Psi, g_op, g_attrs, gT0, None, None, None
-
-
-def _quadratic(ml, conic):
-    """Coefficients Psi (..., 6) of power(p) = -0.5 (p - m)^T Q (p - m) in phi6 = (x^2, x y, y^2, x, y, 1)."""
-    a, b, c = conic.unbind(-1)
-    mx, my = ml.unbind(-1)
-    lx, ly = a * mx + b * my, b * mx + c * my
-    return torch.stack([-0.5 * a, -b, -0.5 * c, lx, ly, -0.5 * (mx * lx + my * ly)], -1)
+        T0e = T0[:, None]
+        behind = cs.neg_().add_(tot).mul_(T0e).add_((gT * T0 * last)[:, None])
+        ga = gw.mul_(excl).mul_(T0e).sub_(behind.div_(om)).mul_(d_alpha)          # d/d log(raw alpha)
+        g_Psi = torch.mm(ga.view(G * L, P), phi6).view(G, L, 6)
+        return g_Psi, None, g_attrs, gT0, None, None, None
 
 
 def render(means, scales, rotations, opacities, colours, K, w2c, width, height, features=None, background=None,
@@ -247,6 +255,8 @@ def render(means, scales, rotations, opacities, colours, K, w2c, width, height, 
     termination) or whose list is used up drop out. ``fused=False`` uses plain autograd instead of the
     hand-written backward (same numbers, far more memory). ``workers``: threads the tiles are dealt to (the
     module docstring's Threads; a backward runs in the caller's thread, with the caller's torch threads)."""
+    if not near >= 0:
+        raise ValueError(f"near must be >= 0, got {near}")
     with torch_single_threaded():
         return _render(means, scales, rotations, opacities, colours, K, w2c, width, height, features, background,
                        near, t_min, tile, chunk, budget, fused, workers)
@@ -273,10 +283,12 @@ def _render(means, scales, rotations, opacities, colours, K, w2c, width, height,
     conic = torch.stack([c, -b, a], -1) / det_safe[:, None]
     lists = _tile_lists(uv, z, cov, det, opacities, W, H, int(tile), near)
     attrs = torch.cat([colours, z[:, None]] + ([features] if features is not None else []), dim=1)
-    per_visible = _rows(torch.cat([uv, conic, opacities[:, None], attrs], dim=1), lists.vid)
+    log_op = torch.log(opacities.clamp_min(ALPHA_MIN))                # (culled below 1/255)
+    thr = torch.clamp(log_op.detach() - 0.5 * CUTOFF_SIGMA2, min=LOG_ALPHA_MIN)
+    table = _visible_table(lists, uv, conic, log_op - thr, thr, attrs)
 
     def composite(tiles):
-        return _composite_tiles(lists, tiles, per_visible, W, H, t_min, chunk, budget,
+        return _composite_tiles(lists, tiles, table, W, H, t_min, chunk, budget,
                                 _Composite.apply if fused else _composite_plain)
 
     n = max(1, int(workers))
@@ -313,12 +325,13 @@ def _rows(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
 @dataclass
 class _TileLists:
     """Which Gaussians touch which tiles: ``visible`` (N,) bool, ``vid`` the visible ones front to back, ``gid``
-    the (tile, Gaussian) pairs' index into ``vid`` sorted by tile then depth, ``counts``/``offsets`` per tile into
+    the (tile, Gaussian) pairs' index into ``vid`` sorted by tile then depth, ``tid`` their tiles, ``counts``/``offsets`` per tile into
     ``gid``, ``busy`` the tiles with work in raster order; ``px``, ``py`` (P,) a tile's pixel offsets from its
     centre and ``phi6`` (P, 6) their monomials; tiles of ``tile`` px, ``ntx`` x ``nty`` of them."""
     visible: torch.Tensor
     vid: torch.Tensor
     gid: torch.Tensor
+    tid: torch.Tensor
     counts: torch.Tensor
     offsets: torch.Tensor
     busy: torch.Tensor
@@ -346,39 +359,57 @@ def _tile_lists(uv, z, cov, det, opacities, W: int, H: int, ts: int, near: float
     vis = (z.detach() > near) & (m2 >= 0) & (x0 <= x1) & (y0 <= y1) & (det.detach() > 0)
     vis &= torch.isfinite(u) & torch.isfinite(v)
     vid = torch.nonzero(vis).squeeze(1)
-    vid = _rows(vid, torch.sort(_rows(z.detach(), vid), stable=True).indices)  # front to back
-    tx0, tx1 = (_rows(x0, vid) // ts).long(), (_rows(x1, vid) // ts).long()
-    ty0, ty1 = (_rows(y0, vid) // ts).long(), (_rows(y1, vid) // ts).long()
+    # Front to back, ties by index. The visible depths are > near >= 0, and positive floats sort as their bit
+    # patterns do: a stable integer sort (radix) of those took a tenth of the time of the floats' (300k: 5 ms).
+    zbits = _rows(z.detach(), vid).view({2: torch.int16, 4: torch.int32, 8: torch.int64}[z.element_size()])
+    vid = _rows(vid, torch.sort(zbits, stable=True).indices)
+    tx0, tx1 = (_rows(x0, vid) // ts).int(), (_rows(x1, vid) // ts).int()
+    ty0, ty1 = (_rows(y0, vid) // ts).int(), (_rows(y1, vid) // ts).int()
     nx, ny = tx1 - tx0 + 1, ty1 - ty0 + 1
     cnt = nx * ny
-    gid = torch.repeat_interleave(torch.arange(len(vid), device=dev), cnt)
-    start = torch.cumsum(cnt, 0) - cnt
-    k = torch.arange(len(gid), device=dev) - _rows(start, gid)
+    gid = torch.repeat_interleave(torch.arange(len(vid), dtype=torch.int32, device=dev), cnt)
+    start = torch.cumsum(cnt, 0, dtype=torch.int32) - cnt
+    k = torch.arange(len(gid), dtype=torch.int32, device=dev) - _rows(start, gid)
     nx_g = _rows(nx, gid)
-    tid = (_rows(ty0, gid) + k // nx_g) * ntx + _rows(tx0, gid) + k % nx_g
-    tid, order = torch.sort(tid, stable=True)                 # by tile, then depth
-    gid = _rows(gid, order)
+    ky = torch.div(k, nx_g, rounding_mode="floor")
+    tid = (_rows(ty0, gid) + ky) * ntx + _rows(tx0, gid) + (k - ky * nx_g)
+    # By tile, then depth (stable); the narrowest integers sort fastest (1M pairs: int64 68 ms, int16 22 ms).
+    tid, order = torch.sort(tid.to(torch.int16) if ntx * nty <= 32767 else tid, stable=True)
+    gid, tid = _rows(gid, order).long(), tid.long()
     counts = torch.bincount(tid, minlength=ntx * nty)
     offsets = torch.cumsum(counts, 0) - counts
     busy = torch.nonzero(counts).squeeze(1)                   # tiles with work, in raster order
     iy, ix = torch.meshgrid(torch.arange(ts, device=dev), torch.arange(ts, device=dev), indexing="ij")
     px, py = ix.reshape(-1).to(dtype) - (ts - 1) / 2.0, iy.reshape(-1).to(dtype) - (ts - 1) / 2.0
     phi6 = torch.stack([px * px, px * py, py * py, px, py, torch.ones_like(px)], -1)   # (P, 6)
-    return _TileLists(visible=vis, vid=vid, gid=gid, counts=counts, offsets=offsets, busy=busy, px=px, py=py,
+    return _TileLists(visible=vis, vid=vid, gid=gid, tid=tid, counts=counts, offsets=offsets, busy=busy, px=px, py=py,
                       phi6=phi6, tile=ts, ntx=ntx, nty=nty)
 
 
-def _composite_tiles(lists: _TileLists, busy, per_visible, W: int, H: int, t_min: float, chunk: int, budget: int,
+def _visible_table(lists: _TileLists, uv, conic, margin0, thr, attrs):
+    """The kernel's inputs per visible Gaussian in ``lists.vid``'s order, and a padding row last -> (V + 1, 7 + C):
+    the quadratic terms of Psi (-a/2, -b, -c/2 of the conic (a, b, c)), the projected mean (2), log(opacity) -
+    thr, thr (``_composite_plain``), attributes. From all N Gaussians' ``uv`` (N, 2), ``conic`` (N, 3), ``margin0``
+    (N,), ``thr`` (N,), ``attrs`` (N, C). In one row, so that a chunk takes them with one gather (four took a
+    quarter of a render)."""
+    a, b, c = conic.unbind(-1)
+    rows = _rows(torch.cat([torch.stack([-0.5 * a, -b, -0.5 * c, uv[:, 0], uv[:, 1], margin0, thr], -1), attrs], 1),
+                 lists.vid)
+    padding = torch.zeros(1, rows.shape[1], dtype=rows.dtype, device=rows.device)
+    padding[0, 5] = PADDING
+    return torch.cat([rows, padding])
+
+
+def _composite_tiles(lists: _TileLists, busy, table, W: int, H: int, t_min: float, chunk: int, budget: int,
                      composite):
     """Composite the lists of the tiles ``busy`` (ids with work) front to back, ``chunk`` Gaussians at a time for
     all of them together (``budget`` pixel-Gaussian entries per call) -> (tile ids, their (tiles, P, channels)
     composites, their (tiles, P) final transmittance), as lists of the tiles that finished at each step.
-    ``per_visible`` (V, 6 + channels): each visible Gaussian's projected mean (2), conic (3), opacity and attributes
-    in ``lists.vid``'s order, in one row so that a chunk takes them with one gather (four took a quarter of a
-    render)."""
+    ``table``: ``_visible_table``'s."""
     ts, ntx, px, py = lists.tile, lists.ntx, lists.px, lists.py
-    dtype, dev = per_visible.dtype, per_visible.device
+    dtype, dev = table.dtype, table.device
     P = ts * ts
+    gid = torch.cat([lists.gid, torch.full((1,), len(table) - 1, dtype=lists.gid.dtype, device=dev)])
     # Waves: step c takes Gaussians [c chunk, (c + 1) chunk) of every tile still active.
     act = busy                                                   # active tile ids
     cnt_act, off_act = _rows(lists.counts, busy), _rows(lists.offsets, busy)
@@ -387,7 +418,7 @@ def _composite_tiles(lists: _TileLists, busy, per_visible, W: int, H: int, t_min
     with torch.no_grad():                                         # pixels past the image edge start done
         inside = ((centre_act[:, None, 0] + px) <= W - 1) & ((centre_act[:, None, 1] + py) <= H - 1)
         R_act = inside.to(dtype) if t_min > 0 else T_act.detach()
-    acc_act = torch.zeros(len(busy), P, per_visible.shape[1] - 6, dtype=dtype, device=dev)
+    acc_act = torch.zeros(len(busy), P, table.shape[1] - 7, dtype=dtype, device=dev)
     done_ids, done_acc, done_T = [], [], []
     l0 = 0
     step = max(1, budget // (P * chunk))                          # tiles per call
@@ -396,12 +427,13 @@ def _composite_tiles(lists: _TileLists, busy, per_visible, W: int, H: int, t_min
         parts, Ts, Rs = [], [], []
         for s0 in range(0, len(act), step):
             sl = slice(s0, s0 + step)
-            valid = ar[None, :] < cnt_act[sl, None]
-            pos = torch.where(valid, off_act[sl, None] + ar[None, :], torch.zeros_like(ar)[None, :])
-            rows = _rows(per_visible, _rows(lists.gid, pos))     # (G, chunk, 6 + channels)
-            Psi = _quadratic(rows[..., :2] - centre_act[sl, None, :], rows[..., 2:5])
-            op = torch.where(valid, rows[..., 5], torch.zeros_like(rows[..., 5]))
-            part, T1, R1 = composite(Psi, op, rows[..., 6:], T_act[sl], R_act[sl], lists.phi6, t_min)
+            pos = torch.where(ar[None, :] < cnt_act[sl, None], off_act[sl, None] + ar[None, :], len(gid) - 1)
+            rows = _rows(table, _rows(gid, pos))                  # (G, chunk, 7 + channels)
+            dx, dy = (rows[..., 3:5] - centre_act[sl, None, :]).unbind(-1)
+            lx = -2.0 * rows[..., 0] * dx - rows[..., 1] * dy     # Q d, Q the conic
+            ly = -rows[..., 1] * dx - 2.0 * rows[..., 2] * dy
+            Psi = torch.cat([rows[..., :3], torch.stack([lx, ly, rows[..., 5] - 0.5 * (dx * lx + dy * ly)], -1)], -1)
+            part, T1, R1 = composite(Psi, rows[..., 6], rows[..., 7:], T_act[sl], R_act[sl], lists.phi6, t_min)
             parts.append(part)
             Ts.append(T1)
             Rs.append(R1)
