@@ -142,13 +142,13 @@ class BoxPipe:
 
 
 def pixel_rays(K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) rays K^-1 (u, v, 1) (z = 1), read-only: the last few (K, shape) are kept (a reconstruction asks
-    for the same rays two dozen times)."""
+    """(H, W, 3) rays K^-1 (u, v, 1) (z = 1), read-only: those of the last four (K, shape) are kept (a
+    reconstruction asks for the rays of its three pyramid levels two dozen times; 0.065 s of CPU at 512x288)."""
     K = np.asarray(K, np.float64)
     return _pixel_rays(K[0, 0], K[1, 1], K[0, 2], K[1, 2], int(shape[0]), int(shape[1]))
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=4)
 def _pixel_rays(fx: float, fy: float, cx: float, cy: float, h: int, w: int) -> np.ndarray:
     vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
     rays = np.stack([(uu - cx) / fx, (vv - cy) / fy, np.ones_like(uu)], axis=-1)
