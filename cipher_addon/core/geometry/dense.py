@@ -465,7 +465,18 @@ def sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: n
         var_w += 1e-6
         np.divide(cov, np.sqrt(var_w, out=var_w), out=scores[k])       # ZNCC
         np.putmask(scores[k], outside, -1.0)
-    s = len(offsets)
+    off, top, distinct, edge = _best_hypothesis(scores, hypotheses)    # edge: the depth may lie outside the range
+    return _Sweep(np.where(edge, 0.0, prior * np.exp(off)).astype(np.float32), top, distinct)
+
+
+def _best_hypothesis(scores: np.ndarray, hypotheses: np.ndarray):
+    """Per pixel, of the (S, H, W) ``scores`` of (S, H, W) or (S, 1, 1) increasing log-depth offsets ``hypotheses``:
+    the best's offset refined by a parabola through its neighbours' scores, its score, its margin over the best
+    score more than two hypotheses away (-1 at least), and whether it is the first or the last hypothesis ->
+    ((H, W) offset, (H, W) score, (H, W) margin, (H, W) bool). The first of equal scores is the best (argmax).
+    Running maxima built one slice at a time and flat gathers: numpy's argmax and maximum.accumulate down the first
+    axis were ten times slower (tests/core/test_dense_kernels.py: the same values as that straightforward way)."""
+    s = len(scores)
     from_start, from_end = _running_max(scores), _running_max(scores[::-1])   # [j]: the best of 0..j, of s-1-j..
     top = from_start[-1]
     best = (from_start < top).sum(axis=0, dtype=np.intp)                # argmax: the first of equals
@@ -480,13 +491,12 @@ def sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: n
     away = np.maximum(np.where(below >= 0, _at(from_start, np.maximum(below, 0)), -1),
                       np.where(above <= s - 1, _at(from_end, s - 1 - np.minimum(above, s - 1)), -1))
     away = np.maximum(away, -1)                                         # what the hypotheses near the best leave
-    edge = (best == 0) | (best == s - 1)                                # the true depth may lie outside the range
-    return _Sweep(np.where(edge, 0.0, prior * np.exp(off)).astype(np.float32), top, top - away)
+    return off, top, top - away, (best == 0) | (best == s - 1)
 
 
 def _running_max(stack: np.ndarray) -> np.ndarray:
     """(S, H, W) -> (S, H, W) whose [k] is the largest of stack[:k + 1] (``np.maximum.accumulate`` along the first
-    axis, one slice at a time: numpy's accumulate down that axis, and argmax along it, were ten times slower)."""
+    axis, one slice at a time)."""
     out = np.empty(stack.shape, stack.dtype)
     out[0] = stack[0]
     for k in range(1, len(stack)):
