@@ -56,3 +56,15 @@ def test_geometry_metrics_on_each_path(path, name, query, points):
     pred_labels = nearest_neighbours(query, points, true_labels)[1]
     assert geometry_metrics(query, points, 0.05, pred_labels, true_labels, true_seen=seen) == \
         slow_geometry_metrics(query, points, 0.05, pred_labels, true_labels, seen)
+
+
+def test_the_tree_in_small_blocks(monkeypatch):
+    """Queries and (query, node) pairs cut into blocks of 64: the bounds carried from block to block stay exact."""
+    monkeypatch.setattr(metrics, "BRUTE_FORCE_QUERIES", 0)
+    monkeypatch.setattr(metrics, "BLOCK", 64)
+    name, query, points = next(s for s in hard_sets() if s[0] == "clustered")
+    keys = np.random.default_rng(4).integers(0, 3, len(points))
+    distances, nearest_keys = nearest_neighbours(query, points, keys)
+    assert np.array_equal(distances, brute_nearest(query, points))
+    assert np.array_equal(nearest_keys, brute_nearest_key(query, points, keys))
+    assert len(metrics._KDTree(points).nearest_d2(np.zeros((0, 3)))[0]) == 0

@@ -25,7 +25,8 @@ from ..base.errors import InputError
 
 LEAF_SIZE = 16
 BLOCK = 1 << 18
-"""Largest number of (query, node) pairs expanded at once, and of (query, point) pairs measured at once."""
+"""Largest number of (query, node) pairs expanded at once, of (query, point) pairs measured at once, and of
+queries a tree searches at once."""
 BRUTE_FORCE_QUERIES = 48
 """Up to this many queries, each is measured against every point instead of building a tree (about where the two
 cost the same: 22 queries against the 353k true points of the evaluation's run took 0.12 s, their tree 0.34 s,
@@ -268,8 +269,14 @@ class _KDTree:
         self.keys = None if keys is None else keys[order]
 
     def nearest_d2(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """(N, 3) queries -> ((N,) squared distance to the nearest point, (N,) its key or None). With keys, nodes
-        at exactly the current bound are searched too (a point there may tie with a smaller key)."""
+        """(N, 3) queries -> ((N,) squared distance to the nearest point, (N,) its key or None), ``BLOCK`` queries
+        at a time (the descent keeps a distance per query and level). With keys, nodes at exactly the current
+        bound are searched too (a point there may tie with a smaller key)."""
+        d2, keys = zip(*[self._nearest_d2(q[s:s + BLOCK]) for s in range(0, max(len(q), 1), BLOCK)])
+        return np.concatenate(d2), None if self.keys is None else np.concatenate(keys)
+
+    def _nearest_d2(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """``nearest_d2`` of one block of queries."""
         node = np.zeros(len(q), int)
         qt = np.ascontiguousarray(q.T)
         sibling_d2 = []                          # per level: the squared distance to the child not descended to
