@@ -3,6 +3,8 @@
     .venv/bin/python bench/bench_select.py            # full run, about 4 minutes on 2 cores (+ 3-4 min for the data, once)
     .venv/bin/python bench/bench_select.py --quick    # about 1.5 minutes, rougher figures
     .venv/bin/python bench/bench_select.py --long-only   # (e) alone: 4 minutes on 2 shared cores (load 11-15)
+    .venv/bin/python bench/bench_select.py --a-only      # (c) on (a) alone, 5 runs: about 1.5 minutes (load 7)
+    .venv/bin/python bench/bench_select.py --skip-long   # everything but (e), whose video takes 30 minutes to make
 
 (e) adds about 8 minutes to the full run on 2 shared cores (load 11-15), and its video took 30 minutes to make
 there, once.
@@ -19,8 +21,9 @@ reused:
 
 What it measures, all in one run so that the ratios are fair on a shared machine:
 - (c) decoding alone: a full sequential decode of each video with ``cv2.VideoCapture`` in this process, against
-  the whole ``cipher select VIDEO --quiet`` process (wall clock, start-up included); best of a few runs each,
-  interleaved;
+  the whole ``cipher select VIDEO --quiet`` process (wall clock, start-up included; and its CPU time, steadier
+  on a shared machine); best of a few runs each, interleaved, with the load average printed (the target on (a):
+  at most 3x);
 - (d) the straightforward implementation: every pair (i < j) scored with dense DIS flow at full resolution,
   forward and backward: F = mean DIS magnitude; consistent pixels = those whose backward flow at the forward
   target returns within 0.002 of the diagonal; reliable = at least half the pixels consistent and at least
@@ -187,13 +190,43 @@ def time_decode(video: Path) -> tuple[float, int]:
     return time.perf_counter() - t, n
 
 
-def time_select_process(video: Path) -> tuple[float, tuple[int, int] | None, str]:
+def time_decode_cpu(video: Path) -> tuple[float, float, int]:
+    """(wall s, CPU s of this process, frames) of a full sequential decode with ``cv2.VideoCapture``."""
+    cpu = time.process_time()
+    wall, n = time_decode(video)
+    return wall, time.process_time() - cpu, n
+
+
+def time_select_process(video: Path) -> tuple[float, tuple[int, int] | None, str, float]:
+    """(wall s, pair, first output line, CPU s) of a whole ``cipher select VIDEO --quiet`` process."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     run = subprocess.run(cipher_cmd() + ["select", str(video), "--quiet"], capture_output=True, text=True)
     wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
     m = re.search(r"pair: (\d+) (\d+)", run.stdout)
     line = run.stdout.strip().splitlines()[0] if run.stdout.strip() else run.stderr.strip()[-200:]
-    return wall, (int(m[1]), int(m[2])) if m else None, line
+    return wall, (int(m[1]), int(m[2])) if m else None, line, cpu
+
+
+def a_row(video: Path, reps: int) -> tuple[str, bool]:
+    """(c) on (a): decode-only in this process against the whole ``cipher select`` process, interleaved, best of
+    ``reps`` each, wall and CPU, with the load average -> (its lines, whether select took at most 3x decode)."""
+    dec, sel = [], []
+    for _ in range(reps):
+        dec.append(time_decode_cpu(video))
+        sel.append(time_select_process(video))
+        print(f"  (a) decode {dec[-1][0]:5.2f} s ({dec[-1][1]:.2f} s CPU), select {sel[-1][0]:5.2f} s "
+              f"({sel[-1][3]:.2f} s CPU) -> {sel[-1][2]}; load {os.getloadavg()[0]:.1f}", flush=True)
+    d, dc = min(x[0] for x in dec), min(x[1] for x in dec)
+    w, c = min(x[0] for x in sel), min(x[3] for x in sel)
+    line = (f"(a) {video}: {dec[0][2]} frames; decode {d:.2f} s ({dc:.2f} s CPU), `cipher select` whole process "
+            f"{w:.2f} s ({c:.2f} s CPU): {w / d:.2f}x decode wall, {c / dc:.2f}x its CPU (best of {reps}; load "
+            f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
+    return line, w <= 3 * d
 
 
 class ArraySource:
@@ -298,6 +331,9 @@ def main(argv=None) -> int:
     ap.add_argument("--step", type=int, help="every step-th frame of (a) for the exhaustive comparison (5; quick 10)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the pair sample")
     ap.add_argument("--long-only", action="store_true", help="only (e): selection on the 3000-frame 1080p run")
+    ap.add_argument("--skip-long", action="store_true", help="leave out (e) (its video takes 30 minutes to make)")
+    ap.add_argument("--a-only", action="store_true", help="only (c) on (a): decode against `cipher select`")
+    ap.add_argument("--reps", type=int, default=5, help="runs of each for --a-only")
     args = ap.parse_args(argv)
     q = args.quick
     sample = args.sample or (60 if q else 300)
@@ -308,11 +344,19 @@ def main(argv=None) -> int:
           f"{cv2.getNumThreads()} OpenCV threads", flush=True)
     args.data.mkdir(parents=True, exist_ok=True)
     video_a = ensure_a(args.data)
+    if args.a_only:
+        line, met = a_row(video_a, args.reps)
+        print(line)
+        print(f"  [{'met' if met else 'NOT met'}] `cipher select` on (a), whole process, <= 3x decode-only")
+        return 0
     rgb_a = read_rgb(video_a)
     fps = open_source(video_a).fps or 30.0
-    video_e = ensure_e(args.data, rgb_a, fps)
-    print("timing (e): decode-only and select_pair on the 3000-frame 1080p run, in this process ...", flush=True)
-    long_line, long_met = long_video_row(video_e, 1 if q or args.long_only else 2)
+    if args.skip_long:
+        long_line, long_met = "(e) skipped (--skip-long)", None
+    else:
+        video_e = ensure_e(args.data, rgb_a, fps)
+        print("timing (e): decode-only and select_pair on the 3000-frame 1080p run, in this process ...", flush=True)
+        long_line, long_met = long_video_row(video_e, 1 if q or args.long_only else 2)
     if args.long_only:
         print(long_line)
         print(f"  [{'met' if long_met else 'NOT met'}] select_pair on (e) <= 2x decode-only")
@@ -326,7 +370,7 @@ def main(argv=None) -> int:
         dec, sel = [], []
         for _ in range(reps):
             d, n = time_decode(video)
-            s, pair, line = time_select_process(video)
+            s, pair, line, _ = time_select_process(video)
             dec.append(d)
             sel.append(s)
             print(f"  ({name}) decode {d:6.2f} s ({n} frames), select {s:6.2f} s -> {line}", flush=True)
@@ -445,8 +489,8 @@ def main(argv=None) -> int:
           f"DIS flow, {t_full:.1f} s): best {show(full.pair)} score {full.score:.3f}; select_pair's pair "
           f"{show(sel_x.pair)} scores {'-' if mine_full is None else f'{mine_full:.3f}'} there")
     print()
-    checks = [(f"`cipher select` on (a), whole process, <= 6x decode-only ({res['a']['select'] / res['a']['decode']:.2f}x)",
-               res["a"]["select"] <= 6 * res["a"]["decode"]),
+    checks = [(f"`cipher select` on (a), whole process, <= 3x decode-only ({res['a']['select'] / res['a']['decode']:.2f}x)",
+               res["a"]["select"] <= 3 * res["a"]["decode"]),
               (f"`cipher select` on (b) < 20 s ({res['b']['select']:.2f} s)", res["b"]["select"] < 20),
               ("select_pair on (e), the 3000-frame 1080p run, <= 2x decode-only (in this process)", long_met),
               (f">= 50x faster than the dense baseline on (a) ({speedup:.0f}x, estimated)", speedup >= 50),
@@ -458,7 +502,8 @@ def main(argv=None) -> int:
                f"score (within {EQUAL_TOL}; " + ("same pair)" if same_full else f"{gap_full:.3f} below its best)"),
                same_full or gap_full <= EQUAL_TOL)]
     for text, passed in checks:
-        print(f"  [{'met' if passed else 'NOT met'}] {text}")
+        if passed is not None:                                      # None: not measured (--skip-long)
+            print(f"  [{'met' if passed else 'NOT met'}] {text}")
     print(f"total benchmark time {time.perf_counter() - t_start:.0f} s")
     return 0
 

@@ -2,14 +2,18 @@
 
 Frames are decoded once, in order, and handed out as uint8 RGB (H, W, 3) arrays with their 0-based index (a
 dataset's images: the frame's index in the dataset, which stays the same when some of its images are missing);
-``FrameSource.read`` picks a few of them.
+``FrameSource.read`` picks a few of them. Decoding runs on a thread of its own, ``READ_AHEAD`` frames ahead of
+the caller (OpenCV releases the GIL while it decodes), so that the caller's work on one frame overlaps the
+decoding of the next.
 """
 from __future__ import annotations
 
+import queue
 import re
+import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Generator, Iterator, TypeVar
 
 import numpy as np
 
@@ -17,6 +21,8 @@ from ..base.errors import InputError
 from .dataset import read_dataset
 from .interlace import deinterlace
 
+READ_AHEAD = 4
+"""Frames decoded ahead of the one the caller holds (``read_ahead``)."""
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv"}
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"}
 
@@ -60,7 +66,10 @@ class FrameSource:
 
     def frames(self, grey: bool = False) -> Iterator[tuple[int, np.ndarray]]:
         """Yield (index, uint8 RGB (H, W, 3), or (H, W) grey with ``grey``) for every frame, decoding each
-        once."""
+        once, ``READ_AHEAD`` frames ahead on a thread of its own."""
+        return read_ahead(self._decoded(grey), READ_AHEAD)
+
+    def _decoded(self, grey: bool) -> Iterator[tuple[int, np.ndarray]]:
         import cv2
 
         colour = (lambda bgr: cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)) if grey else (lambda bgr: bgr[..., ::-1])
@@ -160,6 +169,50 @@ def open_source(path: str | Path, prefer_images: bool = False) -> FrameSource:
                            indices=[i for i, _ in listed])
     images = _images_in(path)
     return FrameSource(path, images=images, count=len(images))
+
+
+T = TypeVar("T")
+
+
+class _End:
+    """What the producer of ``read_ahead`` puts last: None, or the exception that ended it."""
+
+    def __init__(self, error: BaseException | None):
+        self.error = error
+
+
+def read_ahead(items: Generator[T, None, None], depth: int) -> Iterator[T]:
+    """The generator ``items``, run on a thread of its own at most ``depth`` items ahead of the caller: an
+    exception it raises is raised here, and closing the returned generator stops and closes it there."""
+    ready: queue.Queue = queue.Queue(depth)
+    stop = threading.Event()
+
+    def produce() -> None:
+        error = None
+        try:
+            for item in items:
+                ready.put(item)
+                if stop.is_set():
+                    break
+            items.close()                           # here: a video is released on the thread that opened it
+        except BaseException as e:  # handed to the caller, raised there
+            error = e
+        ready.put(_End(error))
+
+    thread = threading.Thread(target=produce, name="cipher-read-ahead", daemon=True)
+    thread.start()
+    try:
+        while not isinstance(item := ready.get(), _End):
+            yield item
+        if item.error is not None:
+            raise item.error
+    finally:
+        stop.set()
+        while thread.is_alive():            # unblock a producer waiting for room, until it has seen ``stop``
+            try:
+                ready.get(timeout=0.01)
+            except queue.Empty:
+                pass
 
 
 def _spans(indices: list[int]) -> str:

@@ -30,7 +30,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import random
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, ClassVar, TypeVar
 
@@ -40,6 +40,7 @@ import numpy as np
 from ..base.conventions import intrinsics as make_K
 from ..base.conventions import scale_intrinsics
 from ..base.errors import CipherError, ConfigError, InputError
+from ..base.optional import blas_single_threaded
 from ..io.frames import FrameSource
 from ..io.interlace import MODES as interlace_modes
 from ..io.interlace import Interlace, check_source
@@ -533,10 +534,13 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
         a, b = _baseline(cfg, usable)
         return Selection((a, b), cfg.method, None, (source.frame_time(a), source.frame_time(b)), **base)
     stride = max(1, int(np.ceil(len(usable) / cfg.max_candidates)))
-    frames = _features(raw, usable[::stride], mask, cfg, progress)
     K = None if intrinsics is None else scale_intrinsics(make_K(*intrinsics), shape[1] / full_width,
                                                              shape[1] / full_width)
-    cands = _candidates(frames, cfg, float(np.hypot(*shape)), K, fixed, progress)
+    # OpenCV releases the GIL: one thread per core finds the features, then measures the pairs from different
+    # first frames (a pair waits for the features of its frames only); numpy's BLAS single-threaded beside them.
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool, blas_single_threaded():
+        frames = _features(raw, usable[::stride], mask, cfg, pool)
+        cands = _candidates(frames, cfg, float(np.hypot(*shape)), K, fixed, pool, progress)
     thresholds, mode = fixed, "fixed"
     if not any(c.score is not None for c in cands) and cfg.thresholds == "auto":
         auto = _auto_thresholds(cands, fixed)
@@ -560,25 +564,27 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
                      candidates=cands, stride=stride, **base)
 
 
-def _features(raw: dict, candidates: list[int], mask, cfg: SelectionConfig, progress: Progress | None
-              ) -> list[_Frame]:
-    """The candidate frames' CLAHE analysis images and features (``_Detector``, outside the overlay ``mask``)."""
-    clahe = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(8, 8)) if cfg.clahe_clip > 0 else None
+def _features(raw: dict, candidates: list[int], mask, cfg: SelectionConfig, pool: ThreadPoolExecutor
+              ) -> list[Future]:
+    """Futures of the candidate frames' ``_Frame``: CLAHE analysis image and features (``_Detector``, outside the
+    overlay ``mask``), found on ``pool``."""
     detect = _Detector(cfg)
-    frames = []
-    for k, idx in enumerate(candidates):
+
+    def frame(idx: int) -> _Frame:
+        # A CLAHE of its own: one object applied on two threads at once mixes their images (it keeps buffers).
+        clahe = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(8, 8)) if cfg.clahe_clip > 0 else None
         grey = clahe.apply(raw[idx]) if clahe else raw[idx]
-        points, desc = detect(grey, mask)
-        frames.append(_Frame(idx, grey, points, desc))
-        notify(progress, "features", k + 1, len(candidates))
-    return frames
+        return _Frame(idx, grey, *detect(grey, mask))
+
+    return [pool.submit(frame, idx) for idx in candidates]
 
 
-def _candidates(frames: list[_Frame], cfg: SelectionConfig, diag: float, K: np.ndarray | None, fixed: dict,
-                progress: Progress | None) -> list[Candidate]:
-    """Every candidate pair measured (``_measure``, ``K`` of the analysis images or None) and judged with the
-    ``fixed`` thresholds: from each frame, later frames at growing offsets up to ``window`` (``offset_growth``)
-    until ``patience`` in a row fail to match."""
+def _candidates(frames: list[Future], cfg: SelectionConfig, diag: float, K: np.ndarray | None, fixed: dict,
+                pool: ThreadPoolExecutor, progress: Progress | None) -> list[Candidate]:
+    """Every candidate pair of the ``frames`` (futures of ``_Frame`` submitted to ``pool`` before) measured
+    (``_measure``, ``K`` of the analysis images or None) on ``pool`` and judged with the ``fixed`` thresholds:
+    from each frame, later frames at growing offsets up to ``window`` (``offset_growth``) until ``patience`` in a
+    row fail to match."""
     if cfg.offset_growth > 1:
         offsets = sorted({int(round(cfg.offset_growth ** k)) for k in range(256)
                           if cfg.offset_growth ** k <= cfg.window + 0.5})
@@ -587,10 +593,11 @@ def _candidates(frames: list[_Frame], cfg: SelectionConfig, diag: float, K: np.n
 
     def pairs_from(i: int) -> list[Candidate]:
         """Candidates (i, j) for growing offsets; further apart, matching only gets harder: stop after a few
-        failures in a row. Judged with the fixed thresholds here, so the costly measurements run in parallel."""
+        failures in a row. Judged with the fixed thresholds here, so the costly measurements run in parallel.
+        The features were submitted first: a frame's are found or being found when this waits for them."""
         out, failures = [], 0
         for j in (i + d for d in offsets if i + d < len(frames)):
-            c = _measure(frames[i], frames[j], cfg, diag, K)
+            c = _measure(frames[i].result(), frames[j].result(), cfg, diag, K)
             _judge(c, fixed)
             out.append(c)
             failures = failures + 1 if c.inliers < cfg.min_inliers else 0
@@ -598,18 +605,19 @@ def _candidates(frames: list[_Frame], cfg: SelectionConfig, diag: float, K: np.n
                 break
         return out
 
-    # OpenCV releases the GIL: one thread per core measures pairs from different first frames.
+    futures = [pool.submit(pairs_from, i) for i in range(len(frames))]
     cands = []
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        futures = [pool.submit(pairs_from, i) for i in range(len(frames))]
-        try:
-            for i, future in enumerate(futures):
-                cands.extend(future.result())
-                notify(progress, "pairs", i + 1, len(frames))
-        except BaseException:
-            for future in futures:
-                future.cancel()  # a cancel stops after the pairs in progress
-            raise
+    try:
+        for i, future in enumerate(frames):
+            future.result()
+            notify(progress, "features", i + 1, len(frames))
+        for i, future in enumerate(futures):
+            cands.extend(future.result())
+            notify(progress, "pairs", i + 1, len(frames))
+    except BaseException:
+        for future in frames + futures:
+            future.cancel()  # a cancel stops after the frames and pairs in progress
+        raise
     return cands
 
 

@@ -1,0 +1,94 @@
+"""The selection's threads: frames decoded ahead on a thread of their own (``frames.read_ahead``) come in order, with
+the producer's errors, and stop when the caller stops; features found on two threads at once are those found one
+frame at a time (real dark CCTV frames, CLAHE first)."""
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cipher.cipher_addon.core.base.errors import InputError
+from cipher.cipher_addon.core.io.frames import open_source, read_ahead
+from cipher.cipher_addon.core.selection import pairs
+
+REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
+
+
+def test_read_ahead_yields_every_item_in_order():
+    assert list(read_ahead((k for k in range(100)), 3)) == list(range(100))
+    assert list(read_ahead((k for k in []), 3)) == []
+
+
+def test_read_ahead_raises_the_producers_error_after_its_items():
+    def failing():
+        yield 1
+        yield 2
+        raise InputError("broken frame")
+
+    got = []
+    with pytest.raises(InputError, match="broken frame"):
+        for item in read_ahead(failing(), 2):
+            got.append(item)
+    assert got == [1, 2]
+
+
+def test_closing_read_ahead_early_stops_and_closes_the_producer():
+    produced, closed_on = [], []
+
+    def endless():
+        try:
+            k = 0
+            while True:
+                produced.append(k)
+                yield k
+                k += 1
+        finally:
+            closed_on.append(threading.current_thread().name)
+
+    items = read_ahead(endless(), 4)
+    assert [next(items) for _ in range(5)] == [0, 1, 2, 3, 4]
+    items.close()
+    assert closed_on == ["cipher-read-ahead"]          # closed on its own thread, and only once
+    assert len(produced) <= 5 + 4 + 2                  # it stopped at most a queue's depth (and one item) ahead
+    assert not any(t.name == "cipher-read-ahead" for t in threading.enumerate())
+
+
+def test_a_video_read_ahead_gives_the_frames_of_a_plain_decode(tmp_path):
+    import cv2
+
+    rng = np.random.default_rng(1)
+    frames = [cv2.GaussianBlur(rng.integers(0, 256, (48, 64, 3), dtype=np.uint8), (5, 5), 0) for _ in range(12)]
+    writer = cv2.VideoWriter(str(tmp_path / "v.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (64, 48))
+    for bgr in frames:
+        writer.write(bgr)
+    writer.release()
+    cap, plain = cv2.VideoCapture(str(tmp_path / "v.avi")), []
+    while (frame := cap.read())[0]:
+        plain.append(cv2.cvtColor(frame[1], cv2.COLOR_BGR2GRAY))
+    got = list(open_source(tmp_path / "v.avi").frames(grey=True))
+    assert [i for i, _ in got] == list(range(12)) and len(plain) == 12
+    assert all(np.array_equal(a, b) for (_, a), b in zip(got, plain))
+    assert set(open_source(tmp_path / "v.avi").read([3, 5])) == {3, 5}
+
+
+def test_features_found_on_two_threads_are_those_found_one_at_a_time():
+    """The real pan's dark frames, each CLAHE-normalised and its ORB features found on a pool of two threads, as
+    the selection does: the same images, points and descriptors as with one thread (a CLAHE object shared by two
+    threads mixed their images, and 17 of the bench video's 455 pairs measured differently)."""
+    clip = REAL / "sewer_cctv_pan"
+    if not clip.is_dir():
+        pytest.fail(f"the real clip {clip} is missing (../shared/data/real/)")
+    cfg = pairs.SelectionConfig()
+    raw, _, _, _, _ = pairs._decode(open_source(clip), cfg, None)
+    indices = sorted(raw) * 4                                       # every frame four times: threads collide more
+
+    def found(workers):
+        with ThreadPoolExecutor(workers) as pool:
+            return [f.result() for f in pairs._features(raw, indices, None, cfg, pool)]
+
+    one, two = found(1), found(2)
+    for a, b in zip(one, two):
+        assert a.index == b.index
+        assert np.array_equal(a.grey, b.grey)
+        assert np.array_equal(a.points, b.points) and np.array_equal(a.descriptors, b.descriptors)
