@@ -107,33 +107,40 @@ def sh_to_colour(sh: torch.Tensor, dirs: torch.Tensor, degree: int | None = None
 
 def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
     """(N, 4) (w, x, y, z) quaternions (normalised here) -> (N, 3, 3) rotation matrices."""
-    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    w, x, y, z = q.unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], dim=-1).reshape(q.shape[:-1] + (3, 3))
+    return torch.stack([e for row in _rotation_entries(q) for e in row], dim=-1).reshape(q.shape[:-1] + (3, 3))
+
+
+def _rotation_entries(q: torch.Tensor) -> list:
+    """(N, 4) (w, x, y, z) quaternions (normalised here) -> their rotation matrices' entries, [row][column], each
+    an (N,) tensor."""
+    w, x, y, z = (q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)).T.contiguous()
+    return [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
 
 
 def project_gaussians(means, scales, rotations, K, w2c):
     """EWA projection. Returns (camera points (N, 3), pixel means (N, 2), 2D covariances (N, 2, 2) with the
-    low-pass dilation). Valid only where camera z > 0. Written with one matrix product and elementwise
-    arithmetic: the batched 2x3 and 3x3 products it replaced took a tenth of a render."""
+    low-pass dilation). Valid only where camera z > 0. Written on (N,) vectors, one per matrix entry: the batched
+    2x3 and 3x3 products it replaced took several times as long."""
     W, wt = w2c[:3, :3], w2c[:3, 3]
     t = means @ W.T + wt
-    z = t[:, 2]
+    tx, ty, z = t.T.contiguous()
     zs = torch.where(z.abs() > 1e-12, z, torch.ones_like(z))   # keeps culled points finite
-    xn, yn = t[:, 0] / zs, t[:, 1] / zs
-    uv = torch.stack([xn, yn], -1) @ K[:2, :2].T + K[:2, 2]
-    M = quaternion_to_matrix(rotations) * scales[:, None, :]     # R S
-    WMt = (M.transpose(1, 2).reshape(-1, 3) @ W.T).view(-1, 3, 3)  # (W R S)^T: column i = row i of W R S
-    # J W R S with J = K[:2, :2] (1/z) [[1, 0, -x/z], [0, 1, -y/z]]: rows B of (1/z) [...] W R S, then K's
-    B0 = (WMt[:, :, 0] - xn[:, None] * WMt[:, :, 2]) / zs[:, None]
-    B1 = (WMt[:, :, 1] - yn[:, None] * WMt[:, :, 2]) / zs[:, None]
-    A0, A1 = K[0, 0] * B0 + K[0, 1] * B1, K[1, 0] * B0 + K[1, 1] * B1
-    c01 = (A0 * A1).sum(-1)
-    cov = torch.stack([(A0 * A0).sum(-1) + LOW_PASS, c01, c01, (A1 * A1).sum(-1) + LOW_PASS], -1).view(-1, 2, 2)
+    inv_z = 1.0 / zs
+    xn, yn = tx * inv_z, ty * inv_z
+    uv = torch.stack([K[0, 0] * xn + K[0, 1] * yn + K[0, 2], K[1, 0] * xn + K[1, 1] * yn + K[1, 2]], -1)
+    R, s = _rotation_entries(rotations), scales.T.contiguous()
+    # Rows r of (1/z) [[1, 0, -x/z], [0, 1, -y/z]] W R S (J = K[:2, :2] times that matrix); c = its row of W R
+    B = []
+    for r, n in ((0, xn), (1, yn)):
+        c = [(W[r, j] - n * W[2, j]) * inv_z for j in range(3)]
+        B.append([(c[0] * R[0][k] + c[1] * R[1][k] + c[2] * R[2][k]) * s[k] for k in range(3)])
+    A0 = [K[0, 0] * B[0][k] + K[0, 1] * B[1][k] for k in range(3)]
+    A1 = [K[1, 0] * B[0][k] + K[1, 1] * B[1][k] for k in range(3)]
+    c01 = A0[0] * A1[0] + A0[1] * A1[1] + A0[2] * A1[2]
+    cov = torch.stack([A0[0] * A0[0] + A0[1] * A0[1] + A0[2] * A0[2] + LOW_PASS, c01, c01,
+                       A1[0] * A1[0] + A1[1] * A1[1] + A1[2] * A1[2] + LOW_PASS], -1).view(-1, 2, 2)
     return t, uv, cov
 
 
@@ -191,7 +198,9 @@ def _alphas(Psi, thr, R0, phi6, t_min, for_backward=True):
 
 def _step(x, at=0.0, strict=False):
     """1.0 where ``x >= at`` (or ``x < at`` when ``strict``), else 0.0, in ``x``'s dtype (a new tensor)."""
-    return (torch.sub(at, x) if strict else torch.sub(x, at)).sign_().add_(0.0 if strict else 1.0).clamp_(0.0, 1.0)
+    if strict:
+        return torch.sub(at, x).sign_().clamp_(min=0.0)
+    return (x.sign() if at == 0 else torch.sub(x, at).sign_()).add_(1.0).clamp_(max=1.0)
 
 
 def _transmittance(alpha):
