@@ -145,7 +145,8 @@ class ReconstructionInfo:
     gaussians: int = 0
     """how many Gaussians the two views gave"""
     timings_s: dict[str, float] = field(default_factory=dict)
-    """seconds per step (match, pose, dense, gaussians, refine)"""
+    """seconds per step (match, pose, dense, gaussians, refine; pose_checks: the pose's uncertainty and COLMAP's
+    model selection, run beside dense and gaussians)"""
     focal_estimate: float | None = None
     """the focal length estimated from the matches, pixels (None: intrinsics given)"""
     focal_basin: float | None = None
@@ -315,9 +316,35 @@ def _reconstruct(image_a, image_b, config, progress, features, ignore) -> Recons
     notify(progress, "match", 1, 1)
 
     clock = time.perf_counter()
-    pose = _pose(pa, pb, K, cfg, (w, h))
+    pose = _pose(pa, pb, K, cfg)
     timings["pose"] = time.perf_counter() - clock
+    with ThreadPoolExecutor(1) as beside:                                # see _pose_checks
+        checks = beside.submit(_pose_checks, pa, pb, K, pose, cfg, (w, h))
+        depth, conf, verified, keep, g, (pipe, prior, refit) = _depth_and_gaussians(rgb, grey, K, pose, cfg, progress,
+                                                                                    features, ignore, timings)
+        (rms, model), timings["pose_checks"] = checks.result()
+    info = ReconstructionInfo(
+        matches=len(pa), inliers=len(pose.points_a), sparse_points=len(pose.sparse),
+        sampson_median_px=pose.sampson_median_px, pose_rms_rotation_deg=rms[0], pose_rms_direction_deg=rms[1],
+        two_view_model=model, prior=prior, verified_fraction=tuple(float(v.mean()) for v in verified),
+        gaussians=len(g), timings_s=timings, focal_estimate=focal[0], focal_basin=focal[1],
+        ignored_fraction=None if ignore is None else float(ignore.mean()),
+        working_size=None if (w, h) == given else (w, h),
+        pipe=None if pipe is None else {**pipe.describe(np.linalg.inv(pose.w2c[0])[:3, :3]),   # camera A -> world
+                                        "fitted_to": "verified pixels" if refit else "sparse matches"})
+    if cfg.refine_steps:
+        clock = time.perf_counter()
+        info.refine_loss = refine(g, rgb, K, pose.w2c, cfg, progress)
+        timings["refine"] = time.perf_counter() - clock
+    origins = (np.repeat([0, 1], [int(k.sum()) for k in keep]),
+               np.concatenate([np.stack(np.nonzero(k)[::-1], 1) for k in keep]))
+    return Reconstruction(g, K, pose.w2c, np.stack(depth), np.stack(conf), source, info, origins)
 
+
+def _depth_and_gaussians(rgb, grey, K, pose: _Pose, cfg: ReconstructConfig, progress, features, ignore, timings):
+    """Steps 3 to 5, timed into ``timings`` -> (2 x (H, W) depth, confidence, verified and kept pixels, the
+    Gaussians, (the pipe or None, the shape the sweep started from, whether the pipe was fitted to the verified
+    pixels))."""
     clock = time.perf_counter()
     notify(progress, "dense", 0, 1)
     depth, conf, priors, pipe = _dense_depth(grey, K, pose, cfg)
@@ -337,27 +364,10 @@ def _reconstruct(image_a, image_b, config, progress, features, ignore) -> Recons
     keep = _finer_view(depth, verified, K, pose.rel)
     if ignore is not None:
         keep = [k & ~ignore for k in keep]
-    w2c = np.stack(recon_w2c_cv(pose.R, pose.t))
-    g = gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg, features)
+    g = gaussians_from_views(rgb, depth, conf, keep, K, pose.w2c, cfg, features)
     timings["gaussians"] = time.perf_counter() - clock
     notify(progress, "gaussians", 1, 1)
-    info = ReconstructionInfo(
-        matches=len(pa), inliers=len(pose.points_a), sparse_points=len(pose.sparse),
-        sampson_median_px=pose.sampson_median_px, pose_rms_rotation_deg=pose.rms_deg[0],
-        pose_rms_direction_deg=pose.rms_deg[1], two_view_model=pose.model, prior=prior,
-        verified_fraction=tuple(float(v.mean()) for v in verified), gaussians=len(g), timings_s=timings,
-        focal_estimate=focal[0], focal_basin=focal[1],
-        ignored_fraction=None if ignore is None else float(ignore.mean()),
-        working_size=None if (w, h) == given else (w, h),
-        pipe=None if pipe is None else {**pipe.describe(np.linalg.inv(w2c[0])[:3, :3]),       # camera A -> world
-                                        "fitted_to": "verified pixels" if refit else "sparse matches"})
-    if cfg.refine_steps:
-        clock = time.perf_counter()
-        info.refine_loss = refine(g, rgb, K, w2c, cfg, progress)
-        timings["refine"] = time.perf_counter() - clock
-    origins = (np.repeat([0, 1], [int(k.sum()) for k in keep]),
-               np.concatenate([np.stack(np.nonzero(k)[::-1], 1) for k in keep]))
-    return Reconstruction(g, K, w2c, np.stack(depth), np.stack(conf), source, info, origins)
+    return depth, conf, verified, keep, g, (pipe, prior, refit)
 
 
 def _intrinsics(pa, pb, intrinsics, w: int, h: int, pixel_aspect: float):
@@ -378,8 +388,7 @@ def _intrinsics(pa, pb, intrinsics, w: int, h: int, pixel_aspect: float):
 class _Pose:
     """Step 2's result: the refined relative pose of B (``R`` (3, 3), unit ``t`` (3,)), its inlier matches
     ``points_a``/``points_b`` (M, 2), the ``sparse`` points (P, 3, camera A) with a usable depth and their
-    ``sparse_pixels`` (P, 2) in A, the inliers' median Sampson distance (px), the RMS uncertainty (rotation,
-    direction of travel) in degrees and COLMAP's model selection on the matches (``two_view.two_view_model``)."""
+    ``sparse_pixels`` (P, 2) in A, and the inliers' median Sampson distance (px)."""
     R: np.ndarray
     t: np.ndarray
     points_a: np.ndarray
@@ -387,16 +396,19 @@ class _Pose:
     sparse: np.ndarray
     sparse_pixels: np.ndarray
     sampson_median_px: float
-    rms_deg: tuple[float, float]
-    model: str
 
     @property
     def rel(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """[(R, t) of B seen from A, (R, t) of A seen from B]."""
         return [(self.R, self.t), (self.R.T, -self.R.T @ self.t)]
 
+    @property
+    def w2c(self) -> np.ndarray:
+        """(2, 4, 4) OpenCV world-to-camera matrices of A and B in the reconstruction frame."""
+        return np.stack(recon_w2c_cv(self.R, self.t))
 
-def _pose(pa, pb, K, cfg: ReconstructConfig, size: tuple[int, int]) -> _Pose:
+
+def _pose(pa, pb, K, cfg: ReconstructConfig) -> _Pose:
     """Step 2: essential matrix, Gauss-Newton refinement, triangulation; ``ReconstructionError`` for a turn
     without travel."""
     pose = two_view.relative_pose(pa, pb, K, cfg.pose_threshold_px, cfg.min_inliers)
@@ -409,9 +421,19 @@ def _pose(pa, pb, K, cfg: ReconstructConfig, size: tuple[int, int]) -> _Pose:
             "without travel gives no depth; choose frames further apart")
     placed = good & (par > cfg.dense.min_parallax_deg)                   # sparse points with a usable depth
     sampson = float(np.median(two_view.sampson_px(pose.points_a, pose.points_b, K, R, t)))
-    rms = two_view.pose_uncertainty(pose.points_a, pose.points_b, K, R, t, cfg.pose_threshold_px)
-    return _Pose(R, t, pose.points_a, pose.points_b, X[placed], pose.points_a[placed], sampson, rms,
-                 two_view.two_view_model(pa, pb, K, *size, max(cfg.pose_threshold_px, 6 * sampson)))
+    return _Pose(R, t, pose.points_a, pose.points_b, X[placed], pose.points_a[placed], sampson)
+
+
+def _pose_checks(pa, pb, K, pose: _Pose, cfg: ReconstructConfig, size: tuple[int, int]):
+    """Step 2's checks of the pose, which nothing after it needs: its RMS uncertainty (rotation, direction of
+    travel) in degrees (``two_view.pose_uncertainty``) and COLMAP's model selection on the (M, 2) matches ``pa``,
+    ``pb`` (``two_view.two_view_model``) -> ((rotation, direction), model, seconds). ``reconstruct`` runs them in a
+    thread beside the dense depth: their Gauss-Newton steps hold the GIL in small numpy calls where the sweep's
+    large ones leave a core free. The same values as run before it."""
+    clock = time.perf_counter()
+    rms = two_view.pose_uncertainty(pose.points_a, pose.points_b, K, pose.R, pose.t, cfg.pose_threshold_px)
+    model = two_view.two_view_model(pa, pb, K, *size, max(cfg.pose_threshold_px, 6 * pose.sampson_median_px))
+    return (rms, model), time.perf_counter() - clock
 
 
 def _dense_depth(grey, K, pose: _Pose, cfg: ReconstructConfig):
