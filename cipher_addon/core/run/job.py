@@ -224,7 +224,7 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     evaluation = None
     if dataset is not None and cfg.evaluate:
         clock = time.perf_counter()
-        evaluation = evaluate(dataset.path, out / "reconstruction", progress=progress)
+        evaluation = evaluate(dataset, out / "reconstruction", progress=progress)
         timings["evaluation"] = time.perf_counter() - clock
         for index, render, truth in evaluation.views:
             atomic.write_png(out / "evaluation" / f"view_{index:05d}.png", error_image(render, truth))
