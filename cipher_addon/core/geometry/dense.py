@@ -449,10 +449,11 @@ def sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: n
             my /= pz
         np.putmask(mx, outside, -1e4)
         np.putmask(my, outside, -1e4)
-        outside |= mx < 0
-        outside |= mx > w - 1
-        outside |= my < 0
-        outside |= my > h - 1
+        inside = mx >= 0                                                 # (False for NaN, as before)
+        inside &= mx <= w - 1
+        inside &= my >= 0
+        inside &= my <= h - 1
+        outside |= ~inside
         warped = cv2.remap(other, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         mu_w = _box(warped, window)
         var_w = _box(warped * warped, window)
