@@ -15,16 +15,21 @@ Measured in one process, so that the ratios are fair on a shared machine (best o
 - the renderer: 300k Gaussians (the reconstruction's, repeated with jitter) at 512x288, forward only, against its
   settings before issue 19 (8-pixel tiles, 2^22-entry blocks, one worker; both now torch single-threaded, so the
   OpenMP spinning that made it slowest on a loaded machine is not in this ratio);
-- refinement: optimisation steps per second on the reconstruction (both views, rendered at half size);
+- refinement: ``--refine-steps`` steps on the reconstruction (both views, rendered at half size), best of
+  ``--repeat`` runs on copies, with the losses;
 - with ``--against OLD`` (another checkout, e.g. ``git worktree add /tmp/old HEAD~3``; ``bench/against.py``): the
-  reconstruction without refinement and the 300k render of that checkout's code against this one's, interleaved
-  in this process, and whether their outputs are equal bit for bit.
+  reconstruction without refinement, the 300k render and the refinement of that checkout's code against this
+  one's, interleaved in this process, with whether their outputs are equal bit for bit (and the largest
+  difference where they are not).
 Each row gives wall seconds and the process's CPU seconds (less sensitive to other processes on a shared machine;
-on an idle 2-core machine the wall time of work spread over both cores approaches half its CPU time).
+on an idle 2-core machine the wall time of work spread over both cores approaches half its CPU time); the first
+line gives the machine's load.
 """
 from __future__ import annotations
 
 import argparse
+import copy
+import os
 import sys
 import tempfile
 import time
@@ -89,7 +94,7 @@ def interleaved(fns: dict, repeat: int) -> dict:
     return {name: min(r, key=lambda x: x[0]) for name, r in runs.items()}
 
 
-def against(old_tree: Path, rgb, rc, big, repeat: int) -> None:
+def against(old_tree: Path, rgb, rc, big, repeat: int, refine_steps: int) -> None:
     """The ``--against`` rows: old code against this checkout's, same process."""
     from against import import_tree
 
@@ -105,14 +110,24 @@ def against(old_tree: Path, rgb, rc, big, repeat: int) -> None:
     print(f"against {old_tree}: reconstruct {t_old:.3f} -> {t_new:.3f} s, CPU {cpu_old:.3f} -> {cpu_new:.3f} s "
           f"({t_old / t_new:.2f}x wall, {cpu_old / cpu_new:.2f}x CPU); Gaussians and depth "
           f"{'identical' if same else 'DIFFERENT'}")
+    b_rec = b
     view = (big, b.K, b.w2c[0], 512, 288)
     rows = interleaved({"old": lambda: old_render.render_gaussians(*view, with_features=False),
                         "new": lambda: render_gaussians(*view, with_features=False)}, repeat)
     (t_old, cpu_old, a), (t_new, cpu_new, b) = rows["old"], rows["new"]
-    same = all(bool((a[k] == b[k]).all()) for k in ("rgb", "alpha", "depth"))
+    diff = max(float((a[k] - b[k]).abs().max()) for k in ("rgb", "alpha"))
     print(f"against {old_tree}: render 300,000 Gaussians {t_old:.3f} -> {t_new:.3f} s, CPU {cpu_old:.3f} -> "
           f"{cpu_new:.3f} s ({t_old / t_new:.2f}x wall, {cpu_old / cpu_new:.2f}x CPU); images "
-          f"{'identical' if same else 'DIFFERENT'}")
+          f"{'identical' if diff == 0 else f'differ by at most {diff:.1e} (rgb, alpha)'}")
+    rc_refine = ReconstructConfig(intrinsics=rc.intrinsics, refine_steps=refine_steps)
+    runs = {"old": lambda: old_rec.refine(copy.deepcopy(b_rec.gaussians), rgb, b_rec.K, b_rec.w2c, rc_refine),
+            "new": lambda: refine(copy.deepcopy(b_rec.gaussians), rgb, b_rec.K, b_rec.w2c, rc_refine)}
+    rows = interleaved(runs, repeat)
+    (t_old, cpu_old, a), (t_new, cpu_new, b) = rows["old"], rows["new"]
+    print(f"against {old_tree}: refinement ({refine_steps} steps) {t_old:.3f} -> {t_new:.3f} s, CPU {cpu_old:.3f} -> "
+          f"{cpu_new:.3f} s ({t_old / t_new:.2f}x wall, {cpu_old / cpu_new:.2f}x CPU); losses "
+          + ("identical" if a == b else f"differ by at most {max(abs(x - y) for x, y in zip(a, b)):.1e}")
+          + f" (last {b[-1]:.5f})")
 
 
 def main() -> int:
@@ -122,6 +137,7 @@ def main() -> int:
     parser.add_argument("--refine-steps", type=int, default=5)
     parser.add_argument("--against", type=Path, help="another checkout: its code timed against this one's")
     args = parser.parse_args()
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     cfg = with_overrides(SceneConfig(), dict(engine="workbench", frames=21, resolution="512x288", seed=3,
                                              diameter=1.5, degrade="clean"))
     ds = generate(cfg, args.data)
@@ -164,12 +180,10 @@ def main() -> int:
           f"{float((new['rgb'] - old['rgb']).abs().max()):.1e})")
 
     if args.against is not None:
-        against(args.against, rgb, rc, big, args.repeat)
+        against(args.against, rgb, rc, big, args.repeat, args.refine_steps)
 
     rc_refine = ReconstructConfig(intrinsics=rc.intrinsics, refine_steps=args.refine_steps)
-    t, cpu = time.perf_counter(), time.process_time()
-    losses = refine(rec.gaussians, rgb, rec.K, rec.w2c, rc_refine)
-    t, cpu = time.perf_counter() - t, time.process_time() - cpu
+    t, cpu, losses = best(lambda: refine(copy.deepcopy(rec.gaussians), rgb, rec.K, rec.w2c, rc_refine), args.repeat)
     print(f"refinement: {args.refine_steps} steps in {t:.3f} s, CPU {cpu:.3f} s ({len(rec.gaussians)} Gaussians, both "
           f"views, rendered at {rc_refine.refine_scale:g} x 512x288); loss {losses[0]:.4f} -> {losses[-1]:.4f}")
     return 0

@@ -37,11 +37,18 @@ one thread, on the loaded 2-core machine: 300k Gaussians at 512x288 forward 1.4 
 demo at 128x72 forward and backward 0.35-0.45 -> 0.21, the same at 4x the pixels 0.93-1.05 -> 0.58-0.68); every
 (tile, Gaussian) pair whose cut-off bounding box overlaps the tile is listed, sorted by tile then depth. The lists
 are consumed ``chunk`` Gaussians at a time for all tiles together (at most ``budget`` pixel-Gaussian entries per
-call; 2^20, a few MB a block, was about 10 % faster than 2^22): each call computes a dense (tiles, pixels, chunk)
-block of alphas (the Mahalanobis form as one matmul of per-pixel monomials with per-Gaussian coefficients), the
+call; 2^20, a few MB a block, was about 10 % faster than 2^22): each call computes a dense (tiles, chunk, pixels)
+block of log-alphas as one matrix product of per-Gaussian coefficients (about the tile centre, with log(o) and
+the cut-off folded in: one threshold per Gaussian, ``_composite_plain``) with per-pixel monomials, the
 transmittance with ``cumprod`` and the composite with a batched matmul, carrying the transmittance to the next
-chunk. Tiles drop out when their list is used up or all their pixels have terminated. The backward is written by hand (``_Composite``) and recomputes the alphas, so memory stays
-O(pairs), not O(pixels x pairs); ``fused=False`` runs the same maths through plain autograd instead.
+chunk; masks are 0/1 arithmetic, never bool tensors. Tiles drop out when their list is used up or all their
+pixels have terminated. The backward is written by hand (``_Composite``, from what the forward kept: 12 bytes a
+pixel-Gaussian entry, so memory stays O(pairs) with a small constant); ``fused=False`` runs the same maths
+through plain autograd instead (far more memory). Projection, culling and the lists run on whole (N,) vectors:
+depths sorted as their bit patterns, tile ids as 16-bit integers (radix sorts, 5-10 times faster than float and
+64-bit sorts). Against the code before these changes (one process, loaded 2-core machine, CPU seconds): 300k
+Gaussians at 512x288 forward 0.85 -> 0.62 (one thread 0.70 -> 0.50), the demo's refinement view forward and
+backward 0.51 -> 0.29; the same images in float64 to 1e-14, in float32 up to the odd pixel on a threshold.
 
 Threads: torch runs single-threaded within ``render`` (``base.optional.torch_single_threaded``), and the tiles
 are dealt to ``workers`` Python threads (every other busy tile to each). Tiles are independent, so the result is
@@ -213,26 +220,29 @@ def _transmittance(alpha):
 
 
 class _Composite(torch.autograd.Function):
-    """``_composite_plain`` with a hand-written backward that recomputes the alphas (memory stays O(inputs))."""
+    """``_composite_plain`` with a hand-written backward. When a gradient is wanted, the forward keeps the alphas,
+    their transmittance and their derivatives for it (12 bytes a pixel-Gaussian entry in float32: recomputing
+    them took a third of the backward)."""
 
     @staticmethod
     def forward(ctx, Psi, thr, attrs, T0, R0, phi6, t_min):
-        _, alpha, trans, R = _alphas(Psi, thr, R0, phi6, t_min, for_backward=False)
-        u = alpha.mul_(trans[:, :-1])                             # alpha_i prod_{j<i} (1 - alpha_j)
+        grad = any(ctx.needs_input_grad)
+        d_alpha, alpha, trans, R = _alphas(Psi, thr, R0, phi6, t_min, for_backward=grad)
+        # alpha_i prod_{j<i} (1 - alpha_j)
+        u = alpha * trans[:, :-1] if grad else alpha.mul_(trans[:, :-1])
         out = torch.bmm(u.transpose(1, 2), attrs).mul_(T0[..., None])
-        ctx.save_for_backward(Psi, thr, attrs, T0, R0, phi6)
-        ctx.t_min = t_min
+        if grad:
+            ctx.save_for_backward(d_alpha, alpha, trans, attrs, T0, phi6)
         ctx.mark_non_differentiable(R)
         return out, T0 * trans[:, -1], R
 
     @staticmethod
     def backward(ctx, gout, gT, _gR):
-        Psi, thr, attrs, T0, R0, phi6 = ctx.saved_tensors
-        d_alpha, alpha, trans, _ = _alphas(Psi, thr, R0, phi6, ctx.t_min)
+        d_alpha, alpha, trans, attrs, T0, phi6 = ctx.saved_tensors
         G, L, P = alpha.shape
         last, excl = trans[:, -1], trans[:, :-1]
         om = torch.sub(1.0, alpha)
-        u = alpha.mul_(excl)
+        u = alpha * excl
         if gout is None:
             gout = torch.zeros((G, P, attrs.shape[-1]), dtype=u.dtype, device=u.device)
         if gT is None:
@@ -256,8 +266,9 @@ def render(means, scales, rotations, opacities, colours, K, w2c, width, height, 
 
     means (N, 3), scales (N, 3) linear std devs, rotations (N, 4) (w, x, y, z), opacities (N,) in [0, 1], colours
     (N, 3), features (N, F) or None: torch tensors (their dtype and device are used). K (3, 3), w2c (4, 4) OpenCV:
-    tensors or arrays. background: (3,) colour or None (black). Returns a dict of tensors: rgb (H, W, 3), depth
-    (H, W) (alpha-normalised), depth_acc (H, W), alpha (H, W), features (H, W, F) if given, visible (N,).
+    tensors or arrays. background: (3,) colour or None (black). near: the near plane (camera z, >= 0). Returns a
+    dict of tensors: rgb (H, W, 3), depth (H, W) (alpha-normalised), depth_acc (H, W), alpha (H, W), features
+    (H, W, F) if given, visible (N,).
 
     Tuning: ``tile`` px square tiles; each tile's depth-sorted list is taken ``chunk`` Gaussians at a time, all
     tiles together (at most ``budget`` pixel-Gaussian entries per step); tiles whose pixels are all done (early
@@ -334,13 +345,12 @@ def _rows(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
 @dataclass
 class _TileLists:
     """Which Gaussians touch which tiles: ``visible`` (N,) bool, ``vid`` the visible ones front to back, ``gid``
-    the (tile, Gaussian) pairs' index into ``vid`` sorted by tile then depth, ``tid`` their tiles, ``counts``/``offsets`` per tile into
+    the (tile, Gaussian) pairs' index into ``vid`` sorted by tile then depth, ``counts``/``offsets`` per tile into
     ``gid``, ``busy`` the tiles with work in raster order; ``px``, ``py`` (P,) a tile's pixel offsets from its
     centre and ``phi6`` (P, 6) their monomials; tiles of ``tile`` px, ``ntx`` x ``nty`` of them."""
     visible: torch.Tensor
     vid: torch.Tensor
     gid: torch.Tensor
-    tid: torch.Tensor
     counts: torch.Tensor
     offsets: torch.Tensor
     busy: torch.Tensor
@@ -391,7 +401,7 @@ def _tile_lists(uv, z, cov, det, opacities, W: int, H: int, ts: int, near: float
     iy, ix = torch.meshgrid(torch.arange(ts, device=dev), torch.arange(ts, device=dev), indexing="ij")
     px, py = ix.reshape(-1).to(dtype) - (ts - 1) / 2.0, iy.reshape(-1).to(dtype) - (ts - 1) / 2.0
     phi6 = torch.stack([px * px, px * py, py * py, px, py, torch.ones_like(px)], -1)   # (P, 6)
-    return _TileLists(visible=vis, vid=vid, gid=gid, tid=tid, counts=counts, offsets=offsets, busy=busy, px=px, py=py,
+    return _TileLists(visible=vis, vid=vid, gid=gid, counts=counts, offsets=offsets, busy=busy, px=px, py=py,
                       phi6=phi6, tile=ts, ntx=ntx, nty=nty)
 
 
