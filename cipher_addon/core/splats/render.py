@@ -46,9 +46,10 @@ pixels have terminated. The backward is written by hand (``_Composite``, from wh
 pixel-Gaussian entry, so memory stays O(pairs) with a small constant); ``fused=False`` runs the same maths
 through plain autograd instead (far more memory). Projection, culling and the lists run on whole (N,) vectors:
 depths sorted as their bit patterns, tile ids as 16-bit integers (radix sorts, 5-10 times faster than float and
-64-bit sorts). Against the code before these changes (one process, loaded 2-core machine, CPU seconds): 300k
-Gaussians at 512x288 forward 0.85 -> 0.62 (one thread 0.70 -> 0.50), the demo's refinement view forward and
-backward 0.51 -> 0.29; the same images in float64 to 1e-14, in float32 up to the odd pixel on a threshold.
+64-bit sorts). Against the code before these changes (one process, 2-core machine at load 9-17, CPU seconds):
+300k Gaussians at 512x288 forward 0.85 -> 0.62 (one thread 0.70-0.79 -> 0.50-0.59), a refinement view of the
+demo forward and backward 0.51-0.60 -> 0.29-0.37; the same images in float64 to 1e-14, in float32 up to the odd
+pixel on a threshold (early termination, the cut-offs: at most 5e-4 there, as float32 against float64 before).
 
 Threads: torch runs single-threaded within ``render`` (``base.optional.torch_single_threaded``), and the tiles
 are dealt to ``workers`` Python threads (every other busy tile to each). Tiles are independent, so the result is
