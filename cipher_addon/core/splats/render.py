@@ -205,10 +205,9 @@ def _alphas(Psi, thr, R0, phi6, t_min, for_backward=True):
 
 
 def _step(x, at=0.0, strict=False):
-    """1.0 where ``x >= at`` (or ``x < at`` when ``strict``), else 0.0, in ``x``'s dtype (a new tensor)."""
-    if strict:
-        return torch.sub(at, x).sign_().clamp_(min=0.0)
-    return (x.sign() if at == 0 else torch.sub(x, at).sign_()).add_(1.0).clamp_(max=1.0)
+    """1.0 where ``x >= at`` (or ``x < at`` when ``strict``), else 0.0, in ``x``'s dtype (a new tensor; the
+    comparison written straight into it: a third of the time of a bool result converted)."""
+    return (torch.lt if strict else torch.ge)(x, at, out=torch.empty_like(x))
 
 
 def _transmittance(alpha):
@@ -420,6 +419,20 @@ def _visible_table(lists: _TileLists, uv, conic, margin0, thr, attrs):
     return torch.cat([rows, padding])
 
 
+def _psi(rows, centre):
+    """Psi (G, L, 6) (``_composite_plain``) of a chunk's ``rows`` (G, L, 7 + C) of ``_visible_table`` about their
+    tiles' centres (G, 2): the quadratic terms as they are, the linear ones Q d and the constant one
+    log(opacity) - thr - d^T Q d / 2, d the mean's offset from the centre, Q the conic."""
+    A, B, C = rows[..., 0], rows[..., 1], rows[..., 2]            # -a/2, -b, -c/2
+    dx, dy = rows[..., 3] - centre[:, None, 0], rows[..., 4] - centre[:, None, 1]
+    psi = torch.empty(rows.shape[:-1] + (6,), dtype=rows.dtype, device=rows.device)
+    psi[..., :3] = rows[..., :3]
+    psi[..., 3] = lx = torch.addcmul(B * dy, A, dx, value=2.0).neg_()
+    psi[..., 4] = ly = torch.addcmul(B * dx, C, dy, value=2.0).neg_()
+    psi[..., 5] = rows[..., 5] - torch.addcmul(dx * lx, dy, ly).mul_(0.5)
+    return psi
+
+
 def _composite_tiles(lists: _TileLists, busy, table, W: int, H: int, t_min: float, chunk: int, budget: int,
                      composite):
     """Composite the lists of the tiles ``busy`` (ids with work) front to back, ``chunk`` Gaussians at a time for
@@ -449,11 +462,8 @@ def _composite_tiles(lists: _TileLists, busy, table, W: int, H: int, t_min: floa
             sl = slice(s0, s0 + step)
             pos = torch.where(ar[None, :] < cnt_act[sl, None], off_act[sl, None] + ar[None, :], len(gid) - 1)
             rows = _rows(table, _rows(gid, pos))                  # (G, chunk, 7 + channels)
-            dx, dy = (rows[..., 3:5] - centre_act[sl, None, :]).unbind(-1)
-            lx = -2.0 * rows[..., 0] * dx - rows[..., 1] * dy     # Q d, Q the conic
-            ly = -rows[..., 1] * dx - 2.0 * rows[..., 2] * dy
-            Psi = torch.cat([rows[..., :3], torch.stack([lx, ly, rows[..., 5] - 0.5 * (dx * lx + dy * ly)], -1)], -1)
-            part, T1, R1 = composite(Psi, rows[..., 6], rows[..., 7:], T_act[sl], R_act[sl], lists.phi6, t_min)
+            part, T1, R1 = composite(_psi(rows, centre_act[sl]), rows[..., 6], rows[..., 7:], T_act[sl], R_act[sl],
+                                     lists.phi6, t_min)
             parts.append(part)
             Ts.append(T1)
             Rs.append(R1)
