@@ -80,15 +80,68 @@ def test_features_found_on_two_threads_are_those_found_one_at_a_time():
     if not clip.is_dir():
         pytest.fail(f"the real clip {clip} is missing (../shared/data/real/)")
     cfg = pairs.SelectionConfig()
-    raw, _, _, _, _ = pairs._decode(open_source(clip), cfg, None)
+    raw, _, _ = pairs._decode(open_source(clip), cfg, None)
     indices = sorted(raw) * 4                                       # every frame four times: threads collide more
 
     def found(workers):
         with ThreadPoolExecutor(workers) as pool:
-            return [f.result() for f in pairs._features(raw, indices, None, cfg, pool)]
+            finder = pairs._Pairs(cfg, None, pool, None)
+            return [f.result() for f in [pool.submit(finder._find, i, raw[i], None) for i in indices]]
 
     one, two = found(1), found(2)
     for a, b in zip(one, two):
         assert a.index == b.index
         assert np.array_equal(a.grey, b.grey)
         assert np.array_equal(a.points, b.points) and np.array_equal(a.descriptors, b.descriptors)
+
+
+def _two_layer_frames(folder: Path, n: int = 40, black: int | None = None) -> None:
+    """``n`` 160x120 PNG frames of two textured layers sliding sideways, the near band (rows 40-80) twice as fast
+    as the far one; frame ``black`` all black."""
+    import cv2
+
+    rng = np.random.default_rng(3)
+    far = cv2.GaussianBlur(rng.integers(0, 256, (120, 160 + 3 * n), dtype=np.uint8), (3, 3), 0)
+    near = cv2.GaussianBlur(rng.integers(0, 256, (40, 160 + 6 * n), dtype=np.uint8), (3, 3), 0)
+    folder.mkdir()
+    for k in range(n):
+        frame = far[:, 3 * k:3 * k + 160].copy()
+        frame[40:80] = near[:, 6 * k:6 * k + 160]
+        cv2.imwrite(str(folder / f"f{k:03d}.png"), frame * (k != black))
+
+
+@pytest.mark.parametrize("black", [None, 13])
+def test_the_work_started_during_the_decode_changes_nothing(tmp_path, monkeypatch, black):
+    """Features and pairs started during the decode, on the frames the stated frame count makes likely candidates:
+    every candidate's measurements and the outcome the same when the count is right, unknown (nothing started
+    ahead) or wrong (other frames started ahead), with and without a frame skipped on the way (the candidates
+    shift)."""
+    import dataclasses
+
+    _two_layer_frames(tmp_path / "frames", black=black)
+    source = open_source(tmp_path / "frames")
+    cfg = pairs.SelectionConfig(max_candidates=10, window=4)    # every 4th usable frame a candidate, 4 pairs each
+    runs, found = [], pairs._Pairs.candidates
+
+    def recorded(self, *args):
+        ahead = (len(self.ahead_frames), len(self.measured))         # features and first frames' pairs started
+        cands = found(self, *args)
+        runs.append((ahead, [c.to_dict() for c in cands]))
+        return cands
+
+    monkeypatch.setattr(pairs._Pairs, "candidates", recorded)
+
+    def selected(count):
+        try:
+            outcome = pairs.select_pair(dataclasses.replace(source, count=count), cfg).to_json()
+        except pairs.SelectionRefused as e:
+            outcome = str(e)
+        ahead, cands = runs[-1]
+        return outcome, cands, ahead
+
+    right, cands, ahead = selected(source.count)
+    assert len(cands) > 20 and ahead == (10, 6)             # 10 frames' features and 6 first frames' pairs ahead
+    assert selected(None) == (right, cands, (0, 0))                 # nothing started ahead
+    for count in (2 * source.count, source.count // 3):                 # other frames started ahead
+        outcome, cands_then, ahead = selected(count)
+        assert (outcome, cands_then) == (right, cands) and ahead[0] > 0

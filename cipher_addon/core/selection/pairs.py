@@ -516,7 +516,20 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
     cfg = config or SelectionConfig()
     cfg.validate()
     source, interlace = check_source(source, cfg.interlace)
-    raw, skipped, count, shape, full_width = _decode(source, cfg, progress)
+    # OpenCV releases the GIL: one thread per core finds features and measures pairs (``_Pairs``), from the
+    # decode on; numpy's BLAS single-threaded beside them.
+    pool = ThreadPoolExecutor(max_workers=os.cpu_count() or 1)
+    try:
+        with blas_single_threaded():
+            return _select(source, interlace, cfg, progress, intrinsics, pool)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)    # what was started ahead and is not needed stops
+
+
+def _select(source: FrameSource, interlace: Interlace, cfg: SelectionConfig, progress: Progress | None,
+            intrinsics: tuple[float, float, float, float] | None, pool: ThreadPoolExecutor) -> Selection:
+    pairs = _Pairs(cfg, intrinsics, pool, source.count) if cfg.method == "cipher" else None
+    raw, skipped, count = _decode(source, cfg, progress, pairs and pairs.ahead)
     usable = sorted(raw)
     if len(usable) < 2:
         reasons = ", ".join(f"{k}: {v}" for k, v in list(skipped.items())[:5])
@@ -524,8 +537,7 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
                          f"{'; skipped ' + reasons if reasons else ''})")
     if all(np.array_equal(raw[usable[0]], raw[k]) for k in usable[1:]):
         raise InputError(f"{source.path}: all frames are identical: nothing moved")
-    fixed = {k: getattr(cfg, k) for k in ("t_flow", "t_baseline", "alpha", "t_angle", "t_parallax",
-                                          "t_parallax_ratio", "t_travel")}
+    fixed = _fixed_thresholds(cfg)
     base = dict(frame_count=count, config=dataclasses.asdict(cfg), skipped=skipped, thresholds=fixed,
                 thresholds_mode="fixed", interlace=interlace)
     mask = _static_mask([raw[k] for k in usable[:: max(1, len(usable) // 30)]], cfg)
@@ -534,13 +546,7 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
         a, b = _baseline(cfg, usable)
         return Selection((a, b), cfg.method, None, (source.frame_time(a), source.frame_time(b)), **base)
     stride = max(1, int(np.ceil(len(usable) / cfg.max_candidates)))
-    K = None if intrinsics is None else scale_intrinsics(make_K(*intrinsics), shape[1] / full_width,
-                                                             shape[1] / full_width)
-    # OpenCV releases the GIL: one thread per core finds the features, then measures the pairs from different
-    # first frames (a pair waits for the features of its frames only); numpy's BLAS single-threaded beside them.
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool, blas_single_threaded():
-        frames = _features(raw, usable[::stride], mask, cfg, pool)
-        cands = _candidates(frames, cfg, float(np.hypot(*shape)), K, fixed, pool, progress)
+    cands = pairs.candidates(raw, usable[::stride], mask, progress)
     thresholds, mode = fixed, "fixed"
     if not any(c.score is not None for c in cands) and cfg.thresholds == "auto":
         auto = _auto_thresholds(cands, fixed)
@@ -564,40 +570,83 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
                      candidates=cands, stride=stride, **base)
 
 
-def _features(raw: dict, candidates: list[int], mask, cfg: SelectionConfig, pool: ThreadPoolExecutor
-              ) -> list[Future]:
-    """Futures of the candidate frames' ``_Frame``: CLAHE analysis image and features (``_Detector``, outside the
-    overlay ``mask``), found on ``pool``."""
-    detect = _Detector(cfg)
+def _fixed_thresholds(cfg: SelectionConfig) -> dict:
+    """The thresholds ``_judge`` applies, as set in ``cfg``."""
+    return {k: getattr(cfg, k) for k in ("t_flow", "t_baseline", "alpha", "t_angle", "t_parallax", "t_parallax_ratio",
+                                         "t_travel")}
 
-    def frame(idx: int) -> _Frame:
+
+class _Pairs:
+    """The candidate frames' features and their pairs' measurements (judged with the fixed thresholds), found on
+    a thread pool, each once: kept by frame index (features) and by the frames a first frame's pairs can reach
+    (measurements). They start during the decode (``ahead``) on the frames likely to be candidates, those the
+    stated frame count's stride picks from the frames usable so far, without an overlay mask; ``candidates``
+    takes what it can use of them (all, when no frame was skipped for motion blur, the count was right and the
+    video has no overlay) and finds the rest."""
+
+    def __init__(self, cfg: SelectionConfig, intrinsics: tuple[float, float, float, float] | None,
+                 pool: ThreadPoolExecutor, stated_count: int | None):
+        self.cfg, self.intrinsics, self.pool = cfg, intrinsics, pool
+        if cfg.offset_growth > 1:
+            self.offsets = sorted({int(round(cfg.offset_growth ** k)) for k in range(256)
+                                   if cfg.offset_growth ** k <= cfg.window + 0.5})
+        else:
+            self.offsets = list(range(1, cfg.window + 1))
+        self.stride = max(1, int(np.ceil(stated_count / cfg.max_candidates))) if stated_count else None
+        self.features: dict[tuple[int, bool], Future] = {}      # (frame, with a mask) -> _Frame
+        self.measured: dict[tuple, Future] = {}          # (frames a first frame's pairs reach, masked) -> [Candidate]
+        self.ahead_frames: list[int] = []                       # frames started ahead, in order
+        self.usable_so_far = 0
+        self.diag = self.K = None
+
+    def _size(self, shape: tuple[int, int], full_width: int) -> None:
+        """The analysis images' (h, w) ``shape`` (and the frames' width): their diagonal and camera."""
+        self.diag = float(np.hypot(*shape))
+        scale = shape[1] / full_width
+        self.K = None if self.intrinsics is None else scale_intrinsics(make_K(*self.intrinsics), scale, scale)
+
+    def ahead(self, index: int, grey: np.ndarray, full_width: int) -> None:
+        """A usable frame (its analysis-size raw grey image) just decoded: when it is likely a candidate, start its
+        features, and the pairs from the frame whose reach it completes."""
+        if self.diag is None:
+            self._size(grey.shape, full_width)
+        position, self.usable_so_far = self.usable_so_far, self.usable_so_far + 1
+        if self.stride is None or position % self.stride:
+            return
+        self._frame(index, grey, None)
+        self.ahead_frames.append(index)
+        first = len(self.ahead_frames) - 1 - self.offsets[-1]
+        if first >= 0:
+            self._pairs_from(self.ahead_frames[first:])
+
+    def _frame(self, index: int, raw_grey: np.ndarray, mask: np.ndarray | None) -> Future:
+        """Future of the frame's ``_Frame``: CLAHE analysis image and features outside ``mask`` (``_Detector``)."""
+        key = (index, mask is not None)
+        if key not in self.features:
+            self.features[key] = self.pool.submit(self._find, index, raw_grey, mask)
+        return self.features[key]
+
+    def _find(self, index: int, raw_grey: np.ndarray, mask: np.ndarray | None) -> _Frame:
+        cfg = self.cfg
         # A CLAHE of its own: one object applied on two threads at once mixes their images (it keeps buffers).
         clahe = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(8, 8)) if cfg.clahe_clip > 0 else None
-        grey = clahe.apply(raw[idx]) if clahe else raw[idx]
-        return _Frame(idx, grey, *detect(grey, mask))
+        grey = clahe.apply(raw_grey) if clahe else raw_grey
+        return _Frame(index, grey, *_Detector(cfg)(grey, mask))
 
-    return [pool.submit(frame, idx) for idx in candidates]
+    def _pairs_from(self, frames: list[int], masked: bool = False) -> Future:
+        """Future of the candidates (first, later) of ``frames`` (frame indices, the first frame's and those after
+        it) at growing offsets: further apart, matching only gets harder, so they stop after ``patience`` failures
+        in a row. Their frames' features were submitted before: found or being found when this waits for them."""
+        reach = tuple(frames[:self.offsets[-1] + 1])
+        if (reach, masked) not in self.measured:
+            features = [self.features[(index, masked)] for index in reach]
+            self.measured[(reach, masked)] = self.pool.submit(self._measure_from, features)
+        return self.measured[(reach, masked)]
 
-
-def _candidates(frames: list[Future], cfg: SelectionConfig, diag: float, K: np.ndarray | None, fixed: dict,
-                pool: ThreadPoolExecutor, progress: Progress | None) -> list[Candidate]:
-    """Every candidate pair of the ``frames`` (futures of ``_Frame`` submitted to ``pool`` before) measured
-    (``_measure``, ``K`` of the analysis images or None) on ``pool`` and judged with the ``fixed`` thresholds:
-    from each frame, later frames at growing offsets up to ``window`` (``offset_growth``) until ``patience`` in a
-    row fail to match."""
-    if cfg.offset_growth > 1:
-        offsets = sorted({int(round(cfg.offset_growth ** k)) for k in range(256)
-                          if cfg.offset_growth ** k <= cfg.window + 0.5})
-    else:
-        offsets = list(range(1, cfg.window + 1))
-
-    def pairs_from(i: int) -> list[Candidate]:
-        """Candidates (i, j) for growing offsets; further apart, matching only gets harder: stop after a few
-        failures in a row. Judged with the fixed thresholds here, so the costly measurements run in parallel.
-        The features were submitted first: a frame's are found or being found when this waits for them."""
-        out, failures = [], 0
-        for j in (i + d for d in offsets if i + d < len(frames)):
-            c = _measure(frames[i].result(), frames[j].result(), cfg, diag, K)
+    def _measure_from(self, features: list[Future]) -> list[Candidate]:
+        cfg, fixed, out, failures = self.cfg, _fixed_thresholds(self.cfg), [], 0
+        for d in (d for d in self.offsets if d < len(features)):
+            c = _measure(features[0].result(), features[d].result(), cfg, self.diag, self.K)
             _judge(c, fixed)
             out.append(c)
             failures = failures + 1 if c.inliers < cfg.min_inliers else 0
@@ -605,20 +654,27 @@ def _candidates(frames: list[Future], cfg: SelectionConfig, diag: float, K: np.n
                 break
         return out
 
-    futures = [pool.submit(pairs_from, i) for i in range(len(frames))]
-    cands = []
-    try:
-        for i, future in enumerate(frames):
+    def candidates(self, raw: dict, frames: list[int], mask: np.ndarray | None, progress: Progress | None
+                   ) -> list[Candidate]:
+        """Every candidate pair of the candidate ``frames`` (indices into ``raw``, the analysis-size raw greys),
+        features outside the overlay ``mask`` (uint8, 0 on it, or None), measured and judged with the fixed
+        thresholds: from each frame, later frames at growing offsets up to ``window`` (``offset_growth``) until
+        ``patience`` in a row fail to match. What was started ahead and is not among them is cancelled."""
+        masked = mask is not None
+        features = [self._frame(index, raw[index], mask) for index in frames]
+        firsts = [self._pairs_from(frames[i:], masked) for i in range(len(frames))]
+        needed = set(map(id, features + firsts))
+        for future in list(self.features.values()) + list(self.measured.values()):
+            if id(future) not in needed:
+                future.cancel()
+        cands = []
+        for i, future in enumerate(features):
             future.result()
             notify(progress, "features", i + 1, len(frames))
-        for i, future in enumerate(futures):
+        for i, future in enumerate(firsts):
             cands.extend(future.result())
             notify(progress, "pairs", i + 1, len(frames))
-    except BaseException:
-        for future in frames + futures:
-            future.cancel()  # a cancel stops after the frames and pairs in progress
-        raise
-    return cands
+        return cands
 
 
 class SelectionRefused(CipherError):
@@ -638,9 +694,11 @@ def _baseline(cfg: SelectionConfig, usable: list[int]) -> tuple[int, int]:
     return a, b
 
 
-def _decode(source: FrameSource, cfg: SelectionConfig, progress: Progress | None):
-    """Decode once, keep analysis-size raw grey images of the usable frames.
-    -> ({index: grey}, {index: why skipped}, frames read, (h, w) of the analysis images, the frames' width)."""
+def _decode(source: FrameSource, cfg: SelectionConfig, progress: Progress | None,
+            each_usable: Callable[[int, np.ndarray, int], None] | None = None):
+    """Decode once, keep analysis-size raw grey images of the usable frames, each handed to ``each_usable``
+    (index, grey, the frames' width) as it comes (motion blur is judged at the end, against them all).
+    -> ({index: grey}, {index: why skipped}, frames read)."""
     raw, skipped, sharpness = {}, {}, {}
     count, shape = 0, None
     for index, full in source.frames(grey=True):
@@ -655,6 +713,8 @@ def _decode(source: FrameSource, cfg: SelectionConfig, progress: Progress | None
             skipped[index] = why
             continue
         raw[index], sharpness[index] = grey, sharp
+        if each_usable is not None:
+            each_usable(index, grey, w)
         if count % 10 == 0:
             notify(progress, "decoding", count, max(source.count or 0, count + 1))
     if count == 0:
@@ -667,4 +727,4 @@ def _decode(source: FrameSource, cfg: SelectionConfig, progress: Progress | None
             if sharp < 0.2 * typical:
                 skipped[index] = "motion-blurred"
                 del raw[index]
-    return raw, dict(sorted(skipped.items())), count, shape, w
+    return raw, dict(sorted(skipped.items())), count
