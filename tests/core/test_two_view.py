@@ -4,8 +4,9 @@ import cv2
 import numpy as np
 import pytest
 
-from cipher.cipher_addon.core.geometry.two_view import (HOMOGRAPHY_MODELS, ReconstructionError, direction_error_deg,
-    pose_uncertainty, refine_pose, relative_pose, rotation_error_deg, two_view_model)
+from cipher.cipher_addon.core.geometry.two_view import (HOMOGRAPHY_MODELS, WRONG_INTRINSICS_GRIC, ReconstructionError,
+    direction_error_deg, fundamental_preference, pose_uncertainty, refine_pose, relative_pose, rotation_error_deg,
+    two_view_model)
 from cipher.cipher_addon.core.splats.reconstruct import pose_warning
 
 
@@ -91,4 +92,41 @@ def test_a_model_check_that_could_not_run_is_said():
     assert ReconstructionInfo(two_view_model="CALIBRATED", **info).warnings == []
     assert "pycolmap is not installed" in ReconstructionInfo(two_view_model=None, **info).warnings[0]
     assert "homography" in ReconstructionInfo(two_view_model="PLANAR_OR_PANORAMIC", **info).warnings[0]
-    assert "focal length is likely wrong" in ReconstructionInfo(two_view_model="UNCALIBRATED", **info).warnings[0]
+    wrong = ReconstructionInfo(two_view_model="CALIBRATED", fundamental_preference=WRONG_INTRINSICS_GRIC + 1, **info)
+    assert "focal length is likely wrong" in wrong.warnings[0]
+    close = ReconstructionInfo(two_view_model="CALIBRATED", fundamental_preference=WRONG_INTRINSICS_GRIC - 1, **info)
+    assert close.warnings == []
+
+
+def _with_outliers(rng, matches, share, width=320, height=240):
+    """(M, 2) matches with ``share`` of them replaced by random pixels in b."""
+    pa, pb = matches
+    pb = pb.copy()
+    wrong = rng.random(len(pb)) < share
+    pb[wrong] = rng.uniform((0, 0), (width, height), (wrong.sum(), 2))
+    return pa, pb
+
+
+def test_a_wrong_focal_length_is_told_where_the_motion_fixes_it_and_the_true_one_never_is():
+    """A camera head turning 15 degrees while it travels (0.5 px noise, 30 % outliers; with 40 % and a 9 degree turn
+    1.6 times the focal length gave 12.5-41, not always past the threshold): with the true focal length a
+    fundamental matrix gains nothing over the motion on any seed; 0.6 or 1.6 times it and the matches call for the
+    fundamental matrix. Forward travel without a turn cannot tell the focal length, and says nothing either way."""
+    K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
+    turn = cv2.Rodrigues(np.radians([5.0, 15.0, 2.0]))[0]
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        turning = _with_outliers(rng, _noisy_matches(rng, K, turn, np.array([0.3, 0.05, 0.4]), 0.5, n=300), 0.3)
+        forward = _with_outliers(rng, _noisy_matches(rng, K, np.eye(3), np.array([0.0, 0.0, 0.5]), 0.5, n=300), 0.3)
+        for scale in (1.0, 0.6, 1.6):
+            Ks = np.diag([scale, scale, 1.0]) @ K
+            Ks[:2, 2] = K[:2, 2]
+            found = {}
+            for name, (pa, pb) in (("turning", turning), ("forward", forward)):
+                R, t, _ = _estimate(pa, pb, Ks)
+                found[name] = fundamental_preference(pa, pb, Ks, R, t)
+            if scale == 1.0:
+                assert found["turning"] < WRONG_INTRINSICS_GRIC / 2, (seed, found)
+            else:
+                assert found["turning"] > WRONG_INTRINSICS_GRIC, (seed, scale, found)
+            assert found["forward"] < WRONG_INTRINSICS_GRIC, (seed, scale, found)

@@ -16,7 +16,7 @@ from cipher.cipher_addon.core.io.gaussians_ply import read_gaussians
 from cipher.cipher_addon.core.evaluation.metrics import depth_metrics, geometry_metrics
 from cipher.cipher_addon.core.io.ply import read_points
 from cipher.cipher_addon.core.splats.reconstruct import FOCAL_BASIN_MAX, ReconstructConfig, reconstruct
-from cipher.cipher_addon.core.geometry.two_view import (direction_error_deg, estimate_focal,
+from cipher.cipher_addon.core.geometry.two_view import (WRONG_INTRINSICS_GRIC, direction_error_deg, estimate_focal,
     match_features, relative_from_poses, rotation_error_deg)
 from cipher.synth.config import SceneConfig, with_overrides
 from cipher.synth.dataset import generate
@@ -277,3 +277,20 @@ def test_a_general_motion_is_not_called_a_homography(dolly, dolly_rec):
     for rec in (near, dolly_rec):
         assert rec.info.two_view_model == "CALIBRATED"
         assert not any("homography" in w for w in rec.info.warnings)
+
+
+def test_a_wrong_focal_length_is_warned_about_where_the_motion_fixes_it(tilt):
+    """The tilt pair (0, 15) turns the camera enough to fix its focal length: with the true intrinsics nothing is
+    said about them; with 0.6 times the focal length a fundamental matrix explains the matches clearly better and
+    the reconstruction says the focal length is likely wrong."""
+    tf, frames, K, _ = _truth_pair(tilt, 0, 15)
+    paths = [tilt / f["file_path"] for f in frames]
+    true = reconstruct(*paths, ReconstructConfig(intrinsics=given(K), refine_steps=0))
+    wrong_K = K.copy()
+    wrong_K[0, 0] *= 0.6
+    wrong_K[1, 1] *= 0.6
+    wrong = reconstruct(*paths, ReconstructConfig(intrinsics=given(wrong_K), refine_steps=0))
+    assert true.info.fundamental_preference < WRONG_INTRINSICS_GRIC / 2
+    assert not any("focal length" in w for w in true.info.warnings)
+    assert wrong.info.fundamental_preference > WRONG_INTRINSICS_GRIC
+    assert any("focal length is likely wrong" in w for w in wrong.info.warnings)

@@ -103,12 +103,15 @@ def relative_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, thr
 HOMOGRAPHY_MODELS = ("PLANAR", "PANORAMIC", "PLANAR_OR_PANORAMIC")
 """COLMAP's two-view configurations in which a homography explains the matches about as well as an essential
 matrix: a planar scene, a turn without travel, or too little parallax to tell."""
-WRONG_INTRINSICS_MODEL = "UNCALIBRATED"
-"""COLMAP's configuration in which a fundamental matrix explains clearly more matches (over 5 %) than the essential
-matrix of the camera given: its intrinsics (most often the focal length) are wrong. On the pairs that selection
-passes in the real CCTV clips of ``../shared/data/real/sewer_cctv_clips`` (turns of the camera head), at 1 pixel
-and the default 80 degree field of view, it is 2 of the 3; there the essential matrix takes most of the turn for
-a sideways travel."""
+WRONG_INTRINSICS_GRIC = 20.0
+"""``fundamental_preference`` above which the camera's intrinsics are called likely wrong: after paying for its two
+extra parameters, a fundamental matrix explains the matches e^10 times likelier than the camera's motion.
+Measured with the true intrinsics: at most 8.4 on 28 informative pairs of the ablation's dark crawler runs (cctv,
+256x144) and 4.3 on 12 pairs of generated 320x180 dolly, tilt and box clips. With a wrong focal length, on the
+tests' tilt (pairs 0-8, 4-12, 0-15): 75-255 at 0.6 or 1.6 times the true one, 12-224 at 0.8 or 1.25 times; a
+real CCTV head turn (sewer_cctv_clips/8_3_right, frames 0-5) at the default 80 degree field of view: 87. In
+forward motion the focal length barely changes the fit (no dolly, box or crawler pair passed 20 with a focal
+length 0.6-1.6 times the true one): two such frames cannot tell a wrong focal length, and nothing is said."""
 
 
 def two_view_model(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, width: int, height: int,
@@ -189,13 +192,42 @@ def _sampson_of(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray):
     Ki = np.linalg.inv(K)
     xa = np.column_stack([points_a, np.ones(len(points_a))])
     xb = np.column_stack([points_b, np.ones(len(points_b))])
+    return lambda R, t: _sampson(Ki.T @ _skew(t) @ R @ Ki, xa, xb)
 
-    def distances(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-        F = Ki.T @ _skew(t) @ R @ Ki
-        Fa, Fb = xa @ F.T, xb @ F
-        num = dot_last(xb, Fa)
-        return np.abs(num) / np.sqrt(Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Fb[:, 0] ** 2 + Fb[:, 1] ** 2 + 1e-18)
-    return distances
+
+def _sampson(F: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """(M,) Sampson distances in pixels of (M, 3) homogeneous pixel matches to the (3, 3) fundamental matrix F."""
+    Fa, Fb = xa @ F.T, xb @ F
+    num = dot_last(xb, Fa)
+    return np.abs(num) / np.sqrt(Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Fb[:, 0] ** 2 + Fb[:, 1] ** 2 + 1e-18)
+
+
+def fundamental_preference(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.ndarray,
+                           t: np.ndarray) -> float | None:
+    """How much better a general two-view geometry explains the (M, 2) matches than the motion (R, t) of the
+    camera K: GRIC(E) - GRIC(F), Torr's geometric robust information criterion of each model (squared Sampson
+    distances over the noise, each capped at 2, plus log(4 M) per parameter: 5 for an essential matrix, 7 for a
+    fundamental matrix, the latter fitted by MAGSAC++ at 1 px; the noise from the F inliers' median). Positive: F
+    explains them better than its two extra parameters can by chance; above ``WRONG_INTRINSICS_GRIC`` the
+    intrinsics are likely wrong. None when no fundamental matrix fits. (COLMAP's UNCALIBRATED compares inlier
+    counts at one threshold instead: on the dark crawler runs' pairs it said so for 15 of 24 with the true focal
+    length, 15 and 14 with one 0.6 and 1.6 times it: F's extra freedom gathers more of the outliers.)"""
+    try:
+        F, mask = cv2.findFundamentalMat(points_a, points_b, cv2.USAC_MAGSAC, 1.0, 0.9999)
+    except cv2.error:
+        return None
+    if F is None or F.shape != (3, 3) or mask is None or mask.sum() < 8:
+        return None
+    xa = np.column_stack([points_a, np.ones(len(points_a))])
+    xb = np.column_stack([points_b, np.ones(len(points_b))])
+    fitted = _sampson(F, xa, xb)
+    sigma = max(1.4826 * float(np.median(fitted[mask.ravel() > 0])), 1e-3)
+    cost = np.log(4 * len(points_a))
+
+    def gric(distances: np.ndarray, parameters: int) -> float:
+        return float(np.minimum((distances / sigma) ** 2, 2.0).sum() + cost * parameters)
+    Ki = np.linalg.inv(K)
+    return gric(_sampson(Ki.T @ _skew(t) @ R @ Ki, xa, xb), 5) - gric(fitted, 7)
 
 
 def _huber(residuals: np.ndarray, huber_px: float) -> float:

@@ -136,8 +136,7 @@ class ReconstructionInfo:
     two_view_model: str | None
     """COLMAP's model selection on the matches (``two_view.two_view_model``, inliers within 6 times the median
     Sampson distance, at least the pose threshold): CALIBRATED for a general motion; one of
-    ``two_view.HOMOGRAPHY_MODELS`` and ``two_view.WRONG_INTRINSICS_MODEL`` are warned about; None when pycolmap is
-    not installed (said in ``warnings``)"""
+    ``two_view.HOMOGRAPHY_MODELS`` is warned about; None when pycolmap is not installed (said in ``warnings``)"""
     prior: str
     """the shape the dense search started from: cylinder, box or plane"""
     verified_fraction: tuple[float, float] = (0.0, 0.0)
@@ -145,8 +144,8 @@ class ReconstructionInfo:
     gaussians: int = 0
     """how many Gaussians the two views gave"""
     timings_s: dict[str, float] = field(default_factory=dict)
-    """seconds per step (match, pose, dense, gaussians, refine; pose_checks: the pose's uncertainty and COLMAP's
-    model selection, run beside dense and gaussians)"""
+    """seconds per step (match, pose, dense, gaussians, refine; pose_checks: the pose's uncertainty and model
+    checks, run beside dense and gaussians)"""
     focal_estimate: float | None = None
     """the focal length estimated from the matches, pixels (None: intrinsics given)"""
     focal_basin: float | None = None
@@ -160,6 +159,10 @@ class ReconstructionInfo:
     """the fraction of the frames' pixels ignored as overlay (None: no mask)"""
     working_size: tuple[int, int] | None = None
     """(width, height) the frames were reconstructed at when larger than ``max_size`` (None: as given)"""
+    fundamental_preference: float | None = None
+    """``two_view.fundamental_preference`` of the matches and the pose: above ``two_view.WRONG_INTRINSICS_GRIC`` a
+    general two-view geometry explains them clearly better, and the intrinsics are warned about (None: no
+    fundamental matrix fitted)"""
 
     @property
     def warnings(self) -> list[str]:
@@ -173,9 +176,9 @@ class ReconstructionInfo:
                          f"(COLMAP's model selection: {self.two_view_model}): a flat scene, a turn without travel "
                          "or too little parallax, where the pose can land in a wrong solution; the depth may be "
                          "wrong")
-        elif self.two_view_model == two_view.WRONG_INTRINSICS_MODEL:
+        elif (self.fundamental_preference or 0.0) > two_view.WRONG_INTRINSICS_GRIC:
             found.append("the matches fit a general two-view geometry clearly better than a camera motion with these "
-                         f"intrinsics (COLMAP's model selection: {self.two_view_model}): the focal length is likely "
+                         f"intrinsics (GRIC difference {self.fundamental_preference:.0f}): the focal length is likely "
                          "wrong, and the pose and the depth with it; give the camera's true intrinsics (--intrinsics)")
         return [w for w in found if w]
 
@@ -193,7 +196,7 @@ class ReconstructionInfo:
                 "sampson_median_px": self.sampson_median_px,
                 "pose_rms_deg": {"rotation": self.pose_rms_rotation_deg,
                                  "translation_direction": self.pose_rms_direction_deg},
-                "two_view_model": self.two_view_model,
+                "two_view_model": self.two_view_model, "fundamental_preference": self.fundamental_preference,
                 "warnings": self.warnings, "prior": self.prior, **({} if self.pipe is None else {"pipe": self.pipe}),
                 "verified_fraction": list(self.verified_fraction), "gaussians": self.gaussians,
                 **({} if self.refine_loss is None else {"refine_loss": self.refine_loss}),
@@ -322,12 +325,13 @@ def _reconstruct(image_a, image_b, config, progress, features, ignore) -> Recons
         checks = beside.submit(_pose_checks, pa, pb, K, pose, cfg, (w, h))
         depth, conf, verified, keep, g, (pipe, prior, refit) = _depth_and_gaussians(rgb, grey, K, pose, cfg, progress,
                                                                                     features, ignore, timings)
-        (rms, model), timings["pose_checks"] = checks.result()
+        (rms, model, preference), timings["pose_checks"] = checks.result()
     info = ReconstructionInfo(
         matches=len(pa), inliers=len(pose.points_a), sparse_points=len(pose.sparse),
         sampson_median_px=pose.sampson_median_px, pose_rms_rotation_deg=rms[0], pose_rms_direction_deg=rms[1],
-        two_view_model=model, prior=prior, verified_fraction=tuple(float(v.mean()) for v in verified),
-        gaussians=len(g), timings_s=timings, focal_estimate=focal[0], focal_basin=focal[1],
+        two_view_model=model, fundamental_preference=preference, prior=prior,
+        verified_fraction=tuple(float(v.mean()) for v in verified), gaussians=len(g), timings_s=timings,
+        focal_estimate=focal[0], focal_basin=focal[1],
         ignored_fraction=None if ignore is None else float(ignore.mean()),
         working_size=None if (w, h) == given else (w, h),
         pipe=None if pipe is None else {**pipe.describe(np.linalg.inv(pose.w2c[0])[:3, :3]),   # camera A -> world
@@ -426,14 +430,15 @@ def _pose(pa, pb, K, cfg: ReconstructConfig) -> _Pose:
 
 def _pose_checks(pa, pb, K, pose: _Pose, cfg: ReconstructConfig, size: tuple[int, int]):
     """Step 2's checks of the pose, which nothing after it needs: its RMS uncertainty (rotation, direction of
-    travel) in degrees (``two_view.pose_uncertainty``) and COLMAP's model selection on the (M, 2) matches ``pa``,
-    ``pb`` (``two_view.two_view_model``) -> ((rotation, direction), model, seconds). ``reconstruct`` runs them in a
+    travel) in degrees (``two_view.pose_uncertainty``), COLMAP's model selection on the (M, 2) matches ``pa``,
+    ``pb`` (``two_view.two_view_model``) and how much better a fundamental matrix fits them
+    (``two_view.fundamental_preference``) -> ((rotation, direction), model, preference, seconds). ``reconstruct`` runs them in a
     thread beside the dense depth: their Gauss-Newton steps hold the GIL in small numpy calls where the sweep's
     large ones leave a core free. The same values as run before it."""
     clock = time.perf_counter()
     rms = two_view.pose_uncertainty(pose.points_a, pose.points_b, K, pose.R, pose.t, cfg.pose_threshold_px)
     model = two_view.two_view_model(pa, pb, K, *size, max(cfg.pose_threshold_px, 6 * pose.sampson_median_px))
-    return (rms, model), time.perf_counter() - clock
+    return (rms, model, two_view.fundamental_preference(pa, pb, K, pose.R, pose.t)), time.perf_counter() - clock
 
 
 def _dense_depth(grey, K, pose: _Pose, cfg: ReconstructConfig):
