@@ -1,6 +1,7 @@
 """The selection's threads: frames decoded ahead on a thread of their own (``frames.read_ahead``) come in order, with
 the producer's errors, and stop when the caller stops; features found on two threads at once are those found one
-frame at a time (real dark CCTV frames, CLAHE first)."""
+frame at a time (real dark CCTV frames, CLAHE first); features and pairs started during the decode on the frames
+likely to be candidates change no measurement, whether those frames turn out to be candidates or not."""
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
