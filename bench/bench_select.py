@@ -214,7 +214,7 @@ def time_select_process(video: Path) -> tuple[float, tuple[int, int] | None, str
 
 def a_row(video: Path, reps: int) -> tuple[str, bool]:
     """(c) on (a): decode-only in this process against the whole ``cipher select`` process, interleaved, best of
-    ``reps`` each, wall and CPU, with the load average -> (its lines, whether select took at most 3x decode)."""
+    ``reps`` each, wall and CPU, with the load average -> (its line, whether select took at most 3x decode)."""
     dec, sel = [], []
     for _ in range(reps):
         dec.append(time_decode_cpu(video))
