@@ -1,8 +1,11 @@
 """A chain of informative pairs along the video: each stretch of frames (starting at the previous pair's second
 frame) gives its informative pair (``selection.pairs``), reconstructed by the two-view method and joined to the
-previous pair (``link.join``); a stretch whose pairs fail grows, and the chain ends where none can be found."""
+previous pair (``link.join``); a stretch whose pairs fail grows, and the chain ends where none can be found.
+The pairs are reconstructed without the refinement, which nothing in the chain uses (the links read depths and
+cameras); ``refine_pairs`` then refines the pairs the chain kept, not those tried and refused."""
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, replace
 from typing import Callable, Iterator
 
@@ -16,7 +19,7 @@ from ..geometry.align import Sim3
 from ..geometry.two_view import ReconstructionError
 from ..io.frames import FrameSource
 from ..selection.pairs import NoPairReconstructed, SelectionRefused, first_reconstructed, select_pair
-from ..splats.reconstruct import Reconstruction, reconstruct
+from ..splats.reconstruct import ReconstructConfig, Reconstruction, reconstruct, refine, working_size
 from .config import MapConfig
 from .link import Features, Link, detect, join, turn_without_travel
 
@@ -121,7 +124,7 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
             rgb = [stretch.held[i] for i in pair]
             recon_cfg = cfg.reconstruction if intrinsics["K"] is None else _with_intrinsics(cfg.reconstruction,
                                                                                             intrinsics["K"])
-            rec = reconstruct(rgb[0], rgb[1], recon_cfg, None, ignore=ignore)
+            rec = reconstruct(rgb[0], rgb[1], replace(recon_cfg, refine_steps=0), None, ignore=ignore)
             for i, im in zip(pair, rgb):
                 if i not in features:
                     features[i] = detect(im, cfg.features_per_frame, ignore)
@@ -190,6 +193,19 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
     notify(progress, "chain", total, total)
     return Chain(pairs, {i: features[i] for i in images}, images, intrinsics["K"], intrinsics["source"], ended,
                  skipped)
+
+
+def refine_pairs(chain: Chain, recon_cfg: ReconstructConfig) -> float:
+    """The refinement ``reconstruct`` runs (``recon_cfg.refine_steps``), on the chain's pairs in place, as it would
+    have run inside their reconstructions (the same frames at the working size, the pair's K and cameras: the same
+    Gaussians) -> seconds."""
+    clock = time.perf_counter()
+    for p in chain.pairs if recon_cfg.refine_steps else []:
+        started = time.perf_counter()
+        rgb = working_size([chain.images[f] for f in p.frames], None, recon_cfg.max_size)[0]
+        p.rec.info.refine_loss = refine(p.rec.gaussians, rgb, p.rec.K, p.rec.w2c, recon_cfg)
+        p.rec.info.timings_s["refine"] = time.perf_counter() - started
+    return time.perf_counter() - clock
 
 
 def _short_from(candidates, start: int, cfg: MapConfig) -> list:

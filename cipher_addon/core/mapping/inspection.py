@@ -11,7 +11,7 @@ import numpy as np
 from ..base import atomic
 from ..geometry.align import Sim3
 from ..io.gaussians import Gaussians
-from .inventory import against_truth, describe, merge, pair_defects, segment_chosen, write_inventory
+from .inventory import against_truth, describe, merge, pair_defects, write_inventory
 from .report import WALL_PNG, marked_strip, write_report
 from .wall import fit_axis, pair_axis_in_map, unroll
 
@@ -20,12 +20,13 @@ STRAIGHTNESS_WARNING = 0.1
 said: the culvert bends, and the wall and the distances are developed around a straight line"""
 
 
-def inspect_map(chain, to_map: list[Sim3], cameras: np.ndarray, gaussians: Gaussians, cfg, out: Path, units: str,
-                dataset=None, to_truth: Sim3 | None = None) -> tuple[dict, dict, list[str]]:
+def inspect_map(chain, to_map: list[Sim3], cameras: np.ndarray, gaussians: Gaussians, segmentation, cfg, out: Path,
+                units: str, dataset=None, to_truth: Sim3 | None = None) -> tuple[dict, dict, list[str]]:
     """The axis, defects and wall of a map: ``chain`` (``chain.Chain``), each pair's similarity into the map (its
-    unit included), the chosen cameras (N, 4, 4) c2w_gl in the map in frame order, the fused Gaussians, the map's
-    ``MapConfig``, ``units`` ('m' or 'baseline'); on a dataset (``io.dataset.DatasetFolder``) with ``to_truth``
-    (map -> truth) the defects are scored -> (the axis and wall record, the defects record, warnings)."""
+    unit included), the chosen cameras (N, 4, 4) c2w_gl in the map in frame order, the fused Gaussians, the chosen
+    frames' ``inventory.segment_chosen`` (None: ``cfg.segmenter`` is off), the map's ``MapConfig``, ``units`` ('m'
+    or 'baseline'); on a dataset (``io.dataset.DatasetFolder``) with ``to_truth`` (map -> truth) the defects are
+    scored -> (the axis and wall record, the defects record, warnings)."""
     warnings, timings = [], {}
     pipes = [p.rec.info.pipe for p in chain.pairs]
     axis = fit_axis([pair_axis_in_map(p.rec.info.pipe_axis(), s) for p, s in zip(chain.pairs, to_map)], cameras,
@@ -36,11 +37,10 @@ def inspect_map(chain, to_map: list[Sim3], cameras: np.ndarray, gaussians: Gauss
     along = axis.locate(cameras[:, :3, 3])[0]
     rows, groups, inventory = [], [], {}
     clock = time.perf_counter()
-    if cfg.segmenter == "off":
+    if segmentation is None:
         inventory["unavailable"] = "map.segmenter is off"
     else:
-        probs, source, seconds = segment_chosen(chain.images, None if cfg.segmenter == "shipped" else cfg.segmenter)
-        timings["segmentation"] = seconds
+        probs, source, timings["segmentation"] = segmentation
         if probs is None:
             inventory["unavailable"] = f"the frames could not be segmented: {source}"
             warnings.append(f"no defect list: {source}")

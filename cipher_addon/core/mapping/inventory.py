@@ -6,6 +6,7 @@ extents, in the map's unit. On a generated dataset they are scored against ``sce
 matching (``semantics.fusion.defect_scores``)."""
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,9 +16,10 @@ from ..base import atomic
 from ..base.conventions import clock_hours
 from ..geometry.align import Sim3
 from ..io.dataset import DatasetFolder
-from ..run.semantic_step import MIN_VISIBLE_PX, defect_crop, truth_labels, segment_frames
+from ..run.semantic_step import MIN_VISIBLE_PX, defect_crop, truth_labels
 from ..semantics.defect_file import DEFECTS_JSON, write_defects
 from ..semantics.fusion import defect_scores, defects, fuse_views
+from ..semantics.segmenter import WEIGHTS_PATH, SegmentationError, load_segmenter, segment_all
 from .components import components
 from .fuse import confidence
 from .wall import CulvertAxis
@@ -40,18 +42,18 @@ class PairDefect:
 
 
 def segment_chosen(images: dict[int, np.ndarray], weights: str | None):
-    """Each chosen frame segmented once -> ({frame: (H, W, 9) probabilities}, what segmented them, seconds) or
-    (None, why not, seconds); two frames at a time."""
-    frames, probs, seconds, source = sorted(images), {}, 0.0, ""
-    for k in range(0, len(frames), 2):
-        batch = frames[k:k + 2]
-        sem = segment_frames([images[f] for f in batch], None, [], weights)
-        seconds += sem.seconds
-        if not sem.ok:
-            return None, sem.reason, seconds
-        probs.update(zip(batch, sem.probs))
-        source = sem.source
-    return probs, source, seconds
+    """Each chosen frame segmented once, by one segmenter loaded once -> ({frame: (H, W, 9) probabilities}, what
+    segmented them, seconds) or (None, why not, seconds); two frames at a time (a frame's features, which the map
+    does not keep, are dropped with its batch)."""
+    clock, frames, probs = time.perf_counter(), sorted(images), {}
+    try:
+        model = load_segmenter(weights)
+        for k in range(0, len(frames), 2):
+            batch = frames[k:k + 2]
+            probs.update(zip(batch, (p for p, _ in segment_all(model, [images[f] for f in batch]))))
+    except SegmentationError as e:
+        return None, str(e), time.perf_counter() - clock
+    return probs, f"shipped segmenter ({Path(weights or WEIGHTS_PATH).name})", time.perf_counter() - clock
 
 
 def pair_defects(k: int, pair, probs: dict[int, np.ndarray], to_map: Sim3) -> list[PairDefect]:

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -29,6 +31,7 @@ from ..base.claim import refuse_overwriting_inputs
 from ..base.conventions import intrinsics as make_K
 from ..base.conventions import scale_intrinsics
 from ..base.errors import OutputExistsError
+from ..base.optional import import_torch_in_background, torch_available, torch_single_threaded
 from ..base.progress import Progress, notify
 from ..geometry.align import Sim3, align_two_cameras
 from ..io.cameras import FORMAT_VERSION as CAMERAS_FORMAT_VERSION
@@ -38,10 +41,11 @@ from ..io.frames import frame_name, is_dataset, open_source
 from ..io.gaussians_ply import write_gaussians
 from ..io.interlace import check_source
 from .bundle import bundle_adjust
-from .chain import Chain, FrameStream, build_chain, compose
+from .chain import Chain, FrameStream, build_chain, compose, refine_pairs
 from .config import MapConfig
 from .fuse import confidence, fuse, moved
 from .inspection import finish_report, inspect_map
+from .inventory import segment_chosen
 from .measure import against_truth, align_to_truth
 
 OUTPUTS = ("map.ply", "cameras.json", "map.json")
@@ -143,6 +147,7 @@ def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = 
         raise OutputExistsError(f"{out} already holds a map (use --overwrite to replace it)")
     refuse_overwriting_inputs(out, WRITES, [Path(input_path)])
     timings, warnings, clock = {}, [], time.perf_counter()
+    import_torch_in_background()                 # for the refinement and the segmenter, beside the first selection
     dataset = read_dataset(input_path) if is_dataset(input_path) else None
     source, interlace = check_source(open_source(input_path), cfg.selection.interlace)
     prepare, camera = _camera_of(dataset, source, cfg)
@@ -159,10 +164,21 @@ def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = 
     h, w = chain.images[frames[0]].shape[:2]
     initial = _initial_cameras(chain, frames)
     notify(progress, "bundle adjustment", 0, 1)
-    adjusted = bundle_adjust([chain.features[f] for f in frames], chain.K, (w, h), initial, cfg.track_window,
-                             cfg.ba_max_error_px)
+    # Independent steps: the refinement, then the segmentation (each in two threads of its own) beside the bundle
+    # adjustment; torch single-threaded for both (its thread count is process-wide: set once here, not by each).
+    with torch_single_threaded() if torch_available() else nullcontext(), ThreadPoolExecutor(1) as beside:
+        refined = beside.submit(refine_pairs, chain, cfg.reconstruction)
+        segmented = None if cfg.segmenter == "off" else beside.submit(
+            segment_chosen, chain.images, None if cfg.segmenter == "shipped" else cfg.segmenter)
+        started = time.perf_counter()
+        adjusted = bundle_adjust([chain.features[f] for f in frames], chain.K, (w, h), initial, cfg.track_window,
+                                 cfg.ba_max_error_px)
+        beside_s = {"bundle_adjustment": time.perf_counter() - started, "refinement": refined.result()}
+        segmentation = None if segmented is None else segmented.result()
+        if segmentation is not None:
+            beside_s["segmentation"] = segmentation[2]
     notify(progress, "bundle adjustment", 1, 1)
-    timings["bundle_adjustment"] = time.perf_counter() - clock
+    timings["adjust_refine_segment"] = time.perf_counter() - clock
     if "skipped" in adjusted.report:
         warnings.append(f"no bundle adjustment: {adjusted.report['skipped']}")
     position = {f: i for i, f in enumerate(frames)}
@@ -215,13 +231,13 @@ def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = 
     clock = time.perf_counter()
     notify(progress, "defects and wall", 0, 1)
     to_truth = align_to_truth(cameras, truth)[0] if dataset is not None else None
-    record["wall"], record["defects"], more = inspect_map(chain, pair_to_map, cameras, gaussians, cfg, out,
-                                                          "m" if metres is not None else "baseline", dataset,
+    record["wall"], record["defects"], more = inspect_map(chain, pair_to_map, cameras, gaussians, segmentation, cfg,
+                                                          out, "m" if metres is not None else "baseline", dataset,
                                                           to_truth)
     warnings += more
     notify(progress, "defects and wall", 1, 1)
     timings["defects_and_wall"] = time.perf_counter() - clock
-    record["timings_s"] = {**timings, "total": sum(timings.values())}
+    record["timings_s"] = {**timings, "total": sum(timings.values()), "side_by_side": beside_s}
     finish_report(out, record)
     atomic.write_json(out / "map.json", record)
     return MapResult(out, record)
