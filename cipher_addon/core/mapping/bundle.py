@@ -1,5 +1,7 @@
 """The joint refinement of every chosen camera: tracks of SIFT features matched between nearby chosen frames,
-triangulated from the chain's cameras, then COLMAP's bundle adjuster (pycolmap, Cauchy loss, intrinsics fixed)."""
+triangulated from the chain's cameras, then rounds of COLMAP's bundle adjuster (pycolmap, Cauchy loss, intrinsics
+fixed), each leaving out the observations the previous one put behind a camera, off their point or on nearly
+parallel rays."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -62,31 +64,60 @@ def _project(points: np.ndarray, K: np.ndarray, w2c: np.ndarray) -> tuple[np.nda
 
 def triangulate(tracks: Tracks, features: list[Features], K: np.ndarray, c2w: np.ndarray, max_error_px: float):
     """Each track's point from its two observations farthest apart in the frame list, with the cameras (N, 4, 4)
-    c2w_gl; observations reprojected farther than ``max_error_px`` (or behind the camera) dropped, tracks left with
-    fewer than two or too little parallax dropped -> (the tracks kept, renumbered; (T, 3) their points)."""
+    c2w_gl, then ``screen``ed with ``max_error_px`` -> (the tracks kept, renumbered; (T, 3) their points)."""
     w2c = np.stack([c2w_gl_to_w2c_cv(m) for m in c2w])
-    pixels = np.stack([features[f].points[k] for f, k in zip(tracks.frame, tracks.keypoint)]) \
-        if len(tracks.frame) else np.zeros((0, 2))
-    order = np.lexsort((tracks.frame, tracks.track))
-    first_of = np.searchsorted(tracks.track[order], np.arange(tracks.count))
-    last_of = np.append(first_of[1:], len(order)) - 1
-    first, last = order[first_of], order[last_of]
+    pixels = _pixels(tracks, features)
+    first, last = _ends(tracks)
     points = np.zeros((tracks.count, 3))
     for fa, fb in set(zip(tracks.frame[first], tracks.frame[last])):
         sel = (tracks.frame[first] == fa) & (tracks.frame[last] == fb)
         X = cv2.triangulatePoints(K @ w2c[fa][:3], K @ w2c[fb][:3], pixels[first[sel]].T, pixels[last[sel]].T)
         points[sel] = (X[:3] / X[3]).T
-    centres = c2w[:, :3, 3]
-    rays = [points - centres[tracks.frame[i]] for i in (first, last)]
-    cos = np.sum(rays[0] * rays[1], 1) / np.maximum(np.linalg.norm(rays[0], axis=1) * np.linalg.norm(rays[1], axis=1),
-                                                     1e-12)
-    wide = cos < np.cos(np.radians(MIN_TRIANGULATION_DEG))
+    return screen(tracks, features, points, K, c2w, max_error_px)[:2]
+
+
+def _pixels(tracks: Tracks, features: list[Features]) -> np.ndarray:
+    """(M, 2) pixel of every observation."""
+    return np.stack([features[f].points[k] for f, k in zip(tracks.frame, tracks.keypoint)]) \
+        if len(tracks.frame) else np.zeros((0, 2))
+
+
+def _ends(tracks: Tracks) -> tuple[np.ndarray, np.ndarray]:
+    """(T,) each track's observation in its first frame and in its last (indices into the observations)."""
+    order = np.lexsort((tracks.frame, tracks.track))
+    first_of = np.searchsorted(tracks.track[order], np.arange(tracks.count))
+    last_of = np.append(first_of[1:], len(order)) - 1
+    return order[first_of], order[last_of]
+
+
+def screen(tracks: Tracks, features: list[Features], points: np.ndarray, K: np.ndarray, c2w: np.ndarray,
+           max_error_px: float) -> tuple[Tracks, np.ndarray, dict]:
+    """The observations a bundle adjustment may use: those in front of their camera and reprojected within
+    ``max_error_px``, of tracks left with two or more whose rays from the first and the last of them (cameras
+    (N, 4, 4) c2w_gl, (T, 3) ``points``) meet at ``MIN_TRIANGULATION_DEG`` or more -> (the tracks kept,
+    renumbered; their points; observations dropped by reason: 'behind' a camera, 'off' by more than
+    ``max_error_px``, 'flat' (their track's rays nearly parallel) or 'lone' (the only one left of its track))."""
+    w2c = np.stack([c2w_gl_to_w2c_cv(m) for m in c2w])
     uv, z = _project(points[tracks.track], K, w2c[tracks.frame])
-    good = (z > 0) & (np.linalg.norm(uv - pixels, axis=1) < max_error_px) & wide[tracks.track]
-    counts = np.bincount(tracks.track[good], minlength=tracks.count)
-    good &= counts[tracks.track] >= 2
+    behind = ~(z > 0)
+    off = ~behind & ~(np.linalg.norm(uv - _pixels(tracks, features), axis=1) < max_error_px)
+    good = ~behind & ~off
+    first = np.full(tracks.count, len(c2w))
+    last = np.full(tracks.count, -1)
+    np.minimum.at(first, tracks.track[good], tracks.frame[good])
+    np.maximum.at(last, tracks.track[good], tracks.frame[good])
+    lone = good & (first == last)[tracks.track]
+    good &= ~lone
+    seen = last > first
+    rays = [points[seen] - c2w[ends[seen], :3, 3] for ends in (first, last)]
+    cos = np.ones(tracks.count)
+    cos[seen] = np.sum(rays[0] * rays[1], 1) / np.maximum(np.linalg.norm(rays[0], axis=1)
+                                                          * np.linalg.norm(rays[1], axis=1), 1e-12)
+    flat = good & ~(cos < np.cos(np.radians(MIN_TRIANGULATION_DEG)))[tracks.track]
+    good &= ~flat
     kept_tracks, renumbered = np.unique(tracks.track[good], return_inverse=True)
-    return Tracks(tracks.frame[good], tracks.keypoint[good], renumbered.ravel()), points[kept_tracks]
+    dropped = {"behind": int(behind.sum()), "off": int(off.sum()), "flat": int(flat.sum()), "lone": int(lone.sum())}
+    return Tracks(tracks.frame[good], tracks.keypoint[good], renumbered.ravel()), points[kept_tracks], dropped
 
 
 @dataclass
@@ -104,12 +135,19 @@ def reprojection_errors(tracks: Tracks, features: list[Features], points, K, c2w
     return np.linalg.norm(_project(points[tracks.track], K, w2c[tracks.frame])[0] - pixels, axis=1)
 
 
+MAX_ROUNDS = 3
+"""bundle adjustments at most: after each, the observations ``screen`` drops are left out of the next"""
+
+
 def bundle_adjust(features: list[Features], K: np.ndarray, size: tuple[int, int], c2w: np.ndarray, window: int,
                   max_error_px: float) -> Adjusted:
-    """Tracks over the frames (``build_tracks``), triangulated from the cameras ``c2w`` (N, 4, 4) c2w_gl, and two
-    rounds of pycolmap's bundle adjuster (the first camera fixed, and the distance of the second along one axis:
-    COLMAP's TWO_CAMS_FROM_WORLD gauge); between them observations off by more than ``max_error_px`` are dropped.
-    Frames are (width, height) ``size``; K (3, 3) OpenCV convention, kept fixed."""
+    """Tracks over the frames (``build_tracks``), triangulated from the cameras ``c2w`` (N, 4, 4) c2w_gl, and up to
+    ``MAX_ROUNDS`` rounds of pycolmap's bundle adjuster (Cauchy loss of 1 px; the first camera fixed, and the
+    distance of the second along one axis: COLMAP's TWO_CAMS_FROM_WORLD gauge): after each, the observations
+    ``screen`` drops with ``max_error_px`` (behind a camera, off, of nearly parallel rays) are left out of the next,
+    until it drops none. The report's figures after it are over the observations kept, with those dropped after the
+    last round counted apart (their errors would swamp an RMS). Frames are (width, height) ``size``; K (3, 3)
+    OpenCV convention, kept fixed."""
     try:
         import pycolmap
     except ImportError:
@@ -120,23 +158,28 @@ def bundle_adjust(features: list[Features], K: np.ndarray, size: tuple[int, int]
     if tracks.count < 10:
         report["skipped"] = f"only {tracks.count} tracks could be triangulated: the chain's cameras are kept"
         return Adjusted(c2w, points, report)
-    before = reprojection_errors(tracks, features, points, K, c2w)
-    report["reprojection_px_before"] = {"median": float(np.median(before)), "rms": float(np.sqrt(np.mean(before ** 2)))}
+    report["reprojection_px_before"] = _figures(reprojection_errors(tracks, features, points, K, c2w))
     rounds = []
-    for round_ in range(2):
-        if round_:
-            good = reprojection_errors(tracks, features, points, K, c2w) < max_error_px
-            counts = np.bincount(tracks.track[good], minlength=tracks.count)
-            good &= counts[tracks.track] >= 2
-            kept, renumbered = np.unique(tracks.track[good], return_inverse=True)
-            tracks, points = Tracks(tracks.frame[good], tracks.keypoint[good], renumbered.ravel()), points[kept]
-        c2w, points, summary = _solve(pycolmap, tracks, features, points, K, size, c2w)
+    for _ in range(MAX_ROUNDS):
+        adjusted, moved, summary = _solve(pycolmap, tracks, features, points, K, size, c2w)
         rounds.append({"tracks": int(tracks.count), "observations": int(len(tracks.track)), **summary})
-    after = reprojection_errors(tracks, features, points, K, c2w)
-    report.update(rounds=rounds, reprojection_px_after={"median": float(np.median(after)),
-                                                        "rms": float(np.sqrt(np.mean(after ** 2)))},
+        if not summary["usable"]:
+            break
+        c2w = adjusted
+        tracks, points, dropped = screen(tracks, features, moved, K, c2w, max_error_px)
+        rounds[-1]["dropped_after"] = dropped
+        if not sum(dropped.values()):
+            break
+    report.update(rounds=rounds, reprojection_px_after=_figures(reprojection_errors(tracks, features, points, K,
+                                                                                    c2w)),
                   mean_track_length=float(len(tracks.track) / max(tracks.count, 1)))
     return Adjusted(c2w, points, report)
+
+
+def _figures(errors: np.ndarray) -> dict:
+    """(M,) reprojection errors, pixels -> their median, 90th percentile and RMS."""
+    return {"median": float(np.median(errors)), "p90": float(np.percentile(errors, 90)),
+            "rms": float(np.sqrt(np.mean(errors ** 2))), "observations": int(len(errors))}
 
 
 def _solve(pycolmap, tracks: Tracks, features, points, K, size, c2w):
@@ -176,4 +219,5 @@ def _solve(pycolmap, tracks: Tracks, features, points, K, size, c2w):
         adjusted.append(w2c_cv_to_c2w_gl(w2c))
     return (np.stack(adjusted), np.array([recon.point3D(p).xyz for p in ids]),
             {"termination": str(summary.termination_type).split(".")[-1],
-             "usable": bool(summary.is_solution_usable())})
+             "usable": bool(summary.is_solution_usable()), "brief": summary.brief_report()})
+
