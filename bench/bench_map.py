@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -75,7 +76,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--length", type=float, default=20.0, help="metres of a generated run")
     parser.add_argument("--resolution", default="256x144", help="size of a generated run")
-    parser.add_argument("--refine-steps", type=int, default=0, help="refinement steps per pair")
+    parser.add_argument("--refine-steps", type=int, default=0,
+                        help=f"refinement steps per kept pair (cipher map runs {ReconstructConfig().refine_steps})")
     parser.add_argument("--data", type=Path, help="the run (a generated dataset; made here when missing)")
     parser.add_argument("--colmap", action="store_true", help="also run COLMAP on every frame of the run")
     args = parser.parse_args()
@@ -86,10 +88,11 @@ def main() -> None:
     source = open_source(data)
     count = sum(1 for _ in source.frames())
     decode = time.perf_counter() - clock
+    load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as out:
-        clock = time.perf_counter()
+        clock, cpu = time.perf_counter(), time.process_time()
         result = run_map(data, out, MapConfig(**size, reconstruction=ReconstructConfig(refine_steps=args.refine_steps)))
-        seconds = time.perf_counter() - clock
+        seconds, cpu = time.perf_counter() - clock, time.process_time() - cpu
     r = result.record
     ev, chain_only = r["evaluation"], r["evaluation_before_bundle_adjustment"]
     duration = count / (source.fps or FPS)
@@ -122,8 +125,11 @@ def main() -> None:
     print(f"wall: {r['wall']['wall']['rows']} x {r['wall']['wall']['columns']} px, "
           f"{100 * r['wall']['wall']['covered']:.0f} % covered")
     print(f"Gaussians: {r['fusion']['before']} -> {r['gaussians']} after deduplication")
+    steps = {k: v if isinstance(v, dict) else round(v, 1) for k, v in r["timings_s"].items()}
     print(f"time: {seconds:.1f} s = {seconds / duration:.2f} x the video's duration (target <= 1 at 512x288), "
-          f"{seconds / decode:.1f} x one decode ({decode:.1f} s); steps {json.dumps(r['timings_s'])}")
+          f"{seconds / decode:.1f} x one decode ({decode:.1f} s), {cpu:.1f} CPU s (all threads), load "
+          f"{load:.1f} -> {os.getloadavg()[0]:.1f}, {args.refine_steps} refinement steps a pair; steps "
+          f"{json.dumps(steps)}")
     if not args.colmap:
         return
     from cipher.experiments.colmap_peer import run_colmap
