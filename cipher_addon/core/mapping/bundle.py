@@ -256,8 +256,9 @@ def adjust_with_frames_between(chosen: list[int], features: list[Features], c2w:
     frames' cameras. A chosen frame matches only a few chosen frames on (a crawler's dark frames: SIFT matches
     fade within about 20 frames, 2-3 chosen ones), so their tracks are short and leave the adjustment a bend of
     the whole map that costs almost nothing; frames between them join the same features into longer tracks
-    (crawler scene 12 of the ablation, every 3rd frame, ``window`` 8: mean track length 2.9 -> 4.1 and
-    trajectory error 1.4 -> 0.28 % of the path)."""
+    (crawler runs of the ablation, every 3rd frame, ``window`` 8, three runs each: scene 12 mean track length
+    2.9 -> 4.1, trajectory error 1.4 -> 0.34 % of the path; scene 6 0.76 -> 0.25 %; scene 0 0.24 -> 0.20 % once,
+    0.80-0.85 % twice: two optima, Ceres' threads pick one, so it is not the map's default yet)."""
     extra = sorted(between)
     if not extra:
         return bundle_adjust(features, K, size, c2w, window, max_error_px)
