@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from concurrent.futures import ThreadPoolExecutor
-from contextlib import nullcontext
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -31,7 +29,7 @@ from ..base.claim import refuse_overwriting_inputs
 from ..base.conventions import intrinsics as make_K
 from ..base.conventions import scale_intrinsics
 from ..base.errors import OutputExistsError
-from ..base.optional import import_torch_in_background, torch_available, torch_single_threaded
+from ..base.optional import import_torch_in_background
 from ..base.progress import Progress, notify
 from ..geometry.align import Sim3, align_two_cameras
 from ..io.cameras import FORMAT_VERSION as CAMERAS_FORMAT_VERSION
@@ -164,21 +162,14 @@ def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = 
     h, w = chain.images[frames[0]].shape[:2]
     initial = _initial_cameras(chain, frames)
     notify(progress, "bundle adjustment", 0, 1)
-    # Independent steps: the refinement, then the segmentation (each in two threads of its own) beside the bundle
-    # adjustment; torch single-threaded for both (its thread count is process-wide: set once here, not by each).
-    with torch_single_threaded() if torch_available() else nullcontext(), ThreadPoolExecutor(1) as beside:
-        refined = beside.submit(refine_pairs, chain, cfg.reconstruction)
-        segmented = None if cfg.segmenter == "off" else beside.submit(
-            segment_chosen, chain.images, None if cfg.segmenter == "shipped" else cfg.segmenter)
-        started = time.perf_counter()
-        adjusted = bundle_adjust([chain.features[f] for f in frames], chain.K, (w, h), initial, cfg.track_window,
-                                 cfg.ba_max_error_px)
-        beside_s = {"bundle_adjustment": time.perf_counter() - started, "refinement": refined.result()}
-        segmentation = None if segmented is None else segmented.result()
-        if segmentation is not None:
-            beside_s["segmentation"] = segmentation[2]
+    adjusted = bundle_adjust([chain.features[f] for f in frames], chain.K, (w, h), initial, cfg.track_window,
+                             cfg.ba_max_error_px)
     notify(progress, "bundle adjustment", 1, 1)
-    timings["adjust_refine_segment"] = time.perf_counter() - clock
+    timings["bundle_adjustment"] = time.perf_counter() - clock
+    timings["refinement"] = refine_pairs(chain, cfg.reconstruction)
+    segmentation = None if cfg.segmenter == "off" else segment_chosen(
+        chain.images, None if cfg.segmenter == "shipped" else cfg.segmenter)
+    timings["segmentation"] = 0.0 if segmentation is None else segmentation[2]
     if "skipped" in adjusted.report:
         warnings.append(f"no bundle adjustment: {adjusted.report['skipped']}")
     position = {f: i for i, f in enumerate(frames)}
@@ -237,7 +228,7 @@ def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = 
     warnings += more
     notify(progress, "defects and wall", 1, 1)
     timings["defects_and_wall"] = time.perf_counter() - clock
-    record["timings_s"] = {**timings, "total": sum(timings.values()), "side_by_side": beside_s}
+    record["timings_s"] = {**timings, "total": sum(timings.values())}
     finish_report(out, record)
     atomic.write_json(out / "map.json", record)
     return MapResult(out, record)
