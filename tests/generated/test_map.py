@@ -136,3 +136,16 @@ def test_a_reverse_keeps_the_chain_and_the_distance_along(tmp_path_factory, tmp_
         assert along[frames.index(backwards[-1])] < along[frames.index(backwards[0])]
     wall = r["wall"]["wall"]
     assert abs(wall["rows"] * wall["pixel"] - (true_along.max() - min(true_along.min(), 0) + 2 * axis["radius"])) < 0.1
+
+
+@pytest.mark.slow
+def test_frames_between_join_the_bundle_adjustment_and_only_the_chosen_cameras_come_back(run, tmp_path):
+    """``ba_frames_between``: every 3rd frame of the video between the chosen ones is decoded again and joins the
+    bundle adjustment's tracks; the map still holds the chosen frames' cameras only, within the issue's target."""
+    r = run_map(run, tmp_path, _config(diameter=1.4, ba_frames_between=3, track_window=8)).record
+    chosen = r["frames"]
+    expected = len([f for f in range(chosen[0], chosen[-1], 3) if f not in set(chosen)])
+    assert r["bundle_adjustment"]["frames_between"] == expected > 0
+    assert [int(c.name.split("_")[1]) for c in read_cameras(tmp_path / "cameras.json")] == chosen
+    assert r["evaluation"]["trajectory_error_pct_of_path"] < 1.0
+    assert r["evaluation"]["scale_error_pct"] < 2.0

@@ -41,9 +41,17 @@ class MapConfig:
     features_per_frame: int = 2000
     """SIFT features per chosen frame for the links and the bundle adjustment's tracks"""
     track_window: int = 4
-    """each chosen frame is matched with this many following chosen frames to build the tracks"""
+    """each frame of the bundle adjustment is matched with this many following ones to build the tracks"""
+    ba_frames_between: int = 0
+    """besides the chosen frames, every this many frames of the video between them join the bundle adjustment
+    (decoded a second time; cameras interpolated from the chosen ones): their features join the chosen frames'
+    into longer tracks, which hold the map straight where the chosen frames' short tracks leave it free to bend
+    (``bundle.adjust_with_frames_between``); 0: the chosen frames only. With 3 and a track window of 8, on crawler
+    runs: scene 12 1.4 -> 0.34 % of the path, scene 6 0.76 -> 0.25 %, scene 0 0.24 -> 0.20 or 0.85 % (two
+    optima; which one depends on Ceres' threads): not yet the default"""
     ba_max_error_px: float = 3.0
-    """after a first bundle adjustment, observations reprojected farther than this are dropped and it is rerun"""
+    """after each round of the bundle adjustment (``bundle.bundle_adjust``), observations reprojected farther than this
+    (pixels; or behind a camera, or on nearly parallel rays) are left out of the next"""
     dedup_voxel: float = 0.02
     """where pairs overlap, space is cut into cubes of this fraction of the pipe's radius and each cube keeps the
     Gaussians of the pair whose Gaussians there are best verified (mean confidence)"""
@@ -74,6 +82,8 @@ class MapConfig:
         if self.max_stretch_frames < self.stretch_frames:
             raise ConfigError(f"map.max_stretch_frames ({self.max_stretch_frames}) must be at least "
                               f"map.stretch_frames ({self.stretch_frames})")
+        if self.ba_frames_between < 0:
+            raise ConfigError(f"map.ba_frames_between must be 0 (off) or positive, got {self.ba_frames_between}")
         for name in ("link_tolerance", "ba_max_error_px", "dedup_voxel"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"map.{name} must be positive, got {getattr(self, name)}")

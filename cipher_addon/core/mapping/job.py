@@ -38,12 +38,13 @@ from ..io.dataset import read_dataset
 from ..io.frames import frame_name, is_dataset, open_source
 from ..io.gaussians_ply import write_gaussians
 from ..io.interlace import check_source
-from .bundle import bundle_adjust
+from .bundle import adjust_with_frames_between, frames_between
 from .chain import Chain, FrameStream, build_chain, compose, refine_pairs
 from .config import MapConfig
 from .fuse import confidence, fuse, moved
 from .inspection import finish_report, inspect_map
 from .inventory import segment_chosen
+from .link import detect
 from .measure import against_truth, align_to_truth
 
 OUTPUTS = ("map.ply", "cameras.json", "map.json")
@@ -88,6 +89,25 @@ def _camera_of(dataset, source, cfg: MapConfig):
         return np.ascontiguousarray(rgb)
 
     return prepare, state
+
+
+def _features_between(source, prepare, wanted: list[int], count: int) -> dict:
+    """{frame: SIFT features (``link.detect``, ``count`` of them)} of the sorted frames ``wanted``, decoded a second
+    time from ``source`` and ``prepare``d onto the map's camera (the overlay is not masked: its tracks lie at
+    infinity, and the bundle adjustment leaves them out as nearly parallel rays)."""
+    found, wanted_set = {}, set(wanted)
+    if not wanted:
+        return found
+    frames = source.frames()
+    try:
+        for index, rgb in frames:
+            if index in wanted_set:
+                found[index] = detect(prepare(rgb), count)
+            if index >= wanted[-1]:
+                break
+    finally:
+        frames.close()
+    return found
 
 
 def _initial_cameras(chain: Chain, frames: list[int]) -> np.ndarray:
@@ -162,8 +182,10 @@ def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = 
     h, w = chain.images[frames[0]].shape[:2]
     initial = _initial_cameras(chain, frames)
     notify(progress, "bundle adjustment", 0, 1)
-    adjusted = bundle_adjust([chain.features[f] for f in frames], chain.K, (w, h), initial, cfg.track_window,
-                             cfg.ba_max_error_px)
+    between = _features_between(source, prepare, frames_between(frames, cfg.ba_frames_between),
+                                cfg.features_per_frame)
+    adjusted = adjust_with_frames_between(frames, [chain.features[f] for f in frames], initial, between, chain.K,
+                                          (w, h), cfg.track_window, cfg.ba_max_error_px)
     notify(progress, "bundle adjustment", 1, 1)
     timings["bundle_adjustment"] = time.perf_counter() - clock
     timings["refinement"] = refine_pairs(chain, cfg.reconstruction)
