@@ -120,6 +120,27 @@ def _initial_cameras(chain: Chain, frames: list[int]) -> np.ndarray:
     return np.stack([c2w[f] for f in frames])
 
 
+SCALE_SPREAD_WARNING_PCT = 20.0
+"""When the pairs' scale estimates' quartiles lie more than this many percentage points apart (or fewer than three
+pairs give one), the map's metric scale is flagged as uncertain. Measured on the maps of generated dolly and
+crawler runs at hand: 0.2-11.9 points where the scale came out within 4.2 % of the truth; 68 and 99 points on the
+two with 86 % and 40 % scale error. (A box run whose three estimates agreed within 3.7 points and were all wrong,
+173 %, is not caught.)"""
+
+
+def _scale_warning(scale: dict) -> str | None:
+    """What may be wrong with ``_nominal_scale``'s measurement, one sentence, or None."""
+    if "metres_per_unit" not in scale:
+        return None
+    low, high = scale["quartiles_pct"]
+    if scale["estimates"] < 3:
+        return (f"the metric scale rests on {scale['estimates']} pipe fit(s) only: no other pair confirms it")
+    if high - low > SCALE_SPREAD_WARNING_PCT:
+        return (f"the pairs' pipe fits disagree on the metric scale (quartiles {low:+.0f} % and {high:+.0f} % of "
+                "their median): distances and sizes may be off by that much")
+    return None
+
+
 def _nominal_scale(cfg: MapConfig, chain: Chain, to_map: list[Sim3]) -> tuple[float | None, dict]:
     """Metres per map unit from the nominal size and every pair's pipe fit (the median over the pairs' estimates;
     a box's width or height only where the fit found points on both its sides), or None when no size was given or
@@ -202,6 +223,7 @@ def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = 
     if cfg.nominal is not None and metres is None:
         warnings.append(f"the {cfg.nominal} given could not be applied (no pair fitted a pipe of that shape): the "
                         "unit is the first pair's baseline")
+    warnings += [w for w in [_scale_warning(scale)] if w]
     unit = Sim3(metres if metres is not None else 1.0 / baseline, np.eye(3), np.zeros(3))
     cameras = unit.apply_c2w(adjusted.c2w)
 
