@@ -190,9 +190,13 @@ def _sampson_of(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray):
     """``sampson_px`` of fixed (M, 2) matches as a function of (R, t), with what does not depend on the pose (K's
     inverse, the matches' coordinates) computed once: the pose fits evaluate it a thousand times per pair."""
     Ki = np.linalg.inv(K)
-    xa = np.column_stack([points_a, np.ones(len(points_a))])
-    xb = np.column_stack([points_b, np.ones(len(points_b))])
+    xa, xb = _homogeneous(points_a), _homogeneous(points_b)
     return lambda R, t: _sampson(Ki.T @ _skew(t) @ R @ Ki, xa, xb)
+
+
+def _homogeneous(points: np.ndarray) -> np.ndarray:
+    """(M, 2) pixels -> (M, 3) with a 1 appended."""
+    return np.column_stack([points, np.ones(len(points))])
 
 
 def _sampson(F: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
@@ -218,16 +222,13 @@ def fundamental_preference(points_a: np.ndarray, points_b: np.ndarray, K: np.nda
         return None
     if F is None or F.shape != (3, 3) or mask is None or mask.sum() < 8:
         return None
-    xa = np.column_stack([points_a, np.ones(len(points_a))])
-    xb = np.column_stack([points_b, np.ones(len(points_b))])
-    fitted = _sampson(F, xa, xb)
+    fitted = _sampson(F, _homogeneous(points_a), _homogeneous(points_b))
     sigma = max(1.4826 * float(np.median(fitted[mask.ravel() > 0])), 1e-3)
     cost = np.log(4 * len(points_a))
 
     def gric(distances: np.ndarray, parameters: int) -> float:
         return float(np.minimum((distances / sigma) ** 2, 2.0).sum() + cost * parameters)
-    Ki = np.linalg.inv(K)
-    return gric(_sampson(Ki.T @ _skew(t) @ R @ Ki, xa, xb), 5) - gric(fitted, 7)
+    return gric(sampson_px(points_a, points_b, K, R, t), 5) - gric(fitted, 7)
 
 
 def _huber(residuals: np.ndarray, huber_px: float) -> float:

@@ -131,8 +131,7 @@ class Adjusted:
 def reprojection_errors(tracks: Tracks, features: list[Features], points, K, c2w) -> np.ndarray:
     """(M,) pixel distance of every observation from its point's projection."""
     w2c = np.stack([c2w_gl_to_w2c_cv(m) for m in c2w])
-    pixels = np.stack([features[f].points[k] for f, k in zip(tracks.frame, tracks.keypoint)])
-    return np.linalg.norm(_project(points[tracks.track], K, w2c[tracks.frame])[0] - pixels, axis=1)
+    return np.linalg.norm(_project(points[tracks.track], K, w2c[tracks.frame])[0] - _pixels(tracks, features), axis=1)
 
 
 MAX_ROUNDS = 3
@@ -220,7 +219,6 @@ def _solve(pycolmap, tracks: Tracks, features, points, K, size, c2w):
     return (np.stack(adjusted), np.array([recon.point3D(p).xyz for p in ids]),
             {"termination": str(summary.termination_type).split(".")[-1],
              "usable": bool(summary.is_solution_usable()), "brief": summary.brief_report()})
-
 
 
 def frames_between(chosen: list[int], step: int) -> list[int]:

@@ -19,7 +19,7 @@ from ..io.dataset import DatasetFolder
 from ..run.semantic_step import MIN_VISIBLE_PX, defect_crop, truth_labels
 from ..semantics.defect_file import DEFECTS_JSON, write_defects
 from ..semantics.fusion import defect_scores, defects, fuse_views
-from ..semantics.segmenter import WEIGHTS_PATH, SegmentationError, load_segmenter, segment_all
+from ..semantics.segmenter import SegmentationError, load_segmenter, segment_all, source_name
 from .components import components
 from .fuse import confidence
 from .wall import CulvertAxis
@@ -53,7 +53,7 @@ def segment_chosen(images: dict[int, np.ndarray], weights: str | None):
             probs.update(zip(batch, (p for p, _ in segment_all(model, [images[f] for f in batch]))))
     except SegmentationError as e:
         return None, str(e), time.perf_counter() - clock
-    return probs, f"shipped segmenter ({Path(weights or WEIGHTS_PATH).name})", time.perf_counter() - clock
+    return probs, source_name(weights), time.perf_counter() - clock
 
 
 def pair_defects(k: int, pair, probs: dict[int, np.ndarray], to_map: Sim3) -> list[PairDefect]:

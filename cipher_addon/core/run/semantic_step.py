@@ -58,10 +58,9 @@ def segment_frames(rgb: list[np.ndarray], command: str | None, paths: list[Path]
             probs = [segment_with_command(command, p) for p in paths]
             result = FrameSemantics(probs, [None, None], f"command: {command}")
         else:
-            from ..semantics.segmenter import WEIGHTS_PATH, load_segmenter, segment_all
+            from ..semantics.segmenter import load_segmenter, segment_all, source_name
             out = segment_all(load_segmenter(weights), rgb)
-            result = FrameSemantics([o[0] for o in out], [o[1] for o in out],
-                                    f"shipped segmenter ({Path(weights or WEIGHTS_PATH).name})")
+            result = FrameSemantics([o[0] for o in out], [o[1] for o in out], source_name(weights))
     except SegmentationError as e:
         if command:
             raise                                                          # the user's own segmenter: say so

@@ -143,6 +143,11 @@ def save_weights(model, path: str | Path) -> Path:
     return atomic.write_bytes(path, buf.getvalue())
 
 
+def source_name(path: str | Path | None = None) -> str:
+    """How the outputs name the segmenter ``load_segmenter(path)`` loads."""
+    return f"shipped segmenter ({Path(path or WEIGHTS_PATH).name})"
+
+
 def load_segmenter(path: str | Path | None = None):
     """The network with weights from ``path`` (default: the shipped ``assets/segmenter.pt``), in eval mode on the
     CPU. Raises ``SegmentationError`` when torch is missing or the file is absent or not segmenter weights."""
