@@ -44,7 +44,7 @@ import numpy as np
 from ..core.base import atomic
 from ..core.base.errors import ConfigError, InputError
 from ..core.base.optional import torch_available, torch_hint
-from ..core.io.dataset import read_dataset
+from ..core.io.dataset import known_intrinsics, read_dataset
 from ..core.io.frames import is_dataset, open_source
 from ..core.splats.display import imported_indices
 from . import import_gaussians as imp
@@ -175,8 +175,8 @@ class CIPHER_OT_select_pair(JobOperator, bpy.types.Operator):
         source = _frames(path)
         cfg = run_config(s)
         self._attempts = cfg.attempts
-        known = cfg.reconstruction.intrinsics or (read_dataset(path).intrinsics_of(source.kind)
-                                                  if is_dataset(path) else None)
+        known = known_intrinsics(cfg.reconstruction.intrinsics, read_dataset(path) if is_dataset(path) else None,
+                                 source.kind)
 
         def work(progress):
             from ..core.selection.pairs import select_pair

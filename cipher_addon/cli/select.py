@@ -5,7 +5,7 @@ import argparse
 from pathlib import Path
 
 from ..core.base import atomic
-from ..core.io.dataset import read_dataset
+from ..core.io.dataset import known_intrinsics, read_dataset
 from ..core.io.frames import frame_name, is_dataset, open_source
 from ..core.base.progress import ProgressBar
 from ..core.selection.pairs import select_pair
@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args).selection
     source = open_source(args.input)
-    known = read_dataset(args.input).intrinsics_of(source.kind) if is_dataset(args.input) else None
+    known = known_intrinsics(None, read_dataset(args.input) if is_dataset(args.input) else None, source.kind)
     selection = select_pair(source, cfg, None if args.quiet else ProgressBar(), known)
     a, b = selection.pair
     times = "" if selection.times[0] is None else f" at {selection.times[0]:.2f} s and {selection.times[1]:.2f} s"

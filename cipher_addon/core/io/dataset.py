@@ -50,6 +50,15 @@ class DatasetFolder:
         return [(f.index, f.image) for f in self.frames if f.image.is_file()]
 
 
+def known_intrinsics(given, dataset: DatasetFolder | None, kind: str) -> tuple[float, float, float, float] | None:
+    """The (fx, fy, cx, cy) a job knows for frames of a source of ``kind`` (``FrameSource.kind``): the user's
+    ``given`` when set, else the dataset's as that source delivers its frames (``DatasetFolder.intrinsics_of``),
+    else None (to be estimated)."""
+    if given is not None:
+        return tuple(given)
+    return None if dataset is None else dataset.intrinsics_of(kind)
+
+
 def inside(folder: Path, name, where: str) -> Path:
     """``folder / name`` for a relative path ``name`` (a string) that stays inside ``folder``; ``InputError``
     naming ``where`` otherwise. Checked on the path as written (a ``..`` that climbs out, an absolute path), so a

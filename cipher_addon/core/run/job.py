@@ -24,7 +24,7 @@ import numpy as np
 from ..base import atomic
 from ..base.claim import refuse_overwriting_inputs
 from ..io.cameras import undistort
-from ..io.dataset import DatasetFolder, read_dataset
+from ..io.dataset import DatasetFolder, known_intrinsics, read_dataset
 from ..base.errors import ConfigError, OutputExistsError
 from ..base.optional import import_torch_in_background, torch_available, torch_hint
 from ..io.frames import is_dataset, open_source
@@ -198,7 +198,7 @@ def run(input_path: str | Path, out: str | Path, config: RunConfig | None = None
     clock = time.perf_counter()
     if cfg.reconstruction.refine_steps or cfg.semantics:
         import_torch_in_background()             # while the selection decodes: 3 s of a 30 s run at load 6
-    known = cfg.reconstruction.intrinsics or (dataset.intrinsics_of(source.kind) if dataset else None)
+    known = known_intrinsics(cfg.reconstruction.intrinsics, dataset, source.kind)
     selection = select_pair(source, cfg.selection, progress, known)
     source = selection.source_of(source)                                 # deinterlaced as the selection read it
     timings["selection"] = time.perf_counter() - clock
