@@ -217,7 +217,13 @@ def _fit_circles(x: np.ndarray, y: np.ndarray, iterations: int = 4) -> tuple[np.
         r2 = np.einsum("dk,dk->d", c, c) - sol[:, 2]
         failed |= ~(r2 > 0)
         r = np.sqrt(np.where(failed, 1.0, r2))[:, None]
-        res = np.hypot(x - c[:, :1], y - c[:, 1:])
+        # Distances to the centre as sqrt(dx^2 + dy^2), not np.hypot (a libm call per value, half of this fit's
+        # time before): the same to an ulp or so.
+        res, dy = x - c[:, :1], y - c[:, 1:]
+        res *= res
+        dy *= dy
+        res += dy
+        np.sqrt(res, out=res)
         res -= r
         np.abs(res, out=res)
         res /= r
