@@ -481,34 +481,38 @@ def _best_hypothesis(scores: np.ndarray, hypotheses: np.ndarray):
     the best's offset refined by a parabola through its neighbours' scores, its score, its margin over the best
     score more than two hypotheses away (-1 at least), and whether it is the first or the last hypothesis ->
     ((H, W) offset, (H, W) score, (H, W) margin, (H, W) bool). The first of equal scores is the best (argmax).
-    Running maxima built one slice at a time and flat gathers: numpy's argmax and maximum.accumulate down the first
-    axis were ten times slower (tests/core/test_dense_kernels.py: the same values as that straightforward way)."""
+    Two passes down the stack, one (H, W) slice at a time, and flat gathers: numpy's argmax down the first axis was
+    ten times slower, and (S, H, W) stacks of running maxima twice this (tests/core/test_dense_kernels.py: the
+    same values as the straightforward way)."""
     s = len(scores)
-    from_start, from_end = _running_max(scores), _running_max(scores[::-1])   # [j]: the best of 0..j, of s-1-j..
-    top = from_start[-1]
-    best = (from_start < top).sum(axis=0, dtype=np.intp)                # argmax: the first of equals
+    top = scores.max(axis=0)
+    count = np.zeros(top.shape, np.int16 if s < 2 ** 15 else np.intp)  # running maxima short of the top: the
+    running, short = scores[0].copy(), np.empty(top.shape, bool)        # first index that reaches it
+    for k in range(1, s + 1):
+        np.less(running, top, out=short)
+        count += short
+        if k < s:
+            np.maximum(running, scores[k], out=running)
+    best = count.astype(np.intp)
     lo, hi = np.clip(best - 1, 0, s - 1), np.clip(best + 1, 0, s - 1)
     f_lo, f_hi = _at(scores, lo), _at(scores, hi)
     denom = f_lo - 2 * top + f_hi
     frac = np.where((best > 0) & (best < s - 1) & (denom < 0), 0.5 * (f_lo - f_hi) / np.where(denom < 0, denom, -1), 0)
     o_lo, o_mid, o_hi = _at(hypotheses, lo), _at(hypotheses, best), _at(hypotheses, hi)
     off = np.where(frac >= 0, o_mid + frac * (o_hi - o_mid), o_mid + frac * (o_mid - o_lo))
-    # The best score more than two hypotheses away: the larger of the running maxima from either end up to there.
-    below, above = best - 3, best + 3
-    away = np.maximum(np.where(below >= 0, _at(from_start, np.maximum(below, 0)), -1),
-                      np.where(above <= s - 1, _at(from_end, s - 1 - np.minimum(above, s - 1)), -1))
-    away = np.maximum(away, -1)                                         # what the hypotheses near the best leave
+    # The best score more than two hypotheses away (-1 when there is none): each slice with the scores near the
+    # best pushed 1e30 down by arithmetic (ZNCC lies in [-1, 1]; np.where's per-pixel choice cost five times this).
+    away, near, ahead, pushed = (np.full(top.shape, -1, scores.dtype), np.empty(top.shape, bool),
+                                 np.empty(top.shape, bool), np.empty(top.shape, scores.dtype))
+    below, above, push = count - 2, count + 2, scores.dtype.type(1e30)
+    for k in range(s):
+        np.less_equal(below, k, out=near)
+        np.greater_equal(above, k, out=ahead)
+        near &= ahead
+        np.multiply(near, push, out=pushed)
+        np.subtract(scores[k], pushed, out=pushed)
+        np.maximum(away, pushed, out=away)
     return off, top, top - away, (best == 0) | (best == s - 1)
-
-
-def _running_max(stack: np.ndarray) -> np.ndarray:
-    """(S, H, W) -> (S, H, W) whose [k] is the largest of stack[:k + 1] (``np.maximum.accumulate`` along the first
-    axis, one slice at a time)."""
-    out = np.empty(stack.shape, stack.dtype)
-    out[0] = stack[0]
-    for k in range(1, len(stack)):
-        np.maximum(out[k - 1], stack[k], out=out[k])
-    return out
 
 
 def _at(stack: np.ndarray, index: np.ndarray) -> np.ndarray:
@@ -521,15 +525,20 @@ def _at(stack: np.ndarray, index: np.ndarray) -> np.ndarray:
 
 
 def _sensitivity(K, R, t, depth) -> np.ndarray:
-    """(H, W) pixels moved in the other view per unit of log depth, at ``depth``."""
+    """(H, W) pixels moved in the other view per unit of log depth, at ``depth``. Written per coordinate: the same
+    values as on (H, W, 3) stacks, in a fraction of the time."""
     rays = pixel_rays(K, depth.shape)
     a, b = rays @ (K @ R).T, K @ t
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
 
     def pix(z):
-        p = z[..., None] * a + b
-        return p[..., :2] / np.where(np.abs(p[..., 2:]) > 1e-9, p[..., 2:], 1e-9)
+        pz = z * az + b[2]
+        pz = np.where(np.abs(pz) > 1e-9, pz, 1e-9)
+        return (z * ax + b[0]) / pz, (z * ay + b[1]) / pz
 
-    return norm_last(pix(depth * 1.01) - pix(depth / 1.01)) / 0.0199
+    (u_far, v_far), (u_near, v_near) = pix(depth * 1.01), pix(depth / 1.01)
+    du, dv = u_far - u_near, v_far - v_near
+    return np.sqrt(du * du + dv * dv) / 0.0199
 
 
 def depth_by_sweep(ref: np.ndarray, other: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
