@@ -1,6 +1,6 @@
-"""The sweep's and the pipe fit's rewritten kernels against the numpy they replaced (kept here as the
-reference): the sensitivity of a pixel's position to its log depth, bit for bit, and the circle fits' distances
-(sqrt of squares instead of np.hypot) to an ulp or so."""
+"""Rewritten kernels of the sweep, the pipe fit and the Gaussians against the numpy they replaced (kept here as
+the reference): the sensitivity of a pixel's position to its log depth and the cross products bit for bit, the
+circle fits' distances (sqrt of squares instead of np.hypot) to an ulp or so."""
 import numpy as np
 
 from cipher.cipher_addon.core.geometry import dense
@@ -68,3 +68,13 @@ def test_circle_fits_are_those_with_hypot():
     np.testing.assert_allclose(r, r_ref, rtol=1e-9)
     np.testing.assert_allclose(cost, cost_ref, rtol=1e-7, atol=1e-12)
     assert cost[0] < 0.02 and cost[-1] > 0.1 and abs(r[-2] - 1) < 1e-9
+
+
+def test_cross_products_are_numpys():
+    rng = np.random.default_rng(6)
+    for shape_a, shape_b in (((40, 50, 3), (40, 50, 3)), ((1000, 3), (3,)), ((7, 3), (7, 3))):
+        for dtype in (np.float64, np.float32):
+            a = (rng.normal(size=shape_a) * rng.uniform(0, 100, shape_a)).astype(dtype)
+            b = rng.normal(size=shape_b).astype(dtype)
+            fast, slow = dense.cross_last(a, b), np.cross(a, b)
+            assert fast.dtype == slow.dtype and np.array_equal(fast, slow)

@@ -172,6 +172,14 @@ def norm_last(v: np.ndarray) -> np.ndarray:
     return np.sqrt(dot_last(v, v))
 
 
+def cross_last(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross(a, b)`` of (..., 3) arrays (broadcast), the same values (numpy's products and differences in its
+    order) without its axis juggling and copies, which took two to three times as long on (H, W, 3) images."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def _bases(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(D, 3) unit axes -> two (D, 3) unit vectors completing each to a right-handed orthonormal basis."""
     ref = np.where(np.abs(a[:, :1]) < 0.9, [1.0, 0, 0], [0, 1.0, 0])

@@ -582,10 +582,10 @@ def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig,
         n = np.where(dense.dot_last(n, ray)[:, None] > 0, -n, n)        # facing the camera
         cos = np.clip(-dense.dot_last(n, ray), 0.2, 1.0)
         slope = -ray - dense.dot_last(-ray, n)[:, None] * n             # across the surface, towards the camera
-        fallback = np.cross(n, [1.0, 0, 0])
+        fallback = dense.cross_last(n, np.array([1.0, 0, 0]))
         slope = np.where(dense.norm_last(slope)[:, None] > 1e-6, slope, fallback)
         slope /= dense.norm_last(slope)[:, None]
-        side = np.cross(n, slope)
+        side = dense.cross_last(n, slope)
         footprint = d[sel] / K[0, 0] * cfg.splat_sigma
         c2w = np.linalg.inv(w2c[i])
         basis = np.stack([slope @ c2w[:3, :3].T, side @ c2w[:3, :3].T, n @ c2w[:3, :3].T], axis=2)   # to world
@@ -625,7 +625,7 @@ def _surface_normals(points: np.ndarray, valid: np.ndarray, step: int = 1) -> tu
     z = points[..., 2]
     span = np.maximum(dense.norm_last(du), dense.norm_last(dv))
     ok &= span < 0.2 * k * np.maximum(z, 1e-9)                           # no depth edge in between
-    n = np.cross(du, dv)
+    n = dense.cross_last(du, dv)
     norm = dense.norm_last(n)[..., None]
     ok &= norm[..., 0] > 1e-12
     return n / np.maximum(norm, 1e-12), ok
