@@ -37,7 +37,7 @@ EXACT_FLOAT32 = 2 ** 24
 
 
 SPLIT_TABLE = 1_000_000
-"""``distance_table`` computes a table of at least this many entries in two threads, half the rows each (the
+"""A distance table of at least this many entries is computed in two threads, half the rows each (the
 reconstruction's 4000 SIFT features a frame; the selection's 600 ORB features stay in one)."""
 
 
@@ -49,14 +49,16 @@ def mutual_matches(desc_a: np.ndarray | None, desc_b: np.ndarray | None, norm: i
     float32 product of the descriptors (``distance_table``) where its distances are exact, else by that matcher."""
     if desc_a is None or desc_b is None or len(desc_a) < 2 or len(desc_b) < 2:
         return np.zeros(0, int), np.zeros(0, int)
-    table = distance_table(desc_a, desc_b, norm)
-    if table is None:
+    exact = _exact_vectors(desc_a, desc_b, norm)
+    if exact is None:
         return bf_mutual_matches(desc_a, desc_b, norm, ratio)
+    a, b, sq_a, sq_b = exact
+    table = _shifted_table(a, b, sq_b)                                  # each row's distances less |a|^2
     rows = np.arange(len(table))
     best = np.argmin(table, axis=1)                                      # the first of equals, as OpenCV's
-    nearest = table[rows, best]
+    nearest = table[rows, best] + sq_a
     table[rows, best] = np.inf
-    second = table.min(axis=1)
+    second = table.min(axis=1) + sq_a
     if norm == cv2.NORM_L2:                                             # OpenCV's distances: float32 square roots
         nearest, second = np.sqrt(nearest), np.sqrt(second)
     passed = nearest.astype(float) < ratio * second.astype(float)
@@ -64,7 +66,7 @@ def mutual_matches(desc_a: np.ndarray | None, desc_b: np.ndarray | None, norm: i
     if not len(ia):
         return ia, ib
     # Each matched b's nearest a: the same distances as the table's columns, as rows (a column gather is slow).
-    mutual = np.argmin(distance_table(desc_b[ib], desc_a, norm), axis=1) == ia
+    mutual = np.argmin(_shifted_table(b[ib], a, sq_a), axis=1) == ia
     return ia[mutual], ib[mutual]
 
 
@@ -75,6 +77,18 @@ def distance_table(desc_a: np.ndarray, desc_b: np.ndarray, norm: int) -> np.ndar
     square roots) as |a|^2 + |b|^2 - 2 a.b of integer-valued descriptors (SIFT's are: whole numbers up to 255,
     |a|^2 about 512^2) small enough that every term, partial sum and OpenCV's own sum of squared differences is an
     integer below ``EXACT_FLOAT32``. None when the descriptors are not such (real-valued, too large, another norm)."""
+    exact = _exact_vectors(desc_a, desc_b, norm)
+    if exact is None:
+        return None
+    a, b, sq_a, sq_b = exact
+    table = _shifted_table(a, b, sq_b)
+    table += sq_a[:, None]
+    return table
+
+
+def _exact_vectors(desc_a: np.ndarray, desc_b: np.ndarray, norm: int):
+    """The descriptors as float32 vectors whose products and squared lengths are exact (``distance_table``) ->
+    ((Na, D) a, (Nb, D) b, (Na,) |a|^2, (Nb,) |b|^2, all float32), or None."""
     if norm == cv2.NORM_HAMMING and desc_a.dtype == np.uint8 == desc_b.dtype:
         a, b = (np.unpackbits(d, axis=1).astype(np.float32) for d in (desc_a, desc_b))
     elif norm == cv2.NORM_L2 and desc_a.dtype == np.float32 == desc_b.dtype:
@@ -86,14 +100,20 @@ def distance_table(desc_a: np.ndarray, desc_b: np.ndarray, norm: int) -> np.ndar
     sq_a, sq_b = ((d.astype(np.float64) ** 2).sum(axis=1) for d in (a, b))
     if 4 * max(sq_a.max(), sq_b.max()) >= EXACT_FLOAT32:
         return None
+    return a, b, sq_a.astype(np.float32), sq_b.astype(np.float32)
+
+
+def _shifted_table(a: np.ndarray, b: np.ndarray, sq_b: np.ndarray) -> np.ndarray:
+    """(Na, Nb) float32 |b|^2 - 2 a.b of ``_exact_vectors``: each row's distances less its |a|^2, an exact shift
+    (the same order and ties along a row; one pass over the table fewer, and the -2 folded into b), computed in
+    two threads, half the rows each, from ``SPLIT_TABLE`` entries."""
     table = np.empty((len(a), len(b)), np.float32)
+    minus_2b = -2 * b
 
     def rows(block):
         part = table[block]
-        np.matmul(a[block], b.T, out=part)
-        part *= -2
-        part += sq_a[block].astype(np.float32)[:, None]
-        part += sq_b.astype(np.float32)[None]
+        np.matmul(a[block], minus_2b.T, out=part)
+        part += sq_b[None]
 
     if table.size < SPLIT_TABLE:
         rows(slice(None))
