@@ -575,13 +575,16 @@ def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig,
         d = depth[i]
         rays = dense.pixel_rays(K, d.shape)
         pts = rays * d[..., None]                                        # camera frame
-        normal = _normals(pts, d > 0)
+        normal, ok = _surface_normals(pts, d > 0)
         sel = keep[i]
-        ray = rays[sel] / dense.norm_last(rays[sel])[:, None]
-        n = normal[sel]
+        points, ray = pts[sel], rays[sel]
+        ray = ray / dense.norm_last(ray)[:, None]
+        # The surface normal; the viewing ray where a neighbour is missing or lies across a depth edge.
+        n = np.where(ok[sel][:, None], normal[sel], -(points / np.maximum(dense.norm_last(points), 1e-12)[:, None]))
         n = np.where(dense.dot_last(n, ray)[:, None] > 0, -n, n)        # facing the camera
         cos = np.clip(-dense.dot_last(n, ray), 0.2, 1.0)
-        slope = -ray - dense.dot_last(-ray, n)[:, None] * n             # across the surface, towards the camera
+        towards = -ray
+        slope = towards - dense.dot_last(towards, n)[:, None] * n       # across the surface, towards the camera
         fallback = dense.cross_last(n, np.array([1.0, 0, 0]))
         slope = np.where(dense.norm_last(slope)[:, None] > 1e-6, slope, fallback)
         slope /= dense.norm_last(slope)[:, None]
@@ -590,7 +593,7 @@ def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig,
         c2w = np.linalg.inv(w2c[i])
         basis = np.stack([slope @ c2w[:3, :3].T, side @ c2w[:3, :3].T, n @ c2w[:3, :3].T], axis=2)   # to world
         return dict(
-            means=pts[sel] @ c2w[:3, :3].T + c2w[:3, 3],
+            means=points @ c2w[:3, :3].T + c2w[:3, 3],
             scales=np.column_stack([footprint / cos, footprint, footprint * cfg.thickness]),
             rotations=quaternions_from_matrices(basis),
             opacities=OPACITY_BASE + (0.95 - OPACITY_BASE) * conf[i][sel],
@@ -602,14 +605,6 @@ def gaussians_from_views(rgb, depth, conf, keep, K, w2c, cfg: ReconstructConfig,
     return Gaussians(means=cat("means"), scales=cat("scales"), rotations=cat("rotations"),
                      opacities=cat("opacities"), sh=((cat("colour") - 0.5) / SH_C0)[:, None, :],
                      features=None if features is None else cat("features"))
-
-
-def _normals(points: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """(H, W, 3) unit normals from central differences of (H, W, 3) points; the viewing ray where a neighbour
-    is missing or lies across a depth edge."""
-    n, ok = _surface_normals(points, valid)
-    ray = points / np.maximum(dense.norm_last(points), 1e-12)[..., None]
-    return np.where(ok[..., None], n, -ray)
 
 
 def _surface_normals(points: np.ndarray, valid: np.ndarray, step: int = 1) -> tuple[np.ndarray, np.ndarray]:
