@@ -280,8 +280,12 @@ def fit_pipe(points: np.ndarray, hints: list[np.ndarray]) -> Pipe | None:
 
 
 def _side_distances(x: np.ndarray, y: np.ndarray, sides: np.ndarray) -> np.ndarray:
-    """(4, M) distances of the points (x, y) to the lines x = x_lo, x = x_hi, y = y_lo, y = y_hi."""
-    return np.abs(np.stack([x - sides[0], x - sides[1], y - sides[2], y - sides[3]]))
+    """(4, M) distances of the points (x, y) to the lines x = x_lo, x = x_hi, y = y_lo, y = y_hi (written in
+    place: np.stack's copies were a third of this)."""
+    out = np.empty((4, len(x)))
+    for k, coord in enumerate((x, x, y, y)):
+        np.subtract(coord, sides[k], out=out[k])
+    return np.abs(out, out=out)
 
 
 def percentiles(x: np.ndarray, q) -> np.ndarray:
@@ -321,14 +325,15 @@ def _fit_rectangle(x: np.ndarray, y: np.ndarray, iterations: int = 3, min_points
     nearest = np.argmin(dist, axis=0)
     observed, spread_out = np.zeros(4, bool), 0.0
     for k in range(4):
-        mine = (nearest == k) & (dist[k] < 0.1 * np.abs(sides[k]) + 1e-9)
+        nearest_k = nearest == k
+        mine = nearest_k & (dist[k] < 0.1 * np.abs(sides[k]) + 1e-9)
         length = abs(sides[3] - sides[2]) if k < 2 else abs(sides[1] - sides[0])
         if np.count_nonzero(mine) >= max(min_points, 0.02 * len(x)):
             low, high = percentiles(other[k][mine], [5, 95])
             spread = high - low
             observed[k] = spread >= min_span * length
             if observed[k]:
-                spread_out = max(spread_out, float(percentiles(dist[k][nearest == k], [50])[0]))
+                spread_out = max(spread_out, float(percentiles(dist[k][nearest_k], [50])[0]))
     for k, sign in enumerate((-1, 1, -1, 1)):
         if not observed[k]:
             reach = np.max(sign * coord[k])
