@@ -23,7 +23,7 @@ Measured in one process, so that the ratios are fair on a shared machine (best o
   difference where they are not).
 Each row gives wall seconds and the process's CPU seconds (less sensitive to other processes on a shared machine;
 on an idle 2-core machine the wall time of work spread over both cores approaches half its CPU time); the first
-line gives the machine's load.
+and the last line give the machine's load.
 """
 from __future__ import annotations
 
@@ -186,6 +186,7 @@ def main() -> int:
     t, cpu, losses = best(lambda: refine(copy.deepcopy(rec.gaussians), rgb, rec.K, rec.w2c, rc_refine), args.repeat)
     print(f"refinement: {args.refine_steps} steps in {t:.3f} s, CPU {cpu:.3f} s ({len(rec.gaussians)} Gaussians, both "
           f"views, rendered at {rc_refine.refine_scale:g} x 512x288); loss {losses[0]:.4f} -> {losses[-1]:.4f}")
+    print(f"load average {os.getloadavg()[0]:.1f} at the end")
     return 0
 
 
