@@ -201,7 +201,7 @@ def test_a_box_side_the_fit_did_not_see_gives_no_scale():
     def pair(half_width, half_height, observed):
         pipe = {"shape": "box", "half_width": half_width, "half_height": half_height, "observed_sides": observed,
                 "across": [1.0, 0.0, 0.0]}
-        return SimpleNamespace(rec=SimpleNamespace(info=SimpleNamespace(pipe=pipe)))
+        return SimpleNamespace(rec=SimpleNamespace(info=SimpleNamespace(pipe=pipe, verified_fraction=(0.2, 0.2))))
 
     # The true box: 2.4 m wide, 1.6 m high; the map's unit is 0.2 m (half width 6, half height 4 map units).
     chain = SimpleNamespace(pairs=[pair(3.0, 9.0, [True, True, False, True]),     # floor unseen: height a bound

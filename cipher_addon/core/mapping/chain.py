@@ -1,6 +1,8 @@
 """A chain of informative pairs along the video: each stretch of frames (starting at the previous pair's second
 frame) gives its informative pair (``selection.pairs``), reconstructed by the two-view method and joined to the
-previous pair (``link.join``); a stretch whose pairs fail grows, and the chain ends where none can be found.
+previous pair (``link.join``); a stretch whose pairs fail grows, and the chain ends where none can be found. A
+pair whose join ``link.untrusted`` doubts because of that pair's uncertain direction fails like one that does
+not join; where the doubtful pair is the first, it is dropped and the chain starts at the next.
 The pairs are reconstructed without the refinement, which nothing in the chain uses (the links read depths and
 cameras); ``refine_pairs`` then refines the pairs the chain kept, not those tried and refused."""
 from __future__ import annotations
@@ -21,7 +23,7 @@ from ..io.frames import FrameSource
 from ..selection.pairs import NoPairReconstructed, SelectionRefused, first_reconstructed, select_pair
 from ..splats.reconstruct import ReconstructConfig, Reconstruction, reconstruct, refine, working_size
 from .config import MapConfig
-from .link import Features, Link, detect, join, turn_without_travel
+from .link import Features, Link, detect, join, turn_without_travel, untrusted
 
 IDENTITY = Sim3(1.0, np.eye(3), np.zeros(3))
 
@@ -132,7 +134,18 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
             if pairs:
                 prev = pairs[-1]
                 link = join((prev.frames, prev.rec), (pair, rec), features, cfg.link_min_points, cfg.link_tolerance)
-                to_first = compose(prev.to_first, link.sim3)
+                doubt = untrusted(link, prev.rec, rec)
+                if doubt is not None and doubt[0] == "later":
+                    raise ReconstructionError(f"frames {pair[0]} and {pair[1]} do not join the previous pair: "
+                                              f"{doubt[1]}")
+                if doubt is not None and len(pairs) == 1:           # the first pair is the doubtful one: drop it
+                    skipped.append({"stretch": list(prev.stretch), "reason": f"frames {prev.frames[0]} and "
+                                    f"{prev.frames[1]} dropped as the first pair: the next pair's join: {doubt[1]}"})
+                    pairs.clear()
+                    images.clear()
+                    link = None
+                else:
+                    to_first = compose(prev.to_first, link.sim3)
             return ChainPair(pair, span, score_of[pair], rec, link, to_first, []), rgb
         return one
 

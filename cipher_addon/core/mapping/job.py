@@ -44,7 +44,7 @@ from .config import MapConfig
 from .fuse import confidence, fuse, moved
 from .inspection import finish_report, inspect_map
 from .inventory import segment_chosen
-from .link import detect
+from .link import detect, untrusted
 from .measure import against_truth, align_to_truth
 
 OUTPUTS = ("map.ply", "cameras.json", "map.json")
@@ -120,6 +120,19 @@ def _initial_cameras(chain: Chain, frames: list[int]) -> np.ndarray:
     return np.stack([c2w[f] for f in frames])
 
 
+def _untrusted_links(chain: Chain) -> list[str]:
+    """A warning for each link of the chain that ``link.untrusted`` doubts (the chain refuses those of a doubtful
+    later pair, and drops a doubtful first pair; the others stay, flagged)."""
+    found = []
+    for earlier, later in zip(chain.pairs, chain.pairs[1:]):
+        doubt = untrusted(later.link, earlier.rec, later.rec)
+        if doubt is not None:
+            found.append(f"the join of frames {later.frames[0]}-{later.frames[1]} to frames {earlier.frames[0]}-"
+                         f"{earlier.frames[1]} is not to be trusted: {doubt[1]}; the map may be broken there, and "
+                         "its distances, scale and trajectory with it")
+    return found
+
+
 SCALE_SPREAD_WARNING_PCT = 20.0
 """When the pairs' scale estimates' quartiles lie more than this many percentage points apart (or fewer than three
 pairs give one), the map's metric scale is flagged as uncertain. Measured on the maps of generated dolly and
@@ -141,17 +154,31 @@ def _scale_warning(scale: dict) -> str | None:
     return None
 
 
+def weighted_percentiles(values: np.ndarray, weights: np.ndarray, percents) -> np.ndarray:
+    """The ``percents`` (0-100) of (N,) ``values`` each counted ``weights`` (N,) > 0 times (linear between the
+    middles of the sorted values' weights; equal weights give ``np.percentile``'s median and near its quartiles)."""
+    order = np.argsort(values)
+    v, w = np.asarray(values, float)[order], np.asarray(weights, float)[order]
+    middles = (np.cumsum(w) - w / 2) / w.sum()
+    return np.interp(np.asarray(percents, float) / 100, middles, v)
+
+
 def _nominal_scale(cfg: MapConfig, chain: Chain, to_map: list[Sim3]) -> tuple[float | None, dict]:
-    """Metres per map unit from the nominal size and every pair's pipe fit (the median over the pairs' estimates;
-    a box's width or height only where the fit found points on both its sides), or None when no size was given or
-    no pair fitted a pipe of that shape -> (it, what was measured)."""
-    per_pair = []
+    """Metres per map unit from the nominal size and every pair's pipe fit (the median over the pairs' estimates,
+    each weighted by its pair's verified fraction; a box's width or height only where the fit found points on both
+    its sides), or None when no size was given or no pair fitted a pipe of that shape -> (it, what was measured).
+    The weights: on crawler scene 10 the pipe fits of the pairs that verified 14-30 % of their pixels were within
+    1.3 % of the true radius, those under 3 % off by 0.5-266 %; a fit's residual and inlier share do not tell them
+    apart (the +266 % one: residual 0.003, every point an inlier)."""
+    per_pair, weights = [], []
     for p, sim3 in zip(chain.pairs, to_map):
         pipe = p.rec.info.pipe
         if pipe is None:
             continue
+        weight = float(np.mean(p.rec.info.verified_fraction))
         if cfg.diameter is not None and pipe["shape"] == "cylinder":
             per_pair.append(cfg.diameter / 2 / (pipe["radius"] * sim3.scale))
+            weights.append(weight)
         elif cfg.width is not None and pipe["shape"] == "box":
             across = sim3.R @ np.asarray(pipe["across"], float)
             horizontal = abs(across[2]) < abs(np.cross([0.0, 0.0, 1.0], across)).max()
@@ -160,14 +187,32 @@ def _nominal_scale(cfg: MapConfig, chain: Chain, to_map: list[Sim3]) -> tuple[fl
             for nominal, (half, seen) in zip((cfg.width, cfg.height), halves[:: 1 if horizontal else -1]):
                 if seen:                                                  # an unseen side is only a bound
                     per_pair.append(nominal / 2 / (half * sim3.scale))
+                    weights.append(weight)
     measured = {"nominal": cfg.nominal, "estimates": len(per_pair)}
     if cfg.nominal is None or not per_pair:
         return None, measured
-    values = np.array(per_pair)
-    median = float(np.median(values))
-    spread = np.percentile(values, [25, 75]) / median - 1
+    values, weights = np.array(per_pair), np.maximum(weights, 1e-6)
+    median = float(weighted_percentiles(values, weights, [50])[0])
+    spread = weighted_percentiles(values, weights, [25, 75]) / median - 1
     measured.update(metres_per_unit=median, quartiles_pct=[float(100 * s) for s in spread])
     return median, measured
+
+
+def _bundle_adjustment_undone(adjusted: dict, chained: dict) -> str | None:
+    """Why the bundle adjustment is to be undone, or None: the pairs' pipe fits are independent witnesses of each
+    pair's size, and when they disagree on the adjusted map's scale (``_nominal_scale``'s quartiles more than
+    ``SCALE_SPREAD_WARNING_PCT`` apart) but agree at least twice as well on the chain's, the adjustment has
+    stretched a weakly tied stretch of the map (crawler scene 10 of share 1/3: a block of six pairs 10^5-10^6
+    times too large, quartiles -100 % and +1 %). ``adjusted``, ``chained``: ``_nominal_scale``'s measurements."""
+    if "quartiles_pct" not in adjusted or "quartiles_pct" not in chained:
+        return None
+    spread_adjusted = adjusted["quartiles_pct"][1] - adjusted["quartiles_pct"][0]
+    spread_chained = chained["quartiles_pct"][1] - chained["quartiles_pct"][0]
+    if spread_adjusted <= SCALE_SPREAD_WARNING_PCT or spread_chained > spread_adjusted / 2:
+        return None
+    return (f"the bundle adjustment was undone (the chain's cameras are kept): the pairs' pipe fits disagreed on "
+            f"its scale by {spread_adjusted:.0f} points between the quartiles, on the chain's by "
+            f"{spread_chained:.0f}")
 
 
 def _pipe_size(pipe: dict) -> float:
@@ -197,6 +242,7 @@ def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = 
     timings["chain"] = time.perf_counter() - clock
     if chain.ended:
         warnings.append(f"the map ends early, at {chain.ended}")
+    warnings += _untrusted_links(chain)
 
     clock = time.perf_counter()
     frames = sorted(chain.images)
@@ -220,6 +266,13 @@ def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = 
     baseline = np.linalg.norm(adjusted.c2w[position[first[1]], :3, 3] - adjusted.c2w[position[first[0]], :3, 3])
     to_map = [align_two_cameras(*p.rec.c2w_gl, *adjusted.c2w[[position[f] for f in p.frames]]) for p in chain.pairs]
     metres, scale = _nominal_scale(cfg, chain, to_map)
+    undo = _bundle_adjustment_undone(scale, _nominal_scale(cfg, chain, [p.to_first for p in chain.pairs])[1])
+    if undo is not None:
+        warnings.append(undo)
+        adjusted = replace(adjusted, c2w=initial, report={**adjusted.report, "undone": undo})
+        to_map = [p.to_first for p in chain.pairs]
+        metres, scale = _nominal_scale(cfg, chain, to_map)
+        baseline = np.linalg.norm(initial[position[first[1]], :3, 3] - initial[position[first[0]], :3, 3])
     if cfg.nominal is not None and metres is None:
         warnings.append(f"the {cfg.nominal} given could not be applied (no pair fitted a pipe of that shape): the "
                         "unit is the first pair's baseline")

@@ -13,7 +13,7 @@ from ..base.errors import InputError
 from ..geometry.align import Sim3, umeyama
 from ..geometry.matching import mutual_matches
 from ..geometry.two_view import ReconstructionError
-from ..splats.reconstruct import Reconstruction
+from ..splats.reconstruct import POSE_WARNING_DEG, Reconstruction
 
 RANSAC_ROUNDS = 300
 """random three-point fits tried per link"""
@@ -103,6 +103,30 @@ class Link:
     def to_json(self) -> dict:
         return {"scale": self.sim3.scale, "common_points": self.common, "inliers": self.inliers,
                 "median_residual": self.residual, "shared_frame": self.shared_frame, "method": self.method}
+
+
+LINK_MIN_AGREEING_SHARE = 0.05
+"""a link on which fewer than this share of its common points agree, joining a pair whose direction of travel is
+uncertain (``POSE_WARNING_DEG``), is not trusted (``untrusted``): such a pair's depths are mostly completed from
+a pipe fitted to a wrong pose, and the similarity fitted to them lands anywhere. On the 54 maps of 22 generated
+dolly and crawler runs at hand, the four links with 2.5-3.8 % agreeing were those of the two crawler runs that
+mapped badly (share 1/3, scenes 10 and 43), each beside a pair uncertain by +-9 to +-50 degrees; they put a pair at
+5-34 times its true length in the map (one 1.1 m off); the two links of 3.4 % and 5.6 % on good maps joined pairs
+without that warning."""
+
+
+def untrusted(link: Link, earlier: Reconstruction, later: Reconstruction) -> tuple[str, str] | None:
+    """Why ``link`` (of ``later`` to ``earlier``) is not trusted (``LINK_MIN_AGREEING_SHARE``) -> (which pair
+    leaves its direction uncertain: 'later' or else 'earlier', one sentence), or None."""
+    share = link.inliers / max(link.common, 1)
+    uncertain = [name for name, rec in (("later", later), ("earlier", earlier))
+                 if rec.info.pose_rms_direction_deg >= POSE_WARNING_DEG]
+    if share >= LINK_MIN_AGREEING_SHARE or not uncertain:
+        return None
+    rec = later if uncertain[0] == "later" else earlier
+    return uncertain[0], (f"only {link.inliers} of its {link.common} common points ({100 * share:.1f} %) agree with "
+                          f"the join, and the {uncertain[0]} pair leaves its direction of travel uncertain "
+                          f"(+-{rec.info.pose_rms_direction_deg:.0f} degrees)")
 
 
 def _points_at(rec: Reconstruction, view: int, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
