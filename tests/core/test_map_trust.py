@@ -7,7 +7,7 @@ import numpy as np
 from cipher.cipher_addon.core.geometry.align import Sim3
 from cipher.cipher_addon.core.mapping.config import MapConfig
 from cipher.cipher_addon.core.mapping.job import _nominal_scale, _untrusted_links, weighted_percentiles
-from cipher.cipher_addon.core.mapping.link import LINK_MIN_AGREEING_SHARE, Link, untrusted
+from cipher.cipher_addon.core.mapping.link import LINK_MIN_AGREEING_SHARE, MAX_SPEED_CHANGE, Link, untrusted
 from cipher.cipher_addon.core.splats.reconstruct import POSE_WARNING_DEG
 
 IDENTITY = Sim3(1.0, np.eye(3), np.zeros(3))
@@ -26,7 +26,7 @@ def _link(inliers, common):
 def test_a_link_few_points_agree_with_beside_an_uncertain_pair_is_not_trusted():
     few = _link(int(0.8 * LINK_MIN_AGREEING_SHARE * 1000), 1000)
     enough = _link(int(1.2 * LINK_MIN_AGREEING_SHARE * 1000), 1000)
-    sure, unsure = _rec(), _rec(2 * POSE_WARNING_DEG)
+    sure, unsure = ((0, 10), _rec()), ((10, 20), _rec(2 * POSE_WARNING_DEG))
     assert untrusted(few, sure, sure) is None                          # few agree, but both poses are sure
     assert untrusted(enough, unsure, unsure) is None                   # uncertain poses, but the join agrees
     which, why = untrusted(few, sure, unsure)
@@ -35,12 +35,25 @@ def test_a_link_few_points_agree_with_beside_an_uncertain_pair_is_not_trusted():
     assert untrusted(few, unsure, unsure)[0] == "later"                # the later pair is refused first
 
 
+def test_a_link_that_changes_the_cameras_speed_many_times_over_is_not_trusted():
+    # 10 frames per pair unit in the earlier pair; the later pair spans 5 frames of one of its units.
+    def link(scale):
+        return Link(Sim3(scale, np.eye(3), np.zeros(3)), 1000, 500, 0.01, None)
+
+    earlier, later = ((0, 10), _rec()), ((10, 15), _rec())
+    assert untrusted(link(0.5), earlier, later) is None                  # the same speed
+    assert untrusted(link(0.5 * 0.9 * MAX_SPEED_CHANGE), earlier, later) is None
+    which, why = untrusted(link(0.5 * 1.1 * MAX_SPEED_CHANGE), earlier, later)
+    assert which == "later" and "22 times as far per frame" in why
+    assert untrusted(link(0.5 / (1.1 * MAX_SPEED_CHANGE)), earlier, later)[0] == "later"
+
+
 def test_the_map_warns_of_each_untrusted_link():
-    pairs = [SimpleNamespace(frames=(0, 10), rec=_rec(2 * POSE_WARNING_DEG), link=None),
-             SimpleNamespace(frames=(10, 30), rec=_rec(), link=_link(20, 1000)),
-             SimpleNamespace(frames=(30, 50), rec=_rec(), link=_link(20, 1000))]   # sure on both sides
+    pairs = [SimpleNamespace(frames=(0, 20), rec=_rec(2 * POSE_WARNING_DEG), link=None),
+             SimpleNamespace(frames=(20, 40), rec=_rec(), link=_link(20, 1000)),
+             SimpleNamespace(frames=(40, 60), rec=_rec(), link=_link(20, 1000))]   # sure on both sides
     warnings = _untrusted_links(SimpleNamespace(pairs=pairs))
-    assert len(warnings) == 1 and "frames 10-30 to frames 0-10" in warnings[0] and "broken" in warnings[0]
+    assert len(warnings) == 1 and "frames 20-40 to frames 0-20" in warnings[0] and "broken" in warnings[0]
 
 
 def test_weighted_percentiles():
@@ -74,3 +87,18 @@ def test_a_bundle_adjustment_that_leaves_the_pipe_fits_disagreeing_is_undone():
     assert _bundle_adjustment_undone(measured(-wide, 1.0), measured(-wide / 2, wide / 2)) is None  # no better
     assert _bundle_adjustment_undone(measured(-5.0, 5.0), measured(-1.0, 1.0)) is None    # agreeing well enough
     assert _bundle_adjustment_undone({"nominal": None, "estimates": 0}, measured(-1.0, 1.0)) is None
+
+
+def test_a_pair_far_faster_than_the_median_pair_in_the_map_is_flagged():
+    from cipher.cipher_addon.core.mapping.job import MAX_SPEED_OVER_MEDIAN, _speed_jumps
+
+    frames = [0, 10, 20, 30, 40, 50]
+    pairs = [SimpleNamespace(frames=(a, b)) for a, b in zip(frames, frames[1:])]
+    along = np.array([0.0, 1.0, 2.1, 3.0, 3.0 + 0.9 * MAX_SPEED_OVER_MEDIAN, 4.0 + 0.9 * MAX_SPEED_OVER_MEDIAN])
+    cameras = np.tile(np.eye(4), (6, 1, 1))
+    cameras[:, 1, 3] = along
+    position = {f: i for i, f in enumerate(frames)}
+    assert _speed_jumps(SimpleNamespace(pairs=pairs), position, cameras) == []
+    cameras[4:, 1, 3] += 0.2 * MAX_SPEED_OVER_MEDIAN                    # frames 30-40 now 8.8 times the median
+    warnings = _speed_jumps(SimpleNamespace(pairs=pairs), position, cameras)
+    assert len(warnings) == 1 and warnings[0].startswith("frames 30 and 40 lie 9 times")

@@ -1,8 +1,8 @@
 """A chain of informative pairs along the video: each stretch of frames (starting at the previous pair's second
 frame) gives its informative pair (``selection.pairs``), reconstructed by the two-view method and joined to the
 previous pair (``link.join``); a stretch whose pairs fail grows, and the chain ends where none can be found. A
-pair whose join ``link.untrusted`` doubts because of that pair's uncertain direction fails like one that does
-not join; where the doubtful pair is the first, it is dropped and the chain starts at the next.
+pair whose join ``link.untrusted`` blames on it fails like one that does not join; where it blames the first
+pair, that pair is dropped and the chain starts at the next.
 The pairs are reconstructed without the refinement, which nothing in the chain uses (the links read depths and
 cameras); ``refine_pairs`` then refines the pairs the chain kept, not those tried and refused."""
 from __future__ import annotations
@@ -134,7 +134,7 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
             if pairs:
                 prev = pairs[-1]
                 link = join((prev.frames, prev.rec), (pair, rec), features, cfg.link_min_points, cfg.link_tolerance)
-                doubt = untrusted(link, prev.rec, rec)
+                doubt = untrusted(link, (prev.frames, prev.rec), (pair, rec))
                 if doubt is not None and doubt[0] == "later":
                     raise ReconstructionError(f"frames {pair[0]} and {pair[1]} do not join the previous pair: "
                                               f"{doubt[1]}")

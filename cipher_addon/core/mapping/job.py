@@ -121,16 +121,35 @@ def _initial_cameras(chain: Chain, frames: list[int]) -> np.ndarray:
 
 
 def _untrusted_links(chain: Chain) -> list[str]:
-    """A warning for each link of the chain that ``link.untrusted`` doubts (the chain refuses those of a doubtful
-    later pair, and drops a doubtful first pair; the others stay, flagged)."""
+    """A warning for each link of the chain that ``link.untrusted`` doubts (the chain refuses the later pairs it
+    blames and drops a first pair it blames; the others stay, flagged)."""
     found = []
     for earlier, later in zip(chain.pairs, chain.pairs[1:]):
-        doubt = untrusted(later.link, earlier.rec, later.rec)
+        doubt = untrusted(later.link, (earlier.frames, earlier.rec), (later.frames, later.rec))
         if doubt is not None:
             found.append(f"the join of frames {later.frames[0]}-{later.frames[1]} to frames {earlier.frames[0]}-"
                          f"{earlier.frames[1]} is not to be trusted: {doubt[1]}; the map may be broken there, and "
                          "its distances, scale and trajectory with it")
     return found
+
+
+MAX_SPEED_OVER_MEDIAN = 8.0
+"""A pair whose two cameras lie more than this many times farther apart per video frame in the finished map than
+the median pair's is flagged (``_speed_jumps``): a crawler's or a dolly's speed varies, but not so. On the 41 maps
+of generated runs at hand: at most 4.8 times on the 34 with a trajectory error of 4.3 % of the path or less,
+10.3-2271 times on the 7 with 10.8-17.5 %."""
+
+
+def _speed_jumps(chain: Chain, position: dict[int, int], cameras: np.ndarray) -> list[str]:
+    """A warning for each pair of the chain whose cameras (N, 4, 4) c2w, at ``position[frame]``, lie more than
+    ``MAX_SPEED_OVER_MEDIAN`` times farther apart per frame than the median pair's."""
+    speed = np.array([np.linalg.norm(cameras[position[b], :3, 3] - cameras[position[a], :3, 3]) / max(b - a, 1)
+                      for a, b in (p.frames for p in chain.pairs)])
+    median = float(np.median(speed))
+    return [f"frames {a} and {b} lie {v / median:.0f} times farther apart per frame in the map than the median "
+            "pair's: the map is likely broken there (a wrong pair or join), and its distances, scale and "
+            "trajectory with it" for (a, b), v in zip((p.frames for p in chain.pairs), speed)
+            if median > 0 and v > MAX_SPEED_OVER_MEDIAN * median]
 
 
 SCALE_SPREAD_WARNING_PCT = 20.0
@@ -279,6 +298,7 @@ def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = 
     warnings += [w for w in [_scale_warning(scale)] if w]
     unit = Sim3(metres if metres is not None else 1.0 / baseline, np.eye(3), np.zeros(3))
     cameras = unit.apply_c2w(adjusted.c2w)
+    warnings += _speed_jumps(chain, position, cameras)
 
     clock = time.perf_counter()
     notify(progress, "fuse", 0, 1)

@@ -115,15 +115,28 @@ mapped badly (share 1/3, scenes 10 and 43), each beside a pair uncertain by +-9 
 without that warning."""
 
 
-def untrusted(link: Link, earlier: Reconstruction, later: Reconstruction) -> tuple[str, str] | None:
-    """Why ``link`` (of ``later`` to ``earlier``) is not trusted (``LINK_MIN_AGREEING_SHARE``) -> (which pair
-    leaves its direction uncertain: 'later' or else 'earlier', one sentence), or None."""
+MAX_SPEED_CHANGE = 20.0
+"""a link that has the camera travel more than this many times faster or slower per frame in the later pair than
+in the earlier one is not trusted (``untrusted``, the later pair blamed). On the maps at hand the changes between
+neighbouring pairs of good maps lay within 0.12-7.95 times (stops and drives of crawler runs); the broken joins of
+three crawler runs: 28, 92-109 and 0.02 times."""
+
+
+def untrusted(link: Link, earlier: tuple[tuple[int, int], Reconstruction],
+              later: tuple[tuple[int, int], Reconstruction]) -> tuple[str, str] | None:
+    """Why ``link`` of the pair ``later`` to ``earlier`` ((frames, reconstruction) each) is not trusted
+    (``LINK_MIN_AGREEING_SHARE``, ``MAX_SPEED_CHANGE``) -> (the pair to blame: 'later' or 'earlier', one
+    sentence), or None."""
+    (frames_e, rec_e), (frames_l, rec_l) = earlier, later
+    speed = link.sim3.scale * (frames_e[1] - frames_e[0]) / max(frames_l[1] - frames_l[0], 1)
+    if not 1 / MAX_SPEED_CHANGE <= speed <= MAX_SPEED_CHANGE:
+        return "later", (f"it has the camera travel {speed:.3g} times as far per frame as in the previous pair")
     share = link.inliers / max(link.common, 1)
-    uncertain = [name for name, rec in (("later", later), ("earlier", earlier))
+    uncertain = [name for name, rec in (("later", rec_l), ("earlier", rec_e))
                  if rec.info.pose_rms_direction_deg >= POSE_WARNING_DEG]
     if share >= LINK_MIN_AGREEING_SHARE or not uncertain:
         return None
-    rec = later if uncertain[0] == "later" else earlier
+    rec = rec_l if uncertain[0] == "later" else rec_e
     return uncertain[0], (f"only {link.inliers} of its {link.common} common points ({100 * share:.1f} %) agree with "
                           f"the join, and the {uncertain[0]} pair leaves its direction of travel uncertain "
                           f"(+-{rec.info.pose_rms_direction_deg:.0f} degrees)")
