@@ -31,7 +31,7 @@ def test_a_real_pair_in_a_wrong_basin_gets_a_large_spread():
     error = direction_error_deg(t, relative_from_poses(_tum_pose("prev"), _tum_pose("curr"))[1])
     rotation_rms, direction_rms = pose_uncertainty(pose.points_a, pose.points_b, K, R, t)
     refined = refined_only_spread(pose.points_a, pose.points_b, K, R, t)
-    # Measured: the direction of travel 10.5 degrees off; refining alone +-3.2, the whole fit +-11.1 (flagged).
+    # Measured: the direction of travel 10.5 degrees off; refining alone +-3.2, the whole fit +-6.8 (flagged).
     assert error > 5.0, error
     assert refined < 5.0 and pose_warning(refined) is None, refined
     assert direction_rms > 1.5 * refined and direction_rms > 0.5 * error, (direction_rms, refined, error)

@@ -1,6 +1,6 @@
 """The overlay mask the selection finds on a generated CCTV crawler run, against the generator's exact OSD pixel
 masks (``osd/``): it covers the burnt-in text, the changing characters of the distance counter and the clock
-included, and little of the scene beside it."""
+included, and not much of the scene beside it."""
 import json
 
 import cv2
@@ -30,7 +30,7 @@ def test_the_mask_covers_the_text_and_little_else(crawler):
     mask = selection.overlay_at(w, h)
     assert mask is not None
     covered = [mask[t].mean() for t in truth if t.any()]
-    # Measured: 100 % of the text's pixels on average, 99.98 % in the worst frame; 4.1 % of the frame masked
-    # beside the text (the text itself: 14 %), where masking each line's whole reach (pairs.TEXT_LINE_GROW) did 10 %.
+    # Measured: 100 % of the text's pixels, in every frame; 10 % of the frame masked beside the text (the text
+    # itself: 14 %): each line is masked as its box widened by pairs.TEXT_LINE_GROW heights along its row.
     assert np.mean(covered) > 0.999 and min(covered) > 0.995, (np.mean(covered), min(covered))
-    assert (mask & ~truth.any(axis=0)).mean() < 0.06
+    assert (mask & ~truth.any(axis=0)).mean() < 0.12

@@ -291,29 +291,18 @@ class _Detector:
 TEXT_LINE_JOIN = 0.1
 """Still overlay pixels closer than this fraction of the frame's width along a row are one line of text."""
 TEXT_LINE_GROW = 2.2
-"""How far along its row, in times its height on each side, a line of text (a still region at least twice as wide
-as high) is searched for its characters that change (a distance counter, a clock): they are not still, but sit in
-the line of those that are."""
-TEXT_OUTLINE_PERCENTILE = 10.0
-"""Within a line's reach (``TEXT_LINE_GROW``), a pixel is text in a frame when it is as dark as this percentile of
-the line's still pixels in that frame: the dark outline or shadow that OSD fonts draw around their glyphs, which
-the changing characters carry too. Text without one leaves its whole reach masked (the scene is that dark too)."""
-TEXT_OUTLINE_FRAMES = 0.1
-"""Fraction of the frames in which a pixel must be text (``TEXT_OUTLINE_PERCENTILE``) to be masked with its line's
-characters: the glyphs (still, or of this darkness that often), closed along the row and dilated by half the
-line's height, within the line's rows. Measured on the ablation's 32 generated 300-frame crawler runs (cctv
-preset, 256x144; the text 14 % of the frame): the mask covers 99.999 % of the true OSD pixels (the worst frame
-99.9 %) and masks 3.0 % of the frame beside them (the worst run 9.5 %), 17 % in all; masking each line's whole
-reach covered 100 % and masked 8.8 % beside (the worst run 19 %), 23 % in all. On the real CCTV clips in
-``../shared/data/real/`` the mask lies within the whole reach's and takes 5.4-6.5 % of the frame against
-5.9-8.4 %."""
+"""A line of text (a still region at least twice as wide as high) is masked as its bounding box widened by this
+many times its height on each side: the characters that change (a distance counter, a clock) are not still,
+but sit in the line of those that are. On a generated 130-frame CCTV run (synth's cctv preset) the mask
+covers 100 % of the true OSD pixels and 11 % of the others (the still pixels alone, dilated: 91 % and 6 %), and
+no Gaussian of a reconstruction comes from the OSD (0 of 33k; 845 of 37k did)."""
 _NEAR = np.ones((3, 3), np.uint8)
 
 
 def _static_mask(raw_greys: list[np.ndarray], cfg: SelectionConfig) -> np.ndarray | None:
     """uint8 detection mask (0 where a static overlay sits: pixels that stay put on an edge while the scene moves,
-    by ``overlay_std`` or ``overlay_relative_std``, and the characters of each line of text they form, see
-    ``TEXT_OUTLINE_FRAMES``), or None when there is none."""
+    by ``overlay_std`` or ``overlay_relative_std``, and each line of text they form as its box, see
+    ``TEXT_LINE_GROW``), or None when there is none."""
     if len(raw_greys) < 3:
         return None
     stack = np.stack(raw_greys).astype(np.float32)
@@ -331,22 +320,11 @@ def _static_mask(raw_greys: list[np.ndarray], cfg: SelectionConfig) -> np.ndarra
     for x, y, w, h, _ in stats[1:count]:
         if w >= 2 * h and h >= 3:
             grow = int(round(TEXT_LINE_GROW * h))
-            reach = np.s_[y:y + h, max(0, x - grow):x + w + grow]
-            overlay[reach] |= _line_characters(stack[(slice(None), *reach)], inner[reach], h)
+            overlay[max(0, y - 1):y + h + 1, max(0, x - grow):x + w + grow] = True
     if overlay.mean() < 1e-3:
         return None
     overlay = cv2.dilate(overlay.astype(np.uint8), _NEAR).astype(bool)
     return np.where(overlay, 0, 255).astype(np.uint8)
-
-
-def _line_characters(stack: np.ndarray, still: np.ndarray, height: int) -> np.ndarray:
-    """The characters of one line of text within its reach: (F, h, w) float32 grey frames and (h, w) bool still
-    pixels there, the line ``height`` px -> (h, w) bool (``TEXT_OUTLINE_FRAMES``)."""
-    outline = np.percentile(stack[:, still], TEXT_OUTLINE_PERCENTILE, axis=1)[:, None, None]
-    glyphs = still | ((stack <= outline).mean(axis=0) >= TEXT_OUTLINE_FRAMES)
-    glyphs = cv2.morphologyEx(glyphs.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((1, height | 1), np.uint8))
-    radius = max(1, int(round(height / 2)))
-    return cv2.dilate(glyphs, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))) > 0
 
 
 # ------------------------------------------------------------------------------------------------ pairs
