@@ -123,6 +123,22 @@ def crawler(tmp_path_factory):
     return out
 
 
+
+def test_the_overlay_mask_covers_the_burnt_in_text_and_little_else(crawler):
+    """Against the generator's exact OSD pixel masks (``osd/``): the changing characters of the distance counter
+    and the clock included."""
+    selection = select_pair(open_source(crawler))
+    frames = json.loads((crawler / "transforms.json").read_text())["frames"]
+    truth = np.stack([cv2.imread(str(crawler / f["osd_mask_path"]), cv2.IMREAD_GRAYSCALE) > 0 for f in frames])
+    h, w = truth.shape[1:]
+    mask = selection.overlay_at(w, h)
+    assert mask is not None
+    covered = [mask[t].mean() for t in truth if t.any()]
+    # Measured: 100 % of the text's pixels, in every frame; 10 % of the frame masked beside the text (the text
+    # itself: 14 %): each line is masked as its box widened by pairs.TEXT_LINE_GROW heights along its row.
+    assert np.mean(covered) > 0.999 and min(covered) > 0.995, (np.mean(covered), min(covered))
+    assert (mask & ~truth.any(axis=0)).mean() < 0.12
+
 def test_a_crawlers_head_turn_passes_the_parallax_test_but_not_the_travel_test(crawler):
     source = open_source(crawler)
     known = read_dataset(crawler).intrinsics_of(source.kind)
