@@ -100,6 +100,59 @@ def relative_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, thr
     return RelativePose(R, t.ravel() / np.linalg.norm(t), points_a[mask], points_b[mask])
 
 
+CONSENSUS_RESAMPLES = 24
+"""Robust fits on random halves of the matches that ``consensus_pose`` chooses its pose among."""
+CONSENSUS_COST_MARGIN = 1.1
+"""``consensus_pose`` chooses among the fits whose robust cost on all matches is within this factor of the best's:
+where the matches fix the pose, the halves' worse fits drop out; in a valley nearly all stay."""
+
+
+def consensus_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, threshold_px: float = 1.0,
+                   min_inliers: int = 30, resamples: int = CONSENSUS_RESAMPLES, seed: int = 0) -> RelativePose:
+    """The pose of (M, 2) matches that the robust fits of many halves of them agree on -> ``RelativePose`` (R,
+    unit t, the matches within ``threshold_px`` of it, Sampson, in front of both cameras). Candidates:
+    ``relative_pose`` of all matches and of ``resamples`` random halves (deterministic for a ``seed``), each
+    refined (``refine_pose``) on its inliers; of those within ``CONSENSUS_COST_MARGIN`` of the best robust cost on
+    all matches (squared Sampson distances over the noise, capped at 4), the one whose direction of travel lies
+    nearest the others' (least sum of angles: the medoid), refined on its matches. Raises as ``relative_pose``
+    does on all matches; returns the single fit where the medoid keeps fewer than ``min_inliers`` matches.
+
+    Along a pipe, the matches of two dark, low-resolution frames leave a valley of poses about as good as each
+    other, in which a turn of a degree or two trades for a direction of travel 10-35 degrees off (30 fits on
+    reordered matches of one crawler pair: 2.5-24 degrees off, 121-130 inliers, costs within 4 %; COLMAP's
+    two-view geometry lands as widely, 3-74 degrees at 1, 2 or 4 px); a single robust fit lands anywhere in it, a
+    different overlay mask moved it by 17-26 degrees. The fits of many halves gather nearer the truth. Measured
+    in the ablation's runs of its 32 crawler scenes (cctv, 256x144, informative pair, the same pairs): the
+    direction of travel 10 or more degrees off on 4 against 8 with the single fit, successes 26 against 23
+    (tests/core/test_pose_consensus.py: synthetic matches of a pipe's wall, RMS 12.6 degrees against 26.9)."""
+    first = relative_pose(points_a, points_b, K, threshold_px, min_inliers)
+    single = refine_pose(first.points_a, first.points_b, K, first.R, first.t)
+    rng = np.random.default_rng(seed)
+    picks = [rng.choice(len(points_a), len(points_a) // 2, replace=False) for _ in range(resamples)]
+
+    def fit(pick):
+        try:
+            half = relative_pose(points_a[pick], points_b[pick], K, threshold_px, min_inliers=5)
+        except ReconstructionError:
+            return None
+        return refine_pose(half.points_a, half.points_b, K, half.R, half.t)
+
+    with ThreadPoolExecutor(2) as pool:                                  # OpenCV's fits release the GIL
+        fits = [single] + [f for f in pool.map(fit, picks) if f is not None]
+    noise = max(1.4826 * float(np.median(sampson_px(first.points_a, first.points_b, K, *single))), 0.05)
+    cost = np.array([np.minimum((sampson_px(points_a, points_b, K, *f) / noise) ** 2, 4.0).sum() for f in fits])
+    fits = [f for f, c in zip(fits, cost) if c <= CONSENSUS_COST_MARGIN * cost.min()]
+    directions = np.array([t for _, t in fits])
+    angles = np.arccos(np.clip(directions @ directions.T, -1.0, 1.0))
+    R, t = fits[int(np.argmin(angles.sum(axis=1)))]
+    _, _, _, front = triangulate(points_a, points_b, K, R, t)
+    near = front & (sampson_px(points_a, points_b, K, R, t) < threshold_px)
+    if near.sum() < min_inliers:
+        return RelativePose(*single, first.points_a, first.points_b)
+    R, t = refine_pose(points_a[near], points_b[near], K, R, t)
+    return RelativePose(R, t, points_a[near], points_b[near])
+
+
 HOMOGRAPHY_MODELS = ("PLANAR", "PANORAMIC", "PLANAR_OR_PANORAMIC")
 """COLMAP's two-view configurations in which a homography explains the matches about as well as an essential
 matrix: a planar scene, a turn without travel, or too little parallax to tell."""
