@@ -102,31 +102,50 @@ def relative_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, thr
 
 CONSENSUS_RESAMPLES = 24
 """Robust fits on random halves of the matches that ``consensus_pose`` chooses its pose among."""
+CONSENSUS_VALLEY_DEG = 5.0
+"""``consensus_pose`` looks past the single fit only where the halves' directions of travel lie further than this
+from its (median angle, degrees): on the informative pairs of the ablation's 32 crawler runs 1.6-4.1 on 14, all
+of them within 8 degrees of the truth; 5.5-34 on the other 18, among them the 8 single fits 12-34 degrees off
+(7.3-34)."""
 CONSENSUS_COST_MARGIN = 1.1
-"""``consensus_pose`` chooses among the fits whose robust cost on all matches is within this factor of the best's:
+"""``consensus_pose`` chooses among the fits whose capped cost on all matches is within this factor of the best's:
 where the matches fix the pose, the halves' worse fits drop out; in a valley nearly all stay."""
+CONSENSUS_VALLEY_SHARE = 0.75
+"""The share of the fits within ``CONSENSUS_COST_MARGIN`` from which ``consensus_pose`` calls their disagreement a
+valley: 0.8-1.0 on the crawler pairs past ``CONSENSUS_VALLEY_DEG``; 0.6 and 0.2 on the real TUM pair at full and
+half size, whose fits differ in how well they explain the matches."""
 
 
 def consensus_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, threshold_px: float = 1.0,
                    min_inliers: int = 30, resamples: int = CONSENSUS_RESAMPLES, seed: int = 0) -> RelativePose:
-    """The pose of (M, 2) matches that the robust fits of many halves of them agree on -> ``RelativePose`` (R,
-    unit t, the matches within ``threshold_px`` of it, Sampson, in front of both cameras). Candidates:
-    ``relative_pose`` of all matches and of ``resamples`` random halves (deterministic for a ``seed``), each
-    refined (``refine_pose``) on its inliers; of those within ``CONSENSUS_COST_MARGIN`` of the best robust cost on
-    all matches (squared Sampson distances over the noise, capped at 4), the one whose direction of travel lies
-    nearest the others' (least sum of angles: the medoid), refined on its matches. Raises as ``relative_pose``
-    does on all matches; returns the single fit where the medoid keeps fewer than ``min_inliers`` matches.
+    """The pose of (M, 2) matches: the single robust fit, or, where the fits of many halves of the matches leave
+    a valley of poses about as good as each other, the one they agree on if it explains all the matches better
+    -> ``RelativePose`` (R, unit t, its matches).
 
-    Along a pipe, the matches of two dark, low-resolution frames leave a valley of poses about as good as each
-    other, in which a turn of a degree or two trades for a direction of travel 10-35 degrees off (30 fits on
-    reordered matches of one crawler pair: 2.5-24 degrees off, 121-130 inliers, costs within 4 %; COLMAP's
-    two-view geometry lands as widely, 3-74 degrees at 1, 2 or 4 px); a single robust fit lands anywhere in it, a
-    different overlay mask moved it by 17-26 degrees. The fits of many halves gather nearer the truth. Measured
-    in the ablation's runs of its 32 crawler scenes (cctv, 256x144, informative pair, the same pairs): the
-    direction of travel 10 or more degrees off on 4 against 8 with the single fit, successes 26 against 23
-    (tests/core/test_pose_consensus.py: synthetic matches of a pipe's wall, RMS 12.6 degrees against 26.9)."""
+    The single fit: ``relative_pose`` of all matches refined (``refine_pose``) on its inliers. The halves:
+    ``resamples`` random halves (deterministic for a ``seed``), each fitted and refined the same way. A valley:
+    the halves' directions of travel lie further than ``CONSENSUS_VALLEY_DEG`` from the single fit's (median),
+    and ``CONSENSUS_VALLEY_SHARE`` of all the fits lie within ``CONSENSUS_COST_MARGIN`` of the best capped cost on
+    all matches (squared Sampson distances over the single fit's noise, capped at 4). There, of those fits, the
+    one whose direction lies nearest the others' (least sum of angles: the medoid), refined on the matches within
+    ``threshold_px`` of it (Sampson) in front of both cameras, replaces the single fit where it keeps
+    ``min_inliers`` matches and its Huber cost on all matches (``refine_pose``'s, at ``threshold_px``) is no
+    larger. Else the single fit and its inliers, bit for bit. Raises as ``relative_pose`` does on all matches.
+
+    Along a pipe, the matches of two dark, low-resolution frames leave such a valley, in which a turn of a degree
+    or two trades for a direction of travel 10-35 degrees off (30 fits on reordered matches of one crawler pair:
+    2.5-24 degrees off, costs within 4 %; COLMAP's two-view geometry lands as widely); one robust fit lands
+    anywhere in it, the fits of many halves gather nearer the truth. Each test keeps a pose that the medoid alone
+    moved for the worse: where the halves agree, crawler poses moved by tenths of a degree that still changed the
+    inliers, so the sparse points and the dense depth (AbsRel 0.047 -> 0.116 on one); the real TUM pair, whose
+    fits are not about as good as each other, from 8.9 to 10.1 degrees off at full size (its dense depth's spread
+    against the Kinect's 0.026 -> 0.043) and at half size to a pose whose dense depth verified 1.8 % of the pixels
+    against 10.7 %; a crawler pair from 0.9 to 12.1 degrees off (Huber cost 2.8 % above the single fit's). On the
+    ablation's 32 crawler runs (cctv, 256x144, informative pair) it replaced the single fit on 10 pairs: the
+    directions 10 or more degrees off 4 against 8, the successes 26 against 22, none lost."""
     first = relative_pose(points_a, points_b, K, threshold_px, min_inliers)
     single = refine_pose(first.points_a, first.points_b, K, first.R, first.t)
+    kept = RelativePose(*single, first.points_a, first.points_b)
     rng = np.random.default_rng(seed)
     picks = [rng.choice(len(points_a), len(points_a) // 2, replace=False) for _ in range(resamples)]
 
@@ -139,18 +158,24 @@ def consensus_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, th
 
     with ThreadPoolExecutor(2) as pool:                                  # OpenCV's fits release the GIL
         fits = [single] + [f for f in pool.map(fit, picks) if f is not None]
-    noise = max(1.4826 * float(np.median(sampson_px(first.points_a, first.points_b, K, *single))), 0.05)
-    cost = np.array([np.minimum((sampson_px(points_a, points_b, K, *f) / noise) ** 2, 4.0).sum() for f in fits])
-    fits = [f for f, c in zip(fits, cost) if c <= CONSENSUS_COST_MARGIN * cost.min()]
     directions = np.array([t for _, t in fits])
-    angles = np.arccos(np.clip(directions @ directions.T, -1.0, 1.0))
-    R, t = fits[int(np.argmin(angles.sum(axis=1)))]
+    angles = np.degrees(np.arccos(np.clip(directions @ directions.T, -1.0, 1.0)))
+    if len(fits) == 1 or np.median(angles[0, 1:]) <= CONSENSUS_VALLEY_DEG:
+        return kept
+    sampson = _sampson_of(points_a, points_b, K)
+    noise = max(1.4826 * float(np.median(sampson_px(first.points_a, first.points_b, K, *single))), 0.05)
+    cost = np.array([np.minimum((sampson(*f) / noise) ** 2, 4.0).sum() for f in fits])
+    near_best = cost <= CONSENSUS_COST_MARGIN * cost.min()
+    if near_best.mean() < CONSENSUS_VALLEY_SHARE:
+        return kept
+    R, t = fits[int(np.flatnonzero(near_best)[np.argmin(angles[np.ix_(near_best, near_best)].sum(axis=1))])]
     _, _, _, front = triangulate(points_a, points_b, K, R, t)
-    near = front & (sampson_px(points_a, points_b, K, R, t) < threshold_px)
-    if near.sum() < min_inliers:
-        return RelativePose(*single, first.points_a, first.points_b)
-    R, t = refine_pose(points_a[near], points_b[near], K, R, t)
-    return RelativePose(R, t, points_a[near], points_b[near])
+    near = front & (sampson(R, t) < threshold_px)
+    if near.sum() >= min_inliers:
+        R, t = refine_pose(points_a[near], points_b[near], K, R, t)
+        if _huber(sampson(R, t), threshold_px) <= _huber(sampson(*single), threshold_px):
+            return RelativePose(R, t, points_a[near], points_b[near])
+    return kept
 
 
 HOMOGRAPHY_MODELS = ("PLANAR", "PANORAMIC", "PLANAR_OR_PANORAMIC")

@@ -413,10 +413,11 @@ class _Pose:
 
 
 def _pose(pa, pb, K, cfg: ReconstructConfig) -> _Pose:
-    """Step 2: essential matrix, Gauss-Newton refinement, triangulation; ``ReconstructionError`` for a turn
+    """Step 2: essential matrix, Gauss-Newton refinement (the robust fits of the matches' halves agree on it where
+    they fit all matches better: ``two_view.consensus_pose``), triangulation; ``ReconstructionError`` for a turn
     without travel."""
-    pose = two_view.relative_pose(pa, pb, K, cfg.pose_threshold_px, cfg.min_inliers)
-    R, t = two_view.refine_pose(pose.points_a, pose.points_b, K, pose.R, pose.t)
+    pose = two_view.consensus_pose(pa, pb, K, cfg.pose_threshold_px, cfg.min_inliers)
+    R, t = pose.R, pose.t
     X, par, reproj, front = two_view.triangulate(pose.points_a, pose.points_b, K, R, t)
     good = front & (reproj < 2 * cfg.pose_threshold_px)
     if good.sum() < cfg.min_inliers or np.median(par[good]) < cfg.min_median_parallax_deg:
