@@ -5,8 +5,8 @@ nearer the truth; where the single fit explains all matches better, it is kept."
 import cv2
 import numpy as np
 
-from cipher.cipher_addon.core.geometry.two_view import (_huber, consensus_pose, direction_error_deg, refine_pose,
-    relative_pose, sampson_px)
+from cipher.cipher_addon.core.geometry.two_view import (CONSENSUS_COST_TIE, _huber, consensus_pose,
+    direction_error_deg, refine_pose, relative_pose, sampson_px)
 
 K = np.array([[152.5, 0, 127.5], [0, 114.4, 71.5], [0, 0, 1]])       # the ablation's 256x144 cctv camera
 SIZE = (256, 144)
@@ -41,7 +41,8 @@ def _errors(travel: float, noise_px: float, draws: int) -> tuple[np.ndarray, np.
         R, t = refine_pose(fit.points_a, fit.points_b, K, fit.R, fit.t)
         chosen = consensus_pose(pa, pb, K)
         assert len(chosen.points_a) >= 30
-        assert _huber(sampson_px(pa, pb, K, chosen.R, chosen.t), 1.0) <= _huber(sampson_px(pa, pb, K, R, t), 1.0)
+        cost = [_huber(sampson_px(pa, pb, K, *pose), 1.0) for pose in ((chosen.R, chosen.t), (R, t))]
+        assert cost[0] <= CONSENSUS_COST_TIE * cost[1], cost
         kept += chosen.t.tolist() == t.tolist() and len(chosen.points_a) == len(fit.points_a)
         single.append(direction_error_deg(t, t_true))
         consensus.append(direction_error_deg(chosen.t, t_true))
@@ -54,7 +55,7 @@ def _rms(values) -> float:
 
 def test_the_consensus_lands_nearer_the_truth_in_the_valley():
     single, consensus, kept = _errors(0.1, 0.7, 12)
-    # Measured: RMS 26.9 degrees for the single fit (4-51), 12.9 for the consensus (3-28; the single fit kept on 5).
+    # Measured: RMS 26.9 degrees for the single fit (4-51), 13.3 for the consensus (3-28; the single fit kept on 2).
     assert _rms(consensus) < 0.7 * _rms(single), (single, consensus)
     pa, pb, _ = pipe_matches(np.random.default_rng(0), 0.1, 0.7)
     assert consensus_pose(pa, pb, K).t.tolist() == consensus_pose(pa, pb, K).t.tolist()   # seeded
