@@ -100,6 +100,12 @@ def relative_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, thr
     return RelativePose(R, t.ravel() / np.linalg.norm(t), points_a[mask], points_b[mask])
 
 
+def _random_halves(count: int, resamples: int, seed: int) -> list[np.ndarray]:
+    """``resamples`` random halves (index arrays, without repeats) of ``count`` matches, the same for a ``seed``."""
+    rng = np.random.default_rng(seed)
+    return [rng.choice(count, count // 2, replace=False) for _ in range(resamples)]
+
+
 CONSENSUS_RESAMPLES = 24
 """Robust fits on random halves of the matches that ``consensus_pose`` chooses its pose among."""
 CONSENSUS_VALLEY_DEG = 5.0
@@ -153,8 +159,7 @@ def consensus_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, th
     first = relative_pose(points_a, points_b, K, threshold_px, min_inliers)
     single = refine_pose(first.points_a, first.points_b, K, first.R, first.t)
     kept = RelativePose(*single, first.points_a, first.points_b)
-    rng = np.random.default_rng(seed)
-    picks = [rng.choice(len(points_a), len(points_a) // 2, replace=False) for _ in range(resamples)]
+    picks = _random_halves(len(points_a), resamples, seed)
 
     def fit(pick):
         try:
@@ -368,8 +373,7 @@ def pose_uncertainty(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, 
     true scatter was 1.25 and 1.07 times what they said. Measured with refining alone on 520 pairs of generated culverts
     (realistic camera), the true direction error was 1.26 times this value (median); under 2 degrees, 2 % of
     the pairs were more than 10 degrees off; 2 to 5 degrees, 22 %; 5 and more, 76 %."""
-    rng = np.random.default_rng(seed)
-    picks = [rng.choice(len(points_a), len(points_a) // 2, replace=False) for _ in range(resamples)]
+    picks = _random_halves(len(points_a), resamples, seed)
 
     def refit(pick):
         """(rotation change, direction change) in degrees on one half, or None when the robust fit refuses it."""

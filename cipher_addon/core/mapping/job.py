@@ -282,16 +282,16 @@ def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = 
         warnings.append(f"no bundle adjustment: {adjusted.report['skipped']}")
     position = {f: i for i, f in enumerate(frames)}
     first = chain.pairs[0].frames
-    baseline = np.linalg.norm(adjusted.c2w[position[first[1]], :3, 3] - adjusted.c2w[position[first[0]], :3, 3])
     to_map = [align_two_cameras(*p.rec.c2w_gl, *adjusted.c2w[[position[f] for f in p.frames]]) for p in chain.pairs]
     metres, scale = _nominal_scale(cfg, chain, to_map)
-    undo = _bundle_adjustment_undone(scale, _nominal_scale(cfg, chain, [p.to_first for p in chain.pairs])[1])
+    chained_to_map = [p.to_first for p in chain.pairs]
+    chained = _nominal_scale(cfg, chain, chained_to_map)
+    undo = _bundle_adjustment_undone(scale, chained[1])
     if undo is not None:
         warnings.append(undo)
         adjusted = replace(adjusted, c2w=initial, report={**adjusted.report, "undone": undo})
-        to_map = [p.to_first for p in chain.pairs]
-        metres, scale = _nominal_scale(cfg, chain, to_map)
-        baseline = np.linalg.norm(initial[position[first[1]], :3, 3] - initial[position[first[0]], :3, 3])
+        to_map, (metres, scale) = chained_to_map, chained
+    baseline = np.linalg.norm(adjusted.c2w[position[first[1]], :3, 3] - adjusted.c2w[position[first[0]], :3, 3])
     if cfg.nominal is not None and metres is None:
         warnings.append(f"the {cfg.nominal} given could not be applied (no pair fitted a pipe of that shape): the "
                         "unit is the first pair's baseline")
