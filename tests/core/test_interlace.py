@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from cipher.cipher_addon.core.io.frames import open_source
-from cipher.cipher_addon.core.io.interlace import COMBING_LIMIT, check_source, combing, deinterlace
+from cipher.cipher_addon.core.io.interlace import (CHECK_FRAMES, COMBING_LIMIT, check_source, checked_frames, combing,
+                                                   deinterlace)
 
 REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
 CLIPS = [REAL / "sewer_cctv_pan", *sorted((REAL / "sewer_cctv_clips").iterdir())]
@@ -65,3 +66,25 @@ def test_an_interlaced_folder_is_read_rebuilt_from_its_top_field(tmp_path):
     off, said = check_source(open_source(tmp_path), "off")
     assert off.field is None and said.frames == 0 and said.combing is None
     assert check_source(open_source(REAL / "sewer_cctv_pan"), "on")[1].field == 0
+
+
+@pytest.mark.parametrize("woven", [False, True], ids=["progressive", "interlaced"])
+def test_checked_frames_are_those_of_a_plain_decode_of_the_source_checked(tmp_path, woven):
+    """More frames than the check reads (the real pan's, played back and forth), as delivered or two by two woven:
+    the check's frames go on into the rest of the same decode, or the interlaced input is decoded again rebuilt;
+    either way every frame once, in order, equal to a plain decode of the source ``check_source`` returns."""
+    rgb = [im for _, im in open_source(REAL / "sewer_cctv_pan").frames()]
+    played = (rgb + rgb[::-1]) * 3
+    assert len(played) > CHECK_FRAMES + 5
+    if woven:
+        played = [weave(a, b) for a, b in zip(played[:-1], played[1:])]
+    for k, im in enumerate(played):
+        cv2.imwrite(str(tmp_path / f"frame_{k:02d}.png"), im[..., ::-1])
+    for mode in ("auto", "on", "off"):
+        kept, found, greys = checked_frames(open_source(tmp_path), mode)
+        got = list(greys)
+        plain = list(kept.frames(grey=True))
+        assert (found.field is not None) == (mode == "on" or mode == "auto" and woven), (mode, found)
+        assert [i for i, _ in got] == list(range(len(played))) == [i for i, _ in plain]
+        assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(got, plain)), mode
+        assert found == check_source(open_source(tmp_path), mode)[1]

@@ -81,7 +81,8 @@ def test_features_found_on_two_threads_are_those_found_one_at_a_time():
     if not clip.is_dir():
         pytest.fail(f"the real clip {clip} is missing (../shared/data/real/)")
     cfg = pairs.SelectionConfig()
-    raw, _, _ = pairs._decode(open_source(clip), cfg, None)
+    source = open_source(clip)
+    raw, _, _ = pairs._decode(source, source.frames(grey=True), cfg, None)
     indices = sorted(raw) * 4                                       # every frame four times: threads collide more
 
     def found(workers):

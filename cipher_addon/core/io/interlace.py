@@ -14,7 +14,8 @@ row its place, so intrinsics, lens, masks and pixel coordinates stay as they are
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Iterable
+from itertools import islice
+from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -29,7 +30,7 @@ a frame apart 2.8; the real CCTV clips in ``../shared/data/real/`` 0.43-0.54 (pr
 MOTION_LEVEL = 8
 """Grey levels (0-255) by which a pixel must change from the previous frame to count as moving."""
 CHECK_FRAMES = 32
-"""Frames read from the start of the input by ``check_source``."""
+"""Frames read from the start of the input by ``check_source`` (``checked_frames``)."""
 
 
 @dataclass
@@ -90,19 +91,48 @@ def combing(greys: Iterable[np.ndarray]) -> tuple[float | None, float, int]:
 def check_source(source, mode: str = "auto") -> tuple[object, Interlace]:
     """A ``FrameSource`` and the setting (``MODES``) -> (the source, rebuilt from its top field when it is
     interlaced, and what was found). auto reads the first ``CHECK_FRAMES`` frames."""
+    kept, found, greys = checked_frames(source, mode)
+    greys.close()
+    return kept, found
+
+
+def checked_frames(source, mode: str = "auto") -> tuple[object, Interlace, Iterator[tuple[int, np.ndarray]]]:
+    """``check_source``, and the (index, (H, W) uint8 grey) frames of the source it returns, decoding each once:
+    auto checks the first ``CHECK_FRAMES`` frames of the decode they go on with (as they come), and decodes again
+    from the start, rebuilt from the top field, only when they comb. Close the iterator when stopping early."""
     if mode not in MODES:
         raise ConfigError(f"select.interlace must be one of {', '.join(MODES)}, got {mode!r}")
     if mode == "off":
-        return source, Interlace(mode, None, 0.0, 0, None)
-    ratio, moving, frames = None, 0.0, 0
-    if mode == "auto":
-        greys = source.frames(grey=True)
-        try:
-            ratio, moving, frames = combing(grey for _, (_, grey) in zip(range(CHECK_FRAMES), greys))
-        finally:
-            greys.close()
-    field = 0 if mode == "on" or (ratio is not None and ratio >= COMBING_LIMIT) else None
-    return (source if field is None else replace(source, field=field)), Interlace(mode, ratio, moving, frames, field)
+        return source, Interlace(mode, None, 0.0, 0, None), source.frames(grey=True)
+    if mode == "on":
+        kept = replace(source, field=0)
+        return kept, Interlace(mode, None, 0.0, 0, 0), kept.frames(grey=True)
+    greys, first = source.frames(grey=True), []
+
+    def checked():
+        for item in islice(greys, CHECK_FRAMES):
+            first.append(item)
+            yield item[1]
+
+    try:
+        ratio, moving, frames = combing(checked())
+    except BaseException:
+        greys.close()
+        raise
+    if ratio is not None and ratio >= COMBING_LIMIT:
+        greys.close()
+        kept = replace(source, field=0)
+        return kept, Interlace(mode, ratio, moving, frames, 0), kept.frames(grey=True)
+    return source, Interlace(mode, ratio, moving, frames, None), _continued(first, greys)
+
+
+def _continued(first: list, rest: Iterator) -> Iterator:
+    """The items of ``first``, then those of the generator ``rest`` (closed with this one)."""
+    try:
+        yield from first
+        yield from rest
+    finally:
+        rest.close()
 
 
 def deinterlace(image: np.ndarray, field: int = 0) -> np.ndarray:

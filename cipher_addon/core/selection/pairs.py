@@ -32,7 +32,7 @@ import os
 import random
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable, ClassVar, TypeVar
+from typing import Callable, ClassVar, Iterator, TypeVar
 
 import cv2
 import numpy as np
@@ -43,7 +43,7 @@ from ..base.errors import CipherError, ConfigError, InputError
 from ..base.optional import blas_single_threaded
 from ..io.frames import FrameSource
 from ..io.interlace import MODES as interlace_modes
-from ..io.interlace import Interlace, check_source
+from ..io.interlace import Interlace, checked_frames
 from ..geometry.matching import detect_features, mutual_matches
 from ..geometry.two_view import ReconstructionError
 from ..base.progress import Progress, notify
@@ -515,21 +515,23 @@ def select_pair(source: FrameSource, config: SelectionConfig | None = None,
     than two frames are usable or no pair can be matched, ``Cancelled`` when ``progress`` returns False."""
     cfg = config or SelectionConfig()
     cfg.validate()
-    source, interlace = check_source(source, cfg.interlace)
+    source, interlace, greys = checked_frames(source, cfg.interlace)
     # OpenCV releases the GIL: one thread per core finds features and measures pairs (``_Pairs``), from the
     # decode on; numpy's BLAS single-threaded beside them.
     pool = ThreadPoolExecutor(max_workers=os.cpu_count() or 1)
     try:
         with blas_single_threaded():
-            return _select(source, interlace, cfg, progress, intrinsics, pool)
+            return _select(source, greys, interlace, cfg, progress, intrinsics, pool)
     finally:
+        greys.close()
         pool.shutdown(wait=True, cancel_futures=True)    # what was started ahead and is not needed stops
 
 
-def _select(source: FrameSource, interlace: Interlace, cfg: SelectionConfig, progress: Progress | None,
-            intrinsics: tuple[float, float, float, float] | None, pool: ThreadPoolExecutor) -> Selection:
+def _select(source: FrameSource, greys: Iterator[tuple[int, np.ndarray]], interlace: Interlace,
+            cfg: SelectionConfig, progress: Progress | None, intrinsics: tuple[float, float, float, float] | None,
+            pool: ThreadPoolExecutor) -> Selection:
     pairs = _Pairs(cfg, intrinsics, pool, source.count) if cfg.method == "cipher" else None
-    raw, skipped, count = _decode(source, cfg, progress, pairs and pairs.ahead)
+    raw, skipped, count = _decode(source, greys, cfg, progress, pairs and pairs.ahead)
     usable = sorted(raw)
     if len(usable) < 2:
         reasons = ", ".join(f"{k}: {v}" for k, v in list(skipped.items())[:5])
@@ -694,14 +696,14 @@ def _baseline(cfg: SelectionConfig, usable: list[int]) -> tuple[int, int]:
     return a, b
 
 
-def _decode(source: FrameSource, cfg: SelectionConfig, progress: Progress | None,
-            each_usable: Callable[[int, np.ndarray, int], None] | None = None):
-    """Decode once, keep analysis-size raw grey images of the usable frames, each handed to ``each_usable``
-    (index, grey, the frames' width) as it comes (motion blur is judged at the end, against them all).
-    -> ({index: grey}, {index: why skipped}, frames read)."""
+def _decode(source: FrameSource, greys: Iterator[tuple[int, np.ndarray]], cfg: SelectionConfig,
+            progress: Progress | None, each_usable: Callable[[int, np.ndarray, int], None] | None = None):
+    """The (index, (H, W) uint8 grey) frames ``greys`` of ``source`` (its one decode) as analysis-size raw grey
+    images of the usable frames, each handed to ``each_usable`` (index, grey, the frames' width) as it comes
+    (motion blur is judged at the end, against them all). -> ({index: grey}, {index: why skipped}, frames read)."""
     raw, skipped, sharpness = {}, {}, {}
     count, shape = 0, None
-    for index, full in source.frames(grey=True):
+    for index, full in greys:
         count += 1
         if shape is None:
             h, w = full.shape
