@@ -3,7 +3,7 @@
     .venv/bin/python bench/bench_select.py            # full run, about 4 minutes on 2 cores (+ 3-4 min for the data, once)
     .venv/bin/python bench/bench_select.py --quick    # about 1.5 minutes, rougher figures
     .venv/bin/python bench/bench_select.py --long-only   # (e) alone: 4 minutes on 2 shared cores (load 11-15)
-    .venv/bin/python bench/bench_select.py --a-only      # (c) on (a) alone, 5 runs: about 1.5 minutes (load 7)
+    .venv/bin/python bench/bench_select.py --a-only      # (c) on (a) alone, 5 runs: about 2 minutes (load 7)
     .venv/bin/python bench/bench_select.py --skip-long   # everything but (e), whose video takes 30 minutes to make
 
 (e) adds about 8 minutes to the full run on 2 shared cores (load 11-15), and its video took 30 minutes to make
@@ -23,7 +23,7 @@ What it measures, all in one run so that the ratios are fair on a shared machine
 - (c) decoding alone: a full sequential decode of each video with ``cv2.VideoCapture`` in this process, against
   the whole ``cipher select VIDEO --quiet`` process (wall clock, start-up included; and its CPU time, steadier
   on a shared machine); best of a few runs each, interleaved, with the load average printed (the target on (a):
-  at most 3x);
+  at most 3x); ``--a-only`` also times ``select_pair`` in this process beside them;
 - (d) the straightforward implementation: every pair (i < j) scored with dense DIS flow at full resolution,
   forward and backward: F = mean DIS magnitude; consistent pixels = those whose backward flow at the forward
   target returns within 0.002 of the diagonal; reliable = at least half the pixels consistent and at least
@@ -213,19 +213,26 @@ def time_select_process(video: Path) -> tuple[float, tuple[int, int] | None, str
 
 
 def a_row(video: Path, reps: int) -> tuple[str, bool]:
-    """(c) on (a): decode-only in this process against the whole ``cipher select`` process, interleaved, best of
-    ``reps`` each, wall and CPU, with the load average -> (its line, whether select took at most 3x decode)."""
-    dec, sel = [], []
+    """(c) on (a): decode-only in this process against the whole ``cipher select`` process and against
+    ``select_pair`` in this process, interleaved, best of ``reps`` each, wall and CPU, with the load average ->
+    (its line, whether the whole process took at most 3x decode)."""
+    dec, sel, inproc = [], [], []
     for _ in range(reps):
         dec.append(time_decode_cpu(video))
         sel.append(time_select_process(video))
+        cpu, t = time.process_time(), time.perf_counter()
+        chosen = select_pair(open_source(video), SelectionConfig())
+        inproc.append((time.perf_counter() - t, time.process_time() - cpu))
         print(f"  (a) decode {dec[-1][0]:5.2f} s ({dec[-1][1]:.2f} s CPU), select {sel[-1][0]:5.2f} s "
-              f"({sel[-1][3]:.2f} s CPU) -> {sel[-1][2]}; load {os.getloadavg()[0]:.1f}", flush=True)
+              f"({sel[-1][3]:.2f} s CPU) -> {sel[-1][2]}; select_pair {inproc[-1][0]:5.2f} s ({inproc[-1][1]:.2f} s "
+              f"CPU) -> pair {chosen.pair}; load {os.getloadavg()[0]:.1f}", flush=True)
     d, dc = min(x[0] for x in dec), min(x[1] for x in dec)
     w, c = min(x[0] for x in sel), min(x[3] for x in sel)
+    iw, ic = min(x[0] for x in inproc), min(x[1] for x in inproc)
     line = (f"(a) {video}: {dec[0][2]} frames; decode {d:.2f} s ({dc:.2f} s CPU), `cipher select` whole process "
-            f"{w:.2f} s ({c:.2f} s CPU): {w / d:.2f}x decode wall, {c / dc:.2f}x its CPU (best of {reps}; load "
-            f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
+            f"{w:.2f} s ({c:.2f} s CPU): {w / d:.2f}x decode wall, {c / dc:.2f}x its CPU; select_pair in this "
+            f"process {iw:.2f} s ({ic:.2f} s CPU): {iw / d:.2f}x decode wall, {ic / dc:.2f}x its CPU (best of {reps}; "
+            f"load {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
     return line, w <= 3 * d
 
 
