@@ -22,7 +22,10 @@ below), so a scene is the same wherever it is generated:
 Crawler runs (split ``crawler``, seeds 60000+k, ``scenes._crawler_overrides``) are trained on as well: a CCTV
 crawler's ``inspection`` run of 2-3.5 m filmed at 0.5 fps by the ``cctv`` camera (exposure 28 ms, progressive),
 joints 3-10 cm wide, 2-6 debris rocks; ``crawler_frames`` of each, evenly spaced; their OSD pixels are ignored by
-the loss (``scenes.IGNORE``).
+the loss (``scenes.IGNORE``). Wide-joint scenes (split ``joints``, seeds 70000+k) are the training recipe with
+joints 5-15 cm wide, 0.5-3 cm deep and 1-2.5 m apart, as real joints are (the generator's default is a 3 cm groove);
+validation crawler runs (``crawler_val``, seeds 80000+k) are the crawler recipe on other seeds, added to the
+calibration's frames.
 
 Splits (seed ranges): ``train`` 10000+k; ``crawler`` 60000+k (above); ``val`` 50000+k (the training recipe, other seeds: the per-class logit
 offsets are calibrated on it); ``heldout`` 20000+k (other seeds, hence other sizes, materials, defect
@@ -37,7 +40,9 @@ the power -``weight_power``, normalised to a mean weight of 1 over the pixels, c
 brightness, per-channel gain, Gaussian noise, occasional blur, and a random crop of ``crop_width`` columns (full
 height: the floor stays at the bottom); with ``appearance`` the wide randomisation for real footage too (zoom,
 real pipes' colours, each class its own colour, an off-centre lamp, exposure clipping, chroma bleed, JPEG: see
-``step.augment``). ``init``: weights to start from (fine-tuning) instead of a random initialisation. Reproducible: ``torch.manual_seed(seed)`` before the weights are made, and
+``step.augment``); with ``joint_tone`` (``debris_tone``) the joints' (debris') pixels get a brightness and tint of their
+own in that share of the samples (``step.tone_class``: a real joint's darker or lighter band; white stones,
+yellow-orange lumps). ``init``: weights to start from (fine-tuning) instead of a random initialisation. Reproducible: ``torch.manual_seed(seed)`` before the weights are made, and
 the order and augmentations of epoch e from ``numpy.random.default_rng([seed, e])``. After every epoch (and on
 Ctrl-C) the state is saved atomically in ``checkpoint.pt``; the same command resumes from it. Afterwards
 ``scoring.calibrate_offsets`` picks per-class logit offsets that maximise the validation mIoU (a loss weighted for

@@ -13,8 +13,8 @@ LIMITATIONS = ["## Limitations", "",
                "and few of them.",
                "- Workbench frames have flat, label-coloured albedo; a quarter of the training scenes are path "
                "traced, and the Cycles column measures what remains of the gap between the engines.",
-               "- Joints are grooves 3 cm wide: 1-3 pixels near the camera at 256x144, less than a pixel (and a dotted "
-               "line in the truth) further away, which bounds their IoU.",
+               "- The held-out scenes' joints are the generator's 3 cm grooves: 1-3 pixels near the camera at 256x144, "
+               "less than a pixel (and a dotted line in the truth) further away, which bounds their IoU.",
                "- Deformation has no colour of its own; the network sees it only through shading.", ""]
 
 
@@ -32,9 +32,12 @@ def _calibration_lines(calibration: dict | None, cfg: dict) -> list[str]:
     if not calibration:
         return ["- No logit calibration" + (" of its own (the offsets of the weights it started from are in their "
                                             "head's bias, and were trained on)." if cfg.get("init") else ".")]
+    runs = cfg.get("val_crawler_scenes", 0)
     return [f"- Calibration: per-class offsets added to the logits (folded into the head's bias), chosen by "
             f"coordinate ascent on the mIoU of {cfg['val_scenes']} validation scenes x {cfg['val_frames']} frames of "
-            f"the training recipe (seeds {SEED_BASE['val']}+, one in four Cycles; not the held-out scenes): "
+            f"the training recipe (seeds {SEED_BASE['val']}+, one in four Cycles"
+            + (f"; and {runs} CCTV crawler runs of the crawler recipe, seeds {SEED_BASE['crawler_val']}+, "
+               f"{cfg['crawler_frames']} frames each" if runs else "") + "; not the held-out scenes): "
             + ", ".join(f"{n} {o:+.2f}" for n, o in zip(CLASS_NAMES, calibration["offsets"]))
             + f"; validation mIoU {calibration['val_miou_before']:.3f} before, {calibration['val_miou_after']:.3f} "
               "after."]
@@ -58,6 +61,16 @@ def _crawler_lines(cfg: dict) -> list[str]:
             f"{CRAWLER_FPS:g} fps with the `cctv` camera (4:3 head stretched to 16:9, AGC pumping, chroma bleed, "
             "600 kbit/s, burnt-in OSD, its pixels ignored by the loss; progressive, 28 ms exposure), Workbench, "
             "circular / box alternating, joints 3-10 cm wide, 2-6 debris rocks, 0-2 poles, 0-3 corrosion patches."]
+
+
+def _joint_lines(cfg: dict) -> list[str]:
+    """The wide-joint scenes of the training set (none without them)."""
+    n = cfg.get("joint_scenes", 0)
+    if not n:
+        return []
+    return [f"- And {n} scenes of the same recipe with wide, varied joints (seeds {SEED_BASE['joints']}-"
+            f"{SEED_BASE['joints'] + n - 1}, {cfg['frames']} frames each, one in four Cycles): joints 5-15 cm wide, "
+            "0.5-3 cm deep, 1-2.5 m apart (the generator's default: 3 cm grooves), as real joints are."]
 
 
 def _real_boxes_lines(record: dict) -> list[str]:
@@ -88,10 +101,11 @@ def _training_lines(record: dict) -> list[str]:
              "scenes in four rendered by Workbench (fast mode: flat albedo per label with procedural stains, direct "
              "lamp light), one in four (k % 8 in 1, 6) path traced by Cycles with the generator's default settings; "
              "realistic camera preset (noise, vignetting, motion blur, particles), pinhole images.",
-             "- Recipe per scene (`scene_overrides` in `cipher_addon/core/train_segmenter.py`): circular / box "
+             "- Recipe per scene (`scene_overrides` in `experiments/segmenter_training/scenes.py`): circular / box "
              "alternating, dolly / pan / tilt cycling, 2-4 corrosion patches and 1-3 poles (none in one scene of "
              "eight each), 0-2 dents, 0-3 debris, start 1-12 m, lamp 25-80 W, uneven light in half, 0-2 hanging "
              "lights, open ends in a fifth; frames 1/3 s apart with the realistic 50 ms exposure.",
+             *_joint_lines(cfg),
              *_crawler_lines(cfg),
              "", "## Settings", "",
              f"- {cfg['epochs']} epochs, batch {cfg['batch']}, AdamW (lr {cfg['lr']}, weight decay "
@@ -99,6 +113,12 @@ def _training_lines(record: dict) -> list[str]:
              f"{cfg['crop_width'] or 'all'} columns at full height; augmentations: horizontal flip, gamma 0.7-1.4, "
              "brightness 0.6-1.5, per-channel gain 0.92-1.08, Gaussian noise up to 0.03, blur in a fifth"
              + (_APPEARANCE.format(share=float(cfg["appearance"])) if cfg.get("appearance") else ".")
+             + (f" In {cfg['joint_tone']:.0%} of the samples the joints' pixels get a brightness of their own "
+                "(x 0.4-2.5, tinted by up to 10 %): the darker or lighter band of a real joint."
+                if cfg.get("joint_tone") else "")
+             + (f" In {cfg['debris_tone']:.0%} the debris' pixels get a brightness (x 0.4-3) and tint (+-25 % per "
+                "channel) of their own: real obstacles are white stones and yellow-orange lumps."
+                if cfg.get("debris_tone") else "")
              + (f" Initialised from `{cfg['init']}` (weights trained before, by the recipe they record), not at "
                 "random." if cfg.get("init") else ""),
              f"- Loss: cross-entropy with class weights (pixel frequency to the power -{cfg['weight_power']}, "

@@ -17,6 +17,16 @@ class TrainConfig:
     more debris; 0 = none, as the shipped weights were trained)"""
     crawler_frames: int = 12
     """frames taken from each crawler run, evenly spaced"""
+    joint_scenes: int = 0
+    """scenes of the training recipe with wide, varied joints trained on as well (seeds 70000+: joints 5-15 cm wide,
+    0.5-3 cm deep, 1-2.5 m apart, as real joints are; ``frames`` each; 0 = none, as the shipped weights were
+    trained)"""
+    joint_tone: float = 0.0
+    """share of the training samples whose joint pixels get a brightness of their own (x 0.4-2.5: the darker or
+    lighter band of a real joint; 0 = none, as the shipped weights were trained)"""
+    debris_tone: float = 0.0
+    """share of the training samples whose debris get a brightness and tint of their own (x 0.4-3, tint +-25 %:
+    real obstacles are white stones and yellow-orange lumps; 0 = none, as the shipped weights were trained)"""
     appearance: float = 0.0
     """share of the training samples given the wide appearance randomisation for real footage (``step.augment``:
     zoom, pipe colours, class colours, off-centre lamp, exposure clipping, chroma bleed, JPEG; 0 = none, as the
@@ -44,6 +54,9 @@ class TrainConfig:
     """validation scenes of the training recipe (seeds 50000+) on which the per-class logit offsets are
     calibrated (0 = no calibration)"""
     val_frames: int = 4
+    val_crawler_scenes: int = 0
+    """CCTV crawler runs (seeds 80000+, the crawler recipe, ``crawler_frames`` each) added to the validation scenes
+    of the calibration (0 = none, as the shipped weights were calibrated)"""
     heldout_scenes: int = 6
     heldout_frames: int = 5
     cycles_scenes: int = 4
@@ -66,11 +79,12 @@ class TrainConfig:
         if self.minutes is not None and self.minutes <= 0:
             raise ConfigError(f"minutes must be positive, got {self.minutes}")
         for name in ("weight_power", "jaccard", "val_scenes", "crawler_scenes", "crawler_frames",
-                     "appearance"):
+                     "appearance", "joint_scenes", "joint_tone", "debris_tone", "val_crawler_scenes"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must not be negative, got {getattr(self, name)}")
-        if self.appearance > 1:
-            raise ConfigError(f"appearance is a share of the samples, at most 1, got {self.appearance}")
+        for name in ("appearance", "joint_tone", "debris_tone"):
+            if getattr(self, name) > 1:
+                raise ConfigError(f"{name} is a share of the samples, at most 1, got {getattr(self, name)}")
         if not self.lr > 0:
             raise ConfigError(f"lr must be positive, got {self.lr}")
 

@@ -10,7 +10,8 @@ import numpy as np
 from ...cipher_addon.core.base.errors import ConfigError
 from ...cipher_addon.core.base.progress import Progress, notify
 
-SEED_BASE = {"train": 10000, "heldout": 20000, "cycles": 30000, "defects3d": 40000, "val": 50000, "crawler": 60000}
+SEED_BASE = {"train": 10000, "heldout": 20000, "cycles": 30000, "defects3d": 40000, "val": 50000, "crawler": 60000,
+             "joints": 70000, "crawler_val": 80000}
 PATHS = ("dolly", "pan", "tilt")
 CRAWLER_FPS = 0.5
 """Frame rate of the crawler runs of the training (``crawler`` split): a run of 2-3.5 m with its stops and head
@@ -23,11 +24,11 @@ def scene_overrides(split: str, k: int, resolution: str, frames: int) -> dict:
     """The generator parameters of scene ``k`` of ``split`` (the package docstring)."""
     if split not in SEED_BASE:
         raise ConfigError(f"split must be one of {', '.join(SEED_BASE)}, got {split!r}")
-    if split == "crawler":
-        return _crawler_overrides(k, resolution)
+    if split in ("crawler", "crawler_val"):
+        return _crawler_overrides(split, k, resolution)
     seed = SEED_BASE[split] + k
     rng = np.random.default_rng(seed)
-    shift = {"train": 0, "val": 0, "heldout": 1, "cycles": 2, "defects3d": 0}[split]
+    shift = {"train": 0, "val": 0, "joints": 0, "heldout": 1, "cycles": 2, "defects3d": 0}[split]
     shape = ("circular", "box")[k % 2]
     path = PATHS[(k // 2 + shift) % 3]
     o = dict(seed=seed, shape=shape, trajectory=path, resolution=resolution, frames=frames, engine="workbench",
@@ -45,17 +46,23 @@ def scene_overrides(split: str, k: int, resolution: str, frames: int) -> dict:
                  poles=int(rng.integers(1, 4)))
     else:
         o.update(fps=3.0)
+    if split == "joints":
+        # Real joints are rings 5-15 cm wide; the generator's default groove is 3 cm (1-3 pixels near the camera).
+        o.update(joint_width=round(float(rng.uniform(0.05, 0.15)), 3),
+                 joint_depth=round(float(rng.uniform(0.005, 0.03)), 4),
+                 segment_length=round(float(rng.uniform(1.0, 2.5)), 2))
     # Cycles renders all of the "cycles" split and, so that the network learns path-traced light too, one
     # training (and validation) scene in four: k % 8 in (1, 6) gives both shapes and, over 24 scenes, all paths.
-    if split == "cycles" or (split in ("train", "val") and k % 8 in (1, 6)):
+    if split == "cycles" or (split in ("train", "val", "joints") and k % 8 in (1, 6)):
         o.update(engine="cycles")
     return o
 
 
-def _crawler_overrides(k: int, resolution: str) -> dict:
-    """Scene ``k`` of the ``crawler`` split: a CCTV crawler's run (``inspection`` path, ``cctv`` camera) through
-    a culvert drawn more widely than the other splits': joints 3-10 cm wide, 2-6 debris rocks, 0-2 poles."""
-    seed = SEED_BASE["crawler"] + k
+def _crawler_overrides(split: str, k: int, resolution: str) -> dict:
+    """Scene ``k`` of the ``crawler`` (training) or ``crawler_val`` (calibration) split: a CCTV crawler's run
+    (``inspection`` path, ``cctv`` camera) through a culvert drawn more widely than the other splits': joints
+    3-10 cm wide, 2-6 debris rocks, 0-2 poles."""
+    seed = SEED_BASE[split] + k
     rng = np.random.default_rng(seed)
     return dict(seed=seed, shape=("circular", "box")[k % 2], trajectory="inspection", resolution=resolution,
                 frames=None, fps=CRAWLER_FPS, engine="workbench", degrade="cctv",
@@ -69,7 +76,7 @@ def _crawler_overrides(k: int, resolution: str) -> dict:
 
 
 def _camera_model(split: str) -> dict | None:
-    if split == "crawler":
+    if split in ("crawler", "crawler_val"):
         # The cctv look at 0.5 fps: its exposure kept at 28 ms, and progressive (a field half a frame, 1 s,
         # apart would comb far more than at 25 fps).
         return {"motion_blur_shutter": CCTV_SHUTTER_S * CRAWLER_FPS, "interlace": False}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...cipher_addon.core.base.labels import NUM_CLASSES
+from ...cipher_addon.core.base.labels import CLASS_NAMES, NUM_CLASSES
 
 
 def class_weights(labels: np.ndarray, n: int = NUM_CLASSES, power: float = 0.5) -> np.ndarray:
@@ -36,6 +36,19 @@ def recolour(x: np.ndarray, label: np.ndarray, rng: np.random.Generator) -> np.n
         if c not in (BACKGROUND, WALL) and rng.random() < 0.7:
             gains[c] = np.exp(rng.uniform(np.log(0.4), np.log(3.0))) * rng.uniform(0.75, 1.25, 3)
     return x * gains[label]
+
+
+TONES = {"joint": (2.5, 0.1), "debris": (3.0, 0.25)}
+"""Per class: the largest brightness gain of ``tone_class`` (the smallest is 0.4) and the per-channel tint (+-):
+a joint's darker or lighter band; debris from near black to white stones and yellow-orange lumps."""
+
+
+def tone_class(x: np.ndarray, label: np.ndarray, name: str, rng: np.random.Generator) -> np.ndarray:
+    """(H, W, 3) float32 sRGB and (H, W) labels -> the pixels of class ``name`` (a key of ``TONES``) x one gain,
+    log-uniform from 0.4 to the class's largest, tinted per channel; every other pixel unchanged."""
+    most, tint = TONES[name]
+    gain = np.exp(rng.uniform(np.log(0.4), np.log(most))) * rng.uniform(1 - tint, 1 + tint, 3).astype(np.float32)
+    return np.where((label == CLASS_NAMES.index(name))[..., None], x * gain, x).astype(np.float32)
 
 
 def _lamp_field(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
@@ -80,11 +93,12 @@ def _zoom(image: np.ndarray, label: np.ndarray, rng: np.random.Generator, most: 
 
 
 def augment(image: np.ndarray, label: np.ndarray, rng: np.random.Generator, crop_width: int = 0,
-            appearance: float = 0.0):
+            appearance: float = 0.0, joint_tone: float = 0.0, debris_tone: float = 0.0):
     """One training sample: (H, W, 3) uint8 and (H, W) labels (``scenes.IGNORE`` ignored) -> (H, W', 3) float32 in
     [0, 1] and (H, W') int64 (-100 where ignored). ``appearance``: the share of samples given the wide randomisation
     for real footage as well (zoom up to 2x in half the samples, ``recolour`` in 0.8, an off-centre lamp in half, exposure up to 2.5x with
-    clipping (x 0.6-1.8), ``_cctv_look``)."""
+    clipping (x 0.6-1.8), ``_cctv_look``). ``joint_tone``, ``debris_tone``: the shares of samples whose joints,
+    whose debris get a brightness and tint of their own (``tone_class``)."""
     import cv2
 
     from .scenes import IGNORE
@@ -101,6 +115,9 @@ def augment(image: np.ndarray, label: np.ndarray, rng: np.random.Generator, crop
         x, label = x[:, ::-1], label[:, ::-1]
     if appearance and rng.random() < 0.8:
         x = recolour(x, label, rng)
+    for name, share in (("joint", joint_tone), ("debris", debris_tone)):
+        if share and rng.random() < share:
+            x = tone_class(x, label, name, rng)
     if appearance and rng.random() < 0.5:
         x = x * _lamp_field(*label.shape, rng)
     x = np.clip(x, 0, 1) ** rng.uniform(0.7, 1.4)

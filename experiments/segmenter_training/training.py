@@ -70,7 +70,8 @@ def train(out: str | Path, cfg: TrainConfig | None = None, progress: Progress | 
 
 def _fingerprint(cfg: TrainConfig) -> dict:
     keep = ("scenes", "frames", "epochs", "seed", "resolution", "batch", "lr", "weight_decay", "crop_width",
-            "weight_power", "jaccard", "crawler_scenes", "crawler_frames", "appearance", "init")
+            "weight_power", "jaccard", "crawler_scenes", "crawler_frames", "appearance", "init", "joint_scenes",
+            "joint_tone", "debris_tone")
     return {k: getattr(cfg, k) for k in keep}
 
 
@@ -95,6 +96,7 @@ def _training_frames(cfg: TrainConfig, data: Path, timings: dict, progress: Prog
     clock = time.perf_counter()
     made: list = []
     paths = generate_scenes(data, "train", cfg.scenes, cfg.resolution, cfg.frames, progress, made)
+    paths += generate_scenes(data, "joints", cfg.joint_scenes, cfg.resolution, cfg.frames, progress, made)
     runs = generate_scenes(data, "crawler", cfg.crawler_scenes, cfg.resolution, cfg.crawler_frames, progress, made)
     if made:
         timings["generate_train_s"] = timings.get("generate_train_s", 0.0) + time.perf_counter() - clock
@@ -150,7 +152,8 @@ def _fit(ckpt_path: Path, cfg: TrainConfig, images: np.ndarray, labels: np.ndarr
         for s in range(steps_per_epoch):
             notify(progress, f"epoch {epoch + 1}/{cfg.epochs}", s, steps_per_epoch)
             idx = order[s * cfg.batch:(s + 1) * cfg.batch]
-            samples = [augment(images[i], labels[i], rng, cfg.crop_width, cfg.appearance) for i in idx]
+            samples = [augment(images[i], labels[i], rng, cfg.crop_width, cfg.appearance, cfg.joint_tone,
+                               cfg.debris_tone) for i in idx]
             x, y = batch_tensors([a for a, _ in samples], [b for _, b in samples])
             losses.append(train_step(model, optimiser, x, y, w, cfg.jaccard))
             scheduler.step()
@@ -166,15 +169,27 @@ def _fit(ckpt_path: Path, cfg: TrainConfig, images: np.ndarray, labels: np.ndarr
     return model, log, stopped_early
 
 
+def validation_frames(cfg: TrainConfig, data: Path, progress: Progress | None = None):
+    """The calibration's frames: the validation scenes and the validation crawler runs (generated unless
+    complete) -> (images (N, H, W, 3) uint8, labels (N, H, W) uint8, ``IGNORE`` under an OSD)."""
+    val = generate_scenes(data, "val", cfg.val_scenes, cfg.resolution, cfg.val_frames, progress)
+    images, labels, _ = load_frames(val)
+    runs = generate_scenes(data, "crawler_val", cfg.val_crawler_scenes, cfg.resolution, cfg.crawler_frames,
+                           progress)
+    if runs:
+        run_images, run_labels, _ = load_frames(runs, most=cfg.crawler_frames)
+        images, labels = np.concatenate([images, run_images]), np.concatenate([labels, run_labels])
+    return images, labels
+
+
 def _calibrate(model, cfg: TrainConfig, data: Path, progress: Progress | None) -> dict | None:
-    """Per-class logit offsets maximising the validation scenes' mIoU, added to the head's bias -> the offsets
-    and the mIoU before and after (None without validation scenes)."""
+    """Per-class logit offsets maximising the validation frames' mIoU (``validation_frames``), added to the head's
+    bias -> the offsets and the mIoU before and after (None without validation scenes)."""
     import torch
 
     if not cfg.val_scenes:
         return None
-    val = generate_scenes(data, "val", cfg.val_scenes, cfg.resolution, cfg.val_frames, progress)
-    val_images, val_labels, _ = load_frames(val)
+    val_images, val_labels = validation_frames(cfg, data, progress)
     offsets, before, after = calibrate_offsets(predict_logits(model, val_images), val_labels)
     with torch.no_grad():
         model.head.bias += torch.from_numpy(offsets)
@@ -212,8 +227,10 @@ def _record(cfg: TrainConfig, model, weights: np.ndarray, calibration: dict | No
             "timings_s": timings, "metrics": metrics, "software": _software(),
             "scenes": {split: [scene_overrides(split, k, cfg.resolution, n) for k in range(count)]
                        for split, count, n in (("train", cfg.scenes, cfg.frames),
+                                               ("joints", cfg.joint_scenes, cfg.frames),
                                                ("crawler", cfg.crawler_scenes, cfg.crawler_frames),
                                                ("val", cfg.val_scenes, cfg.val_frames),
+                                               ("crawler_val", cfg.val_crawler_scenes, cfg.crawler_frames),
                                                ("heldout", cfg.heldout_scenes, cfg.heldout_frames),
                                                ("cycles", cfg.cycles_scenes, cfg.cycles_frames),
                                                ("defects3d", cfg.defect_scenes, 17))}}

@@ -1,5 +1,5 @@
-"""Training for real footage (experiments/segmenter_training/): the crawler-run split, OSD pixels ignored, and the
-wide appearance randomisation."""
+"""Training for real footage (experiments/segmenter_training/): the crawler-run split, OSD pixels ignored, the
+wide appearance randomisation, the wide-joint split and the joints' own brightness."""
 import json
 
 import cv2
@@ -8,10 +8,10 @@ import pytest
 
 from cipher.cipher_addon.core.base.labels import CLASS_NAMES
 from cipher.experiments.segmenter_training.scenes import IGNORE, _camera_model, load_frames, scene_overrides
-from cipher.experiments.segmenter_training.step import WALL_TINTS, augment, recolour
+from cipher.experiments.segmenter_training.step import WALL_TINTS, augment, recolour, tone_class
 from cipher.synth.config import SceneConfig, resolve, with_overrides
 
-WALL, DEBRIS = CLASS_NAMES.index("wall"), CLASS_NAMES.index("debris")
+WALL, JOINT, DEBRIS = CLASS_NAMES.index("wall"), CLASS_NAMES.index("joint"), CLASS_NAMES.index("debris")
 
 
 def test_crawler_split_is_a_cctv_inspection_run():
@@ -29,6 +29,53 @@ def test_crawler_split_is_a_cctv_inspection_run():
     realism = cfg.camera_realism()
     assert realism.osd != "off" and realism.anamorphic and not realism.interlace
     assert realism.motion_blur_shutter / cfg.camera.fps == pytest.approx(0.028)      # 28 ms, as at 25 fps
+
+
+def test_validation_crawler_runs_are_the_crawler_recipe_on_seeds_of_their_own():
+    train = [scene_overrides("crawler", k, "256x144", 12) for k in range(100)]
+    val = [scene_overrides("crawler_val", k, "256x144", 12) for k in range(8)]
+    assert [o["seed"] for o in val] == list(range(80000, 80008))
+    assert not {o["seed"] for o in val} & {o["seed"] for o in train}
+    assert all(o["trajectory"] == "inspection" and o["degrade"] == "cctv" for o in val)
+    assert _camera_model("crawler_val") == _camera_model("crawler")
+
+
+def test_joint_split_is_the_training_recipe_with_wide_joints():
+    """Wide-joint scenes: the training recipe's other settings (shape, path, engine cycle) on seeds of their own,
+    joints 5-15 cm wide; the generator's own default stays the 3 cm groove, and the generator takes the widths."""
+    scenes = [scene_overrides("joints", k, "256x144", 8) for k in range(16)]
+    train = [scene_overrides("train", k, "256x144", 8) for k in range(16)]
+    assert [o["seed"] for o in scenes] == list(range(70000, 70016))
+    assert [(o["shape"], o["trajectory"], o["engine"]) for o in scenes] == [
+        (o["shape"], o["trajectory"], o["engine"]) for o in train]
+    assert all(0.05 <= o["joint_width"] <= 0.15 and 1.0 <= o["segment_length"] <= 2.5 for o in scenes)
+    assert max(o["joint_width"] for o in scenes) - min(o["joint_width"] for o in scenes) > 0.05
+    assert "joint_width" not in train[0] and SceneConfig().culvert.joint_width == 0.03
+    cfg = resolve(with_overrides(SceneConfig(), scenes[0]))
+    assert cfg.culvert.joint_width == scenes[0]["joint_width"]
+    assert cfg.culvert.segment_length == scenes[0]["segment_length"]
+
+
+@pytest.mark.parametrize("name, most, tint", [("joint", 2.5, 0.1), ("debris", 3.0, 0.25)])
+def test_class_tone_scales_that_class_only(name, most, tint):
+    cls = CLASS_NAMES.index(name)
+    label = np.full((4, 8), WALL, np.uint8)
+    label[:, 2:4] = cls
+    x = np.random.default_rng(0).uniform(0.2, 0.4, (4, 8, 3)).astype(np.float32)
+    gains = []
+    for seed in range(40):
+        out = tone_class(x, label, name, np.random.default_rng(seed))
+        assert np.array_equal(out[label != cls], x[label != cls])
+        ratio = out[label == cls] / x[label == cls]                                  # (pixels, 3)
+        assert np.allclose(ratio, ratio[0], rtol=1e-5)                                # one gain for the class
+        assert (0.4 * (1 - tint) - 1e-5 <= ratio[0]).all() and (ratio[0] <= most * (1 + tint) + 1e-5).all()
+        gains.append(ratio[0].mean())
+    assert min(gains) < 0.8 and max(gains) > 1.3                                     # darker and lighter
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    image = (x * 255).astype(np.uint8)
+    plain = augment(image, label, rng_a)                     # a share of 0 draws nothing: augment as before
+    assert all(np.array_equal(a, b) for a, b in zip(plain, augment(image, label, rng_b, joint_tone=0.0,
+                                                                        debris_tone=0.0)))
 
 
 def _dataset(root, frames=5, h=8, w=16):
@@ -87,3 +134,21 @@ def test_appearance_augmentation_keeps_range_shape_and_labels():
         x, y = augment(image, label, rng, crop_width=48, appearance=1.0)
         assert x.shape == (36, 48, 3) and y.shape == (36, 48) and x.dtype == np.float32
         assert 0.0 <= x.min() and x.max() <= 1.0 and set(np.unique(y)) <= set(range(9))
+
+
+@pytest.mark.slow
+def test_quick_training_with_wide_joints_tones_and_crawler_validation(tmp_path):
+    """A quick training with a wide-joint scene, both tones and a validation crawler run: each split is generated
+    where it belongs, the calibration sees the run's frames (its OSD ignored), and the card says what was used."""
+    from cipher.experiments.segmenter_training.config import quick_config
+    from cipher.experiments.segmenter_training.training import train, validation_frames
+
+    cfg = quick_config(joint_scenes=1, joint_tone=0.5, debris_tone=0.5, val_crawler_scenes=1, crawler_frames=3)
+    record = train(tmp_path, cfg).metrics
+    scene = json.loads((tmp_path / "data" / "joints" / "scene_0000" / "scene.json").read_text())["config"]
+    assert scene["culvert"]["joint_width"] == record["scenes"]["joints"][0]["joint_width"] >= 0.05
+    assert record["scenes"]["crawler_val"][0]["seed"] == 80000 and record["training_frames"] == (2 + 1) * 3
+    images, labels = validation_frames(cfg, tmp_path / "data")
+    assert len(images) == 2 + 3 and (labels[2:] == IGNORE).any() and not (labels[:2] == IGNORE).any()
+    card = (tmp_path / "model_card.md").read_text()
+    assert "seeds 70000-70000" in card and "seeds 80000+" in card and "50% the debris" in card
