@@ -127,9 +127,12 @@ def checked_frames(source, mode: str = "auto") -> tuple[object, Interlace, Itera
 
 
 def _continued(first: list, rest: Iterator) -> Iterator:
-    """The items of ``first``, then those of the generator ``rest`` (closed with this one)."""
+    """The items of ``first`` (let go as they are handed out), then those of the generator ``rest`` (closed with
+    this one)."""
+    first.reverse()
     try:
-        yield from first
+        while first:
+            yield first.pop()
         yield from rest
     finally:
         rest.close()
