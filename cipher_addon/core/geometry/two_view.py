@@ -23,11 +23,13 @@ class ReconstructionError(CipherError):
 
 @dataclass
 class RelativePose:
-    """R (3, 3), unit t (3,), and the (M, 2) pixel matches in a and b that support it."""
+    """R (3, 3), unit t (3,), the (M, 2) pixel matches in a and b that support it, and (``consensus_pose``'s) the
+    refined robust fits (R, t) of random halves of all the matches."""
     R: np.ndarray
     t: np.ndarray
     points_a: np.ndarray
     points_b: np.ndarray
+    halves: tuple = ()
 
 
 MIN_SIFT_MATCHES = 100
@@ -141,8 +143,9 @@ def consensus_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, th
     one whose direction lies nearest the others' (least sum of angles: the medoid), refined on the matches within
     ``threshold_px`` of it (Sampson) in front of both cameras, replaces the single fit where it keeps
     ``min_inliers`` matches and its Huber cost on all matches (``refine_pose``'s, at ``threshold_px``) is within
-    ``CONSENSUS_COST_TIE`` of the single fit's. Else the single fit and its inliers, bit for bit. Raises as
-    ``relative_pose`` does on all matches.
+    ``CONSENSUS_COST_TIE`` of the single fit's. Else the single fit and its inliers, bit for bit. Either way the
+    halves' fits come with it (``halves``, for ``halves_disagreement``). Raises as ``relative_pose`` does on all
+    matches.
 
     Along a pipe, the matches of two dark, low-resolution frames leave such a valley, in which a turn of a degree
     or two trades for a direction of travel 10-35 degrees off (30 fits on reordered matches of one crawler pair:
@@ -158,7 +161,6 @@ def consensus_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, th
     chosen on these runs)."""
     first = relative_pose(points_a, points_b, K, threshold_px, min_inliers)
     single = refine_pose(first.points_a, first.points_b, K, first.R, first.t)
-    kept = RelativePose(*single, first.points_a, first.points_b)
     picks = _random_halves(len(points_a), resamples, seed)
 
     def fit(pick):
@@ -170,6 +172,7 @@ def consensus_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, th
 
     with ThreadPoolExecutor(2) as pool:                                  # OpenCV's fits release the GIL
         fits = [single] + [f for f in pool.map(fit, picks) if f is not None]
+    kept = RelativePose(*single, first.points_a, first.points_b, tuple(fits[1:]))
     directions = np.array([t for _, t in fits])
     angles = np.degrees(np.arccos(np.clip(directions @ directions.T, -1.0, 1.0)))
     if len(fits) == 1 or np.median(angles[0, 1:]) <= CONSENSUS_VALLEY_DEG:
@@ -186,8 +189,26 @@ def consensus_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, th
     if near.sum() >= min_inliers:
         R, t = refine_pose(points_a[near], points_b[near], K, R, t)
         if _huber(sampson(R, t), threshold_px) <= CONSENSUS_COST_TIE * _huber(sampson(*single), threshold_px):
-            return RelativePose(R, t, points_a[near], points_b[near])
+            return RelativePose(R, t, points_a[near], points_b[near], kept.halves)
     return kept
+
+
+HALVES_WARNING_DEG = 9.5
+"""``halves_disagreement`` from which a pose is flagged. On the informative pairs of the ablation's crawler runs
+(cctv, 256x144) it is 11-19 on the 3 of 31 (shares 0 and 1) whose consensus pose is still 10 or more degrees off,
+at most 8.2 on the other 28 (chosen between them); on the 16 of share 2, held out, 22.7 on 1 of the 6 still off
+(the other 5: 2.2-8.9), at most 7.1 on the 10 right ones."""
+
+
+def halves_disagreement(halves, t: np.ndarray) -> float:
+    """The change of direction of travel (degrees) that three in four of the halves' fits (``RelativePose.halves``:
+    (R, t) pairs) make from the unit direction ``t``: their 25th percentile; inf when there are none. In a valley
+    of poses one robust fit lands anywhere, and the halves' fits land all around the chosen pose: the pose
+    uncertainty (``pose_uncertainty``), which starts each half's refinement from the better of the pose and the
+    half's robust fit, stays small there (+-1.9 to 3.8 degrees on crawler pairs 11-32 degrees off)."""
+    if not len(halves):
+        return float("inf")
+    return float(np.percentile([direction_error_deg(th, t) for _, th in halves], 25))
 
 
 HOMOGRAPHY_MODELS = ("PLANAR", "PANORAMIC", "PLANAR_OR_PANORAMIC")
@@ -357,14 +378,18 @@ def refine_pose(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np
 
 
 def pose_uncertainty(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
-                     threshold_px: float = 1.0, resamples: int = 24, seed: int = 0) -> tuple[float, float]:
+                     threshold_px: float = 1.0, resamples: int = 24, seed: int = 0, starts=None
+                     ) -> tuple[float, float]:
     """How well (M, 2) inlier matches fix the pose (R, unit t) they were fitted to -> RMS change, degrees, of the
     rotation and of the translation direction when the whole fit is redone on ``resamples`` random halves of the
     matches (the delete-half jackknife: its RMS estimates the full set's without rescaling, and no match is
     duplicated to mislead the robust fit; deterministic for a ``seed``). Each half gets the robust fit
     (``relative_pose``, MAGSAC++ with ``threshold_px``), and ``refine_pose`` runs from whichever of that fit and
     (R, t) the half's Huber-weighted Sampson cost prefers: a half that prefers another basin of a degenerate pair
-    lands there. Halves the robust fit refuses are left out; (inf, inf) when it refuses all of them.
+    lands there. Halves the robust fit refuses are left out; (inf, inf) when it refuses all of them. Given
+    ``starts``, robust fits (R, t) already made on other halves (``RelativePose.halves``: of all the matches), the
+    k-th half tries the k-th of them in place of its own robust fit (one half per start; the 24 robust fits, about
+    half of this function's time, are not made twice).
 
     It sees the matches' noise, how flat the cost is (a near pure rotation) and a second basin that the matches
     support about as well (a near-planar scene), not a wrong camera model. On the real TUM pair in
@@ -375,20 +400,22 @@ def pose_uncertainty(points_a: np.ndarray, points_b: np.ndarray, K: np.ndarray, 
     the pairs were more than 10 degrees off; 2 to 5 degrees, 22 %; 5 and more, 76 %."""
     picks = _random_halves(len(points_a), resamples, seed)
 
-    def refit(pick):
+    def refit(pick, other=None):
         """(rotation change, direction change) in degrees on one half, or None when the robust fit refuses it."""
         sample = points_a[pick], points_b[pick]
-        try:
-            fit = relative_pose(*sample, K, threshold_px, min_inliers=5)
-        except ReconstructionError:
-            return None
+        if other is None:
+            try:
+                fit = relative_pose(*sample, K, threshold_px, min_inliers=5)
+            except ReconstructionError:
+                return None
+            other = fit.R, fit.t
         sampson = _sampson_of(*sample, K)
-        start = min(((R, t), (fit.R, fit.t)), key=lambda p: _huber(sampson(*p), threshold_px))
+        start = min(((R, t), other), key=lambda p: _huber(sampson(*p), threshold_px))
         Rb, tb = refine_pose(*sample, K, *start)
         return rotation_error_deg(Rb, R), direction_error_deg(tb, t)
 
     with ThreadPoolExecutor(2) as pool:                                  # OpenCV's fits release the GIL
-        changes = [c for c in pool.map(refit, picks) if c is not None]
+        changes = [c for c in pool.map(refit, *([picks] if starts is None else [picks, starts])) if c is not None]
     rotation, direction = [c[0] for c in changes], [c[1] for c in changes]
     if not rotation:
         return float("inf"), float("inf")

@@ -108,9 +108,15 @@ class ReconstructConfig:
             raise ConfigError(f"backend_timeout must be >= 0 seconds (0: no limit), got {self.backend_timeout}")
 
 
-def pose_warning(direction_rms_deg: float) -> str | None:
+def pose_warning(direction_rms_deg: float, halves_deg: float = 0.0) -> str | None:
     """The warning for a reconstruction whose direction of travel the matches leave uncertain (its RMS over
-    resampled matches, degrees), or None."""
+    resampled matches, degrees, from ``POSE_WARNING_DEG``; or the change that three in four of the halves' robust
+    fits make, ``two_view.halves_disagreement``, from ``two_view.HALVES_WARNING_DEG``), or None."""
+    if halves_deg >= two_view.HALVES_WARNING_DEG:
+        return (f"the two frames leave the direction of travel uncertain (three in four robust fits of halves of the "
+                f"matches turn it by {halves_deg:.1f} degrees or more; on generated crawler pairs 3 of 7 such pairs "
+                "were more than 10 degrees off): the depth may be wrong; frames with more travel between them are "
+                "safer")
     if direction_rms_deg < POSE_WARNING_DEG:
         return None
     return (f"the two frames leave the direction of travel uncertain (+-{direction_rms_deg:.1f} degrees from the "
@@ -163,11 +169,14 @@ class ReconstructionInfo:
     """``two_view.fundamental_preference`` of the matches and the pose: above ``two_view.WRONG_INTRINSICS_GRIC`` a
     general two-view geometry explains them clearly better, and the intrinsics are warned about (None: no
     fundamental matrix fitted)"""
+    pose_halves_direction_deg: float = 0.0
+    """the change of the direction of travel, degrees, that three in four robust fits of halves of all matches make
+    (``two_view.halves_disagreement``; ``pose_warning`` from ``two_view.HALVES_WARNING_DEG``)"""
 
     @property
     def warnings(self) -> list[str]:
         """What may be wrong with this reconstruction, one sentence each."""
-        found = [pose_warning(self.pose_rms_direction_deg)]
+        found = [pose_warning(self.pose_rms_direction_deg, self.pose_halves_direction_deg)]
         if self.two_view_model is None:
             found.append("COLMAP's model selection could not check the matches (pycolmap is not installed): a flat "
                          "scene or a turn without travel would go unnoticed")
@@ -196,6 +205,7 @@ class ReconstructionInfo:
                 "sampson_median_px": self.sampson_median_px,
                 "pose_rms_deg": {"rotation": self.pose_rms_rotation_deg,
                                  "translation_direction": self.pose_rms_direction_deg},
+                "pose_halves_direction_deg": self.pose_halves_direction_deg,
                 "two_view_model": self.two_view_model, "fundamental_preference": self.fundamental_preference,
                 "warnings": self.warnings, "prior": self.prior, **({} if self.pipe is None else {"pipe": self.pipe}),
                 "verified_fraction": list(self.verified_fraction), "gaussians": self.gaussians,
@@ -329,6 +339,7 @@ def _reconstruct(image_a, image_b, config, progress, features, ignore) -> Recons
     info = ReconstructionInfo(
         matches=len(pa), inliers=len(pose.points_a), sparse_points=len(pose.sparse),
         sampson_median_px=pose.sampson_median_px, pose_rms_rotation_deg=rms[0], pose_rms_direction_deg=rms[1],
+        pose_halves_direction_deg=two_view.halves_disagreement(pose.halves, pose.t),
         two_view_model=model, fundamental_preference=preference, prior=prior,
         verified_fraction=tuple(float(v.mean()) for v in verified), gaussians=len(g), timings_s=timings,
         focal_estimate=focal[0], focal_basin=focal[1],
@@ -392,7 +403,8 @@ def _intrinsics(pa, pb, intrinsics, w: int, h: int, pixel_aspect: float):
 class _Pose:
     """Step 2's result: the refined relative pose of B (``R`` (3, 3), unit ``t`` (3,)), its inlier matches
     ``points_a``/``points_b`` (M, 2), the ``sparse`` points (P, 3, camera A) with a usable depth and their
-    ``sparse_pixels`` (P, 2) in A, and the inliers' median Sampson distance (px)."""
+    ``sparse_pixels`` (P, 2) in A, the inliers' median Sampson distance (px) and the robust fits (R, t) of halves
+    of all matches (``two_view.RelativePose.halves``)."""
     R: np.ndarray
     t: np.ndarray
     points_a: np.ndarray
@@ -400,6 +412,7 @@ class _Pose:
     sparse: np.ndarray
     sparse_pixels: np.ndarray
     sampson_median_px: float
+    halves: tuple
 
     @property
     def rel(self) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -426,18 +439,20 @@ def _pose(pa, pb, K, cfg: ReconstructConfig) -> _Pose:
             "without travel gives no depth; choose frames further apart")
     placed = good & (par > cfg.dense.min_parallax_deg)                   # sparse points with a usable depth
     sampson = float(np.median(two_view.sampson_px(pose.points_a, pose.points_b, K, R, t)))
-    return _Pose(R, t, pose.points_a, pose.points_b, X[placed], pose.points_a[placed], sampson)
+    return _Pose(R, t, pose.points_a, pose.points_b, X[placed], pose.points_a[placed], sampson, pose.halves)
 
 
 def _pose_checks(pa, pb, K, pose: _Pose, cfg: ReconstructConfig, size: tuple[int, int]):
     """Step 2's checks of the pose, which nothing after it needs: its RMS uncertainty (rotation, direction of
-    travel) in degrees (``two_view.pose_uncertainty``), COLMAP's model selection on the (M, 2) matches ``pa``,
+    travel) in degrees (``two_view.pose_uncertainty``, its halves starting from the consensus pose's robust fits of
+    halves too), COLMAP's model selection on the (M, 2) matches ``pa``,
     ``pb`` (``two_view.two_view_model``) and how much better a fundamental matrix fits them
     (``two_view.fundamental_preference``) -> ((rotation, direction), model, preference, seconds). ``reconstruct`` runs them in a
     thread beside the dense depth: their Gauss-Newton steps hold the GIL in small numpy calls where the sweep's
     large ones leave a core free. The same values as run before it."""
     clock = time.perf_counter()
-    rms = two_view.pose_uncertainty(pose.points_a, pose.points_b, K, pose.R, pose.t, cfg.pose_threshold_px)
+    rms = two_view.pose_uncertainty(pose.points_a, pose.points_b, K, pose.R, pose.t, cfg.pose_threshold_px,
+                                    starts=pose.halves)
     model = two_view.two_view_model(pa, pb, K, *size, max(cfg.pose_threshold_px, 6 * pose.sampson_median_px))
     return (rms, model, two_view.fundamental_preference(pa, pb, K, pose.R, pose.t)), time.perf_counter() - clock
 
