@@ -114,8 +114,8 @@ def pose_warning(direction_rms_deg: float, halves_deg: float = 0.0) -> str | Non
     fits make, ``two_view.halves_disagreement``, from ``two_view.HALVES_WARNING_DEG``), or None."""
     if halves_deg >= two_view.HALVES_WARNING_DEG:
         return (f"the two frames leave the direction of travel uncertain (three in four robust fits of halves of the "
-                f"matches turn it by {halves_deg:.1f} degrees or more; on generated crawler pairs 3 of 7 such pairs "
-                "were more than 10 degrees off): the depth may be wrong; frames with more travel between them are "
+                f"matches turn it by {halves_deg:.1f} degrees or more; the 4 such pairs of 48 generated crawler runs "
+                "were all 10 or more degrees off): the depth may be wrong; frames with more travel between them are "
                 "safer")
     if direction_rms_deg < POSE_WARNING_DEG:
         return None
