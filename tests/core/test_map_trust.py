@@ -8,14 +8,17 @@ from cipher.cipher_addon.core.geometry.align import Sim3
 from cipher.cipher_addon.core.mapping.config import MapConfig
 from cipher.cipher_addon.core.mapping.job import _nominal_scale, _untrusted_links, weighted_percentiles
 from cipher.cipher_addon.core.mapping.link import LINK_MIN_AGREEING_SHARE, MAX_SPEED_CHANGE, Link, untrusted
-from cipher.cipher_addon.core.splats.reconstruct import POSE_WARNING_DEG
+from cipher.cipher_addon.core.geometry.two_view import HALVES_WARNING_DEG
+from cipher.cipher_addon.core.splats.reconstruct import POSE_WARNING_DEG, pose_warning
 
 IDENTITY = Sim3(1.0, np.eye(3), np.zeros(3))
 
 
-def _rec(direction_deg=1.0, verified=0.2, radius=None):
+def _rec(direction_deg=1.0, verified=0.2, radius=None, halves_deg=0.0):
+    """A pair whose direction of travel is uncertain by ``direction_deg`` (RMS) and ``halves_deg`` (halves' fits)."""
     pipe = None if radius is None else {"shape": "cylinder", "radius": radius}
-    return SimpleNamespace(info=SimpleNamespace(pose_rms_direction_deg=direction_deg, pipe=pipe,
+    return SimpleNamespace(info=SimpleNamespace(pose_rms_direction_deg=direction_deg, pose_halves_direction_deg=halves_deg,
+                                                direction_warning=pose_warning(direction_deg, halves_deg), pipe=pipe,
                                                 verified_fraction=(verified, verified)))
 
 
@@ -33,6 +36,9 @@ def test_a_link_few_points_agree_with_beside_an_uncertain_pair_is_not_trusted():
     assert which == "later" and "4.0 %" in why and "+-10 degrees" in why
     assert untrusted(few, unsure, sure)[0] == "earlier"
     assert untrusted(few, unsure, unsure)[0] == "later"                # the later pair is refused first
+    valley = ((10, 20), _rec(1.0, halves_deg=1.1 * HALVES_WARNING_DEG))  # a tight RMS, its halves' fits spread
+    which, why = untrusted(few, sure, valley)
+    assert which == "later" and "turn it by 10 or more" in why
 
 
 def test_a_link_that_changes_the_cameras_speed_many_times_over_is_not_trusted():

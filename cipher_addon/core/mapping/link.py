@@ -13,7 +13,7 @@ from ..base.errors import InputError
 from ..geometry.align import Sim3, umeyama
 from ..geometry.matching import mutual_matches
 from ..geometry.two_view import ReconstructionError
-from ..splats.reconstruct import POSE_WARNING_DEG, Reconstruction
+from ..splats.reconstruct import Reconstruction
 
 RANSAC_ROUNDS = 300
 """random three-point fits tried per link"""
@@ -107,7 +107,7 @@ class Link:
 
 LINK_MIN_AGREEING_SHARE = 0.05
 """a link on which fewer than this share of its common points agree, joining a pair whose direction of travel is
-uncertain (``POSE_WARNING_DEG``), is not trusted (``untrusted``): such a pair's depths are mostly completed from
+warned about (``ReconstructionInfo.direction_warning``), is not trusted (``untrusted``): such a pair's depths are mostly completed from
 a pipe fitted to a wrong pose, and the similarity fitted to them lands anywhere. On the 54 maps of 22 generated
 dolly and crawler runs at hand, the four links with 2.5-3.8 % agreeing were those of the two crawler runs that
 mapped badly (share 1/3, scenes 10 and 43), each beside a pair uncertain by +-9 to +-50 degrees; they put a pair at
@@ -133,13 +133,14 @@ def untrusted(link: Link, earlier: tuple[tuple[int, int], Reconstruction],
         return "later", (f"it has the camera travel {speed:.3g} times as far per frame as in the previous pair")
     share = link.inliers / max(link.common, 1)
     uncertain = [name for name, rec in (("later", rec_l), ("earlier", rec_e))
-                 if rec.info.pose_rms_direction_deg >= POSE_WARNING_DEG]
+                 if rec.info.direction_warning]
     if share >= LINK_MIN_AGREEING_SHARE or not uncertain:
         return None
     rec = rec_l if uncertain[0] == "later" else rec_e
     return uncertain[0], (f"only {link.inliers} of its {link.common} common points ({100 * share:.1f} %) agree with "
                           f"the join, and the {uncertain[0]} pair leaves its direction of travel uncertain "
-                          f"(+-{rec.info.pose_rms_direction_deg:.0f} degrees)")
+                          f"(+-{rec.info.pose_rms_direction_deg:.0f} degrees; three in four fits of halves of its "
+                          f"matches turn it by {rec.info.pose_halves_direction_deg:.0f} or more)")
 
 
 def _points_at(rec: Reconstruction, view: int, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -174,9 +174,14 @@ class ReconstructionInfo:
     (``two_view.halves_disagreement``; ``pose_warning`` from ``two_view.HALVES_WARNING_DEG``)"""
 
     @property
+    def direction_warning(self) -> str | None:
+        """``pose_warning`` of this pose: why the direction of travel may be wrong, or None."""
+        return pose_warning(self.pose_rms_direction_deg, self.pose_halves_direction_deg)
+
+    @property
     def warnings(self) -> list[str]:
         """What may be wrong with this reconstruction, one sentence each."""
-        found = [pose_warning(self.pose_rms_direction_deg, self.pose_halves_direction_deg)]
+        found = [self.direction_warning]
         if self.two_view_model is None:
             found.append("COLMAP's model selection could not check the matches (pycolmap is not installed): a flat "
                          "scene or a turn without travel would go unnoticed")
