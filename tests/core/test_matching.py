@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cipher.cipher_addon.core.geometry.matching import (NORMS, bf_mutual_matches, detect_features, distance_table,
-                                                        mutual_matches)
+                                                        exact_descriptors, mutual_matches)
 
 REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
 PAIRS = [("tum_fr1_xyz_pair/img_prev.png", "tum_fr1_xyz_pair/img_curr.png"),
@@ -25,9 +25,12 @@ def _grey(name):
 
 
 def _same(desc_a, desc_b, norm, ratio):
-    fast, slow = mutual_matches(desc_a, desc_b, norm, ratio), bf_mutual_matches(desc_a, desc_b, norm, ratio)
-    assert np.array_equal(fast[0], slow[0]) and np.array_equal(fast[1], slow[1])
-    return len(fast[0])
+    """The matches, the same found fresh, from the frames' kept ``exact_descriptors`` and by OpenCV's matcher."""
+    slow = bf_mutual_matches(desc_a, desc_b, norm, ratio)
+    kept = (exact_descriptors(desc_a, norm), exact_descriptors(desc_b, norm))
+    for fast in (mutual_matches(desc_a, desc_b, norm, ratio), mutual_matches(desc_a, desc_b, norm, ratio, kept)):
+        assert np.array_equal(fast[0], slow[0]) and np.array_equal(fast[1], slow[1])
+    return len(slow[0])
 
 
 @pytest.mark.parametrize("pair", PAIRS)

@@ -41,18 +41,20 @@ SPLIT_TABLE = 1_000_000
 reconstruction's 4000 SIFT features a frame; the selection's 600 ORB features stay in one)."""
 
 
-def mutual_matches(desc_a: np.ndarray | None, desc_b: np.ndarray | None, norm: int,
-                   ratio: float) -> tuple[np.ndarray, np.ndarray]:
+def mutual_matches(desc_a: np.ndarray | None, desc_b: np.ndarray | None, norm: int, ratio: float,
+                   exact: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Indices (ia, ib) of matches a -> b that pass Lowe's ratio test and are also b's best in a
     (cross-check), in increasing ia. ``norm``: cv2.NORM_HAMMING or cv2.NORM_L2. The same matches as OpenCV's
     brute-force matcher (``bf_mutual_matches``, what this was; tests/core/test_matching.py compares them), from one
-    float32 product of the descriptors (``distance_table``) where its distances are exact, else by that matcher."""
+    float32 product of the descriptors (``distance_table``) where its distances are exact, else by that matcher.
+    ``exact``: (a's, b's) ``exact_descriptors`` (None: not exact), from a caller that matches each frame many times
+    and keeps them."""
     if desc_a is None or desc_b is None or len(desc_a) < 2 or len(desc_b) < 2:
         return np.zeros(0, int), np.zeros(0, int)
-    exact = _exact_vectors(desc_a, desc_b, norm)
-    if exact is None:
+    exact_a, exact_b = exact or (exact_descriptors(desc_a, norm), exact_descriptors(desc_b, norm))
+    if exact_a is None or exact_b is None:
         return bf_mutual_matches(desc_a, desc_b, norm, ratio)
-    a, b, sq_a, sq_b = exact
+    (a, sq_a), (b, sq_b) = exact_a, exact_b
     table = _shifted_table(a, b, sq_b)                                  # each row's distances less |a|^2
     rows = np.arange(len(table))
     best = np.argmin(table, axis=1)                                      # the first of equals, as OpenCV's
@@ -77,34 +79,35 @@ def distance_table(desc_a: np.ndarray, desc_b: np.ndarray, norm: int) -> np.ndar
     square roots) as |a|^2 + |b|^2 - 2 a.b of integer-valued descriptors (SIFT's are: whole numbers up to 255,
     |a|^2 about 512^2) small enough that every term, partial sum and OpenCV's own sum of squared differences is an
     integer below ``EXACT_FLOAT32``. None when the descriptors are not such (real-valued, too large, another norm)."""
-    exact = _exact_vectors(desc_a, desc_b, norm)
-    if exact is None:
+    exact_a, exact_b = exact_descriptors(desc_a, norm), exact_descriptors(desc_b, norm)
+    if exact_a is None or exact_b is None:
         return None
-    a, b, sq_a, sq_b = exact
+    (a, sq_a), (b, sq_b) = exact_a, exact_b
     table = _shifted_table(a, b, sq_b)
     table += sq_a[:, None]
     return table
 
 
-def _exact_vectors(desc_a: np.ndarray, desc_b: np.ndarray, norm: int):
-    """The descriptors as float32 vectors whose products and squared lengths are exact (``distance_table``) ->
-    ((Na, D) a, (Nb, D) b, (Na,) |a|^2, (Nb,) |b|^2, all float32), or None."""
-    if norm == cv2.NORM_HAMMING and desc_a.dtype == np.uint8 == desc_b.dtype:
-        a, b = (np.unpackbits(d, axis=1).astype(np.float32) for d in (desc_a, desc_b))
-    elif norm == cv2.NORM_L2 and desc_a.dtype == np.float32 == desc_b.dtype:
-        a, b = desc_a, desc_b
-        if not (np.array_equal(a, np.rint(a)) and np.array_equal(b, np.rint(b))):
+def exact_descriptors(desc: np.ndarray, norm: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(N, D) descriptors as float32 vectors whose products and squared lengths are exact (``distance_table``)
+    -> ((N, D) vectors, (N,) squared lengths, both float32), or None: real-valued, too large, another norm. A
+    frame's are the same whatever it is matched with: callers matching it many times keep them."""
+    if norm == cv2.NORM_HAMMING and desc.dtype == np.uint8:
+        vectors = np.unpackbits(desc, axis=1).astype(np.float32)
+    elif norm == cv2.NORM_L2 and desc.dtype == np.float32:
+        if not np.array_equal(desc, np.rint(desc)):
             return None
+        vectors = desc
     else:
         return None
-    sq_a, sq_b = ((d.astype(np.float64) ** 2).sum(axis=1) for d in (a, b))
-    if 4 * max(sq_a.max(), sq_b.max()) >= EXACT_FLOAT32:
+    sq = (vectors.astype(np.float64) ** 2).sum(axis=1)
+    if len(sq) and 4 * sq.max() >= EXACT_FLOAT32:
         return None
-    return a, b, sq_a.astype(np.float32), sq_b.astype(np.float32)
+    return vectors, sq.astype(np.float32)
 
 
 def _shifted_table(a: np.ndarray, b: np.ndarray, sq_b: np.ndarray) -> np.ndarray:
-    """(Na, Nb) float32 |b|^2 - 2 a.b of ``_exact_vectors``: each row's distances less its |a|^2, an exact shift
+    """(Na, Nb) float32 |b|^2 - 2 a.b of ``exact_descriptors``: each row's distances less its |a|^2, an exact shift
     (the same order and ties along a row; one pass over the table fewer, and the -2 folded into b), computed in
     two threads, half the rows each, from ``SPLIT_TABLE`` entries."""
     table = np.empty((len(a), len(b)), np.float32)

@@ -44,7 +44,7 @@ from ..base.optional import blas_single_threaded
 from ..io.frames import FrameSource
 from ..io.interlace import MODES as interlace_modes
 from ..io.interlace import Interlace, checked_frames
-from ..geometry.matching import detect_features, mutual_matches
+from ..geometry.matching import NORMS, detect_features, exact_descriptors, mutual_matches
 from ..geometry.two_view import ReconstructionError
 from ..base.progress import Progress, notify
 
@@ -263,6 +263,7 @@ class _Frame:
     grey: np.ndarray          # CLAHE analysis image, uint8
     points: np.ndarray        # (N, 2) float32 keypoint positions
     descriptors: np.ndarray   # (N, D)
+    exact: tuple | None       # ``matching.exact_descriptors`` (found once: the frame is matched several times)
 
 
 def _quality(grey_raw: np.ndarray) -> tuple[str | None, float]:
@@ -330,8 +331,7 @@ def _static_mask(raw_greys: list[np.ndarray], cfg: SelectionConfig) -> np.ndarra
 # ------------------------------------------------------------------------------------------------ pairs
 def _match(fa: _Frame, fb: _Frame, cfg: SelectionConfig) -> tuple[np.ndarray, np.ndarray]:
     """Ratio-tested, mutually best matches -> ((M, 2) points in a, (M, 2) points in b)."""
-    ia, ib = mutual_matches(fa.descriptors, fb.descriptors,
-                            cv2.NORM_HAMMING if cfg.features == "orb" else cv2.NORM_L2, cfg.ratio)
+    ia, ib = mutual_matches(fa.descriptors, fb.descriptors, NORMS[cfg.features], cfg.ratio, (fa.exact, fb.exact))
     return fa.points[ia], fb.points[ib]
 
 
@@ -633,7 +633,9 @@ class _Pairs:
         # A CLAHE of its own: one object applied on two threads at once mixes their images (it keeps buffers).
         clahe = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(8, 8)) if cfg.clahe_clip > 0 else None
         grey = clahe.apply(raw_grey) if clahe else raw_grey
-        return _Frame(index, grey, *_Detector(cfg)(grey, mask))
+        points, descriptors = _Detector(cfg)(grey, mask)
+        exact = None if descriptors is None else exact_descriptors(descriptors, NORMS[cfg.features])
+        return _Frame(index, grey, points, descriptors, exact)
 
     def _pairs_from(self, frames: list[int], masked: bool = False) -> Future:
         """Future of the candidates (first, later) of ``frames`` (frame indices, the first frame's and those after
