@@ -1,13 +1,16 @@
 """What the map does not trust: a link few of its common points agree with beside a pair whose direction of travel
-is uncertain, and the pipe fits of pairs that verified few pixels (outvoted in the metric scale)."""
+is uncertain, a pair far faster than the pairs before it, and the pipe fits of pairs that verified few pixels
+(outvoted in the metric scale)."""
 from types import SimpleNamespace
 
 import numpy as np
 
 from cipher.cipher_addon.core.geometry.align import Sim3
 from cipher.cipher_addon.core.mapping.config import MapConfig
+from cipher.cipher_addon.core.mapping.chain import ChainPair, too_fast
 from cipher.cipher_addon.core.mapping.job import _nominal_scale, _untrusted_links, weighted_percentiles
-from cipher.cipher_addon.core.mapping.link import LINK_MIN_AGREEING_SHARE, MAX_SPEED_CHANGE, Link, untrusted
+from cipher.cipher_addon.core.mapping.link import (LINK_MIN_AGREEING_SHARE, MAX_SPEED_CHANGE, MAX_SPEED_OVER_MEDIAN,
+                                                   SPEED_MEDIAN_MIN_PAIRS, Link, untrusted)
 from cipher.cipher_addon.core.geometry.two_view import HALVES_WARNING_DEG
 from cipher.cipher_addon.core.splats.reconstruct import POSE_WARNING_DEG, pose_warning
 
@@ -95,8 +98,33 @@ def test_a_bundle_adjustment_that_leaves_the_pipe_fits_disagreeing_is_undone():
     assert _bundle_adjustment_undone({"nominal": None, "estimates": 0}, measured(-1.0, 1.0)) is None
 
 
+def _chain_pair(frames, to_first, baseline=1.0):
+    """A chain pair whose own cameras lie ``baseline`` apart along +Y, placed by ``to_first``."""
+    c2w = np.tile(np.eye(4), (2, 1, 1))
+    c2w[1, 1, 3] = baseline
+    return ChainPair(frames, frames, 1.0, SimpleNamespace(c2w_gl=c2w), None, to_first, [])
+
+
+def test_the_chain_refuses_a_pair_far_faster_than_the_median_pair_so_far():
+    # Three pairs of 10 frames at 0.1 unit a frame along +Y, each starting where the previous one ends.
+    accepted = [_chain_pair((10 * k, 10 * k + 10), Sim3(1.0, np.eye(3), np.array([0.0, float(k), 0.0])))
+                for k in range(3)]
+    at_30 = Sim3(1.0, np.eye(3), np.array([0.0, 3.0, 0.0]))
+    fast = 0.9 * MAX_SPEED_OVER_MEDIAN                                   # per-frame speed over the median
+    assert too_fast(accepted, _chain_pair((30, 40), at_30, fast)) is None
+    assert "times as far per frame" in too_fast(accepted, _chain_pair((30, 40), at_30, 1.1 * MAX_SPEED_OVER_MEDIAN))
+    assert too_fast(accepted[:SPEED_MEDIAN_MIN_PAIRS - 1], _chain_pair((20, 30), Sim3(1.0, np.eye(3), np.array(
+        [0.0, 2.0, 0.0])), 1.1 * MAX_SPEED_OVER_MEDIAN)) is None          # too few pairs to compare with
+    # An ordinary step of its own, but the join moved frame 30 (which the previous pair holds) 30 units aside: from
+    # frame 30 as the map holds it, frame 40 lies 30 units off in 10 frames (crawler scene 10 of share 1/3).
+    moved = Sim3(1.0, np.eye(3), np.array([30.0, 3.0, 0.0]))
+    which = too_fast(accepted, _chain_pair((30, 40), moved))
+    assert which is not None and which.startswith("it has the camera travel 30 times")
+    assert too_fast(accepted, _chain_pair((31, 40), moved)) is None      # frame 31 is the pair's own: its own step
+
+
 def test_a_pair_far_faster_than_the_median_pair_in_the_map_is_flagged():
-    from cipher.cipher_addon.core.mapping.job import MAX_SPEED_OVER_MEDIAN, _speed_jumps
+    from cipher.cipher_addon.core.mapping.job import _speed_jumps
 
     frames = [0, 10, 20, 30, 40, 50]
     pairs = [SimpleNamespace(frames=(a, b)) for a, b in zip(frames, frames[1:])]

@@ -2,7 +2,8 @@
 frame) gives its informative pair (``selection.pairs``), reconstructed by the two-view method and joined to the
 previous pair (``link.join``); a stretch whose pairs fail grows, and the chain ends where none can be found. A
 pair whose join ``link.untrusted`` blames on it fails like one that does not join; where it blames the first
-pair, that pair is dropped and the chain starts at the next.
+pair, that pair is dropped and the chain starts at the next. So does a pair whose camera would travel more than
+``link.MAX_SPEED_OVER_MEDIAN`` times as far per frame as the median pair's so far (``too_fast``).
 The pairs are reconstructed without the refinement, which nothing in the chain uses (the links read depths and
 cameras); ``refine_pairs`` then refines the pairs the chain kept, not those tried and refused."""
 from __future__ import annotations
@@ -23,7 +24,8 @@ from ..io.frames import FrameSource
 from ..selection.pairs import NoPairReconstructed, SelectionRefused, first_reconstructed, select_pair
 from ..splats.reconstruct import ReconstructConfig, Reconstruction, reconstruct, refine, working_size
 from .config import MapConfig
-from .link import Features, Link, detect, join, turn_without_travel, untrusted
+from .link import (MAX_SPEED_OVER_MEDIAN, SPEED_MEDIAN_MIN_PAIRS, Features, Link, detect, join, turn_without_travel,
+                   untrusted)
 
 IDENTITY = Sim3(1.0, np.eye(3), np.zeros(3))
 
@@ -146,7 +148,11 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
                     link = None
                 else:
                     to_first = compose(prev.to_first, link.sim3)
-            return ChainPair(pair, span, score_of[pair], rec, link, to_first, []), rgb
+            chain_pair = ChainPair(pair, span, score_of[pair], rec, link, to_first, [])
+            fast = too_fast(pairs, chain_pair)
+            if fast is not None:
+                raise ReconstructionError(f"frames {pair[0]} and {pair[1]} do not join the previous pair: {fast}")
+            return chain_pair, rgb
         return one
 
     while True:
@@ -206,6 +212,37 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
     notify(progress, "chain", total, total)
     return Chain(pairs, {i: features[i] for i in images}, images, intrinsics["K"], intrinsics["source"], ended,
                  skipped)
+
+
+def speeds_per_frame(frames: list[tuple[int, int]], centres: dict[int, np.ndarray]) -> np.ndarray:
+    """(P,) how far the camera travels per video frame over each pair (a, b) of ``frames``: |centres[b] -
+    centres[a]| / (b - a), ``centres`` {frame: (3,)} camera centres in one world."""
+    return np.array([np.linalg.norm(centres[b] - centres[a]) / max(b - a, 1) for a, b in frames])
+
+
+def placed_centres(pairs: list[ChainPair]) -> dict[int, np.ndarray]:
+    """{frame: (3,) camera centre in the first pair's world} of the pairs' frames as the chain places them (a frame
+    two pairs hold: the earlier pair's, as the map's initial cameras)."""
+    centres: dict[int, np.ndarray] = {}
+    for p in pairs:
+        for frame, c2w in zip(p.frames, p.rec.c2w_gl):
+            centres.setdefault(frame, p.to_first.apply_c2w(c2w)[:3, 3])
+    return centres
+
+
+def too_fast(accepted: list[ChainPair], candidate: ChainPair) -> str | None:
+    """Why ``candidate`` has the camera travel implausibly fast (``link.MAX_SPEED_OVER_MEDIAN`` times the median
+    per frame of the ``accepted`` pairs, once there are ``SPEED_MEDIAN_MIN_PAIRS``; from its first frame's camera
+    as the map already holds it, so that a join that moves the frame both pairs hold counts), or None."""
+    if len(accepted) < SPEED_MEDIAN_MIN_PAIRS:
+        return None
+    pairs = [*accepted, candidate]
+    speeds = speeds_per_frame([p.frames for p in pairs], placed_centres(pairs))
+    median = float(np.median(speeds[:-1]))
+    if median <= 0 or speeds[-1] <= MAX_SPEED_OVER_MEDIAN * median:
+        return None
+    return (f"it has the camera travel {speeds[-1] / median:.0f} times as far per frame as the median of the "
+            f"{len(accepted)} pairs before it (from frame {candidate.frames[0]} as the map holds it)")
 
 
 def refine_pairs(chain: Chain, recon_cfg: ReconstructConfig) -> float:

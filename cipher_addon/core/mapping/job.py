@@ -39,12 +39,12 @@ from ..io.frames import frame_name, is_dataset, open_source
 from ..io.gaussians_ply import write_gaussians
 from ..io.interlace import check_source
 from .bundle import adjust_with_frames_between, frames_between
-from .chain import Chain, FrameStream, build_chain, compose, refine_pairs
+from .chain import Chain, FrameStream, build_chain, compose, refine_pairs, speeds_per_frame
 from .config import MapConfig
 from .fuse import confidence, fuse, moved
 from .inspection import finish_report, inspect_map
 from .inventory import segment_chosen
-from .link import detect, untrusted
+from .link import MAX_SPEED_OVER_MEDIAN, detect, untrusted
 from .measure import against_truth, align_to_truth
 
 OUTPUTS = ("map.ply", "cameras.json", "map.json")
@@ -133,18 +133,11 @@ def _untrusted_links(chain: Chain) -> list[str]:
     return found
 
 
-MAX_SPEED_OVER_MEDIAN = 8.0
-"""A pair whose two cameras lie more than this many times farther apart per video frame in the finished map than
-the median pair's is flagged (``_speed_jumps``): a crawler's or a dolly's speed varies, but not so. On the 41 maps
-of generated runs at hand: at most 4.8 times on the 34 with a trajectory error of 4.3 % of the path or less,
-10.3-2271 times on the 7 with 10.8-17.5 %."""
-
-
 def _speed_jumps(chain: Chain, position: dict[int, int], cameras: np.ndarray) -> list[str]:
     """A warning for each pair of the chain whose cameras (N, 4, 4) c2w, at ``position[frame]``, lie more than
-    ``MAX_SPEED_OVER_MEDIAN`` times farther apart per frame than the median pair's."""
-    speed = np.array([np.linalg.norm(cameras[position[b], :3, 3] - cameras[position[a], :3, 3]) / max(b - a, 1)
-                      for a, b in (p.frames for p in chain.pairs)])
+    ``link.MAX_SPEED_OVER_MEDIAN`` times farther apart per frame than the median pair's: what got past the chain's
+    own test (``chain.too_fast``), or what the bundle adjustment made."""
+    speed = speeds_per_frame([p.frames for p in chain.pairs], {f: cameras[i, :3, 3] for f, i in position.items()})
     median = float(np.median(speed))
     return [f"frames {a} and {b} lie {v / median:.0f} times farther apart per frame in the map than the median "
             "pair's: the map is likely broken there (a wrong pair or join), and its distances, scale and "

@@ -122,6 +122,21 @@ neighbouring pairs of good maps lay within 0.12-7.95 times (stops and drives of 
 three crawler runs: 28, 92-109 and 0.02 times."""
 
 
+MAX_SPEED_OVER_MEDIAN = 8.0
+"""a pair whose camera travels more than this many times as far per video frame as the median pair's is not
+trusted: the chain refuses it once ``SPEED_MEDIAN_MIN_PAIRS`` pairs are accepted (against their median, the speed
+measured from its first frame's camera as the map already holds it: ``chain.speeds_per_frame``), and the finished
+map warns of one that still gets through (against every pair's median, ``job._speed_jumps``). A crawler's or a
+dolly's speed varies, but not so: on the 41 maps of generated runs at hand at most 4.8 times the whole map's median
+on the 34 with a trajectory error of 4.3 % of the path or less (4.4 times the median of the pairs before it),
+10.3-2271 times on the 7 with 10.8-17.5 %. Such a pair's own step may look ordinary: crawler scene 10 of share 1/3
+had frames 130-136 at 1.2 times the chain's median on their own cameras (0.08 m apart, truly 0.07 m), and 30 times
+from frame 130 as the previous pair placed it: the join, fitted to its points, put the frame both pairs hold 2.8 m
+from where the previous pair had it."""
+SPEED_MEDIAN_MIN_PAIRS = 3
+"""the chain compares a pair's speed with the median of the pairs accepted before it from this many on"""
+
+
 def untrusted(link: Link, earlier: tuple[tuple[int, int], Reconstruction],
               later: tuple[tuple[int, int], Reconstruction]) -> tuple[str, str] | None:
     """Why ``link`` of the pair ``later`` to ``earlier`` ((frames, reconstruction) each) is not trusted
