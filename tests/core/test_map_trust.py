@@ -8,7 +8,7 @@ import numpy as np
 from cipher.cipher_addon.core.geometry.align import Sim3
 from cipher.cipher_addon.core.mapping.config import MapConfig
 from cipher.cipher_addon.core.mapping.chain import ChainPair, too_fast
-from cipher.cipher_addon.core.mapping.job import _nominal_scale, _untrusted_links, weighted_percentiles
+from cipher.cipher_addon.core.mapping.job import _nominal_scale, weighted_percentiles
 from cipher.cipher_addon.core.mapping.link import (LINK_MIN_AGREEING_SHARE, MAX_SPEED_CHANGE, MAX_SPEED_OVER_MEDIAN,
                                                    SPEED_MEDIAN_MIN_PAIRS, Link, untrusted)
 from cipher.cipher_addon.core.geometry.two_view import HALVES_WARNING_DEG
@@ -55,14 +55,6 @@ def test_a_link_that_changes_the_cameras_speed_many_times_over_is_not_trusted():
     which, why = untrusted(link(0.5 * 1.1 * MAX_SPEED_CHANGE), earlier, later)
     assert which == "later" and "22 times as far per frame" in why
     assert untrusted(link(0.5 / (1.1 * MAX_SPEED_CHANGE)), earlier, later)[0] == "later"
-
-
-def test_the_map_warns_of_each_untrusted_link():
-    pairs = [SimpleNamespace(frames=(0, 20), rec=_rec(2 * POSE_WARNING_DEG), link=None),
-             SimpleNamespace(frames=(20, 40), rec=_rec(), link=_link(20, 1000)),
-             SimpleNamespace(frames=(40, 60), rec=_rec(), link=_link(20, 1000))]   # sure on both sides
-    warnings = _untrusted_links(SimpleNamespace(pairs=pairs))
-    assert len(warnings) == 1 and "frames 20-40 to frames 0-20" in warnings[0] and "broken" in warnings[0]
 
 
 def test_weighted_percentiles():

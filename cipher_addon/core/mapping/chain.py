@@ -1,8 +1,9 @@
 """A chain of informative pairs along the video: each stretch of frames (starting at the previous pair's second
 frame) gives its informative pair (``selection.pairs``), reconstructed by the two-view method and joined to the
 previous pair (``link.join``); a stretch whose pairs fail grows, and the chain ends where none can be found. A
-pair whose join ``link.untrusted`` blames on it fails like one that does not join; where it blames the first
-pair, that pair is dropped and the chain starts at the next. So does a pair whose camera would travel more than
+pair whose join ``link.untrusted`` doubts fails like one that does not join, whichever of the two pairs it blames
+(one already in the chain stays: a later candidate may join it better); where it blames the first pair, that pair
+is dropped and the chain starts at the next. So does a pair whose camera would travel more than
 ``link.MAX_SPEED_OVER_MEDIAN`` times as far per frame as the median pair's so far (``too_fast``).
 The pairs are reconstructed without the refinement, which nothing in the chain uses (the links read depths and
 cameras); ``refine_pairs`` then refines the pairs the chain kept, not those tried and refused."""
@@ -137,10 +138,10 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
                 prev = pairs[-1]
                 link = join((prev.frames, prev.rec), (pair, rec), features, cfg.link_min_points, cfg.link_tolerance)
                 doubt = untrusted(link, (prev.frames, prev.rec), (pair, rec))
-                if doubt is not None and doubt[0] == "later":
+                if doubt is not None and (doubt[0] == "later" or len(pairs) > 1):   # an earlier pair stays
                     raise ReconstructionError(f"frames {pair[0]} and {pair[1]} do not join the previous pair: "
                                               f"{doubt[1]}")
-                if doubt is not None and len(pairs) == 1:           # the first pair is the doubtful one: drop it
+                if doubt is not None:                               # the first pair is the doubtful one: drop it
                     skipped.append({"stretch": list(prev.stretch), "reason": f"frames {prev.frames[0]} and "
                                     f"{prev.frames[1]} dropped as the first pair: the next pair's join: {doubt[1]}"})
                     pairs.clear()

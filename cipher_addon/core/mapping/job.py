@@ -44,7 +44,7 @@ from .config import MapConfig
 from .fuse import confidence, fuse, moved
 from .inspection import finish_report, inspect_map
 from .inventory import segment_chosen
-from .link import MAX_SPEED_OVER_MEDIAN, detect, untrusted
+from .link import MAX_SPEED_OVER_MEDIAN, detect
 from .measure import against_truth, align_to_truth
 
 OUTPUTS = ("map.ply", "cameras.json", "map.json")
@@ -118,19 +118,6 @@ def _initial_cameras(chain: Chain, frames: list[int]) -> np.ndarray:
         for view, frame in enumerate(p.frames):
             c2w.setdefault(frame, p.to_first.apply_c2w(p.rec.c2w_gl[view]))
     return np.stack([c2w[f] for f in frames])
-
-
-def _untrusted_links(chain: Chain) -> list[str]:
-    """A warning for each link of the chain that ``link.untrusted`` doubts (the chain refuses the later pairs it
-    blames and drops a first pair it blames; the others stay, flagged)."""
-    found = []
-    for earlier, later in zip(chain.pairs, chain.pairs[1:]):
-        doubt = untrusted(later.link, (earlier.frames, earlier.rec), (later.frames, later.rec))
-        if doubt is not None:
-            found.append(f"the join of frames {later.frames[0]}-{later.frames[1]} to frames {earlier.frames[0]}-"
-                         f"{earlier.frames[1]} is not to be trusted: {doubt[1]}; the map may be broken there, and "
-                         "its distances, scale and trajectory with it")
-    return found
 
 
 def _speed_jumps(chain: Chain, position: dict[int, int], cameras: np.ndarray) -> list[str]:
@@ -254,7 +241,6 @@ def run_map(input_path: str | Path, out: str | Path, config: MapConfig | None = 
     timings["chain"] = time.perf_counter() - clock
     if chain.ended:
         warnings.append(f"the map ends early, at {chain.ended}")
-    warnings += _untrusted_links(chain)
 
     clock = time.perf_counter()
     frames = sorted(chain.images)
