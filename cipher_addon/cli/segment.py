@@ -4,38 +4,45 @@ from __future__ import annotations
 
 import argparse
 import base64
+import dataclasses
 import html
 from pathlib import Path
 
 import numpy as np
 
+from ..core.base.fields import field_docs, field_types
 from ..core.base.progress import ProgressBar
+from .options import METAVARS
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 
 
+FLAGS = {"heldout_scenes": "--heldout", "cycles_scenes": "--cycles", "val_scenes": "--val"}
+"""`cipher train-segmenter`'s flags that are not the field's name (``--`` and dashes)."""
+
+
+def _train_flags() -> dict[str, str]:
+    """{TrainConfig field: its flag} (``quick`` has a flag of its own)."""
+    from ...experiments.segmenter_training.config import TrainConfig
+
+    return {f.name: FLAGS.get(f.name, "--" + f.name.replace("_", "-"))
+            for f in dataclasses.fields(TrainConfig) if f.name != "quick"}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """`cipher train-segmenter`."""
+    """`cipher train-segmenter`: a flag for each ``TrainConfig`` field, its docstring its help."""
     from ...experiments.segmenter_training.config import QUICK, TrainConfig
 
-    d = TrainConfig()
     parser.add_argument("--out", type=Path, required=True,
                         help="output folder: segmenter.pt, model_card.md, training.json, checkpoint.pt, data/ (the "
                              "generated scenes); the same command resumes in it")
-    parser.add_argument("--scenes", type=int, help=f"training scenes, seeds 10000+k (default {d.scenes}; "
-                                                   f"{QUICK['scenes']} with --quick)")
-    parser.add_argument("--frames", type=int, help=f"frames per training scene (default {d.frames})")
-    parser.add_argument("--epochs", type=int, help=f"passes over the training frames (default {d.epochs})")
-    parser.add_argument("--minutes", type=float, help="stop training after this many minutes (after an epoch)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of initialisation, data order and augmentation")
-    parser.add_argument("--resolution", help=f"WxH of the generated frames (default {d.resolution})")
-    parser.add_argument("--heldout", type=int, help=f"held-out Workbench scenes (default {d.heldout_scenes})")
-    parser.add_argument("--cycles", type=int, help=f"held-out Cycles scenes (default {d.cycles_scenes})")
-    parser.add_argument("--val", type=int, help=f"validation scenes for the logit calibration (default "
-                                                f"{d.val_scenes}; 0 = none)")
-    parser.add_argument("--defect-scenes", type=int,
-                        help=f"held-out scenes reconstructed for the 3D defect scores (default {d.defect_scenes})")
-    parser.add_argument("--threads", type=int, help=f"torch threads (default {d.threads})")
+    docs, types, d = field_docs(TrainConfig), field_types(TrainConfig), TrainConfig()
+    group = parser.add_argument_group("training settings")
+    for name, flag in _train_flags().items():
+        quick = f"; {QUICK[name]} with --quick" if name in QUICK else ""
+        group.add_argument(flag, dest=f"train.{name}", type=types[name], default=None,
+                           metavar=METAVARS.get(types[name], "TEXT"),
+                           help=f"{docs[name]} (default {getattr(d, name)}{quick})".replace("%", "%%"))
     parser.add_argument("--quick", action="store_true",
                         help=f"a smoke test: {QUICK['scenes']} scenes x {QUICK['frames']} frames at "
                              f"{QUICK['resolution']}, {QUICK['epochs']} epochs, one held-out scene")
@@ -47,11 +54,8 @@ def run(args: argparse.Namespace) -> int:
     from ...experiments.segmenter_training.config import TrainConfig, quick_config
     from ...experiments.segmenter_training.training import train
 
-    given = {"scenes": args.scenes, "frames": args.frames, "epochs": args.epochs, "minutes": args.minutes,
-             "seed": args.seed, "resolution": args.resolution, "heldout_scenes": args.heldout,
-             "cycles_scenes": args.cycles, "val_scenes": args.val, "defect_scenes": args.defect_scenes,
-             "threads": args.threads}
-    given = {k: v for k, v in given.items() if v is not None}
+    given = {name: getattr(args, f"train.{name}") for name in _train_flags()
+             if getattr(args, f"train.{name}") is not None}
     cfg = quick_config(**given) if args.quick else TrainConfig(**given)
     result = train(args.out, cfg, progress=None if args.quiet else ProgressBar(), overwrite=args.overwrite)
     m = result.metrics["metrics"]

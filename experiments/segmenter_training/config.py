@@ -42,8 +42,11 @@ class TrainConfig:
     resolution: str = "256x144"
     """WxH of the generated frames"""
     batch: int = 8
+    """training samples per step"""
     lr: float = 3e-3
+    """peak learning rate of AdamW's one-cycle schedule"""
     weight_decay: float = 1e-4
+    """AdamW's weight decay"""
     crop_width: int = 128
     """training crops: this many columns (full height); 0 = whole frames"""
     weight_power: float = 0.5
@@ -54,13 +57,18 @@ class TrainConfig:
     """validation scenes of the training recipe (seeds 50000+) on which the per-class logit offsets are
     calibrated (0 = no calibration)"""
     val_frames: int = 4
+    """frames per validation scene"""
     val_crawler_scenes: int = 0
     """CCTV crawler runs (seeds 80000+, the crawler recipe, ``crawler_frames`` each) added to the validation scenes
     of the calibration (0 = none, as the shipped weights were calibrated)"""
     heldout_scenes: int = 6
+    """held-out Workbench scenes (seeds 20000+) the scores are measured on"""
     heldout_frames: int = 5
+    """frames per held-out Workbench scene"""
     cycles_scenes: int = 4
+    """held-out scenes path traced by Cycles (seeds 30000+: the render-engine gap)"""
     cycles_frames: int = 4
+    """frames per held-out Cycles scene"""
     defect_scenes: int = 16
     """reconstructed held-out scenes for the 3D defect scores (0 = none)"""
     threads: int = 1

@@ -138,3 +138,22 @@ def test_train_segmenter_quick(tmp_path, capsys):
     err = capsys.readouterr().err                     # the checkpoint's settings differ: refused, nothing touched
     assert "other settings (different: epochs)" in err and "--overwrite" in err
     assert {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*")} == files
+
+
+def test_train_segmenter_has_a_flag_for_every_setting(tmp_path, capsys):
+    """Each TrainConfig field is a flag of `cipher train-segmenter`, its docstring its help; a bad value is refused
+    before anything is written."""
+    import dataclasses
+    from cipher.cipher_addon.cli.segment import FLAGS
+    from cipher.experiments.segmenter_training.config import TrainConfig
+    with pytest.raises(SystemExit):
+        main(["train-segmenter", "--help"])
+    shown = " ".join(capsys.readouterr().out.split())
+    for f in dataclasses.fields(TrainConfig):
+        if f.name != "quick":
+            flag = FLAGS.get(f.name, "--" + f.name.replace("_", "-"))
+            assert f"{flag} " in shown, f.name
+    assert "wide, varied joints" in shown                          # the joint_scenes field's docstring
+    out = tmp_path / "train"
+    assert main(["train-segmenter", "--out", str(out), "--appearance", "1.5", "--quiet"]) == 2
+    assert "appearance is a share of the samples" in capsys.readouterr().err and not out.exists()
