@@ -107,8 +107,8 @@ class Link:
 
 LINK_MIN_AGREEING_SHARE = 0.05
 """a link on which fewer than this share of its common points agree, joining a pair whose direction of travel is
-warned about (``ReconstructionInfo.direction_warning``), is not trusted (``untrusted``): such a pair's depths are mostly completed from
-a pipe fitted to a wrong pose, and the similarity fitted to them lands anywhere. On the 54 maps of 22 generated
+warned about (``ReconstructionInfo.direction_warning``), is not trusted (``untrusted``): such a pair's depths are
+mostly completed from a pipe fitted to a wrong pose, and the similarity fitted to them lands anywhere. On the 54 maps of 22 generated
 dolly and crawler runs at hand, the four links with 2.5-3.8 % agreeing were those of the two crawler runs that
 mapped badly (share 1/3, scenes 10 and 43), each beside a pair uncertain by +-9 to +-50 degrees; they put a pair at
 5-34 times its true length in the map (one 1.1 m off); the two links of 3.4 % and 5.6 % on good maps joined pairs
