@@ -139,6 +139,24 @@ def test_a_reverse_keeps_the_chain_and_the_distance_along(tmp_path_factory, tmp_
 
 
 @pytest.mark.slow
+def test_a_stop_longer_than_a_stretch_grows_it_and_says_why(tmp_path_factory, tmp_path):
+    data = tmp_path_factory.mktemp("stopping")
+    generate(with_overrides(SceneConfig(), dict(REVERSING, stop_min_s=3.5, stop_max_s=4.0, frames=160)), data)
+    stops = [e for e in json.loads((data / "scene.json").read_text())["events"] if e["kind"] == "stop"]
+    assert max(e["end_frame"] - e["start_frame"] for e in stops) > 24       # longer than a stretch (10 fps)
+    r = run_map(data, tmp_path, MapConfig(reconstruction=ReconstructConfig(refine_steps=0), diameter=1.4,
+                                          segmenter="off", stretch_frames=24)).record
+    grown = [(p, s) for p in r["pairs"] for s in p.get("shorter_stretches", [])]
+    assert grown                                                        # a stretch inside a stop finds no pair
+    for p, s in grown:                     # the shorter stretch from the same first frame, and why it failed
+        assert s["stretch"][0] == p["stretch"][0] and s["stretch"][1] < p["stretch"][1]
+        assert "no pair of frames is informative" in s["reason"]
+        inside = [e for e in stops if e["start_frame"] <= s["stretch"][0] and s["stretch"][1] <= e["end_frame"] + 1]
+        assert inside, (s, stops)                                       # it lay within a stop
+    assert r["evaluation"]["trajectory_error_pct_of_path"] < 1.0
+
+
+@pytest.mark.slow
 def test_frames_between_join_the_bundle_adjustment_and_only_the_chosen_cameras_come_back(run, tmp_path):
     """``ba_frames_between``: every 3rd frame of the video between the chosen ones is decoded again and joins the
     bundle adjustment's tracks; the map still holds the chosen frames' cameras only, within the issue's target."""

@@ -80,8 +80,9 @@ class FrameStream:
 class ChainPair:
     """A pair of the chain: its frames, its stretch (first frame, frame after the last), its selection score (None:
     a short pair from the stretch's first frame, which the selection measured but did not pass), reconstruction,
-    the link to the previous pair (None for the first), its place in the first pair's world (``to_first``) and
-    the pairs of its stretch tried or passed over before it ({"pair", "reason"} each)."""
+    the link to the previous pair (None for the first), its place in the first pair's world (``to_first``),
+    the pairs of its stretch tried or passed over before it ({"pair", "reason"} each) and the shorter stretches
+    from the same first frame that gave no pair before the stretch grew ({"stretch", "reason"} each)."""
     frames: tuple[int, int]
     stretch: tuple[int, int]
     score: float | None
@@ -89,6 +90,7 @@ class ChainPair:
     link: Link | None
     to_first: Sim3
     tried: list[dict]
+    shorter: list[dict] = field(default_factory=list)
 
     def to_json(self) -> dict:
         info = self.rec.info
@@ -96,6 +98,7 @@ class ChainPair:
                 "gaussians": len(self.rec.gaussians), "verified_fraction": list(info.verified_fraction),
                 "pipe": info.pipe, "warnings": info.warnings,
                 **({"tried_first": self.tried} if self.tried else {}),
+                **({"shorter_stretches": self.shorter} if self.shorter else {}),
                 **({} if self.link is None else {"link": self.link.to_json()})}
 
 
@@ -157,7 +160,7 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
         return one
 
     while True:
-        length = cfg.stretch_frames
+        length, shorter = cfg.stretch_frames, []
         while True:
             notify(progress, "chain", min(start, total), total)
             stretch = stream.stretch(start, start + length)
@@ -196,9 +199,11 @@ def build_chain(stream: FrameStream, cfg: MapConfig, K: np.ndarray | None, progr
                 else:
                     ended = f"frames {span[0]}-{span[1] - 1}: {reason}"
                 break
+            shorter.append({"stretch": list(span), "reason": reason})
             length = min(2 * length, cfg.max_stretch_frames)
         if reason is not None:
             break
+        chain_pair.shorter = shorter
         if intrinsics["K"] is None:
             intrinsics["K"], intrinsics["source"] = chain_pair.rec.K, chain_pair.rec.intrinsics_source
         pairs.append(chain_pair)
