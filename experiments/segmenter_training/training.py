@@ -100,9 +100,15 @@ def _training_frames(cfg: TrainConfig, data: Path, timings: dict, progress: Prog
     runs = generate_scenes(data, "crawler", cfg.crawler_scenes, cfg.resolution, cfg.crawler_frames, progress, made)
     if made:
         timings["generate_train_s"] = timings.get("generate_train_s", 0.0) + time.perf_counter() - clock
-    images, labels, _ = load_frames(paths)
+    return _scene_and_run_frames(paths, runs, cfg.crawler_frames)
+
+
+def _scene_and_run_frames(scenes: list[Path], runs: list[Path], run_frames: int):
+    """Every frame of the ``scenes`` and ``run_frames`` of each crawler run (evenly spaced) -> (images (N, H, W, 3)
+    uint8, labels (N, H, W) uint8, ``IGNORE`` under an OSD)."""
+    images, labels, _ = load_frames(scenes)
     if runs:
-        run_images, run_labels, _ = load_frames(runs, most=cfg.crawler_frames)
+        run_images, run_labels, _ = load_frames(runs, most=run_frames)
         images, labels = np.concatenate([images, run_images]), np.concatenate([labels, run_labels])
     return images, labels
 
@@ -173,13 +179,9 @@ def validation_frames(cfg: TrainConfig, data: Path, progress: Progress | None = 
     """The calibration's frames: the validation scenes and the validation crawler runs (generated unless
     complete) -> (images (N, H, W, 3) uint8, labels (N, H, W) uint8, ``IGNORE`` under an OSD)."""
     val = generate_scenes(data, "val", cfg.val_scenes, cfg.resolution, cfg.val_frames, progress)
-    images, labels, _ = load_frames(val)
     runs = generate_scenes(data, "crawler_val", cfg.val_crawler_scenes, cfg.resolution, cfg.crawler_frames,
                            progress)
-    if runs:
-        run_images, run_labels, _ = load_frames(runs, most=cfg.crawler_frames)
-        images, labels = np.concatenate([images, run_images]), np.concatenate([labels, run_labels])
-    return images, labels
+    return _scene_and_run_frames(val, runs, cfg.crawler_frames)
 
 
 def _calibrate(model, cfg: TrainConfig, data: Path, progress: Progress | None) -> dict | None:
